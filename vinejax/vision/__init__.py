@@ -1,0 +1,1 @@
+"""vinejax.vision."""
