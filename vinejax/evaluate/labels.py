@@ -1,0 +1,176 @@
+"""LabelMe labels as in the paper's data set: read them into, and write them from, TrussFeatures.
+
+A label file holds ``shapes``: ``tomato`` circles (``points`` = [centre, a point on the rim]),
+``junction`` points and ``end`` points. Files written here may also hold a ``peduncle`` linestrip
+and ``pedicel`` linestrips (ignored by other tools; read back into ``peduncle`` / ``branches``).
+The image scale comes from ``<id>_info.json`` (``{"px_per_mm": ...}``) beside the label.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vinejax.errors import InputError
+from vinejax.features import TrussFeatures
+
+LABELME_VERSION = "4.5.6"
+
+
+def info_path(label_path: str | Path) -> Path:
+    """``<dir>/<id>_info.json`` for ``<dir>/<id>.json`` (or ``<id>.png``)."""
+    p = Path(label_path)
+    return p.with_name(p.stem + "_info.json")
+
+
+def read_px_per_mm(path: str | Path) -> float:
+    """The ``px_per_mm`` of an ``<id>_info.json`` file; :class:`InputError` if missing or bad."""
+    p = Path(path)
+    try:
+        d = json.loads(p.read_text())
+        v = float(d["px_per_mm"])
+    except FileNotFoundError:
+        raise InputError(f"{p}: no such file (it should hold {{\"px_per_mm\": ...}})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, ValueError):
+        raise InputError(f"{p}: expected a JSON object with a numeric 'px_per_mm'") from None
+    if not (math.isfinite(v) and v > 0):
+        raise InputError(f"{p}: px_per_mm must be a positive number, got {v}")
+    return v
+
+
+def _points(shape: dict[str, Any], where: str) -> np.ndarray:
+    try:
+        pts = np.asarray(shape["points"], float).reshape(-1, 2)
+    except (KeyError, TypeError, ValueError):
+        raise InputError(f"{where}: 'points' must be a list of [x, y]") from None
+    if not np.all(np.isfinite(pts)):
+        raise InputError(f"{where}: points contain NaN or infinity")
+    return pts
+
+
+def labelme_to_features(d: dict[str, Any], px_per_mm: float, *, source: str = "label") -> TrussFeatures:
+    """Convert a parsed LabelMe dict to :class:`TrussFeatures` (px, original frame).
+
+    Tomatoes: centre and radius = distance centre–rim point; junctions and ends in file order,
+    junctions then sorted along the peduncle when one is given. Unknown labels are ignored.
+    """
+    if not isinstance(d, dict) or not isinstance(d.get("shapes"), list):
+        raise InputError(f"{source}: not a LabelMe file (no 'shapes' list)")
+    centers, radii, junctions, ends, branches = [], [], [], [], []
+    peduncle = np.zeros((0, 2))
+    for k, shape in enumerate(d["shapes"]):
+        if not isinstance(shape, dict):
+            raise InputError(f"{source}: shapes[{k}] is not an object")
+        label = str(shape.get("label", "")).strip().lower()
+        kind = shape.get("shape_type", "polygon")
+        where = f"{source}: shapes[{k}] ({label})"
+        if label == "tomato":
+            pts = _points(shape, where)
+            if kind != "circle" or len(pts) != 2:
+                raise InputError(f"{where}: a tomato must be a circle [centre, rim point]")
+            r = float(np.hypot(*(pts[1] - pts[0])))
+            if r <= 0:
+                raise InputError(f"{where}: circle of zero radius")
+            centers.append(pts[0])
+            radii.append(r)
+        elif label in ("junction", "end"):
+            pts = _points(shape, where)
+            if len(pts) != 1:
+                raise InputError(f"{where}: expected one point")
+            (junctions if label == "junction" else ends).append(pts[0])
+        elif label == "peduncle":
+            peduncle = _points(shape, where)
+        elif label == "pedicel":
+            branches.append(_points(shape, where))
+    junctions_a = np.asarray(junctions, float).reshape(-1, 2)
+    if len(peduncle) >= 2 and len(junctions_a):
+        junctions_a = junctions_a[np.argsort(arc_position(peduncle, junctions_a), kind="stable")]
+    w, h = d.get("imageWidth"), d.get("imageHeight")
+    size = (int(w), int(h)) if isinstance(w, (int, float)) and isinstance(h, (int, float)) else None
+    return TrussFeatures(
+        px_per_mm=float(px_per_mm),
+        centers=np.asarray(centers, float).reshape(-1, 2),
+        radii=np.asarray(radii, float),
+        peduncle=peduncle,
+        junctions=junctions_a,
+        ends=np.asarray(ends, float).reshape(-1, 2),
+        branches=branches,
+        image=d.get("imagePath"),
+        image_size=size,
+    )
+
+
+def read_labelme(path: str | Path, px_per_mm: float | None = None) -> TrussFeatures:
+    """Read a LabelMe label file into :class:`TrussFeatures`.
+
+    Args:
+        path: ``<id>.json`` label file.
+        px_per_mm: image scale; default: read from ``<id>_info.json`` beside the label.
+
+    Raises:
+        InputError: missing or malformed file, or no scale available.
+    """
+    p = Path(path)
+    try:
+        d = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{p}: no such label file") from None
+    except IsADirectoryError:
+        raise InputError(f"{p}: is a folder, not a label file") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise InputError(f"{p}: not valid JSON ({e.__class__.__name__})") from None
+    if px_per_mm is None:
+        px_per_mm = read_px_per_mm(info_path(p))
+    elif not (math.isfinite(float(px_per_mm)) and float(px_per_mm) > 0):
+        raise InputError(f"px_per_mm must be a positive number, got {px_per_mm}")
+    return labelme_to_features(d, float(px_per_mm), source=str(p))
+
+
+def arc_position(polyline: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Arc length (px) along ``polyline`` (K, 2) of the closest point to each of ``points`` (J, 2)."""
+    poly = np.asarray(polyline, float)
+    pts = np.asarray(points, float).reshape(-1, 2)
+    a, b = poly[:-1], poly[1:]
+    seg = b - a
+    seg_len = np.hypot(seg[:, 0], seg[:, 1])
+    cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+    t = np.einsum("jsk,sk->js", pts[:, None, :] - a[None], seg) / np.maximum(seg_len**2, 1e-12)
+    t = np.clip(t, 0.0, 1.0)
+    proj = a[None] + t[..., None] * seg[None]
+    dist = np.hypot(*(pts[:, None, :] - proj).transpose(2, 0, 1))
+    k = np.argmin(dist, axis=1)
+    return cum[k] + t[np.arange(len(pts)), k] * seg_len[k]
+
+
+def features_to_labelme(f: TrussFeatures, image_path: str, *, with_stem: bool = True,
+                        rim_angle: float = -math.pi / 4) -> dict[str, Any]:
+    """LabelMe dict of ``f``: tomato circles, junction and end points (+ stem linestrips).
+
+    The rim point of each circle lies at ``rim_angle`` (rad, image frame) from its centre.
+    """
+    def shape(label: str, kind: str, pts: np.ndarray) -> dict[str, Any]:
+        return {"label": label, "points": [[float(x), float(y)] for x, y in np.reshape(pts, (-1, 2))],
+                "group_id": None, "shape_type": kind, "flags": {}}
+
+    rim = np.array([math.cos(rim_angle), math.sin(rim_angle)])
+    shapes = [shape("tomato", "circle", np.stack([c, c + r * rim]))
+              for c, r in zip(f.centers, f.radii)]
+    shapes += [shape("junction", "point", j) for j in f.junctions]
+    shapes += [shape("end", "point", e) for e in f.ends]
+    if with_stem:
+        if len(f.peduncle):
+            shapes.append(shape("peduncle", "linestrip", f.peduncle))
+        shapes += [shape("pedicel", "linestrip", b) for b in f.branches]
+    w, h = f.image_size if f.image_size is not None else (None, None)
+    return {"version": LABELME_VERSION, "flags": {}, "shapes": shapes, "imagePath": image_path,
+            "imageData": None, "imageHeight": h, "imageWidth": w}
+
+
+def write_labelme(path: str | Path, f: TrussFeatures, image_path: str | None = None) -> None:
+    """Write ``f`` as a LabelMe file (``image_path`` defaults to ``<id>.png``)."""
+    p = Path(path)
+    p.write_text(json.dumps(features_to_labelme(f, image_path or p.stem + ".png"), indent=1))

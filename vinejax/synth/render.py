@@ -1,0 +1,214 @@
+"""Render a truss layout (already in pixels) as a top-down camera image of a blue belt.
+
+Layers, back to front: belt (two-tone sheet with an occasional seam), soft and contact shadows
+of the truss, tomatoes (Lambertian sphere shading, rim darkening, specular highlights, slightly
+elliptical outlines), the stem's own shadow, the stem (peduncle, pedicels, calyx sepals; stem
+always lies above the tomatoes, as a truss resting on a belt does), then the camera: uneven
+illumination and vignetting, Gaussian blur, sensor noise and a JPEG round trip.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from vinejax.synth.layout import Calyx, TrussLayout
+
+_SHIFT = 4                      # OpenCV drawing sub-pixel bits
+_ONE = float(1 << _SHIFT)
+
+
+@dataclass
+class Rendered:
+    """Result of :func:`render`: ``image`` RGB uint8 (H, W, 3) and bool (H, W) class masks."""
+
+    image: np.ndarray
+    stem_mask: np.ndarray
+    tomato_mask: np.ndarray
+
+
+def _fixed(p: np.ndarray) -> np.ndarray:
+    return np.round(np.asarray(p, float) * _ONE).astype(np.int32)
+
+
+def _draw_tube(canvas: np.ndarray, line: np.ndarray, widths: np.ndarray) -> None:
+    """Draw a stem piece of varying width (px) as overlapping anti-aliased discs."""
+    for p, w in zip(_fixed(line), widths):
+        cv2.circle(canvas, (int(p[0]), int(p[1])), int(round(0.5 * w * _ONE)), 255, -1,
+                   cv2.LINE_AA, _SHIFT)
+
+
+def _draw_calyx(canvas: np.ndarray, calyx: Calyx) -> None:
+    """Draw the sepal star (tapered, curled polygons) and the central disc."""
+    t = np.linspace(0.0, 1.0, 9)
+    for ang, length, wb, bend in zip(calyx.angles, calyx.lengths, calyx.widths, calyx.bends):
+        heading = ang + bend * t
+        step = np.stack([np.cos(heading), np.sin(heading)], 1) * (length / (len(t) - 1))
+        centre = calyx.center + np.concatenate([[[0.0, 0.0]], np.cumsum(step[1:], 0)])
+        normal = np.stack([-np.sin(heading), np.cos(heading)], 1)
+        half = 0.5 * wb * (1.0 - t) ** 0.8 + 0.35
+        poly = np.concatenate([centre + normal * half[:, None], (centre - normal * half[:, None])[::-1]])
+        cv2.fillPoly(canvas, [_fixed(poly)], 255, cv2.LINE_AA, _SHIFT)
+    c = _fixed(calyx.center)
+    cv2.circle(canvas, (int(c[0]), int(c[1])), int(round(calyx.disc_mm * _ONE)), 255, -1,
+               cv2.LINE_AA, _SHIFT)
+
+
+def _blur(a: np.ndarray, sigma: float, down: int = 1) -> np.ndarray:
+    """Gaussian blur; large kernels run on a ``down``-times smaller copy (same result, cheaper)."""
+    if down > 1:
+        h, w = a.shape[:2]
+        small = cv2.resize(a, (w // down, h // down), interpolation=cv2.INTER_AREA)
+        small = cv2.GaussianBlur(small, (0, 0), sigma / down)
+        return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
+    return cv2.GaussianBlur(a, (0, 0), sigma)
+
+
+def _shift(a: np.ndarray, dx: float, dy: float) -> np.ndarray:
+    m = np.float32([[1, 0, dx], [0, 1, dy]])
+    return cv2.warpAffine(a, m, (a.shape[1], a.shape[0]), flags=cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+def _smooth_field(rng: np.random.Generator, w: int, h: int, amp: float, cells=(3, 5)) -> np.ndarray:
+    """A low-frequency random field ``1 + amp * noise``, float32 (h, w)."""
+    grid = rng.uniform(-1.0, 1.0, cells).astype(np.float32)
+    return 1.0 + amp * cv2.resize(grid, (w, h), interpolation=cv2.INTER_CUBIC)
+
+
+def _belt(rng: np.random.Generator, w: int, h: int) -> np.ndarray:
+    """Blue belt, float32 RGB (h, w, 3) in 0..255: uneven, sometimes two sheets with a seam."""
+    colour = np.array([rng.uniform(0, 12), rng.uniform(115, 145), rng.uniform(160, 200)], np.float32)
+    img = np.empty((h, w, 3), np.float32)
+    img[:] = colour
+    img *= _smooth_field(rng, w, h, rng.uniform(0.02, 0.06), (4, 7))[..., None]
+    if rng.random() < 0.5:
+        x = np.arange(w, dtype=np.float32)[None, :]
+        y = np.arange(h, dtype=np.float32)[:, None]
+        x_seam = rng.uniform(0.2, 0.8) * w + rng.uniform(-0.03, 0.03) * (y - h / 2)
+        d = x - x_seam
+        two_tone = np.where(d > 0, rng.uniform(0.96, 1.04), 1.0).astype(np.float32)
+        line = 1.0 - rng.uniform(0.04, 0.12) * np.exp(-0.5 * (d / 0.8) ** 2)
+        img *= (two_tone * line)[..., None]
+    return img
+
+
+def _tomato(img: np.ndarray, cover: np.ndarray, centre: np.ndarray, semi: np.ndarray, tilt: float,
+            base: np.ndarray, light: np.ndarray, highlights: list[tuple[np.ndarray, float, float]]) -> None:
+    """Composite one shaded tomato into ``img`` (in place) and record its coverage in ``cover``."""
+    h, w = cover.shape
+    a, b = float(semi[0]), float(semi[1])
+    r = 0.5 * (a + b)
+    x0, x1 = max(int(centre[0] - a - 3), 0), min(int(centre[0] + a + 4), w)
+    y0, y1 = max(int(centre[1] - a - 3), 0), min(int(centre[1] + a + 4), h)
+    if x1 <= x0 or y1 <= y0:
+        return
+    yy, xx = np.mgrid[y0:y1, x0:x1].astype(np.float32)
+    dx, dy = xx - np.float32(centre[0]), yy - np.float32(centre[1])
+    c, s = np.cos(tilt), np.sin(tilt)
+    u = (dx * c + dy * s) / a
+    v = (-dx * s + dy * c) / b
+    rho = np.sqrt(u * u + v * v)
+    alpha = np.clip((1.0 - rho) * r + 0.5, 0.0, 1.0)
+    # Sphere normal: radial direction, |n_xy| = rho so the rim is where the normal turns sideways.
+    q = np.maximum(np.hypot(dx, dy), 1e-6)
+    rr = np.minimum(rho, 1.0)
+    nx, ny = dx / q * rr, dy / q * rr
+    nz = np.sqrt(np.maximum(1.0 - rr * rr, 0.0))
+    diffuse = np.clip(nx * light[0] + ny * light[1] + nz * light[2], 0.0, 1.0)
+    shade = (0.3 + 0.7 * diffuse**0.8) * (1.0 - 0.25 * rr**4)
+    colour = base[None, None, :] * shade[..., None]
+    for direction, strength, width in highlights:
+        half = direction + np.array([0.0, 0.0, 1.0])
+        half /= np.linalg.norm(half)
+        ndoth = nx * half[0] + ny * half[1] + nz * half[2]
+        colour += (strength * np.exp(-(1.0 - ndoth) / width))[..., None] * np.array(
+            [255.0, 232.0, 222.0], np.float32)
+    patch = img[y0:y1, x0:x1]
+    patch[:] = patch * (1.0 - alpha[..., None]) + colour * alpha[..., None]
+    cover[y0:y1, x0:x1] = np.maximum(cover[y0:y1, x0:x1], alpha)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def render(lay: TrussLayout, width: int, height: int, rng: np.random.Generator) -> Rendered:
+    """Draw ``lay`` (lengths in px, image frame) into a ``width`` × ``height`` RGB image."""
+    w, h = int(width), int(height)
+    img = _belt(rng, w, h)
+    r_mean = float(np.mean(lay.radii))
+
+    # Light mostly from above, a little off-axis; the same for every tomato of the image.
+    light = _unit(np.array([rng.normal(0, 0.3), rng.normal(0, 0.3), 1.0]))
+    highlights = []
+    for k in range(int(rng.integers(1, 4))):
+        d = _unit(np.array([*(light[:2] + rng.normal(0, 0.35, 2)), 1.0]))
+        highlights.append((d, rng.uniform(0.08, 0.35) if k else rng.uniform(0.15, 0.45),
+                           rng.uniform(0.004, 0.03)))
+
+    # Truss silhouette first, for the shadows it casts on the belt.
+    sil = np.zeros((h, w), np.uint8)
+    for c, ab, t in zip(lay.centers, lay.semi_axes, lay.tilt):
+        cc = _fixed(c)
+        axes = (int(round(ab[0] * _ONE)), int(round(ab[1] * _ONE)))
+        cv2.ellipse(sil, (int(cc[0]), int(cc[1])), axes, float(np.degrees(t)), 0, 360, 255, -1,
+                    cv2.LINE_AA, _SHIFT)
+    silf = sil.astype(np.float32) / 255.0
+    off = -light[:2] / max(light[2], 1e-3) * rng.uniform(0.15, 0.35) * r_mean
+    soft = _blur(_shift(silf, off[0], off[1]), rng.uniform(0.2, 0.35) * r_mean, down=4)
+    contact = _blur(silf, 0.04 * r_mean + 1.0)
+    img *= ((1.0 - rng.uniform(0.2, 0.45) * soft) * (1.0 - rng.uniform(0.25, 0.5) * contact))[..., None]
+
+    # Tomatoes, in random stacking order.
+    cover = np.zeros((h, w), np.float32)
+    for i in rng.permutation(len(lay.radii)):
+        base = np.array([rng.uniform(150, 195), rng.uniform(28, 55), rng.uniform(15, 32)], np.float32)
+        _tomato(img, cover, lay.centers[i], lay.semi_axes[i], float(lay.tilt[i]), base, light,
+                highlights)
+
+    # Stem: peduncle and pedicels, then the calyx stars.
+    tube = np.zeros((h, w), np.uint8)
+    _draw_tube(tube, lay.peduncle, lay.peduncle_width)
+    for line, pw in zip(lay.pedicels, lay.pedicel_width):
+        taper = pw * np.linspace(1.0, rng.uniform(0.8, 1.1), len(line))
+        _draw_tube(tube, line, taper)
+    star = np.zeros((h, w), np.uint8)
+    for cal in lay.calyces:
+        _draw_calyx(star, cal)
+    a_tube = tube.astype(np.float32) / 255.0
+    a_star = star.astype(np.float32) / 255.0
+    a_stem = np.maximum(a_tube, a_star)
+
+    stem_shadow = _blur(_shift(a_stem, *(-light[:2] / light[2] * rng.uniform(2.0, 6.0))), 2.0)
+    img *= (1.0 - rng.uniform(0.2, 0.4) * stem_shadow)[..., None]
+
+    red = rng.uniform(40, 72)
+    green = np.array([red, red + rng.uniform(25, 45), rng.uniform(25, 50)], np.float32)
+    sepal = green * np.array([rng.uniform(1.0, 1.25), rng.uniform(1.05, 1.3), rng.uniform(0.9, 1.2)],
+                             np.float32)
+    binary = (a_stem > 0.5).astype(np.uint8)
+    depth = cv2.distanceTransform(binary, cv2.DIST_L2, 3)
+    half_w = 0.5 * float(np.median(lay.peduncle_width))
+    roundness = 0.7 + 0.5 * np.clip(depth / max(half_w, 1.0), 0.0, 1.0)
+    mix = (a_star / np.maximum(a_tube + a_star, 1e-6))[..., None]
+    stem_rgb = (green * (1.0 - mix) + sepal * mix) * roundness[..., None]
+    img = img * (1.0 - a_stem[..., None]) + stem_rgb * a_stem[..., None]
+
+    # Camera: uneven light and vignetting, optics blur, sensor noise, JPEG.
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    cx, cy = w * rng.uniform(0.4, 0.6), h * rng.uniform(0.4, 0.6)
+    vignette = 1.0 - rng.uniform(0.04, 0.18) * 0.5 * (((xx - cx) / (w / 2)) ** 2 + ((yy - cy) / (h / 2)) ** 2)
+    img *= (vignette * _smooth_field(rng, w, h, rng.uniform(0.02, 0.06)))[..., None]
+    img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.5, 1.2))
+    img += rng.normal(0.0, rng.uniform(1.0, 3.5), img.shape).astype(np.float32)
+    rgb = np.clip(np.round(img), 0, 255).astype(np.uint8)
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+                           [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(72, 96))])
+    rgb = cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+    stem_mask = a_stem > 0.5
+    tomato_mask = (cover > 0.5) & ~stem_mask
+    return Rendered(rgb, stem_mask, tomato_mask)

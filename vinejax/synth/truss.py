@@ -1,0 +1,117 @@
+"""One synthetic truss image with its ground truth: :func:`generate_truss`."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from vinejax.errors import InputError
+from vinejax.evaluate.labels import features_to_labelme
+from vinejax.features import TrussFeatures
+from vinejax.synth.layout import TrussLayout, random_layout
+from vinejax.synth.render import render
+
+#: Image scale range drawn when ``px_per_mm`` is not given, px/mm.
+PX_PER_MM_RANGE = (1.3, 2.2)
+#: Number of tomatoes drawn when ``n_tomatoes`` is not given (inclusive).
+N_TOMATOES_RANGE = (3, 10)
+#: Smallest distance (px) from anything drawn to the image border.
+MARGIN_PX = 16
+
+
+@dataclass
+class SynthTruss:
+    """A rendered synthetic truss.
+
+    Attributes:
+        image: RGB uint8 ``(H, W, 3)``.
+        px_per_mm: image scale, px/mm.
+        truth: ground truth in original px (centres, radii, peduncle polyline from its free end,
+            junctions ordered along it, both peduncle ends, branches = pedicel polylines).
+        stem_mask: bool ``(H, W)``, peduncle, pedicels and calyx sepals (before blur).
+        tomato_mask: bool ``(H, W)``, visible tomato pixels (not covered by stem).
+        layout: the truss geometry in px (ellipse axes, sepals, widths) for tests and debugging.
+        seed: the seed it was generated from.
+    """
+
+    image: np.ndarray
+    px_per_mm: float
+    truth: TrussFeatures
+    stem_mask: np.ndarray
+    tomato_mask: np.ndarray
+    layout: TrussLayout
+    seed: int
+
+    def labelme(self, image_path: str | None = None) -> dict[str, Any]:
+        """The LabelMe JSON dict of the truth (like the paper's data set, plus stem linestrips)."""
+        return features_to_labelme(self.truth, image_path or f"{self.seed:06d}.png")
+
+
+def _place(layout: TrussLayout, rng: np.random.Generator, ppm: float, width: int, height: int
+           ) -> TrussLayout | None:
+    """Scale, rotate and shift the layout into the frame; None if no tried rotation fits."""
+    for _ in range(24):
+        angle = rng.uniform(-math.pi, math.pi)
+        px = layout.transformed(ppm, angle)
+        pts = px.all_points()
+        lo, hi = pts.min(0), pts.max(0)
+        room = np.array([width, height]) - 2 * MARGIN_PX - (hi - lo)
+        if np.all(room >= 0):
+            shift = MARGIN_PX - lo + rng.uniform(0.0, 1.0, 2) * room
+            return layout.transformed(ppm, angle, shift)
+    return None
+
+
+def generate_truss(seed: int, *, width: int = 1280, height: int = 720, px_per_mm: float | None = None,
+                   n_tomatoes: int | None = None) -> SynthTruss:
+    """Render a random truss, deterministic per ``seed``.
+
+    Args:
+        seed: any int; the same seed gives the same image and truth.
+        width, height: image size, px (at least 320 × 240).
+        px_per_mm: image scale; default drawn from :data:`PX_PER_MM_RANGE`.
+        n_tomatoes: number of tomatoes (1..16); default drawn from :data:`N_TOMATOES_RANGE`.
+
+    Returns:
+        :class:`SynthTruss` with the image and its ground truth in original-frame pixels.
+
+    Raises:
+        InputError: bad size, scale or count, or a truss that cannot fit in the frame.
+    """
+    if int(width) < 320 or int(height) < 240:
+        raise InputError(f"image size {width}x{height} too small (at least 320x240)")
+    if px_per_mm is not None and not (math.isfinite(px_per_mm) and 0.3 <= px_per_mm <= 10.0):
+        raise InputError(f"px_per_mm must be within 0.3..10, got {px_per_mm}")
+    if n_tomatoes is not None and not (1 <= int(n_tomatoes) <= 16):
+        raise InputError(f"n_tomatoes must be within 1..16, got {n_tomatoes}")
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 20260]))
+    ppm = float(px_per_mm) if px_per_mm is not None else float(rng.uniform(*PX_PER_MM_RANGE))
+    n = int(n_tomatoes) if n_tomatoes is not None else int(rng.integers(N_TOMATOES_RANGE[0],
+                                                                        N_TOMATOES_RANGE[1] + 1))
+    layout = random_layout(rng, n)
+    placed = None
+    for _ in range(12):  # a long truss at a large scale: make it a smaller truss until it fits
+        placed = _place(layout, rng, ppm, int(width), int(height))
+        if placed is not None:
+            break
+        layout = layout.transformed(0.92)
+    if placed is None:
+        raise InputError(f"a truss of {n} tomatoes does not fit {width}x{height} px at {ppm:.2f} px/mm")
+
+    out = render(placed, int(width), int(height), rng)
+    truth = TrussFeatures(
+        px_per_mm=ppm,
+        centers=placed.centers.copy(),
+        radii=placed.radii.copy(),
+        peduncle=placed.peduncle.copy(),
+        junctions=placed.junctions.copy(),
+        ends=placed.peduncle[[0, -1]].copy(),
+        branches=[p.copy() for p in placed.pedicels],
+        status="ok",
+        image=f"{int(seed):06d}.png",
+        image_size=(int(width), int(height)),
+    )
+    return SynthTruss(out.image, ppm, truth, out.stem_mask, out.tomato_mask, placed, int(seed))
