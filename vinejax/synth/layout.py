@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 #: Tomato radius range, mm (the label radius; the visible outline may be slightly elliptical).
-RADIUS_MM = (20.0, 36.0)
+RADIUS_MM = (20.0, 38.0)
 
 
 @dataclass
@@ -160,7 +160,7 @@ def _relax(centers: np.ndarray, radii: np.ndarray, anchors: np.ndarray, min_gap:
 def random_layout(rng: np.random.Generator, n_tomatoes: int) -> TrussLayout:
     """Draw a random truss with ``n_tomatoes`` tomatoes (local frame, mm)."""
     n = int(n_tomatoes)
-    r_mean = rng.uniform(22.0, 33.0)
+    r_mean = rng.uniform(22.0, 34.0)
     radii = np.clip(r_mean * rng.uniform(0.86, 1.12, n), *RADIUS_MM)
     terminal = n >= 2 and rng.random() < 0.5
 
@@ -222,7 +222,7 @@ def random_layout(rng: np.random.Generator, n_tomatoes: int) -> TrussLayout:
         ped = np.concatenate([ped[: k0 + 1], _bezier(p0, p1, target)[1:]])
 
     # Stem width varies smoothly along the peduncle; a little thicker at the cut end.
-    w0 = rng.uniform(3.0, 5.5)
+    w0 = rng.uniform(3.2, 6.0)
     u = np.linspace(0.0, 1.0, len(ped))
     width = w0 * (1.0 + 0.12 * np.sin(2 * np.pi * u * rng.uniform(1, 3) + rng.uniform(0, 6))
                   - 0.2 * u)

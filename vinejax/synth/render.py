@@ -165,7 +165,7 @@ def render(lay: TrussLayout, width: int, height: int, rng: np.random.Generator) 
     # Tomatoes, in random stacking order.
     cover = np.zeros((h, w), np.float32)
     for i in rng.permutation(len(lay.radii)):
-        base = np.array([rng.uniform(150, 195), rng.uniform(28, 55), rng.uniform(15, 32)], np.float32)
+        base = np.array([rng.uniform(140, 190), rng.uniform(26, 52), rng.uniform(14, 30)], np.float32)
         _tomato(img, cover, lay.centers[i], lay.semi_axes[i], float(lay.tilt[i]), base, light,
                 highlights)
 
@@ -192,7 +192,7 @@ def render(lay: TrussLayout, width: int, height: int, rng: np.random.Generator) 
     binary = (a_stem > 0.5).astype(np.uint8)
     depth = cv2.distanceTransform(binary, cv2.DIST_L2, 3)
     half_w = 0.5 * float(np.median(lay.peduncle_width))
-    roundness = 0.7 + 0.5 * np.clip(depth / max(half_w, 1.0), 0.0, 1.0)
+    roundness = 0.62 + 0.45 * np.clip(depth / max(half_w, 1.0), 0.0, 1.0)
     mix = (a_star / np.maximum(a_tube + a_star, 1e-6))[..., None]
     stem_rgb = (green * (1.0 - mix) + sepal * mix) * roundness[..., None]
     img = img * (1.0 - a_stem[..., None]) + stem_rgb * a_stem[..., None]
