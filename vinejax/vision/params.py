@@ -1,0 +1,77 @@
+"""Tunable settings of the vision front-end, in physical units (mm, degrees).
+
+Everything that depends on the image scale is given in millimetres and converted with
+``px_per_mm`` inside each step, so one parameter set serves every camera height.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+from typing import Any
+
+from vinejax.errors import InputError
+
+
+@dataclass(frozen=True)
+class VisionParams:
+    """Settings of :func:`vinejax.vision.detect`.
+
+    Segmentation:
+        min_saturation: pixels less saturated than this (0..255) have no reliable hue and are
+            counted as background (white highlights, black shadows).
+        min_hue_gap_deg: the truss hue cluster must lie at least this far from the belt's.
+        min_truss_area_mm2: smallest blob accepted as a truss.
+        close_mm / open_mm: closing and opening of the truss mask (fills highlights, drops specks).
+        tomato_open_mm: opening of the tomato mask (removes thin red slivers).
+        stem_min_area_mm2: stem fragments smaller than this are dropped.
+        crop_margin_mm: margin kept around the truss's rotated rectangle.
+    Tomatoes:
+        radius_min_mm / radius_max_mm: tomato radius range.
+        min_dist_factor: minimum centre distance as a multiple of ``radius_min``.
+        blur_mm: Gaussian blur (sigma) of the grey image given to the Hough transform.
+        hough_dp, canny_high, hough_votes: ``cv2.HoughCircles`` resolution, Canny upper
+            threshold and accumulator threshold.
+        min_overlap: least fraction of a circle's area on the tomato segment (paper: 0.5).
+    Peduncle:
+        prune_tail_mm: junction-tail edges shorter than this are removed (paper: 10 mm).
+        merge_junction_mm: junctions joined by an edge shorter than this become one.
+        max_bend_deg: largest direction change along the peduncle (paper: 45 deg).
+        tangent_mm: length over which edge and path directions are measured.
+        calyx_factor: junctions closer than this times the radius to a tomato centre belong to
+            the calyx, not to the peduncle.
+    """
+
+    min_saturation: int = 45
+    min_hue_gap_deg: float = 40.0
+    min_truss_area_mm2: float = 600.0
+    close_mm: float = 1.5
+    open_mm: float = 1.0
+    tomato_open_mm: float = 4.0
+    stem_min_area_mm2: float = 15.0
+    crop_margin_mm: float = 5.0
+
+    radius_min_mm: float = 15.0
+    radius_max_mm: float = 50.0
+    min_dist_factor: float = 1.2
+    blur_mm: float = 1.5
+    hough_dp: float = 1.0
+    canny_high: float = 60.0
+    hough_votes: float = 30.0
+    min_overlap: float = 0.5
+
+    prune_tail_mm: float = 10.0
+    merge_junction_mm: float = 4.0
+    max_bend_deg: float = 45.0
+    tangent_mm: float = 12.0
+    calyx_factor: float = 0.8
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | None) -> "VisionParams":
+        """Defaults overridden by ``d``; :class:`InputError` on an unknown name."""
+        if not d:
+            return cls()
+        names = {f.name for f in fields(cls)}
+        bad = sorted(set(d) - names)
+        if bad:
+            raise InputError(f"unknown vision parameter(s): {', '.join(bad)}")
+        return replace(cls(), **d)

@@ -1,0 +1,216 @@
+"""Peduncle detection on the stem skeleton's branch graph (paper § Peduncle Detection, improved).
+
+1. Skeletonise the stem segment and build the branch graph (:mod:`skeleton_graph`).
+2. Calyx vertices: vertices within ``calyx_factor * r`` of a tomato centre. The sepal arms that
+   radiate from a calyx (edges from it to a tail inside the same tomato) are set aside, so the
+   pedicel ends in the calyx as a tail.
+3. Prune junction–tail edges shorter than ``prune_tail_mm`` (skeleton spurs), repeatedly, since
+   pruning one spur can expose another; a pedicel ending in a calyx is kept whatever its length.
+4. Junctions joined by an edge shorter than ``merge_junction_mm`` are one junction (a crossing
+   or a thick node skeletonises into two nearby vertices).
+5. The peduncle is the longest path (sum of edge lengths) that never bends by ``max_bend_deg`` or
+   more at a vertex, searched by depth-first search from every vertex (so it need not be
+   tail-to-tail). A calyx vertex ends a path: pedicels lead into calyxes, never through them.
+   Directions are chords over ``tangent_mm`` of the edges on either side of the vertex, compared
+   as angles on the circle.
+6. Junctions are the path's interior vertices of degree >= 3 that are not calyxes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import networkx as nx
+import numpy as np
+from skimage.morphology import skeletonize
+
+from vinejax.vision.params import VisionParams
+from vinejax.vision.segment import circular_distance
+from vinejax.vision.skeleton_graph import (
+    dissolve_degree2,
+    edge_pts_from,
+    merge_vertices,
+    skeleton_graph,
+)
+
+_MAX_EXPANSIONS = 200_000
+
+
+@dataclass
+class PeduncleResult:
+    """Peduncle of one crop, all in crop pixels.
+
+    Attributes:
+        path: ``(K, 2)`` peduncle polyline (K = 0 when none was found).
+        junctions: ``(J, 2)`` junctions along the path, in path order.
+        ends: ``(2, 2)`` first and last path point (``(0, 2)`` without a path).
+        branches: other stem polylines (pedicels, sepals, pruned spurs), each ``(M, 2)``.
+        tails: ``(T, 2)`` tail vertices of the final graph (for plots).
+        graph: the final branch graph.
+    """
+
+    path: np.ndarray
+    junctions: np.ndarray
+    ends: np.ndarray
+    branches: list[np.ndarray] = field(default_factory=list)
+    tails: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    graph: nx.MultiGraph | None = None
+
+
+def chord_angle(pts: np.ndarray, length_px: float) -> float:
+    """Direction (radians) from ``pts[0]`` to the polyline point ``length_px`` further along."""
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    i = int(np.searchsorted(cum, length_px))
+    target = pts[min(i, len(pts) - 1)]
+    d = target - pts[0]
+    return float(np.arctan2(d[1], d[0]))
+
+
+def remove_calyx_stars(G: nx.MultiGraph, centers: np.ndarray, radii: np.ndarray,
+                       inner: float) -> list[np.ndarray]:
+    """Set aside the sepal arms of calyxes (in place); returns their polylines.
+
+    A calyx is a vertex inside a tomato (closer than ``inner * r`` to its centre) from which at
+    least two tail edges end on the same tomato: the sepals. Removing them turns the calyx into
+    the end of its pedicel, so it is no junction. A peduncle junction that merely lies over a
+    tomato does not have two tails on it and is left alone.
+    """
+    removed: list[np.ndarray] = []
+    if len(radii) == 0:
+        return removed
+    for n in list(G.nodes):
+        if n not in G or G.degree(n) < 3:
+            continue
+        xy = G.nodes[n]["xy"]
+        rel = np.linalg.norm(centers - xy, axis=1) / radii
+        t = int(np.argmin(rel))
+        if rel[t] >= inner:
+            continue
+        sepals = [(w, k, d) for _, w, k, d in G.edges(n, keys=True, data=True)
+                  if w != n and G.degree(w) == 1
+                  and np.linalg.norm(G.nodes[w]["xy"] - centers[t]) < 1.05 * radii[t]]
+        if len(sepals) < 2:
+            continue
+        for w, k, d in sepals:
+            removed.append(d["pts"])
+            G.remove_edge(n, w, k)
+            G.remove_node(w)
+    dissolve_degree2(G)
+    return removed
+
+
+def prune_spurs(G: nx.MultiGraph, min_len_px: float, keep: set[int]) -> list[np.ndarray]:
+    """Repeatedly remove junction–tail edges shorter than ``min_len_px`` whose tail is not in
+    ``keep``; dissolves the degree-2 vertices this leaves. Returns the removed polylines."""
+    removed = []
+    changed = True
+    while changed:
+        changed = False
+        for n in [n for n in G.nodes if G.degree(n) == 1 and n not in keep]:
+            if n not in G or G.degree(n) != 1:
+                continue
+            (_, j, k, d), = G.edges(n, keys=True, data=True)
+            if G.degree(j) >= 3 and d["weight"] < min_len_px:
+                removed.append(d["pts"])
+                G.remove_edge(n, j, k)
+                G.remove_node(n)
+                changed = True
+        if changed:
+            dissolve_degree2(G)
+    return removed
+
+
+def merge_close_junctions(G: nx.MultiGraph, max_len_px: float, protect: set[int]) -> None:
+    """Contract junction–junction edges shorter than ``max_len_px`` (in place); vertices in
+    ``protect`` are not merged."""
+    while True:
+        short = [(d["weight"], u, v, k) for u, v, k, d in G.edges(keys=True, data=True)
+                 if u != v and d["weight"] < max_len_px and G.degree(u) >= 3 and G.degree(v) >= 3
+                 and u not in protect and v not in protect]
+        if not short:
+            return
+        _, u, v, k = min(short)
+        merge_vertices(G, u, v, k)
+        dissolve_degree2(G)
+
+
+def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
+                         terminals: set[int]) -> list[tuple[int, int, int]]:
+    """Longest path of ``G`` with every bend < ``max_bend`` (radians), as oriented edges
+    ``[(u, v, key), ...]``. Vertices are used at most once; ``terminals`` may end a path but
+    not be passed through. Depth-first search from every vertex over the branch graph."""
+    dep: dict[tuple[int, int], float] = {}  # (edge key, from vertex) -> departure direction
+    arr: dict[tuple[int, int], float] = {}  # (edge key, from vertex) -> arrival direction at the far end
+    for u, v, k, d in G.edges(keys=True, data=True):
+        for a in {u, v}:
+            p = edge_pts_from(d, a)
+            dep[(k, a)] = chord_angle(p, tangent_px)
+            q = p[::-1]
+            arr[(k, a)] = chord_angle(q, tangent_px) + np.pi
+    best: tuple[float, list] = (0.0, [])
+    expansions = 0
+
+    def dfs(n: int, visited: set[int], path: list, length: float, heading: float | None) -> None:
+        nonlocal best, expansions
+        expansions += 1
+        if length > best[0]:
+            best = (length, list(path))
+        if expansions > _MAX_EXPANSIONS or (path and n in terminals):
+            return
+        for _, w, k, d in G.edges(n, keys=True, data=True):
+            if w in visited or w == n:
+                continue
+            if heading is not None and circular_distance(dep[(k, n)], heading) >= max_bend:
+                continue
+            visited.add(w)
+            path.append((n, w, k))
+            dfs(w, visited, path, length + d["weight"], arr[(k, n)])
+            path.pop()
+            visited.discard(w)
+
+    for s in G.nodes:
+        dfs(s, {s}, [], 0.0, None)
+    return best[1]
+
+
+def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_per_mm: float,
+                  p: VisionParams) -> PeduncleResult:
+    """Peduncle, junctions and other branches of a stem mask.
+
+    Args:
+        stem: uint8/bool (H, W) stem segment of the crop.
+        centers: ``(N, 2)`` tomato centres, crop px; radii: ``(N,)`` px.
+        px_per_mm: image scale.
+    """
+    skel = skeletonize(np.asarray(stem) > 0)
+    G = skeleton_graph(skel)
+    centers = np.asarray(centers, float).reshape(-1, 2)
+    radii = np.asarray(radii, float).reshape(-1)
+    set_aside = prune_spurs(G, p.prune_tail_mm * px_per_mm, keep=set())
+    set_aside += remove_calyx_stars(G, centers, radii, p.calyx_factor)
+    set_aside += prune_spurs(G, p.prune_tail_mm * px_per_mm, keep=set())
+    merge_close_junctions(G, p.merge_junction_mm * px_per_mm, protect=set())
+    edges = longest_bounded_path(G, np.deg2rad(p.max_bend_deg), p.tangent_mm * px_per_mm, set())
+    tails = np.array([G.nodes[n]["xy"] for n in G.nodes if G.degree(n) == 1]).reshape(-1, 2)
+    if not edges:
+        branches = [d["pts"] for _, _, d in G.edges(data=True)] + set_aside
+        return PeduncleResult(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)), branches, tails, G)
+    pieces = [edge_pts_from(G.edges[u, v, k], u) for u, v, k in edges]
+    path = np.vstack([pieces[0]] + [q[1:] for q in pieces[1:]])
+    on_path = {k for _, _, k in edges}
+    interior = [v for _, v, _ in edges[:-1]]
+    path_nodes = {edges[0][0]} | {v for _, v, _ in edges}
+    junctions = np.array([G.nodes[n]["xy"] for n in interior
+                          if _is_junction(G, n, path_nodes)]).reshape(-1, 2)
+    branches = [d["pts"] for _, _, k, d in G.edges(keys=True, data=True) if k not in on_path]
+    return PeduncleResult(path, junctions, np.array([path[0], path[-1]]), branches + set_aside, tails, G)
+
+
+def _is_junction(G: nx.MultiGraph, n: int, path_nodes: set[int]) -> bool:
+    """A path vertex is a junction when a branch leaves it that does not come straight back to
+    the path (a loop between two path vertices is a thick or doubled stem, not a pedicel)."""
+    for _, w, d in G.edges(n, data=True):
+        if w not in path_nodes:
+            return True
+    return False
