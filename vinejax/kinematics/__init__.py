@@ -1,1 +1,11 @@
-"""vinejax.kinematics."""
+"""vinejax.kinematics: URDF → JAX kinematic tree, batched FK and Jacobians, IK by optimisation.
+
+    from vinejax.kinematics import load_robot, solve_ik
+    robot = load_robot()                            # the PincherX 150
+    chain = robot.chain("px150/ee_gripper_link")    # waist, shoulder, elbow, wrist_angle, wrist_rotate
+    T = chain.fk(q)                                 # (..., 5) -> (..., 4, 4)
+"""
+
+from vinejax.kinematics.robot import Chain, Robot, load_robot, robot_from_urdf_string
+
+__all__ = ["Chain", "Robot", "load_robot", "robot_from_urdf_string"]
