@@ -1,0 +1,107 @@
+"""The gripper's top-view footprint as the grasp planner models it (millimetres).
+
+Seen from above, each finger is a rectangle ``finger_width_mm`` long along the stem and
+``finger_thickness_mm`` deep across it; when opened for the grasp the two fingers' inner faces are
+``opening_mm`` apart, centred on the stem. ``space_mm`` is the paper's distance L that a grasp must
+keep from every junction along the stem (L > finger width).
+
+Tomatoes are modelled as balls whose tops are level with the peduncle (the peduncle rests on them,
+stem facing up, as in the paper's trusses); the fingertips reach ``finger_depth_mm`` below the
+peduncle to cage it. A fingertip at horizontal distance d from a tomato's centre then hits it only
+where the ball is higher than the fingertip, d < sqrt(D (2R - D)) (D = depth, R = radius): the
+*effective* obstacle disc of :func:`effective_tomato_radius`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vinejax.errors import InputError
+from vinejax.paths import PX150_DIR
+
+#: The PincherX 150 gripper description read by :meth:`GripperParams.default`.
+GRIPPER_JSON = PX150_DIR / "gripper.json"
+
+_FIELDS = ("finger_width_mm", "finger_thickness_mm", "opening_mm", "space_mm",
+           "stem_margin_mm", "tomato_margin_mm", "finger_depth_mm")
+
+
+@dataclass(frozen=True)
+class GripperParams:
+    """Finger footprint and grasp-spacing parameters, all in millimetres.
+
+    Attributes:
+        finger_width_mm: finger extent along the stem (the paper's w).
+        finger_thickness_mm: finger (plus foam) extent across the stem, in the closing direction.
+        opening_mm: distance between the fingers' inner faces when opened for the grasp.
+        space_mm: L, minimum arc-length distance of the grasp centre from every junction; > width.
+        stem_margin_mm: clearance kept between a finger and other stem parts (pedicel half-thickness).
+        tomato_margin_mm: clearance kept between a finger and a tomato's effective disc.
+        finger_depth_mm: how far the fingertips reach below the peduncle (sets the effective
+            tomato discs; a value >= the radius gives the full disc).
+    """
+
+    finger_width_mm: float = 8.0
+    finger_thickness_mm: float = 10.0
+    opening_mm: float = 35.0
+    space_mm: float = 10.0
+    stem_margin_mm: float = 1.5
+    tomato_margin_mm: float = 0.0
+    finger_depth_mm: float = 6.0
+
+    def __post_init__(self) -> None:
+        for name in _FIELDS:
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise InputError(f"gripper: {name} must be a finite number, got {v!r}")
+        for name in ("finger_width_mm", "finger_thickness_mm", "opening_mm", "space_mm",
+                     "finger_depth_mm"):
+            if getattr(self, name) <= 0:
+                raise InputError(f"gripper: {name} must be positive, got {getattr(self, name)}")
+        if self.stem_margin_mm < 0 or self.tomato_margin_mm < 0:
+            raise InputError("gripper: margins must be >= 0")
+        if self.space_mm <= self.finger_width_mm:
+            raise InputError(f"gripper: space_mm (L = {self.space_mm}) must exceed "
+                             f"finger_width_mm ({self.finger_width_mm})")
+
+    @classmethod
+    def default(cls) -> "GripperParams":
+        """The PincherX 150 values of ``robots/pincherx150/gripper.json``."""
+        return cls.load(GRIPPER_JSON)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "GripperParams":
+        """Read the fields of :class:`GripperParams` from a JSON file (other keys ignored)."""
+        p = Path(path)
+        try:
+            d = json.loads(p.read_text())
+        except FileNotFoundError:
+            raise InputError(f"{p}: no such gripper file") from None
+        except json.JSONDecodeError as e:
+            raise InputError(f"{p}: not valid JSON ({e})") from None
+        try:
+            return cls(**{k: float(d[k]) for k in _FIELDS if k in d})
+        except (TypeError, ValueError):
+            raise InputError(f"{p}: gripper fields must be numbers") from None
+
+    def with_(self, **changes: float) -> "GripperParams":
+        """A copy with some fields changed (validated again)."""
+        return replace(self, **changes)
+
+    def to_json(self) -> dict[str, float]:
+        return {k: float(v) for k, v in asdict(self).items()}
+
+
+
+def effective_tomato_radius(radius: Any, depth: Any, xp: Any = np) -> Any:
+    """Radius of the disc inside which a fingertip reaching ``depth`` below the top of a ball of
+    ``radius`` hits the ball: ``sqrt(d (2 r - d))`` with ``d = min(depth, r)`` (same units;
+    ``xp`` = ``numpy`` or ``jax.numpy``)."""
+    d = xp.minimum(depth, radius)
+    return xp.sqrt(d * (2 * radius - d))

@@ -1,0 +1,76 @@
+"""Plan caging grasps: one truss (NumPy in/out) or a whole :class:`TrussBatch` (JAX)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from vinejax.features import Grasp2D, TrussFeatures
+from vinejax.geometry.batch import TrussBatch, pack_features
+from vinejax.geometry.candidates import REASONS, GraspBatch, gripper_vector, plan_batch_jit
+from vinejax.geometry.gripper import GripperParams
+
+
+def plan_batch(batch: TrussBatch, gripper: GripperParams | None = None) -> GraspBatch:
+    """Score all candidates of all trusses and pick each winner (compiled; a new padded size
+    compiles once, a new gripper does not recompile).
+
+    Args:
+        batch: B trusses (px), from :func:`~vinejax.geometry.batch.pack_features`.
+        gripper: mm; default :meth:`GripperParams.default`.
+
+    Returns:
+        :class:`~vinejax.geometry.candidates.GraspBatch` (px, rad), winners and candidates.
+    """
+    g = gripper or GripperParams.default()
+    return plan_batch_jit(batch, gripper_vector(g))
+
+
+def grasp_from_batch(result: GraspBatch, i: int, px_per_mm: float) -> Grasp2D:
+    """Truss ``i`` of a :class:`GraspBatch` as a :class:`Grasp2D` (NumPy), with ``extra``
+    holding the arc length (mm), the distance to the centre of mass (mm), candidate counts and,
+    when no clear candidate exists, the paper's (clearance-blind) choice as ``fallback``."""
+    feasible = np.asarray(result.feasible[i])
+    extra: dict[str, Any] = {
+        "n_candidates": int(feasible.size),
+        "n_feasible": int(feasible.sum()),
+        "com": [float(v) for v in np.asarray(result.com[i])],
+    }
+    if bool(result.found[i]):
+        extra["s_mm"] = float(result.s[i]) / px_per_mm
+        extra["com_distance_mm"] = float(result.distance[i]) / px_per_mm
+        return Grasp2D(True, np.asarray(result.xy[i], np.float64), float(result.angle[i]), "", extra)
+    reason = REASONS[int(result.reason[i])]
+    if reason == "no_clear_candidate":
+        paper = np.asarray(result.caged[i]) & np.asarray(result.spaced[i])
+        d = np.where(paper, np.asarray(result.cand_distance[i]), np.inf)
+        j = int(np.argmin(d))
+        extra["fallback"] = {"xy": [float(v) for v in np.asarray(result.cand_xy[i, j])],
+                             "angle": float(result.cand_angle[i, j]),
+                             "note": "closest to the centre of mass ignoring clearance (the paper's rule)"}
+    return Grasp2D(False, np.zeros(2), 0.0, reason, extra)
+
+
+def plan_grasp(features: TrussFeatures, gripper: GripperParams | None = None) -> Grasp2D:
+    """Plan the caging grasp of one truss.
+
+    Args:
+        features: the truss (pixels); needs tomatoes, a peduncle polyline and >= 2 junctions.
+        gripper: mm; default :meth:`GripperParams.default` (PincherX 150).
+
+    Returns:
+        :class:`Grasp2D`: ``xy`` px, ``angle`` = closing direction in the image (rad); or
+        ``found=False`` with reason ``no_tomatoes``, ``no_peduncle``, ``no_junction_pair``,
+        ``no_space`` (no place L from the junctions) or ``no_clear_candidate`` (fingers blocked).
+
+    Raises:
+        InputError: NaN coordinates, non-positive radii or px_per_mm.
+    """
+    batch = pack_features([features])
+    result = plan_batch(batch, gripper)
+    grasp = grasp_from_batch(result, 0, float(features.px_per_mm))
+    if grasp.found and not (np.all(np.isfinite(grasp.xy)) and math.isfinite(grasp.angle)):
+        return Grasp2D(False, reason="numerical_error")  # never hand a NaN to the arm
+    return grasp

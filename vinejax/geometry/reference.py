@@ -1,0 +1,139 @@
+"""Plain NumPy reference of the grasp core, one truss at a time, written the obvious way.
+
+Used by the tests (the JAX core must agree with it) and as the benchmark baseline. It consumes a
+truss as :meth:`TrussBatch.truss` gives it (padding removed, float64) and loops over the candidates;
+its geometric tests are written independently of :mod:`vinejax.geometry.candidates`: footprint
+corners in image coordinates, Liang-Barsky clipping for stem segments.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from vinejax.geometry.gripper import GripperParams, effective_tomato_radius
+
+
+def reference_com(centers: np.ndarray, radii: np.ndarray) -> np.ndarray | None:
+    """``Σ r³ c / Σ r³`` for ``centers (N, 2)``, ``radii (N,)``; None without tomatoes."""
+    if len(radii) == 0:
+        return None
+    total = np.zeros(2)
+    weight = 0.0
+    for c, r in zip(centers, radii):
+        total += r ** 3 * np.asarray(c, float)
+        weight += r ** 3
+    return total / weight
+
+
+def _point_at(poly: np.ndarray, step: float, s: float) -> np.ndarray:
+    arc = step * np.arange(len(poly))
+    return np.array([np.interp(s, arc, poly[:, 0]), np.interp(s, arc, poly[:, 1])])
+
+
+def _segment_hits_box(p0: np.ndarray, p1: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
+    """Liang-Barsky: does segment p0-p1 meet the box [lo, hi] (local coordinates)?"""
+    t0, t1 = 0.0, 1.0
+    d = p1 - p0
+    for axis in range(2):
+        if d[axis] == 0.0:
+            if p0[axis] < lo[axis] or p0[axis] > hi[axis]:
+                return False
+            continue
+        ta = (lo[axis] - p0[axis]) / d[axis]
+        tb = (hi[axis] - p0[axis]) / d[axis]
+        t0 = max(t0, min(ta, tb))
+        t1 = min(t1, max(ta, tb))
+        if t0 > t1:
+            return False
+    return True
+
+
+def reference_plan(truss: dict[str, Any], gripper: GripperParams | None = None) -> dict[str, Any]:
+    """Score every candidate of one truss and pick the winner.
+
+    Args:
+        truss: ``TrussBatch.truss(i)``: centers (N, 2), radii (N,), peduncle (K, 2), peduncle_step,
+            junction_s (J,), segments (S, 2, 2), px_per_mm, n_candidates (all px).
+        gripper: mm; default :meth:`GripperParams.default`.
+
+    Returns:
+        dict with found, reason, xy (2,), angle, s, index, com, distance and the per-candidate
+        arrays cand_xy (C, 2), cand_s, cand_angle, caged, spaced, clear, feasible, cand_distance.
+    """
+    g = gripper or GripperParams.default()
+    ppm = truss["px_per_mm"]
+    centers, radii = truss["centers"], truss["radii"]
+    poly, step, js = truss["peduncle"], truss["peduncle_step"], np.sort(truss["junction_s"])
+    segments, c = truss["segments"], truss["n_candidates"]
+    half_w = 0.5 * g.finger_width_mm * ppm
+    inner = 0.5 * g.opening_mm * ppm
+    outer = inner + g.finger_thickness_mm * ppm
+    com = reference_com(centers, radii)
+    has_ped = len(poly) >= 2 and step > 0
+    has_pair = has_ped and len(js) >= 2
+    s_lo, s_hi = (js[0], js[-1]) if has_pair else (0.0, 0.0)
+    length = step * (len(poly) - 1) if has_ped else 0.0
+    out = {k: np.zeros(c, bool) for k in ("caged", "spaced", "clear", "feasible")}
+    out.update(cand_xy=np.zeros((c, 2)), cand_s=np.zeros(c), cand_angle=np.zeros(c),
+               cand_distance=np.zeros(c))
+    for i in range(c):
+        s = s_lo + (s_hi - s_lo) * i / (c - 1)
+        out["cand_s"][i] = s
+        if not has_ped:
+            continue
+        p = _point_at(poly, step, s)
+        chord = _point_at(poly, step, min(s + half_w, length)) - _point_at(poly, step, max(s - half_w, 0.0))
+        n = np.hypot(*chord)
+        tangent = chord / n if n > 0 else np.array([1.0, 0.0])
+        normal = np.array([-tangent[1], tangent[0]])
+        angle = math.atan2(normal[1], normal[0])
+        while angle > math.pi / 2:
+            angle -= math.pi
+        while angle <= -math.pi / 2:
+            angle += math.pi
+        out["cand_xy"][i], out["cand_angle"][i] = p, angle
+        out["cand_distance"][i] = np.hypot(*(p - com)) if com is not None else 0.0
+        caged = has_pair and bool(np.any(js < s)) and bool(np.any(js > s))
+        spaced = has_pair and bool(np.min(np.abs(js - s)) >= g.space_mm * ppm)
+        clear = True
+        to_local = np.stack([tangent, normal])           # rows: along, across
+        for side in (1.0, -1.0):
+            lo = np.array([-half_w, inner]) if side > 0 else np.array([-half_w, -outer])
+            hi = np.array([half_w, outer]) if side > 0 else np.array([half_w, -inner])
+            for cen, r in zip(centers, radii):
+                q = to_local @ (cen - p)
+                nearest = np.clip(q, lo, hi)
+                reach = effective_tomato_radius(r, g.finger_depth_mm * ppm) + g.tomato_margin_mm * ppm
+                if np.hypot(*(q - nearest)) < reach:
+                    clear = False
+            m = g.stem_margin_mm * ppm
+            for a, b in segments:
+                if _segment_hits_box(to_local @ (a - p), to_local @ (b - p), lo - m, hi + m):
+                    clear = False
+        out["caged"][i], out["spaced"][i], out["clear"][i] = caged, spaced, clear
+        out["feasible"][i] = caged and spaced and clear and com is not None
+    found = bool(out["feasible"].any())
+    reason = ""
+    if com is None:
+        reason = "no_tomatoes"
+    elif not has_ped:
+        reason = "no_peduncle"
+    elif not has_pair:
+        reason = "no_junction_pair"
+    elif not np.any(out["caged"] & out["spaced"]):
+        reason = "no_space"
+    elif not found:
+        reason = "no_clear_candidate"
+    best = None
+    for i in range(c):
+        if out["feasible"][i] and (best is None or out["cand_distance"][i] < out["cand_distance"][best]):
+            best = i
+    out.update(found=found, reason=reason, com=com, index=best)
+    out["xy"] = out["cand_xy"][best] if found else np.zeros(2)
+    out["angle"] = float(out["cand_angle"][best]) if found else 0.0
+    out["s"] = float(out["cand_s"][best]) if found else 0.0
+    out["distance"] = float(out["cand_distance"][best]) if found else math.inf
+    return out
