@@ -1,0 +1,697 @@
+"""The PincherX 150 over dynamixel-sdk (Protocol 2.0): connect, move, read state, gripper, faults.
+
+    arm = PincherArm.connect("/dev/ttyUSB0")      # or the emulator's pty (vinejax.drivers.sim)
+    arm.move([0.0, -0.3, 0.4, 0.2, 0.0], duration_s=1.5)   # one Sync Write; True if reached
+    s = arm.read_state()                            # one Sync Read: position/velocity/load (5,)
+    arm.close_gripper(); arm.open_gripper()
+    arm.close()                                     # the arm keeps holding (torque stays on)
+
+Every goal is checked by :class:`~vinejax.drivers.safety.GoalGuard` (joint limits, table plane,
+along the path) before a byte is sent; a refused goal raises LimitError. A status packet with the
+alert bit, a servo that does not answer or keeps sending corrupt packets raises ServoFault with
+the servo's ID, its name and the reason.
+
+Units: joint angles rad (URDF convention), velocities rad/s, load as a signed fraction of the
+servo's maximum torque (−1..1), gripper as the finger position in m from the gripper centre
+(0.015 closed … 0.037 open).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, GroupSyncRead, GroupSyncWrite, PacketHandler, PortHandler
+
+from vinejax.drivers import protocol as P
+from vinejax.drivers.safety import GoalGuard
+from vinejax.drivers.servos import ServoSpec, ServoTable
+from vinejax.errors import DriverError, InputError, ServoFault
+
+log = logging.getLogger(__name__)
+
+# Control table addresses (XL430-W250)
+ADDR_RETURN_DELAY = 9
+ADDR_DRIVE_MODE = 10
+ADDR_OPERATING_MODE = 11
+ADDR_SECONDARY_ID = 12
+ADDR_HOMING_OFFSET = 20
+ADDR_VELOCITY_LIMIT = 44
+ADDR_MAX_POSITION = 48
+ADDR_MIN_POSITION = 52
+ADDR_TORQUE_ENABLE = 64
+ADDR_HARDWARE_ERROR = 70
+ADDR_GOAL_PWM = 100
+ADDR_PROFILE_ACCELERATION = 108
+ADDR_GOAL_POSITION = 116
+ADDR_PRESENT_LOAD = 126
+ADDR_PRESENT_POSITION = 132
+ADDR_PRESENT_VOLTAGE = 144
+STATE_LENGTH = 12  # load 126/2, velocity 128/4, position 132/4
+MOVE_LENGTH = 12  # profile acceleration 108/4, profile velocity 112/4, goal position 116/4
+
+RPM_UNIT = 0.229  # rev/min per Present Velocity unit
+MAX_PROFILE_MS = 32767
+
+
+@dataclass(frozen=True)
+class ArmState:
+    """One Sync Read of the arm.
+
+    position, velocity, load: (5,) in ``PincherArm.joint_names`` order; rad, rad/s, fraction of
+    maximum torque (signed). gripper: finger position (m); gripper_load: fraction (signed);
+    stamp: time.monotonic() of the read; ticks: (6,) raw present positions of the arm masters and
+    the gripper.
+    """
+
+    position: np.ndarray
+    velocity: np.ndarray
+    load: np.ndarray
+    gripper: float
+    gripper_load: float = 0.0
+    stamp: float = 0.0
+    ticks: np.ndarray = field(default_factory=lambda: np.zeros(6, dtype=np.int64))
+
+
+@dataclass(frozen=True)
+class DriverEvent:
+    """Something the driver noticed and handled (a retried read, a reboot, a re-configuration)."""
+
+    t: float
+    servo_id: int | None
+    name: str
+    kind: str
+    detail: str
+
+
+@dataclass(frozen=True)
+class PingResult:
+    servo_id: int
+    name: str
+    model_number: int | None  # None: no answer
+
+    @property
+    def answered(self) -> bool:
+        return self.model_number is not None
+
+
+def _result_reason(result: int) -> str:
+    if result == COMM_RX_TIMEOUT:
+        return "no status packet (servo not answering, or the bus is too slow)"
+    if result == COMM_RX_CORRUPT:
+        return "corrupt status packet (CRC mismatch or truncated)"
+    return f"communication failed (dynamixel-sdk result {result})"
+
+
+def open_port(port: str, baud: int = 1_000_000) -> PortHandler:
+    """Open a serial port with dynamixel-sdk; DriverError with one line if it cannot be opened."""
+    handler = PortHandler(port)
+    try:
+        ok = handler.openPort()
+    except Exception as e:  # serial.SerialException and OSError from pyserial
+        raise DriverError(f"cannot open serial port {port}: {e}") from None
+    if not ok:
+        raise DriverError(f"cannot open serial port {port}")
+    try:
+        if not handler.setBaudRate(int(baud)):
+            handler.closePort()
+            raise DriverError(f"baud rate {baud} is not supported on {port}")
+    except DriverError:
+        raise
+    except Exception as e:
+        raise DriverError(f"cannot set {baud} baud on {port}: {e}") from None
+    return handler
+
+
+def scan(port: str, baud: int = 1_000_000, table: ServoTable | None = None) -> list[PingResult]:
+    """Ping every servo of the table on ``port`` (nothing is written). DriverError if the port does not open."""
+    table = table or ServoTable.load()
+    handler = open_port(port, baud)
+    try:
+        ph = PacketHandler(2.0)
+        out = []
+        for s in table.servos:
+            model = None
+            for _ in range(2):
+                m, result, _err = ph.ping(handler, s.id)
+                if result == COMM_SUCCESS:
+                    model = m
+                    break
+            out.append(PingResult(s.id, s.name, model))
+        return out
+    finally:
+        handler.closePort()
+
+
+class PincherArm:
+    """The PincherX 150 on one Dynamixel bus. Create with :meth:`connect`."""
+
+    def __init__(self, handler: PortHandler, table: ServoTable, guard: GoalGuard, port: str, baud: int):
+        self._port = handler
+        self._ph = PacketHandler(2.0)
+        self.table = table
+        self.guard = guard
+        self.port = port
+        self.baud = baud
+        self.joint_names: tuple[str, ...] = table.arm_joints
+        self.events: list[DriverEvent] = []
+        self._lock = threading.RLock()
+        self._arm = table.arm_servos
+        self._grip = table.gripper_servo
+        self._state_ids = [s.id for s in self._arm] + [self._grip.id]
+        self._sync_state = GroupSyncRead(handler, self._ph, ADDR_PRESENT_LOAD, STATE_LENGTH)
+        for sid in self._state_ids:
+            self._sync_state.addParam(sid)
+        self._sync_faults = GroupSyncRead(handler, self._ph, ADDR_HARDWARE_ERROR, 1)
+        for sid in table.ids:
+            self._sync_faults.addParam(sid)
+        g = table.gripper
+        lo, hi = g.finger_limits_m
+        self._grip_closed_ticks = int(table.rad_to_ticks(g.angle_from_finger(lo)))
+        self._grip_open_ticks = int(table.rad_to_ticks(g.angle_from_finger(hi)))
+        self.gripper_holding = False
+        self._closed = False
+
+    # ------------------------------------------------------------------------------------------
+    # connect / close
+    # ------------------------------------------------------------------------------------------
+    @classmethod
+    def connect(cls, port: str, baud: int = 1_000_000, *, table: ServoTable | None = None,
+                table_z: float = 0.0, clearance_m: float = 0.005, configure: bool = True,
+                torque_on: bool = True) -> "PincherArm":
+        """Open ``port``, ping all servos and (``configure``) bring them into the driver's set-up.
+
+        Set-up: servos whose EEPROM differs from servos.json (return delay, drive mode with the
+        time-based profile bit, operating mode — position for the arm, PWM for the gripper —
+        secondary ID, velocity limit, position limits) get torque off and are rewritten, masters
+        before shadows (a shadow also executes what is sent to its master's ID); latched hardware
+        errors are cleared by REBOOT; shadows are calibrated through Homing Offset so they read what
+        their master reads. An arm that is already set up is not touched (no torque drop). Then
+        (``torque_on``) every servo holds its present position.
+
+        ``table_z``/``clearance_m``: the table plane in the base frame and the margin the fingertip,
+        tool and wrist keep above it. Raises DriverError (port, no answer, wrong model) or ServoFault.
+        """
+        table = table or ServoTable.load()
+        guard = GoalGuard(table, table_z=table_z, clearance_m=clearance_m)
+        handler = open_port(port, baud)
+        arm = cls(handler, table, guard, port, baud)
+        try:
+            arm._ping_all()
+            if configure:
+                arm._configure()
+            if torque_on:
+                arm.torque(True)
+        except BaseException:
+            handler.closePort()
+            arm._closed = True
+            raise
+        return arm
+
+    def close(self) -> None:
+        """Close the port. Torque is left as it is, so the arm keeps holding its pose."""
+        with self._lock:
+            if not self._closed:
+                try:
+                    self._port.closePort()
+                finally:
+                    self._closed = True
+
+    def __enter__(self) -> "PincherArm":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------------------------------
+    # low-level transactions (all through dynamixel-sdk)
+    # ------------------------------------------------------------------------------------------
+    def _check_open(self) -> None:
+        if self._closed:
+            raise DriverError(f"the arm on {self.port} is closed")
+
+    def _event(self, servo_id: int | None, kind: str, detail: str, level: int = logging.WARNING) -> None:
+        name = self.table.joint_of(servo_id) if servo_id is not None else ""
+        self.events.append(DriverEvent(time.monotonic(), servo_id, name, kind, detail))
+        log.log(level, "servo %s (%s): %s: %s", servo_id, name, kind, detail)
+
+    def _fault(self, servo_id: int, reason: str) -> ServoFault:
+        return ServoFault(servo_id, self.table.joint_of(servo_id), reason)
+
+    def _read(self, servo_id: int, addr: int, size: int, retries: int = 1) -> bytes:
+        """READ with one retry; ServoFault on failure or a status error."""
+        result, error, data = COMM_RX_TIMEOUT, 0, []
+        for attempt in range(retries + 1):
+            data, result, error = self._ph.readTxRx(self._port, servo_id, addr, size)
+            if result == COMM_SUCCESS:
+                break
+            if attempt < retries:
+                self._event(servo_id, "retry", f"READ {addr}/{size}: {_result_reason(result)}")
+        if result != COMM_SUCCESS:
+            raise self._fault(servo_id, _result_reason(result))
+        if error & 0x7F:
+            raise self._fault(servo_id, f"READ {addr}/{size} refused: {P.describe_status_error(error)}")
+        return bytes(data)
+
+    def _write(self, servo_id: int, addr: int, value: int, size: int, retries: int = 1) -> int:
+        """WRITE with status; returns the error byte's alert bit. ServoFault on failure."""
+        data = list(P.le_bytes(value, size))
+        result, error = COMM_RX_TIMEOUT, 0
+        for attempt in range(retries + 1):
+            result, error = self._ph.writeTxRx(self._port, servo_id, addr, size, data)
+            if result == COMM_SUCCESS:
+                break
+            if attempt < retries:
+                self._event(servo_id, "retry", f"WRITE {addr}/{size}: {_result_reason(result)}")
+        if result != COMM_SUCCESS:
+            raise self._fault(servo_id, _result_reason(result))
+        if error & 0x7F:
+            raise self._fault(servo_id, f"WRITE {value} to address {addr} refused: {P.describe_status_error(error)}")
+        return error & P.ALERT_BIT
+
+    def _read_value(self, servo_id: int, addr: int, size: int, signed: bool = False) -> int:
+        return P.le_value(self._read(servo_id, addr, size), signed=signed)
+
+    def _sync_read(self, group: GroupSyncRead, ids: list[int], size: int) -> tuple[dict[int, bytes], dict[int, int], dict[int, int]]:
+        """One Sync Read: (data per ID, error byte per ID, failed ID -> sdk result).
+
+        GroupSyncRead sends the request; the status packets are taken in ID-list order with the
+        SDK's readRx so the error byte (alert bit) of each one is kept.
+        """
+        data: dict[int, bytes] = {}
+        errors: dict[int, int] = {}
+        failed: dict[int, int] = {}
+        result = group.txPacket()
+        if result != COMM_SUCCESS:
+            return data, errors, {ids[0]: result}
+        for sid in ids:
+            payload, result, error = self._ph.readRx(self._port, sid, size)
+            if result != COMM_SUCCESS:
+                failed[sid] = result
+                break  # later packets are unusable after a lost one; they get flushed
+            data[sid] = bytes(payload)
+            errors[sid] = error
+        return data, errors, failed
+
+    def _robust_sync_read(self, group: GroupSyncRead, ids: list[int], addr: int, size: int) -> tuple[dict[int, bytes], dict[int, int]]:
+        """Sync Read; on a failure, find the culprit with single READs (each retried once).
+
+        A transient error is recorded in ``events`` and the single reads' data are used; a servo
+        that keeps failing raises ServoFault with its ID and the reason.
+        """
+        data, errors, failed = self._sync_read(group, ids, size)
+        if not failed:
+            return data, errors
+        sid, result = next(iter(failed.items()))
+        self._event(sid, "sync read failed", _result_reason(result))
+        data, errors = {}, {}
+        bad: list[tuple[int, int]] = []
+        for s in ids:
+            res, err, payload = COMM_RX_TIMEOUT, 0, []
+            for _ in range(2):
+                payload, res, err = self._ph.readTxRx(self._port, s, addr, size)
+                if res == COMM_SUCCESS:
+                    break
+            if res != COMM_SUCCESS:
+                bad.append((s, res))
+                continue
+            data[s], errors[s] = bytes(payload), err
+        if bad:
+            s, res = bad[0]
+            reason = _result_reason(res)
+            if len(bad) == len(ids):
+                reason += f"; none of the {len(ids)} servos answered"
+            elif len(bad) > 1:
+                reason += "; also " + ", ".join(f"{i} ({self.table.joint_of(i)})" for i, _ in bad[1:])
+            raise self._fault(s, reason)
+        self._event(sid, "recovered", "single reads succeeded after the failed sync read")
+        return data, errors
+
+    # ------------------------------------------------------------------------------------------
+    # set-up
+    # ------------------------------------------------------------------------------------------
+    def _ping_all(self) -> None:
+        missing: list[ServoSpec] = []
+        for s in self.table.servos:
+            model, result = None, COMM_RX_TIMEOUT
+            for _ in range(2):
+                model, result, _err = self._ph.ping(self._port, s.id)
+                if result == COMM_SUCCESS:
+                    break
+            if result != COMM_SUCCESS:
+                missing.append(s)
+            elif model != self.table.model_number:
+                raise DriverError(f"servo {s.id} ({s.name}) on {self.port} is model {model}, "
+                                  f"expected {self.table.model_number} (XL430-W250)")
+        if len(missing) == len(self.table.servos):
+            raise DriverError(f"no servo answers on {self.port} at {self.baud} baud "
+                              "(check the power supply, the cable and the baud rate)")
+        if missing:
+            first = missing[0]
+            others = ", ".join(f"{s.id} ({s.name})" for s in missing[1:])
+            raise ServoFault(first.id, first.name, "does not answer PING" + (f"; neither do {others}" if others else ""))
+
+    def _eeprom_plan(self, s: ServoSpec) -> list[tuple[int, int, int]]:
+        """(address, size, value) of every EEPROM item the driver sets on servo ``s``."""
+        return [
+            (ADDR_RETURN_DELAY, 1, self.table.return_delay_time),
+            (ADDR_DRIVE_MODE, 1, s.drive_mode),
+            (ADDR_OPERATING_MODE, 1, s.operating_mode_value),
+            (ADDR_SECONDARY_ID, 1, s.secondary_id if s.secondary_id is not None else 255),
+            (ADDR_VELOCITY_LIMIT, 4, self.table.velocity_limit),
+            (ADDR_MAX_POSITION, 4, s.max_ticks),
+            (ADDR_MIN_POSITION, 4, s.min_ticks),
+        ]
+
+    def _eeprom_differences(self) -> dict[int, list[tuple[int, int, int]]]:
+        diffs: dict[int, list[tuple[int, int, int]]] = {}
+        for s in self.table.servos:
+            block_a = self._read(s.id, ADDR_RETURN_DELAY, 4)  # 9..12
+            block_b = self._read(s.id, ADDR_VELOCITY_LIMIT, 12)  # 44..55
+            have = {9: block_a[0], 10: block_a[1], 11: block_a[2], 12: block_a[3],
+                    44: P.le_value(block_b[0:4]), 48: P.le_value(block_b[4:8]), 52: P.le_value(block_b[8:12])}
+            d = [(a, n, v) for a, n, v in self._eeprom_plan(s) if have[a] != v]
+            if d:
+                diffs[s.id] = d
+        return diffs
+
+    def _shadow_offsets(self) -> dict[int, int]:
+        """Ticks by which each shadow's reading differs from its master's (0 when calibrated)."""
+        out = {}
+        for s in self.table.shadows:
+            master = self.table.master(s.joint)
+            pm = self._read_value(master.id, ADDR_PRESENT_POSITION, 4, signed=True)
+            ps = self._read_value(s.id, ADDR_PRESENT_POSITION, 4, signed=True)
+            out[s.id] = pm - ps
+        return out
+
+    def _configure(self) -> None:
+        with self._lock:
+            faults = self.faults()
+            diffs = self._eeprom_differences()
+            offsets = self._shadow_offsets()
+            needs_calibration = {sid: d for sid, d in offsets.items() if abs(d) > 1}
+            if not faults and not diffs and not needs_calibration:
+                return  # already set up: leave torque alone
+            self._event(None, "configure", f"EEPROM differs on {sorted(diffs)}, faults on "
+                        f"{[f.servo_id for f in faults]}, shadow offsets {offsets}; torque off for set-up", logging.INFO)
+            for s in self.table.servos:  # torque off before EEPROM writes
+                self._write(s.id, ADDR_TORQUE_ENABLE, 0, 1)
+            for f in faults:
+                self._reboot_one(f.servo_id)
+            # masters first: what is written to a master's ID also reaches its shadow
+            ordered = list(self.table.masters) + list(self.table.shadows)
+            for s in ordered:
+                for addr, size, value in self._eeprom_plan(s):
+                    current = self._read_value(s.id, addr, size)
+                    if current != value:
+                        self._write(s.id, addr, value, size)
+            left = self._eeprom_differences()
+            if left:
+                raise DriverError(f"EEPROM set-up did not hold on servos {sorted(left)}: {left}")
+            self._calibrate_shadows()
+
+    def _calibrate_shadows(self) -> None:
+        """Homing Offset of each shadow := its offset + (master reading − shadow reading)."""
+        for s in self.table.shadows:
+            master = self.table.master(s.joint)
+            pm = self._read_value(master.id, ADDR_PRESENT_POSITION, 4, signed=True)
+            ps = self._read_value(s.id, ADDR_PRESENT_POSITION, 4, signed=True)
+            offset = self._read_value(s.id, ADDR_HOMING_OFFSET, 4, signed=True)
+            if pm != ps:
+                self._write(s.id, ADDR_HOMING_OFFSET, offset + (pm - ps), 4)
+                self._event(s.id, "calibrated", f"homing offset {offset} -> {offset + pm - ps} to match servo {master.id}", logging.INFO)
+            check = self._read_value(s.id, ADDR_PRESENT_POSITION, 4, signed=True)
+            pm2 = self._read_value(master.id, ADDR_PRESENT_POSITION, 4, signed=True)
+            if abs(check - pm2) > 1:
+                raise ServoFault(s.id, s.name, f"shadow calibration failed: reads {check}, master {master.id} reads {pm2}")
+
+    # ------------------------------------------------------------------------------------------
+    # torque, faults, reboot
+    # ------------------------------------------------------------------------------------------
+    def _hold_here(self, servos: list[ServoSpec]) -> None:
+        """Goal Position := Present Position (inside the limits) and Goal PWM := 0 before torque on."""
+        for s in servos:
+            if s.operating_mode == "pwm":
+                self._write(s.id, ADDR_GOAL_PWM, 0, 2)
+                continue
+            present = self._read_value(s.id, ADDR_PRESENT_POSITION, 4, signed=True)
+            goal = int(np.clip(present, s.min_ticks, s.max_ticks))
+            self._write(s.id, ADDR_GOAL_POSITION, goal, 4)
+
+    def torque(self, on: bool) -> None:
+        """Torque on (every servo holds where it is) or off (the arm goes limp!) for all servos."""
+        with self._lock:
+            self._check_open()
+            if on:
+                # shadows' own goals first, then masters (whose goal also reaches the shadow)
+                self._hold_here(list(self.table.shadows) + list(self.table.masters))
+                for s in list(self.table.shadows) + list(self.table.masters):
+                    self._write(s.id, ADDR_TORQUE_ENABLE, 1, 1)
+                faults = self.faults()
+                if faults:
+                    raise faults[0]
+            else:
+                for s in self.table.servos:
+                    self._write(s.id, ADDR_TORQUE_ENABLE, 0, 1)
+                self.gripper_holding = False
+
+    def faults(self) -> list[ServoFault]:
+        """Hardware errors of all servos (shadows included), read with one Sync Read of address 70."""
+        with self._lock:
+            self._check_open()
+            ids = list(self.table.ids)
+            data, _errors = self._robust_sync_read(self._sync_faults, ids, ADDR_HARDWARE_ERROR, 1)
+            out = []
+            for sid in ids:
+                bits = data[sid][0]
+                if bits:
+                    out.append(self._fault(sid, self._hardware_reason(sid, bits)))
+            return out
+
+    def _hardware_reason(self, sid: int, bits: int) -> str:
+        text = f"{P.describe_hardware_error(bits)} (hardware error status 0x{bits:02x})"
+        try:
+            torque = self._read_value(sid, ADDR_TORQUE_ENABLE, 1)
+            text += ", torque off" if torque == 0 else ", torque still on"
+        except ServoFault:
+            pass
+        return text
+
+    def check_faults(self) -> None:
+        """Raise ServoFault for the first servo with a hardware error (all are in ``faults()``)."""
+        faults = self.faults()
+        if faults:
+            if len(faults) > 1:
+                others = ", ".join(f"{f.servo_id} ({f.joint}): {f.reason}" for f in faults[1:])
+                raise ServoFault(faults[0].servo_id, faults[0].joint, f"{faults[0].reason}; also {others}")
+            raise faults[0]
+
+    def _reboot_one(self, sid: int) -> None:
+        result, _error = self._ph.reboot(self._port, sid)
+        if result != COMM_SUCCESS:
+            raise self._fault(sid, f"REBOOT not acknowledged: {_result_reason(result)}")
+        deadline = time.monotonic() + 2.0
+        while True:  # the servo does not answer while it boots
+            time.sleep(0.02)
+            _m, result, _e = self._ph.ping(self._port, sid)
+            if result == COMM_SUCCESS:
+                break
+            if time.monotonic() > deadline:
+                raise self._fault(sid, "does not answer after REBOOT")
+        self._event(sid, "rebooted", "hardware error cleared by REBOOT")
+
+    def reboot_faulted(self, torque_on: bool = True) -> list[int]:
+        """REBOOT every servo with a hardware error, then hold it where it is (``torque_on``).
+
+        A rebooted servo has no torque until it is re-enabled, so the joint may sag for ~0.1 s.
+        Returns the rebooted IDs (empty if nothing was faulted).
+        """
+        with self._lock:
+            self._check_open()
+            ids = [f.servo_id for f in self.faults()]
+            for sid in ids:
+                self._reboot_one(sid)
+            if ids and torque_on:
+                specs = [self.table.by_id(i) for i in ids]
+                self._hold_here(specs)
+                for s in specs:
+                    self._write(s.id, ADDR_TORQUE_ENABLE, 1, 1)
+                left = self.faults()
+                if left:
+                    raise left[0]
+            return ids
+
+    # ------------------------------------------------------------------------------------------
+    # state
+    # ------------------------------------------------------------------------------------------
+    def read_state(self) -> ArmState:
+        """Position, velocity and load of the arm and the gripper by one Sync Read (126, 12 bytes).
+
+        Raises ServoFault if a status packet carries the alert bit (hardware error), or a servo does
+        not answer / keeps sending corrupt packets.
+        """
+        with self._lock:
+            self._check_open()
+            data, errors = self._robust_sync_read(self._sync_state, self._state_ids, ADDR_PRESENT_LOAD, STATE_LENGTH)
+            stamp = time.monotonic()
+            alerted = [sid for sid in self._state_ids if errors.get(sid, 0) & P.ALERT_BIT]
+            if alerted:
+                sid = alerted[0]
+                bits = self._read_value(sid, ADDR_HARDWARE_ERROR, 1)
+                raise self._fault(sid, self._hardware_reason(sid, bits))
+            load = np.empty(6)
+            vel = np.empty(6)
+            ticks = np.empty(6, dtype=np.int64)
+            for k, sid in enumerate(self._state_ids):
+                d = data[sid]
+                load[k] = P.le_value(d[0:2], signed=True) / 1000.0
+                vel[k] = P.le_value(d[2:6], signed=True) * RPM_UNIT * 2 * np.pi / 60.0
+                ticks[k] = P.le_value(d[6:10], signed=True)
+            pos = self.table.ticks_to_rad(ticks)
+            finger = self.table.gripper.finger_from_angle(float(pos[5]))
+            return ArmState(position=pos[:5], velocity=vel[:5], load=load[:5], gripper=finger,
+                            gripper_load=float(load[5]), stamp=stamp, ticks=ticks)
+
+    def read_health(self) -> dict[int, dict[str, float]]:
+        """Input voltage (V), temperature (°C) and hardware error bits of every servo (single READs)."""
+        with self._lock:
+            self._check_open()
+            out = {}
+            for s in self.table.servos:
+                d = self._read(s.id, ADDR_PRESENT_VOLTAGE, 3)
+                out[s.id] = {"voltage_v": P.le_value(d[0:2]) / 10.0, "temperature_c": float(d[2]),
+                             "hardware_error": float(self._read_value(s.id, ADDR_HARDWARE_ERROR, 1))}
+            return out
+
+    # ------------------------------------------------------------------------------------------
+    # motion
+    # ------------------------------------------------------------------------------------------
+    def check_goal(self, q, q_from=None) -> np.ndarray:
+        """The LimitError check that :meth:`move` runs (limits, table plane along the path)."""
+        return self.guard.check(q, q_from)
+
+    def move(self, q, duration_s: float = 1.5, wait: bool = True, *, tol_rad: float = 0.02,
+             accel_fraction: float = 0.25, timeout_s: float = 1.0) -> bool:
+        """Move the 5 arm joints to ``q`` (5,) rad in ``duration_s`` by one Sync Write of Profile
+        Acceleration / Profile Velocity (time-based: ms) / Goal Position at address 108.
+
+        The goal and the joint-space path from the present position are checked first (LimitError:
+        nothing is sent). The duration is stretched if a joint would exceed the velocity limit.
+        With ``wait``: polls the state until every joint is within ``tol_rad`` and still, returns
+        False if that did not happen within ``duration + timeout_s``; ServoFault on a hardware error.
+        Without ``wait`` returns True once the goal is sent.
+        """
+        if not (np.isfinite(duration_s) and 0 < duration_s <= MAX_PROFILE_MS / 1000):
+            raise InputError(f"move duration must be in (0, {MAX_PROFILE_MS / 1000}] s, got {duration_s}")
+        if not 0 <= accel_fraction <= 0.5:
+            raise InputError(f"accel_fraction must be in [0, 0.5], got {accel_fraction}")
+        q = self.guard.as_goal(q)
+        with self._lock:
+            self._check_open()
+            now = self.read_state()
+            q = self.guard.check(q, now.position)  # raises LimitError before anything is sent
+            self.check_faults()  # shadows do not show up in the state read
+            speed_limit = self.table.velocity_limit * RPM_UNIT * 2 * np.pi / 60.0
+            peak = float(np.max(np.abs(q - now.position))) / (duration_s * (1 - accel_fraction))
+            if peak > speed_limit:
+                duration_s = float(np.max(np.abs(q - now.position))) / (speed_limit * (1 - accel_fraction)) * 1.02
+                duration_s = min(duration_s, MAX_PROFILE_MS / 1000)
+            vel_ms = int(round(duration_s * 1000))
+            acc_ms = int(round(vel_ms * accel_fraction))
+            ticks = self.table.rad_to_ticks(q)
+            for s, t in zip(self._arm, ticks):  # the guard's limits are inside the servo limits
+                if not s.min_ticks <= t <= s.max_ticks:
+                    raise AssertionError(f"internal: goal {t} outside servo {s.id} limits")
+            writer = GroupSyncWrite(self._port, self._ph, ADDR_PROFILE_ACCELERATION, MOVE_LENGTH)
+            for s, t in zip(self._arm, ticks):
+                writer.addParam(s.id, list(P.le_bytes(acc_ms, 4) + P.le_bytes(vel_ms, 4) + P.le_bytes(int(t), 4)))
+            result = writer.txPacket()
+            if result != COMM_SUCCESS:
+                raise DriverError(f"Sync Write of the goal failed on {self.port}: {_result_reason(result)}")
+            self._last_goal = q
+        if not wait:
+            return True
+        return self.wait_until_reached(q, duration_s + timeout_s, tol_rad)
+
+    def wait_until_reached(self, q, timeout_s: float, tol_rad: float = 0.02) -> bool:
+        """Poll the state until all joints are within ``tol_rad`` of ``q`` and still (True) or the
+        timeout passes (False). ServoFault on a hardware error."""
+        q = np.asarray(q, dtype=np.float64)
+        deadline = time.monotonic() + timeout_s
+        reached = False
+        while True:
+            s = self.read_state()
+            close = np.all(np.abs(s.position - q) <= tol_rad)
+            still = np.all(np.abs(s.velocity) < 0.05)
+            if close and still:
+                reached = True
+                break
+            if time.monotonic() > deadline:
+                break
+            time.sleep(0.01)
+        self.check_faults()
+        return reached
+
+    def home(self, duration_s: float = 2.0) -> bool:
+        """Move to the home pose (all joints 0)."""
+        return self.move(self.table.poses["home"], duration_s)
+
+    def sleep(self, duration_s: float = 2.0) -> bool:
+        """Move to the sleep (rest) pose [0, −1.80, 1.55, 0.8, 0]."""
+        return self.move(self.table.poses["sleep"], duration_s)
+
+    # ------------------------------------------------------------------------------------------
+    # gripper (PWM mode)
+    # ------------------------------------------------------------------------------------------
+    def _gripper_ticks(self) -> int:
+        return self._read_value(self._grip.id, ADDR_PRESENT_POSITION, 4, signed=True)
+
+    def _set_gripper_pwm(self, pwm: int) -> None:
+        alert = self._write(self._grip.id, ADDR_GOAL_PWM, int(pwm), 2)
+        if alert:
+            bits = self._read_value(self._grip.id, ADDR_HARDWARE_ERROR, 1)
+            raise self._fault(self._grip.id, self._hardware_reason(self._grip.id, bits))
+
+    def _run_gripper(self, pwm: int, timeout_s: float) -> float:
+        opening = pwm > 0
+        with self._lock:
+            self._check_open()
+            self._set_gripper_pwm(pwm)
+            t0 = time.monotonic()
+            history: list[tuple[float, int]] = []
+            while True:
+                ticks = self._gripper_ticks()
+                now = time.monotonic()
+                if opening and ticks >= self._grip_open_ticks or (not opening and ticks <= self._grip_closed_ticks):
+                    self._set_gripper_pwm(0)  # the finger limit: stop pushing
+                    self.gripper_holding = False
+                    break
+                history.append((now, ticks))
+                old = [t for (tt, t) in history if now - tt >= 0.15]
+                if old and now - t0 > 0.2 and abs(ticks - old[-1]) <= 2:
+                    # stalled before the limit: an object between the fingers
+                    if opening:
+                        self._set_gripper_pwm(0)
+                        self.gripper_holding = False
+                    else:
+                        self.gripper_holding = True  # keep the PWM: that is the grip force
+                    break
+                if now - t0 > timeout_s:
+                    self._set_gripper_pwm(0)
+                    self.gripper_holding = False
+                    raise DriverError(f"gripper did not reach its limit or stall within {timeout_s} s")
+                time.sleep(0.005)
+            return self.table.gripper.finger_from_angle(float(self.table.ticks_to_rad(ticks)))
+
+    def open_gripper(self, timeout_s: float = 3.0) -> float:
+        """Open by PWM until the open finger limit (0.037 m); returns the finger position (m)."""
+        return self._run_gripper(self.table.gripper.pwm_open, timeout_s)
+
+    def close_gripper(self, timeout_s: float = 3.0) -> float:
+        """Close by PWM until the closed finger limit (PWM then 0) or an object stops the fingers
+        (PWM kept: ``gripper_holding`` is True). Returns the finger position (m)."""
+        return self._run_gripper(self.table.gripper.pwm_close, timeout_s)

@@ -1,0 +1,37 @@
+"""The emulated PincherX 150: an arm driver connected to a servo-chain emulator on a pty.
+
+    from vinejax.drivers.sim import start_sim_arm
+    with start_sim_arm() as (arm, emu):
+        arm.home()
+        emu.inject_overload(4)
+
+Everything goes through the real dynamixel-sdk and the emulator's bytes; nothing is mocked.
+"""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+from typing import Iterator
+
+from vinejax.drivers.arm import PincherArm
+from vinejax.drivers.emulator import ServoChainEmulator
+
+
+@contextmanager
+def start_sim_arm(*, pose: str = "sleep", shadow_offsets: dict[int, int] | None = None,
+                  **connect_kwargs) -> Iterator[tuple[PincherArm, ServoChainEmulator]]:
+    """Start an emulated PX150 (resting in ``pose``), connect a :class:`PincherArm` to it, yield
+    ``(arm, emu)``; on exit close the arm and stop the emulator (thread and file descriptors).
+
+    ``connect_kwargs`` go to :meth:`PincherArm.connect` (e.g. ``table_z``, ``clearance_m``).
+    """
+    emu = ServoChainEmulator.px150(pose=pose, shadow_offsets=shadow_offsets)
+    port = emu.start()
+    try:
+        arm = PincherArm.connect(port, **connect_kwargs)
+        try:
+            yield arm, emu
+        finally:
+            arm.close()
+    finally:
+        emu.stop()
