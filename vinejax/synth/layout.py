@@ -181,7 +181,7 @@ def random_layout(rng: np.random.Generator, n_tomatoes: int) -> TrussLayout:
     s_junction = [s_free]
     for g_prev, g_next in zip(groups[:-1], groups[1:]):
         r_pair = radii[g_prev].mean() + radii[g_next].mean()
-        s_junction.append(s_junction[-1] + rng.uniform(0.5, 0.8) * r_pair)
+        s_junction.append(s_junction[-1] + rng.uniform(0.4, 0.65) * r_pair)
     s_junction = np.array(s_junction)
     s_tail = (rng.uniform(1.0, 1.3) * radii[-1] if terminal else rng.uniform(8.0, 30.0))
     length = s_junction[-1] + s_tail
@@ -199,7 +199,7 @@ def random_layout(rng: np.random.Generator, n_tomatoes: int) -> TrussLayout:
         nrm = np.array([-t[1], t[0]])
         for m, ti in enumerate(g):
             sd = side if m == 0 else -side
-            lateral = rng.uniform(0.65, 1.05) * radii[ti]
+            lateral = rng.uniform(0.6, 1.0) * radii[ti]
             forward = rng.uniform(-0.25, 0.45) * radii[ti]
             anchors[ti] = p + sd * lateral * nrm + forward * t
         side = -side if len(g) == 1 or rng.random() < 0.5 else side

@@ -80,7 +80,8 @@ def _smooth_field(rng: np.random.Generator, w: int, h: int, amp: float, cells=(3
 
 def _belt(rng: np.random.Generator, w: int, h: int) -> np.ndarray:
     """Blue belt, float32 RGB (h, w, 3) in 0..255: uneven, sometimes two sheets with a seam."""
-    colour = np.array([rng.uniform(0, 12), rng.uniform(115, 145), rng.uniform(160, 200)], np.float32)
+    g = rng.uniform(118, 150)
+    colour = np.array([rng.uniform(0, 12), g, g * rng.uniform(1.25, 1.45)], np.float32)
     img = np.empty((h, w, 3), np.float32)
     img[:] = colour
     img *= _smooth_field(rng, w, h, rng.uniform(0.02, 0.06), (4, 7))[..., None]
@@ -135,10 +136,13 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def render(lay: TrussLayout, width: int, height: int, rng: np.random.Generator) -> Rendered:
-    """Draw ``lay`` (lengths in px, image frame) into a ``width`` × ``height`` RGB image."""
-    w, h = int(width), int(height)
-    img = _belt(rng, w, h)
+def _draw_truss(img: np.ndarray, lay: TrussLayout, rng: np.random.Generator
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Draw shadows, tomatoes and stem of ``lay`` (px, frame of ``img``) into ``img`` in place.
+
+    Returns the stem and tomato coverages, float32 (h, w) in 0..1.
+    """
+    h, w = img.shape[:2]
     r_mean = float(np.mean(lay.radii))
 
     # Light mostly from above, a little off-axis; the same for every tomato of the image.
@@ -185,26 +189,46 @@ def render(lay: TrussLayout, width: int, height: int, rng: np.random.Generator) 
     stem_shadow = _blur(_shift(a_stem, *(-light[:2] / light[2] * rng.uniform(2.0, 6.0))), 2.0)
     img *= (1.0 - rng.uniform(0.2, 0.4) * stem_shadow)[..., None]
 
-    red = rng.uniform(40, 72)
+    red = rng.uniform(45, 75)
     green = np.array([red, red + rng.uniform(25, 45), rng.uniform(25, 50)], np.float32)
     sepal = green * np.array([rng.uniform(1.0, 1.25), rng.uniform(1.05, 1.3), rng.uniform(0.9, 1.2)],
                              np.float32)
     binary = (a_stem > 0.5).astype(np.uint8)
     depth = cv2.distanceTransform(binary, cv2.DIST_L2, 3)
     half_w = 0.5 * float(np.median(lay.peduncle_width))
-    roundness = 0.62 + 0.45 * np.clip(depth / max(half_w, 1.0), 0.0, 1.0)
+    roundness = 0.72 + 0.4 * np.clip(depth / max(half_w, 1.0), 0.0, 1.0)
     mix = (a_star / np.maximum(a_tube + a_star, 1e-6))[..., None]
     stem_rgb = (green * (1.0 - mix) + sepal * mix) * roundness[..., None]
-    img = img * (1.0 - a_stem[..., None]) + stem_rgb * a_stem[..., None]
+    img[:] = img * (1.0 - a_stem[..., None]) + stem_rgb * a_stem[..., None]
+    return a_stem, cover
+
+
+def render(lay: TrussLayout, width: int, height: int, rng: np.random.Generator) -> Rendered:
+    """Draw ``lay`` (lengths in px, image frame) into a ``width`` × ``height`` RGB image."""
+    w, h = int(width), int(height)
+    img = _belt(rng, w, h)
+
+    # The truss and its shadows are drawn in a window around it (the rest is belt): cheaper.
+    pad = 1.6 * float(np.max(lay.radii)) + 12.0
+    pts = lay.all_points()
+    x0, y0 = (max(int(np.floor(v - pad)), 0) for v in pts.min(0))
+    x1, y1 = int(min(np.ceil(pts[:, 0].max() + pad), w)), int(min(np.ceil(pts[:, 1].max() + pad), h))
+    a_stem_roi, cover_roi = _draw_truss(img[y0:y1, x0:x1], lay.transformed(1.0, 0.0, (-x0, -y0)), rng)
+    a_stem = np.zeros((h, w), np.float32)
+    cover = np.zeros((h, w), np.float32)
+    a_stem[y0:y1, x0:x1] = a_stem_roi
+    cover[y0:y1, x0:x1] = cover_roi
 
     # Camera: uneven light and vignetting, optics blur, sensor noise, JPEG.
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    xx = np.arange(w, dtype=np.float32)[None, :]
+    yy = np.arange(h, dtype=np.float32)[:, None]
     cx, cy = w * rng.uniform(0.4, 0.6), h * rng.uniform(0.4, 0.6)
     vignette = 1.0 - rng.uniform(0.04, 0.18) * 0.5 * (((xx - cx) / (w / 2)) ** 2 + ((yy - cy) / (h / 2)) ** 2)
     img *= (vignette * _smooth_field(rng, w, h, rng.uniform(0.02, 0.06)))[..., None]
     img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.5, 1.2))
-    img += rng.normal(0.0, rng.uniform(1.0, 3.5), img.shape).astype(np.float32)
-    rgb = np.clip(np.round(img), 0, 255).astype(np.uint8)
+    noise_sigma = np.float32(rng.uniform(1.0, 3.5))
+    img += rng.standard_normal(img.shape, dtype=np.float32) * noise_sigma
+    rgb = np.clip(img + 0.5, 0, 255).astype(np.uint8)
     ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
                            [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(72, 96))])
     rgb = cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
