@@ -193,35 +193,52 @@ def _normal_equations(state, data, fk, loss):
     return H, g
 
 
-def _lm(state, data, fk, loss, iterations):
+def _lm_step(state, lam, cost, data, fk, loss):
+    """One damped, re-weighted Gauss–Newton step; accepted only if the robust cost drops."""
     pmask = data["param_mask"]
-
-    def body(carry, _):
-        st, lam, cost = carry
-        H, g = _normal_equations(st, data, fk, loss)
-        d = jnp.diag(H)
-        A = H + jnp.diag(lam * (d + 1e-9) + (1.0 - pmask))
-        step = -jnp.linalg.solve(A, g) * pmask
-        step = jnp.where(jnp.all(jnp.isfinite(step)), step, 0.0)
-        cand = _apply(st, step)
-        c_new = _cost(cand, data, fk, loss)
-        better = jnp.isfinite(c_new) & (c_new < cost)
-        st = jax.tree.map(lambda a, b: jnp.where(better, a, b), cand, st)
-        lam = jnp.where(better, jnp.maximum(lam / 3.0, 1e-9), jnp.minimum(lam * 4.0, 1e9))
-        return (st, lam, jnp.where(better, c_new, cost)), None
-
-    c0 = _cost(state, data, fk, loss)
-    (state, _, cost), _ = jax.lax.scan(body, (state, jnp.asarray(1e-3, c0.dtype), c0), None, length=iterations)
-    return state, cost
+    H, g = _normal_equations(state, data, fk, loss)
+    d = jnp.diag(H)
+    A = H + jnp.diag(lam * (d + 1e-9) + (1.0 - pmask))
+    step = -jnp.linalg.solve(A, g) * pmask
+    step = jnp.where(jnp.all(jnp.isfinite(step)), step, 0.0)
+    cand = _apply(state, step)
+    c_new = _cost(cand, data, fk, loss)
+    better = jnp.isfinite(c_new) & (c_new < cost)
+    state = jax.tree.map(lambda a, b: jnp.where(better, a, b), cand, state)
+    lam = jnp.where(better, jnp.maximum(lam / 3.0, 1e-9), jnp.minimum(lam * 4.0, 1e9))
+    return state, lam, jnp.where(better, c_new, cost), H
 
 
 @functools.lru_cache(maxsize=16)
-def _compiled(fk: FkFn, loss: str, iterations: int):
-    lm = jax.jit(lambda st, data: _lm(st, data, fk, loss, iterations))
+def _compiled(fk: FkFn, loss: str):
+    step = jax.jit(lambda st, lam, c, data: _lm_step(st, lam, c, data, fk, loss))
     cost = jax.jit(lambda st, data: _cost(st, data, fk, loss))
     px = jax.jit(lambda st, data: _corner_px(st, data, fk))
-    normal = jax.jit(lambda st, data: _normal_equations(st, data, fk, loss))
-    return lm, cost, px, normal
+    return step, cost, px
+
+
+@functools.lru_cache(maxsize=16)
+def _compiled_fk(fk: FkFn):
+    return jax.jit(jax.vmap(fk))
+
+
+@functools.lru_cache(maxsize=16)
+def _compiled_residuals(fk: FkFn):
+    return jax.jit(lambda st, data: _residuals(jnp.zeros(17 + 5 * st["dq"].shape[0], st["t_c"].dtype), st, data, fk))
+
+
+def _levenberg_marquardt(state: dict, data: dict, fk: FkFn, loss: str, iterations: int) -> tuple[dict, float]:
+    """Run LM steps until the cost stalls (relative change < 1e-12) or ``iterations`` are done."""
+    step, cost_fn, _ = _compiled(fk, loss)
+    cost = cost_fn(state, data)
+    lam = jnp.asarray(1e-3, jnp.float64)
+    for _ in range(iterations):
+        prev = float(cost)
+        state, lam, cost, _ = step(state, lam, cost, data)
+        c = float(cost)
+        if (c < prev and prev - c < 1e-12 * max(prev, 1e-30)) or float(lam) >= 1e9:
+            break
+    return state, float(cost)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -320,9 +337,11 @@ def calibrate(samples: CalibrationSamples, fk: FkFn, opts: SolveOptions | None =
         raise CalibrationError(f"only {n} samples with the marker seen; record at least {opts.min_samples} "
                                "(15 or more recommended)")
     with jax.enable_x64(True):
-        T_be = np.asarray(jax.vmap(fk)(jnp.asarray(samples.joints, jnp.float64)), float)
+        q_pad = np.zeros((_padded_size(n), 5))
+        q_pad[:n] = samples.joints
+        T_be = np.asarray(_compiled_fk(fk)(jnp.asarray(q_pad, jnp.float64)), float)[:n]
         check_pose_diversity(T_be)
-        lm, cost_fn, px_fn, normal_fn = _compiled(fk, opts.loss, opts.iterations)
+        step_fn, cost_fn, px_fn = _compiled(fk, opts.loss)
         m = _padded_size(n)
         mask = np.ones(n, bool)
         data = _data(samples, opts, mask)
@@ -341,7 +360,7 @@ def calibrate(samples: CalibrationSamples, fk: FkFn, opts: SolveOptions | None =
 
         rms = np.zeros(n)
         for _ in range(5):
-            state, _ = lm(state, data)
+            state, _ = _levenberg_marquardt(state, data, fk, opts.loss, opts.iterations)
             err = np.asarray(px_fn(state, data))[:n] - samples.corners
             rms = np.sqrt(np.mean(np.sum(err**2, -1), -1))
             if not opts.reject_outliers:
@@ -359,8 +378,8 @@ def calibrate(samples: CalibrationSamples, fk: FkFn, opts: SolveOptions | None =
                                        f"outliers; record more samples and check the arm settles before each frame")
             data = _data(samples, opts, mask)
 
-        H, _ = normal_fn(state, data)
-        H = np.asarray(H)
+        # JᵀWJ at the optimum (the step function returns it for the state it starts from)
+        H = np.asarray(step_fn(state, jnp.asarray(1e-3, jnp.float64), cost_fn(state, data), data)[3])
         pmask = np.asarray(data["param_mask"]) > 0
         Ha = H[np.ix_(pmask, pmask)]
         try:
@@ -369,7 +388,7 @@ def calibrate(samples: CalibrationSamples, fk: FkFn, opts: SolveOptions | None =
             raise CalibrationError("the poses do not determine the camera pose (singular problem); "
                                    "record more varied poses") from None
         dof = max(8 * int(mask.sum()) - 12 - int(np.asarray(data["off_mask"]).sum()) * 0, 1)
-        r_px, r_dq, r_off = (np.asarray(b) for b in _residuals(jnp.zeros(17 + 5 * m), state, data, fk))
+        r_px, r_dq, r_off = (np.asarray(b) for b in _compiled_residuals(fk)(state, data))
         chi2 = float(np.sum(r_px**2) + np.sum(r_dq**2) + np.sum(r_off**2)) / dof
         cov_full = np.zeros((len(H), len(H)))
         cov_full[np.ix_(pmask, pmask)] = cov_a * chi2
@@ -398,7 +417,7 @@ def reprojection_rms(samples: CalibrationSamples, fk: FkFn, T_base_cam: np.ndarr
         s = samples.only_seen()
         opts = SolveOptions()
         data = _data(s, opts, np.ones(len(s), bool))
-        _, _, px_fn, _ = _compiled(fk, "l2", 1)
+        _, _, px_fn = _compiled(fk, "l2")
         err = np.asarray(px_fn(_state(T_base_cam, T_ee_marker, _padded_size(len(s))), data))[: len(s)] - s.corners
     return np.sqrt(np.mean(np.sum(err**2, -1), -1))
 
