@@ -64,6 +64,7 @@ class TrussBatch:
         segment_mask: ``(B, S)`` bool.
         px_per_mm: ``(B,)`` image scale.
         n_candidates: static number C of grasp candidates per truss (pytree metadata).
+        candidate_spacing_mm: static spacing of the candidates along the stem, mm.
     """
 
     centers: jax.Array
@@ -78,6 +79,7 @@ class TrussBatch:
     segment_mask: jax.Array
     px_per_mm: jax.Array
     n_candidates: int
+    candidate_spacing_mm: float = CANDIDATE_SPACING_MM
 
     @property
     def size(self) -> int:
@@ -106,6 +108,7 @@ class TrussBatch:
             "segments": np.asarray(self.segments[i], np.float64)[sm],
             "px_per_mm": float(self.px_per_mm[i]),
             "n_candidates": int(self.n_candidates),
+            "candidate_spacing_mm": float(self.candidate_spacing_mm),
         }
 
 
@@ -113,7 +116,7 @@ jax.tree_util.register_dataclass(
     TrussBatch,
     data_fields=["centers", "radii", "tomato_mask", "peduncle", "peduncle_step", "peduncle_valid",
                  "junction_s", "junction_mask", "segments", "segment_mask", "px_per_mm"],
-    meta_fields=["n_candidates"],
+    meta_fields=["n_candidates", "candidate_spacing_mm"],
 )
 
 
@@ -224,21 +227,25 @@ def _pack_one(f: TrussFeatures, k: int, label: str) -> _Packed:
 
 
 def candidate_count(spans_mm: Iterable[float], spacing_mm: float = CANDIDATE_SPACING_MM) -> int:
-    """Bucketed candidate count C so that C samples over the longest span are <= spacing apart."""
+    """Bucketed candidate count C that covers the longest span with samples ``spacing_mm`` apart."""
     longest = max([0.0, *[float(s) for s in spans_mm]])
-    return bucket(int(math.ceil(longest / spacing_mm)) + 1, CANDIDATE_BUCKETS)
+    return bucket(int(math.ceil(longest / spacing_mm)), CANDIDATE_BUCKETS)
 
 
 def pack_features(features: Sequence[TrussFeatures] | TrussFeatures, *, k: int = DEFAULT_K,
                   n_candidates: int | None = None, min_sizes: dict[str, int] | None = None,
+                  candidate_spacing_mm: float = CANDIDATE_SPACING_MM,
                   dtype: Any = jnp.float32) -> TrussBatch:
     """Pack trusses into a :class:`TrussBatch`.
 
     Args:
         features: one or more :class:`TrussFeatures` (pixels).
         k: peduncle samples K.
-        n_candidates: candidate count C; default: the bucket that keeps candidates
-            <= :data:`CANDIDATE_SPACING_MM` apart on every truss's caged span.
+        n_candidates: candidate count C; default: the bucket that covers every truss's caged span
+            (first to last junction) with candidates ``candidate_spacing_mm`` apart (a smaller
+            C leaves the far end of long spans unsampled).
+        candidate_spacing_mm: candidate spacing along the stem, mm (the same on every truss,
+            so a truss gets the same candidates whatever batch it is packed in).
         min_sizes: lower bounds for the padded sizes ``{"N", "J", "S"}`` (to share a compiled
             function between batches).
         dtype: float dtype of the arrays (float32 default).
@@ -260,7 +267,7 @@ def pack_features(features: Sequence[TrussFeatures] | TrussFeatures, *, k: int =
     if n_candidates is None:
         spans = [(p.junction_s[-1] - p.junction_s[0]) / p.px_per_mm
                  for p in packed if len(p.junction_s) >= 2]
-        n_candidates = candidate_count(spans)
+        n_candidates = candidate_count(spans, candidate_spacing_mm)
     b = len(packed)
     centers = np.zeros((b, n, 2)); radii = np.zeros((b, n)); tmask = np.zeros((b, n), bool)
     ped = np.zeros((b, k, 2)); step = np.zeros(b); pvalid = np.zeros(b, bool)
@@ -282,7 +289,7 @@ def pack_features(features: Sequence[TrussFeatures] | TrussFeatures, *, k: int =
     f = lambda a: jnp.asarray(a, dtype)  # noqa: E731
     return TrussBatch(f(centers), f(radii), jnp.asarray(tmask), f(ped), f(step), jnp.asarray(pvalid),
                       f(js), jnp.asarray(jmask), f(segs), jnp.asarray(smask), f(ppm),
-                      int(n_candidates))
+                      int(n_candidates), float(candidate_spacing_mm))
 
 
 def pack_json(records: Sequence[dict[str, Any]], **kwargs: Any) -> TrussBatch:

@@ -1,7 +1,9 @@
 """Hard grasp-candidate scoring along the peduncle (JAX, batched, fixed shapes).
 
-Candidates are C points spaced evenly in arc length over the caged part of the peduncle, from the
-first to the last junction (outside it condition (a) cannot hold). Each is scored by:
+Candidates are points ``candidate_spacing_mm`` (1 mm) apart in arc length over the caged part of
+the peduncle, from the first to the last junction (outside it condition (a) cannot hold); the
+C - (span / spacing + 1) padding candidates past the last junction are marked invalid (all
+conditions False). Each is scored by:
 
 (a) rigid-part caging: a junction strictly before and one strictly after it along the stem;
 (b) space: at least L (``space_mm``) from every junction along the stem;
@@ -50,9 +52,11 @@ class GraspBatch:
         com: centre of mass ``(B, 2)`` px.
         distance: winner's distance to the centre of mass ``(B,)`` px (inf when not found).
         cand_xy, cand_s, cand_angle: candidates ``(B, C, 2)``, ``(B, C)``, ``(B, C)``.
-        caged, spaced, clear: conditions (a), (b), (c) per candidate ``(B, C)`` bool.
+        caged, spaced, clear: conditions (a), (b), (c) per candidate ``(B, C)`` bool (False on
+            padding candidates past the last junction).
         feasible: all three and the truss usable ``(B, C)`` bool.
         cand_distance: distance to the centre of mass ``(B, C)`` px.
+        cand_valid: ``(B, C)`` bool, a real candidate (not padding past the last junction).
     """
 
     found: jax.Array
@@ -71,6 +75,7 @@ class GraspBatch:
     clear: jax.Array
     feasible: jax.Array
     cand_distance: jax.Array
+    cand_valid: jax.Array
 
 
 jax.tree_util.register_dataclass(
@@ -107,13 +112,27 @@ def _segments_hit_box(u0, v0, u1, v1, ulo, uhi, vlo, vhi):
     return bbox & (f_min <= 0) & (f_max >= 0)
 
 
-def score_candidates(batch: TrussBatch, gripper: jax.Array) -> GraspBatch:
-    """Score the candidates of every truss and pick the winners (pure; jit it or use
-    :func:`plan_batch_jit`).
+def candidate_positions(batch: TrussBatch) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Candidate arc lengths ``s (B, C)`` px, ``candidate_spacing_mm`` apart from half a spacing
+    past the first junction; ``valid (B, C)``: up to the last junction; ``has_pair (B,)``: a peduncle with at
+    least two junctions exists."""
+    jm, js = batch.junction_mask, batch.junction_s
+    has_pair = (jnp.sum(jm, axis=1) >= 2) & batch.peduncle_valid
+    s_lo = jnp.where(has_pair, jnp.min(jnp.where(jm, js, jnp.inf), axis=1), 0.0)
+    s_hi = jnp.where(has_pair, jnp.max(jnp.where(jm, js, -jnp.inf), axis=1), 0.0)
+    step = batch.candidate_spacing_mm * batch.px_per_mm
+    # Half a step in: no candidate sits exactly L (a whole number of mm) from the first junction.
+    s = s_lo[:, None] + step[:, None] * (jnp.arange(batch.n_candidates, dtype=batch.centers.dtype)[None] + 0.5)
+    valid = (s <= s_hi[:, None]) & has_pair[:, None]
+    return jnp.where(valid, s, s_lo[:, None]), valid, has_pair
 
-    Args:
-        batch: B trusses, px.
-        gripper: ``(7,)`` mm, from :func:`gripper_vector`.
+
+def evaluate_positions(batch: TrussBatch, gripper: jax.Array, s: jax.Array) -> dict[str, jax.Array]:
+    """Grasp geometry and conditions (a), (b), (c) at arc lengths ``s (B, C)`` px.
+
+    Returns a dict of ``(B, C)`` arrays: ``xy (B, C, 2)`` px, ``tangent (B, C, 2)``, ``angle``
+    (closing direction, rad), ``caged``, ``spaced``, ``clear`` (bool), ``distance`` to the centre
+    of mass (px), plus ``com (B, 2)`` and ``has_tomatoes (B,)``.
     """
     dt = batch.centers.dtype
     g = jnp.asarray(gripper, dt)
@@ -123,14 +142,8 @@ def score_candidates(batch: TrussBatch, gripper: jax.Array) -> GraspBatch:
     outer = inner + g[1] * ppm
     space = g[3] * ppm
     m_stem, m_tom = g[4] * ppm, g[5] * ppm
-    c = batch.n_candidates
-
     jm, js = batch.junction_mask, batch.junction_s                   # (B, J)
     has_pair = (jnp.sum(jm, axis=1) >= 2) & batch.peduncle_valid
-    s_lo = jnp.where(has_pair, jnp.min(jnp.where(jm, js, jnp.inf), axis=1), 0.0)
-    s_hi = jnp.where(has_pair, jnp.max(jnp.where(jm, js, -jnp.inf), axis=1), 0.0)
-    frac = jnp.linspace(0.0, 1.0, c, dtype=dt)
-    s = s_lo[:, None] + (s_hi - s_lo)[:, None] * frac[None]           # (B, C)
 
     step = batch.peduncle_step
     length = step * (batch.peduncle.shape[1] - 1)
@@ -170,29 +183,45 @@ def score_candidates(batch: TrussBatch, gripper: jax.Array) -> GraspBatch:
         return ex * tx[..., None] + ey * ty[..., None], ex * nx[..., None] + ey * ny[..., None]
     u0, v0 = local(seg[:, :, 0])
     u1, v1 = local(seg[:, :, 1])
-    box = (-hw - m_stem[..., None], hw + m_stem[..., None], a_ - m_stem[..., None], b_ + m_stem[..., None])
+    ms = m_stem[..., None]
+    box = (-hw - ms, hw + ms, a_ - ms, b_ + ms)
     seg_hit = (_segments_hit_box(u0, v0, u1, v1, *box) | _segments_hit_box(u0, -v0, u1, -v1, *box))
     seg_hit = jnp.any(seg_hit & batch.segment_mask[:, None, :], axis=-1)
-    clear = ~tomato_hit & ~seg_hit
 
     com, has_tomatoes = center_of_mass(batch.centers, batch.radii, batch.tomato_mask)
     dist = jnp.sqrt(jnp.sum((p - com[:, None, :]) ** 2, axis=-1))    # (B, C)
-    feasible = caged & spaced & clear & has_tomatoes[:, None]
-    score = jnp.where(feasible, dist, jnp.inf)
-    idx = jnp.argmin(score, axis=1).astype(jnp.int32)
+    return {"xy": p, "tangent": jnp.stack([tx, ty], -1), "angle": wrap_half_pi(jnp.arctan2(ny, nx)),
+            "caged": caged, "spaced": spaced, "clear": ~tomato_hit & ~seg_hit, "distance": dist,
+            "com": com, "has_tomatoes": has_tomatoes}
+
+
+def score_candidates(batch: TrussBatch, gripper: jax.Array) -> GraspBatch:
+    """Score the candidates of every truss and pick the winners (pure; jit it or use
+    :data:`plan_batch_jit`).
+
+    Args:
+        batch: B trusses, px.
+        gripper: ``(7,)`` mm, from :func:`gripper_vector`.
+    """
+    s, valid, has_pair = candidate_positions(batch)
+    e = evaluate_positions(batch, gripper, s)
+    caged, spaced, clear, dist = (e["caged"] & valid, e["spaced"] & valid, e["clear"] & valid,
+                                  e["distance"])
+    feasible = caged & spaced & clear & e["has_tomatoes"][:, None]
+    idx = jnp.argmin(jnp.where(feasible, dist, jnp.inf), axis=1).astype(jnp.int32)
     found = jnp.any(feasible, axis=1)
     pick = lambda a: jnp.take_along_axis(a, idx[:, None], axis=1)[:, 0]  # noqa: E731
-    angle_all = wrap_half_pi(jnp.arctan2(ny, nx))
+    p = e["xy"]
     xy = jnp.where(found[:, None], jnp.take_along_axis(p, idx[:, None, None], axis=1)[:, 0], 0.0)
     reason = jnp.select(
-        [~has_tomatoes, ~batch.peduncle_valid, ~has_pair, ~jnp.any(caged & spaced, axis=1), ~found],
+        [~e["has_tomatoes"], ~batch.peduncle_valid, ~has_pair, ~jnp.any(caged & spaced, axis=1), ~found],
         [1, 2, 3, 4, 5], 0).astype(jnp.int32)
     return GraspBatch(
-        found=found, reason=reason, xy=xy, angle=jnp.where(found, pick(angle_all), 0.0),
-        s=jnp.where(found, pick(s), 0.0), index=idx, com=com,
+        found=found, reason=reason, xy=xy, angle=jnp.where(found, pick(e["angle"]), 0.0),
+        s=jnp.where(found, pick(s), 0.0), index=idx, com=e["com"],
         distance=jnp.where(found, pick(dist), jnp.inf),
-        cand_xy=p, cand_s=s, cand_angle=angle_all, caged=caged, spaced=spaced, clear=clear,
-        feasible=feasible, cand_distance=dist)
+        cand_xy=p, cand_s=s, cand_angle=e["angle"], caged=caged, spaced=spaced, clear=clear,
+        feasible=feasible, cand_distance=dist, cand_valid=valid)
 
 
 #: Compiled :func:`score_candidates`; recompiles only when a padded size (B, N, K, J, S, C) changes.

@@ -61,7 +61,8 @@ def reference_plan(truss: dict[str, Any], gripper: GripperParams | None = None) 
 
     Returns:
         dict with found, reason, xy (2,), angle, s, index, com, distance and the per-candidate
-        arrays cand_xy (C, 2), cand_s, cand_angle, caged, spaced, clear, feasible, cand_distance.
+        arrays cand_xy (C, 2), cand_s, cand_angle, caged, spaced, clear, feasible, cand_distance,
+        cand_valid (geometry only on valid candidates).
     """
     g = gripper or GripperParams.default()
     ppm = truss["px_per_mm"]
@@ -76,14 +77,20 @@ def reference_plan(truss: dict[str, Any], gripper: GripperParams | None = None) 
     has_pair = has_ped and len(js) >= 2
     s_lo, s_hi = (js[0], js[-1]) if has_pair else (0.0, 0.0)
     length = step * (len(poly) - 1) if has_ped else 0.0
-    out = {k: np.zeros(c, bool) for k in ("caged", "spaced", "clear", "feasible")}
+    out = {k: np.zeros(c, bool) for k in ("caged", "spaced", "clear", "feasible", "cand_valid")}
     out.update(cand_xy=np.zeros((c, 2)), cand_s=np.zeros(c), cand_angle=np.zeros(c),
                cand_distance=np.zeros(c))
+    spacing = truss["candidate_spacing_mm"] * ppm
     for i in range(c):
-        s = s_lo + (s_hi - s_lo) * i / (c - 1)
-        out["cand_s"][i] = s
-        if not has_ped:
+        s = s_lo + spacing * (i + 0.5)
+        if not has_pair or s > s_hi:       # padding past the last junction: no candidate
+            s = s_lo
+            out["cand_s"][i] = s
+            if has_ped:
+                out["cand_xy"][i] = _point_at(poly, step, s)
             continue
+        out["cand_s"][i] = s
+        out["cand_valid"][i] = True
         p = _point_at(poly, step, s)
         chord = _point_at(poly, step, min(s + half_w, length)) - _point_at(poly, step, max(s - half_w, 0.0))
         n = np.hypot(*chord)

@@ -1,0 +1,124 @@
+"""``vinejax plan``: fill the ``grasp`` field of features JSON files (batched, one JAX call)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from vinejax.errors import InputError
+from vinejax.features import TrussFeatures
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "plan", help="plan caging grasps for features JSON files",
+        description="Plan the caging grasp of each truss (features JSON as written by "
+                    "'vinejax detect') and fill its 'grasp' field. Without --out the results are "
+                    "only printed; --force updates the input files in place.")
+    p.add_argument("inputs", nargs="+", metavar="FEATURES_JSON_OR_DIR",
+                   help="features JSON files or folders of them (LabelMe and *_info.json are skipped)")
+    p.add_argument("--out", type=Path, help="folder for the updated JSON files (and plots)")
+    p.add_argument("--plot", action="store_true",
+                   help="also write <name>_grasp.png: candidates (black) and the grasp (red box)")
+    p.add_argument("--images", type=Path, help="folder with the images to draw on (default: "
+                   "beside the JSON); a blank canvas when not found")
+    p.add_argument("--gripper", type=Path, help="gripper JSON (default robots/pincherx150/gripper.json)")
+    p.add_argument("--force", action="store_true", help="overwrite existing outputs / update in place")
+    p.set_defaults(func=run_plan)
+
+
+def _collect(inputs: list[str]) -> list[Path]:
+    files: list[Path] = []
+    for item in inputs:
+        p = Path(item)
+        if p.is_dir():
+            cands = sorted(q for q in p.glob("*.json") if not q.name.endswith("_info.json"))
+            files.extend(q for q in cands if _is_features(q))
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise InputError(f"{p}: no such file or folder")
+    if not files:
+        raise InputError("no features JSON files found")
+    return files
+
+
+def _is_features(p: Path) -> bool:
+    try:
+        d = json.loads(p.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError):
+        return False
+    return isinstance(d, dict) and "px_per_mm" in d and "shapes" not in d
+
+
+def _find_image(f: TrussFeatures, json_path: Path, images: Path | None) -> np.ndarray | None:
+    if not f.image:
+        return None
+    for folder in ([images] if images else []) + [json_path.parent]:
+        q = folder / Path(f.image).name
+        if q.is_file():
+            import cv2
+            bgr = cv2.imread(str(q), cv2.IMREAD_COLOR)
+            if bgr is not None:
+                return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    return None
+
+
+def run_plan(args: argparse.Namespace) -> int:
+    import time
+
+    from vinejax.geometry.batch import pack_features
+    from vinejax.geometry.gripper import GripperParams
+    from vinejax.geometry.plan import grasp_from_batch, plan_batch
+
+    files = _collect(args.inputs)
+    gripper = GripperParams.load(args.gripper) if args.gripper else GripperParams.default()
+    if args.plot and args.out is None:
+        raise InputError("--plot needs --out DIR")
+    if args.out is None and not args.force:
+        targets = [None] * len(files)
+    elif args.out is None:
+        targets = list(files)
+    else:
+        if args.out.exists() and not args.out.is_dir():
+            raise InputError(f"{args.out}: exists and is not a folder")
+        targets = [args.out / p.name for p in files]
+        clash = [t for t in targets if t.exists()]
+        if clash and not args.force:
+            raise InputError(f"{clash[0]} exists (use --force to overwrite)")
+        args.out.mkdir(parents=True, exist_ok=True)
+    features = [TrussFeatures.load(p) for p in files]
+    t0 = time.perf_counter()
+    batch = pack_features(features)
+    result = plan_batch(batch, gripper)
+    result.found.block_until_ready()
+    ms = (time.perf_counter() - t0) * 1e3 / len(files)
+    n_found = 0
+    for i, (f, src, dst) in enumerate(zip(features, files, targets)):
+        grasp = grasp_from_batch(result, i, float(f.px_per_mm))
+        f.grasp = grasp
+        f.timing_ms["grasp"] = ms
+        if grasp.found:
+            n_found += 1
+            line = f"{src.name}: grasp at ({grasp.xy[0]:.1f}, {grasp.xy[1]:.1f}) px, closing angle {grasp.angle:.3f} rad"
+        else:
+            line = f"{src.name}: no grasp ({grasp.reason})"
+        print(line)
+        if dst is not None:
+            f.save(dst)
+        if args.plot:
+            from vinejax.geometry.plot import draw_grasp
+            import cv2
+            feas = np.asarray(result.feasible[i])
+            cands = (np.asarray(result.cand_xy[i])[feas], np.asarray(result.cand_angle[i])[feas])
+            img = draw_grasp(_find_image(f, src, args.images), f, grasp, candidates=cands, gripper=gripper)
+            png = args.out / f"{src.stem}_grasp.png"
+            if png.exists() and not args.force:
+                raise InputError(f"{png} exists (use --force to overwrite)")
+            cv2.imwrite(str(png), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    print(f"{n_found}/{len(files)} trusses with a grasp", file=sys.stderr)
+    return 0
