@@ -47,6 +47,7 @@ ADDR_HARDWARE_ERROR = 70
 ADDR_GOAL_PWM = 100
 ADDR_PROFILE_ACCELERATION = 108
 ADDR_GOAL_POSITION = 116
+ADDR_MOVING_STATUS = 123
 ADDR_PRESENT_LOAD = 126
 ADDR_PRESENT_POSITION = 132
 ADDR_PRESENT_VOLTAGE = 144
@@ -54,6 +55,9 @@ STATE_LENGTH = 12  # load 126/2, velocity 128/4, position 132/4
 MOVE_LENGTH = 12  # profile acceleration 108/4, profile velocity 112/4, goal position 116/4
 
 RPM_UNIT = 0.229  # rev/min per Present Velocity unit
+#: Pauses between the tries of a transaction that failed (a busy host can miss the SDK's ~34 ms
+#: reply window once or twice; a servo that is really gone fails all of them).
+RETRY_PAUSES_S = (0.005, 0.02, 0.05)
 MAX_PROFILE_MS = 32767
 
 
@@ -165,6 +169,9 @@ class PincherArm:
         self._sync_state = GroupSyncRead(handler, self._ph, ADDR_PRESENT_LOAD, STATE_LENGTH)
         for sid in self._state_ids:
             self._sync_state.addParam(sid)
+        self._sync_moving = GroupSyncRead(handler, self._ph, ADDR_MOVING_STATUS, 1)
+        for s in self._arm:
+            self._sync_moving.addParam(s.id)
         self._sync_faults = GroupSyncRead(handler, self._ph, ADDR_HARDWARE_ERROR, 1)
         for sid in table.ids:
             self._sync_faults.addParam(sid)
@@ -197,6 +204,7 @@ class PincherArm:
         """
         table = table or ServoTable.load()
         guard = GoalGuard(table, table_z=table_z, clearance_m=clearance_m)
+        guard.warm_up()  # compile the FK now, not in the middle of the first move
         handler = open_port(port, baud)
         arm = cls(handler, table, guard, port, baud)
         try:
@@ -241,31 +249,32 @@ class PincherArm:
     def _fault(self, servo_id: int, reason: str) -> ServoFault:
         return ServoFault(servo_id, self.table.joint_of(servo_id), reason)
 
-    def _read(self, servo_id: int, addr: int, size: int, retries: int = 1) -> bytes:
-        """READ with one retry; ServoFault on failure or a status error."""
+    def _read(self, servo_id: int, addr: int, size: int) -> bytes:
+        """READ, tried up to 3 times; ServoFault on failure or a status error."""
         result, error, data = COMM_RX_TIMEOUT, 0, []
-        for attempt in range(retries + 1):
+        for attempt, pause in enumerate(RETRY_PAUSES_S):
             data, result, error = self._ph.readTxRx(self._port, servo_id, addr, size)
             if result == COMM_SUCCESS:
                 break
-            if attempt < retries:
-                self._event(servo_id, "retry", f"READ {addr}/{size}: {_result_reason(result)}")
+            self._event(servo_id, "retry", f"READ {addr}/{size} try {attempt + 1}: {_result_reason(result)}")
+            time.sleep(pause)
         if result != COMM_SUCCESS:
             raise self._fault(servo_id, _result_reason(result))
         if error & 0x7F:
             raise self._fault(servo_id, f"READ {addr}/{size} refused: {P.describe_status_error(error)}")
         return bytes(data)
 
-    def _write(self, servo_id: int, addr: int, value: int, size: int, retries: int = 1) -> int:
-        """WRITE with status; returns the error byte's alert bit. ServoFault on failure."""
+    def _write(self, servo_id: int, addr: int, value: int, size: int) -> int:
+        """WRITE with status, tried up to 3 times (writes here are idempotent); returns the error
+        byte's alert bit. ServoFault on failure."""
         data = list(P.le_bytes(value, size))
         result, error = COMM_RX_TIMEOUT, 0
-        for attempt in range(retries + 1):
+        for attempt, pause in enumerate(RETRY_PAUSES_S):
             result, error = self._ph.writeTxRx(self._port, servo_id, addr, size, data)
             if result == COMM_SUCCESS:
                 break
-            if attempt < retries:
-                self._event(servo_id, "retry", f"WRITE {addr}/{size}: {_result_reason(result)}")
+            self._event(servo_id, "retry", f"WRITE {addr}/{size} try {attempt + 1}: {_result_reason(result)}")
+            time.sleep(pause)
         if result != COMM_SUCCESS:
             raise self._fault(servo_id, _result_reason(result))
         if error & 0x7F:
@@ -311,10 +320,11 @@ class PincherArm:
         bad: list[tuple[int, int]] = []
         for s in ids:
             res, err, payload = COMM_RX_TIMEOUT, 0, []
-            for _ in range(2):
+            for pause in RETRY_PAUSES_S:
                 payload, res, err = self._ph.readTxRx(self._port, s, addr, size)
                 if res == COMM_SUCCESS:
                     break
+                time.sleep(pause)
             if res != COMM_SUCCESS:
                 bad.append((s, res))
                 continue
@@ -337,10 +347,11 @@ class PincherArm:
         missing: list[ServoSpec] = []
         for s in self.table.servos:
             model, result = None, COMM_RX_TIMEOUT
-            for _ in range(2):
+            for pause in RETRY_PAUSES_S:
                 model, result, _err = self._ph.ping(self._port, s.id)
                 if result == COMM_SUCCESS:
                     break
+                time.sleep(pause)
             if result != COMM_SUCCESS:
                 missing.append(s)
             elif model != self.table.model_number:
@@ -617,9 +628,16 @@ class PincherArm:
             return True
         return self.wait_until_reached(q, duration_s + timeout_s, tol_rad)
 
+    def profile_running(self) -> bool:
+        """True while any arm servo still runs its motion profile (Moving Status bit 1, one Sync Read)."""
+        with self._lock:
+            ids = [s.id for s in self._arm]
+            data, _ = self._robust_sync_read(self._sync_moving, ids, ADDR_MOVING_STATUS, 1)
+            return any(data[i][0] & 0x02 for i in ids)
+
     def wait_until_reached(self, q, timeout_s: float, tol_rad: float = 0.02) -> bool:
-        """Poll the state until all joints are within ``tol_rad`` of ``q`` and still (True) or the
-        timeout passes (False). ServoFault on a hardware error."""
+        """Poll the state until every joint is within ``tol_rad`` of ``q``, still, and its profile
+        has ended (True), or the timeout passes (False). ServoFault on a hardware error."""
         q = np.asarray(q, dtype=np.float64)
         deadline = time.monotonic() + timeout_s
         reached = False
@@ -627,7 +645,7 @@ class PincherArm:
             s = self.read_state()
             close = np.all(np.abs(s.position - q) <= tol_rad)
             still = np.all(np.abs(s.velocity) < 0.05)
-            if close and still:
+            if close and still and not self.profile_running():
                 reached = True
                 break
             if time.monotonic() > deadline:

@@ -159,8 +159,15 @@ class _Trajectory:
         return self.theta1 - 0.5 * v / Ta * rest * rest, v * rest / Ta, True
 
 
-def _trapezoid_times(delta: float, time_based: bool, prof_vel: int, prof_acc: int, vel_limit: int) -> tuple[float, float]:
-    """(total time, acceleration time) in s of a move of |delta| rad under the servo's profile."""
+def _trapezoid_times(delta: float, time_based: bool, prof_vel: int, prof_acc: int, vel_limit: int,
+                     time_scale: float = 1.0) -> tuple[float, float]:
+    """(total time, acceleration time) in s of a move of |delta| rad under the servo's profile,
+    divided by ``time_scale`` (an emulator running faster than real time)."""
+    T, Ta = _trapezoid_times_real(delta, time_based, prof_vel, prof_acc, vel_limit)
+    return T / time_scale, Ta / time_scale
+
+
+def _trapezoid_times_real(delta: float, time_based: bool, prof_vel: int, prof_acc: int, vel_limit: int) -> tuple[float, float]:
     dist = abs(delta)
     max_speed = max(vel_limit, 1) * _RPM_UNIT * 2 * math.pi / 60
     if time_based and prof_vel > 0:
@@ -290,7 +297,8 @@ class EmulatedServo:
         self.refresh(now)
         return 0, bytes(self.table[addr : addr + size])
 
-    def write(self, addr: int, data: bytes, now: float, log: "GoalLog", addressed: int, inst: int) -> int:
+    def write(self, addr: int, data: bytes, now: float, log: "GoalLog", addressed: int, inst: int,
+              write_log: list | None = None) -> int:
         """Apply a write; returns the status error number (0 = done). All or nothing."""
         end = addr + len(data)
         if not data or end > TABLE_SIZE:
@@ -323,6 +331,8 @@ class EmulatedServo:
                 return P.ERR_DATA_LIMIT
         for it, value in updates:
             self._apply(it, value, now)
+        if write_log is not None:
+            write_log.append((now, self.id, addr, bytes(data)))
         return 0
 
     def _apply(self, it: Item, value: int, now: float) -> None:
@@ -370,8 +380,10 @@ class EmulatedServo:
 class _Joint:
     """A mechanical degree of freedom driven by one master servo and optional shadows."""
 
-    def __init__(self, name: str, theta: float, gravity: float = 0.0, stops: tuple[float, float] | None = None):
+    def __init__(self, name: str, theta: float, gravity: float = 0.0, stops: tuple[float, float] | None = None,
+                 time_scale: float = 1.0):
         self.name = name
+        self.time_scale = time_scale
         self.servos: list[EmulatedServo] = []
         self.traj = _Trajectory(theta0=theta, t0=0.0, theta1=theta)
         self.gravity = gravity  # load in 0.1 % at sin(theta) = 1
@@ -400,7 +412,7 @@ class _Joint:
             return
         if s.mode == 16:  # PWM
             pwm = s.get("goal_pwm")
-            omega = s._frame_sign() * pwm / _PWM_MAX * _NO_LOAD_SPEED
+            omega = s._frame_sign() * pwm / _PWM_MAX * _NO_LOAD_SPEED * self.time_scale
             lo, hi = self.stops if self.stops else (-math.inf, math.inf)
             if self.obstacle is not None and omega < 0:
                 lo = max(lo, self.obstacle) if theta >= self.obstacle else lo
@@ -408,7 +420,7 @@ class _Joint:
             return
         target = s.goal_theta if s.goal_theta is not None else theta
         T, Ta = _trapezoid_times(target - theta, s.time_based, s.get("profile_velocity"),
-                                 s.get("profile_acceleration"), s.get("velocity_limit"))
+                                 s.get("profile_acceleration"), s.get("velocity_limit"), self.time_scale)
         self.traj = _Trajectory(theta0=theta, t0=now, theta1=target, duration=T, accel=Ta)
 
     def load(self, now: float, who: EmulatedServo) -> float:
@@ -420,7 +432,7 @@ class _Joint:
             pwm = who.get("goal_pwm")
             force = pwm / _PWM_MAX * 1000 * who._frame_sign()
             return force if not moving else 0.1 * force
-        load = self.gravity * math.sin(theta) + 100.0 * omega / math.pi
+        load = self.gravity * math.sin(theta) + 100.0 * omega / (math.pi * self.time_scale)
         # a shadow whose Homing Offset disagrees with its master pulls against it
         driver = self._driver()
         if driver is not None and driver is not who and who.goal_theta is not None and driver.goal_theta is not None:
@@ -468,6 +480,7 @@ class ServoChainEmulator:
         self.servos = {s.id: s for s in servos}
         self.joints = joints
         self.goal_log = GoalLog()
+        self.write_log: list[tuple[float, int, int, bytes]] = []  # (t, servo id, address, data) applied
         self.packet_counts: Counter[int] = Counter()
         self._faults = _Faults()
         self._lock = threading.RLock()
@@ -482,13 +495,20 @@ class ServoChainEmulator:
     # --- construction -----------------------------------------------------------------------
     @classmethod
     def px150(cls, table: ServoTable | None = None, *, pose: str = "sleep",
-              shadow_offsets: dict[int, int] | None = None) -> "ServoChainEmulator":
+              shadow_offsets: dict[int, int] | None = None, configured: bool = False,
+              time_scale: float = 1.0) -> "ServoChainEmulator":
         """The PincherX 150 chain as it arrives from the factory: IDs, baud and secondary IDs set,
         everything else at the XL430 defaults; the arm resting in ``pose`` (a name in servos.json).
 
         ``shadow_offsets``: mounting offset (ticks) of each shadow relative to its master
         (default {3: +7, 5: -11}); only the driver's Homing Offset calibration cancels it.
+        ``configured``: the EEPROM as a previous driver session left it (drive and operating
+        modes, limits, calibrated shadows), so connecting needs no torque drop.
+        ``time_scale``: the mechanics run this many times faster than real time (fast simulations;
+        profile registers stay in ms, present velocities read faster accordingly).
         """
+        if not time_scale > 0:
+            raise ValueError(f"time_scale must be > 0, got {time_scale}")
         table = table or ServoTable.load()
         offsets = {3: 7, 5: -11} if shadow_offsets is None else shadow_offsets
         q0 = dict(zip(table.arm_joints, table.poses[pose]))
@@ -501,9 +521,11 @@ class ServoChainEmulator:
         for spec in table.servos:
             if spec.joint not in joints:
                 if spec.joint == "gripper":
-                    joints[spec.joint] = _Joint("gripper", g.angle_from_finger(opened), stops=stops)
+                    joints[spec.joint] = _Joint("gripper", g.angle_from_finger(opened), stops=stops,
+                                                time_scale=time_scale)
                 else:
-                    joints[spec.joint] = _Joint(spec.joint, q0.get(spec.joint, 0.0), gravity.get(spec.joint, 0.0))
+                    joints[spec.joint] = _Joint(spec.joint, q0.get(spec.joint, 0.0), gravity.get(spec.joint, 0.0),
+                                                time_scale=time_scale)
             joint = joints[spec.joint]
             servo = EmulatedServo(spec.id, spec.name, joint, mount_sign=-1 if spec.reverse else 1,
                                   mount_offset=offsets.get(spec.id, 0) if spec.is_shadow else 0)
@@ -514,6 +536,21 @@ class ServoChainEmulator:
             servos.append(servo)
         for joint in joints.values():  # master first: it drives the joint when torqued
             joint.servos.sort(key=lambda s: s.secondary_id is not None)
+        if configured:
+            for spec, servo in zip(table.servos, servos):
+                servo.set("return_delay_time", table.return_delay_time)
+                servo.set("drive_mode", spec.drive_mode)
+                servo.set("operating_mode", spec.operating_mode_value)
+                servo.set("secondary_id", 255 if spec.secondary_id is None else spec.secondary_id)
+                servo.set("velocity_limit", table.velocity_limit)
+                servo.set("min_position_limit", spec.min_ticks)
+                servo.set("max_position_limit", spec.max_ticks)
+            for spec, servo in zip(table.servos, servos):
+                if spec.is_shadow:
+                    master = servo.joint.servos[0]
+                    theta = servo.joint.traj.theta1
+                    raw = servo.ticks_of(theta) - servo.get("homing_offset")
+                    servo.set("homing_offset", int(round(master.ticks_of(theta) - raw)))
         return cls(servos, joints)
 
     # --- lifecycle ---------------------------------------------------------------------------
@@ -637,7 +674,7 @@ class ServoChainEmulator:
             else:
                 addr = P.le_value(prm[0:2])
                 for s in targets:
-                    err = s.write(addr, prm[2:], now, self.goal_log, pkt.dxl_id, inst)
+                    err = s.write(addr, prm[2:], now, self.goal_log, pkt.dxl_id, inst, self.write_log)
                     if s in own:
                         status(s, err)
         elif inst == P.SYNC_READ and pkt.dxl_id == P.BROADCAST_ID and len(prm) >= 4:
@@ -656,13 +693,13 @@ class ServoChainEmulator:
                     sid, data = body[k], body[k + 1 : k + step]
                     for s in alive:
                         if s.id == sid or s.secondary_id == sid:
-                            s.write(addr, data, now, self.goal_log, sid, inst)
+                            s.write(addr, data, now, self.goal_log, sid, inst, self.write_log)
         elif inst == P.REBOOT:
             for s in own:
                 status(s, 0, kind="ping")
             for s in targets:
                 s.reset_ram(now)
-                s.booting_until = now + _BOOT_S
+                s.booting_until = now + _BOOT_S / s.joint.time_scale
         else:
             for s in own:
                 status(s, P.ERR_INSTRUCTION)

@@ -152,6 +152,12 @@ class GoalGuard:
                 )
         return q
 
+    def warm_up(self) -> None:
+        """Run the FK once at the shapes :meth:`check` uses (JAX compiles on the first call)."""
+        mid = 0.5 * (self.lower + self.upper)
+        check_points(np.tile(mid, (self.n_path + 1, 1)))
+        check_points(mid[None, :])
+
     def lowest_point(self, q) -> float:
         """The lowest check point's z (m) at q (5,)."""
         pts = check_points(self.as_goal(q)[None, :])
