@@ -144,3 +144,32 @@ def test_other_image_size():
 def test_bad_arguments(kwargs):
     with pytest.raises(InputError):
         generate_truss(0, **kwargs)
+
+
+def test_pedicels_part_visibly_from_the_peduncle(truss):
+    lay = truss.layout
+    ped = lay.peduncle
+    for br, ti, k in zip(lay.pedicels, lay.pedicel_tomato, _junction_of_pedicel(lay)):
+        tangent = ped[k + 1] - ped[k - 1]
+        first = br[3] - br[0]
+        cos = abs(np.dot(tangent, first)) / (np.linalg.norm(tangent) * np.linalg.norm(first))
+        assert np.degrees(np.arccos(min(cos, 1.0))) > 30.0
+        length = np.linalg.norm(np.diff(br, axis=0), axis=1).sum()
+        assert length > 0.45 * lay.radii[ti]
+
+
+def _junction_of_pedicel(lay):
+    return [int(lay.junction_index[np.argmin(np.linalg.norm(lay.junctions - br[0], axis=1))])
+            for br in lay.pedicels]
+
+
+def test_junctions_are_where_the_stem_skeleton_branches(truss):
+    from scipy.ndimage import convolve
+    from skimage.morphology import skeletonize
+
+    skel = skeletonize(truss.stem_mask)
+    neighbours = convolve(skel.astype(int), np.ones((3, 3), int), mode="constant") - 1
+    branch_points = np.argwhere(skel & (neighbours >= 3))[:, ::-1].astype(float)
+    for j in truss.truth.junctions:
+        d_mm = np.min(np.linalg.norm(branch_points - j, axis=1)) / truss.px_per_mm
+        assert d_mm < 5.0

@@ -147,10 +147,12 @@ def arc_position(polyline: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 
 def features_to_labelme(f: TrussFeatures, image_path: str, *, with_stem: bool = True,
-                        rim_angle: float = -math.pi / 4) -> dict[str, Any]:
+                        rim_angle: float = -math.pi / 4, flags: dict[str, bool] | None = None
+                        ) -> dict[str, Any]:
     """LabelMe dict of ``f``: tomato circles, junction and end points (+ stem linestrips).
 
-    The rim point of each circle lies at ``rim_angle`` (rad, image frame) from its centre.
+    The rim point of each circle lies at ``rim_angle`` (rad, image frame) from its centre;
+    ``flags`` become LabelMe's image-level flags.
     """
     def shape(label: str, kind: str, pts: np.ndarray) -> dict[str, Any]:
         return {"label": label, "points": [[float(x), float(y)] for x, y in np.reshape(pts, (-1, 2))],
@@ -166,7 +168,7 @@ def features_to_labelme(f: TrussFeatures, image_path: str, *, with_stem: bool = 
             shapes.append(shape("peduncle", "linestrip", f.peduncle))
         shapes += [shape("pedicel", "linestrip", b) for b in f.branches]
     w, h = f.image_size if f.image_size is not None else (None, None)
-    return {"version": LABELME_VERSION, "flags": {}, "shapes": shapes, "imagePath": image_path,
+    return {"version": LABELME_VERSION, "flags": dict(flags or {}), "shapes": shapes, "imagePath": image_path,
             "imageData": None, "imageHeight": h, "imageWidth": w}
 
 

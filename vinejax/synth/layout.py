@@ -135,10 +135,12 @@ def _spine(rng: np.random.Generator, length: float, step: float = 0.25):
 
 
 def _relax(centers: np.ndarray, radii: np.ndarray, anchors: np.ndarray, min_gap: np.ndarray,
-           iterations: int = 80) -> np.ndarray:
+           stem: np.ndarray, stem_clearance: np.ndarray, iterations: int = 80) -> np.ndarray:
     """Push tomatoes apart until neighbours at most touch-ish, while staying near their anchors.
 
-    ``min_gap[i, j]`` is the smallest allowed centre distance as a fraction of ``r_i + r_j``.
+    ``min_gap[i, j]`` is the smallest allowed centre distance as a fraction of ``r_i + r_j``;
+    tomato ``i``'s centre (its calyx) also keeps ``stem_clearance[i]`` mm from the peduncle points
+    ``stem`` (S, 2), so that its pedicel is visible (0 = no constraint, the terminal tomato).
     """
     c = centers.copy()
     n = len(c)
@@ -154,7 +156,26 @@ def _relax(centers: np.ndarray, radii: np.ndarray, anchors: np.ndarray, min_gap:
                     push = 0.5 * (need - dist)
                     c[i] -= u * push
                     c[j] += u * push
+        for i in np.nonzero(stem_clearance > 0)[0]:
+            d = c[i] - stem
+            dist = np.hypot(d[:, 0], d[:, 1])
+            k = int(np.argmin(dist))
+            if dist[k] < stem_clearance[i]:
+                u = d[k] / dist[k] if dist[k] > 1e-9 else np.array([0.0, 1.0])
+                c[i] = stem[k] + u * stem_clearance[i]
     return c
+
+
+#: Smallest angle between a pedicel's first direction and the peduncle, rad.
+MIN_BRANCH_ANGLE = np.radians(40.0)
+
+
+def _clamp_branch_direction(direction: float, tangent: float) -> float:
+    """``direction`` (rad) moved, if needed, to at least MIN_BRANCH_ANGLE from both peduncle directions."""
+    rel = (direction - tangent + np.pi) % (2 * np.pi) - np.pi          # in (-pi, pi]
+    side = 1.0 if rel >= 0 else -1.0
+    mag = float(np.clip(abs(rel), MIN_BRANCH_ANGLE, np.pi - MIN_BRANCH_ANGLE))
+    return tangent + side * mag
 
 
 def random_layout(rng: np.random.Generator, n_tomatoes: int) -> TrussLayout:
@@ -207,7 +228,10 @@ def random_layout(rng: np.random.Generator, n_tomatoes: int) -> TrussLayout:
         p, t = at(length)
         anchors[-1] = p
     gap = rng.uniform(0.94, 1.03, (n, n))
-    centers = _relax(anchors, radii, anchors, np.minimum(gap, gap.T))
+    clearance = rng.uniform(0.5, 0.6, n) * radii
+    if terminal:
+        clearance[-1] = 0.0
+    centers = _relax(anchors, radii, anchors, np.minimum(gap, gap.T), xy[::4], clearance)
 
     # Peduncle polyline with the junctions as exact vertices, ~1 mm apart.
     s_grid = np.unique(np.concatenate([np.arange(0.0, length, 1.0), s_junction, [length]]))
@@ -228,15 +252,20 @@ def random_layout(rng: np.random.Generator, n_tomatoes: int) -> TrussLayout:
                   - 0.2 * u)
     width[: 4] *= 1.15
 
-    # Pedicels: curved, from the junction to the calyx on top of the tomato.
+    # Pedicels: curved, from the junction to the calyx on top of the tomato. They leave the
+    # peduncle at a clear angle (>= MIN_BRANCH_ANGLE), so the junction a labeller marks is where
+    # the pedicel visibly parts from the peduncle, not further along.
     pedicels, pedicel_w, pedicel_t = [], [], []
     for k, g in enumerate(groups):
         p0 = ped[j_index[k]]
+        tangent = ped[min(j_index[k] + 1, len(ped) - 1)] - ped[max(j_index[k] - 1, 0)]
+        tangent /= np.linalg.norm(tangent)
         for ti in g:
             target = centers[ti] + rng.normal(0.0, 0.06, 2) * radii[ti]
             v = target - p0
-            bend = rng.uniform(-0.25, 0.25)
-            ctrl = p0 + 0.5 * v + bend * np.array([-v[1], v[0]])
+            start = _clamp_branch_direction(
+                np.arctan2(v[1], v[0]) + rng.uniform(-0.3, 0.3), np.arctan2(tangent[1], tangent[0]))
+            ctrl = p0 + 0.5 * np.linalg.norm(v) * np.array([np.cos(start), np.sin(start)])
             pedicels.append(_bezier(p0, ctrl, target))
             pedicel_w.append(w0 * rng.uniform(0.7, 1.0))
             pedicel_t.append(ti)

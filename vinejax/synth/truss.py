@@ -46,8 +46,14 @@ class SynthTruss:
     seed: int
 
     def labelme(self, image_path: str | None = None) -> dict[str, Any]:
-        """The LabelMe JSON dict of the truth (like the paper's data set, plus stem linestrips)."""
-        return features_to_labelme(self.truth, image_path or f"{self.seed:06d}.png")
+        """The LabelMe JSON dict of the truth (like the paper's data set, plus stem linestrips).
+
+        Both peduncle ends are ``end`` points; the flag ``terminal_tomato`` says whether the
+        second one lies in the last tomato's calyx (as in the real image 003, whose label marks
+        only the free, cut end).
+        """
+        return features_to_labelme(self.truth, image_path or f"{self.seed:06d}.png",
+                                   flags={"terminal_tomato": bool(self.layout.terminal)})
 
 
 def _place(layout: TrussLayout, rng: np.random.Generator, ppm: float, width: int, height: int
