@@ -227,7 +227,7 @@ def random_layout(rng: np.random.Generator, n_tomatoes: int) -> TrussLayout:
     if terminal:
         p, t = at(length)
         anchors[-1] = p
-    gap = rng.uniform(0.94, 1.03, (n, n))
+    gap = rng.uniform(0.96, 1.03, (n, n))
     clearance = rng.uniform(0.5, 0.6, n) * radii
     if terminal:
         clearance[-1] = 0.0
@@ -279,11 +279,11 @@ def random_layout(rng: np.random.Generator, n_tomatoes: int) -> TrussLayout:
         ang = base + 2 * np.pi * np.arange(n_sepals) / n_sepals + rng.normal(0, 0.18, n_sepals)
         calyces.append(Calyx(
             center=np.asarray(calyx_centers[i], float),
-            disc_mm=rng.uniform(2.5, 4.0),
+            disc_mm=rng.uniform(2.0, 3.5),
             angles=ang,
-            lengths=radii[i] * rng.uniform(0.45, 0.85, n_sepals),
-            widths=rng.uniform(2.5, 4.5, n_sepals),
-            bends=rng.uniform(-0.5, 0.5, n_sepals),
+            lengths=radii[i] * rng.uniform(0.5, 0.9, n_sepals),
+            widths=rng.uniform(2.0, 3.6, n_sepals),
+            bends=rng.uniform(-0.8, 0.8, n_sepals),
         ))
 
     ecc = rng.uniform(0.0, 0.045, n)

@@ -48,7 +48,7 @@ def _draw_calyx(canvas: np.ndarray, calyx: Calyx) -> None:
         step = np.stack([np.cos(heading), np.sin(heading)], 1) * (length / (len(t) - 1))
         centre = calyx.center + np.concatenate([[[0.0, 0.0]], np.cumsum(step[1:], 0)])
         normal = np.stack([-np.sin(heading), np.cos(heading)], 1)
-        half = 0.5 * wb * (1.0 - t) ** 0.8 + 0.35
+        half = 0.5 * wb * (1.0 - t) ** 1.1 + 0.35
         poly = np.concatenate([centre + normal * half[:, None], (centre - normal * half[:, None])[::-1]])
         cv2.fillPoly(canvas, [_fixed(poly)], 255, cv2.LINE_AA, _SHIFT)
     c = _fixed(calyx.center)
@@ -148,10 +148,12 @@ def _draw_truss(img: np.ndarray, lay: TrussLayout, rng: np.random.Generator
     # Light mostly from above, a little off-axis; the same for every tomato of the image.
     light = _unit(np.array([rng.normal(0, 0.3), rng.normal(0, 0.3), 1.0]))
     highlights = []
-    for k in range(int(rng.integers(1, 4))):
-        d = _unit(np.array([*(light[:2] + rng.normal(0, 0.35, 2)), 1.0]))
-        highlights.append((d, rng.uniform(0.08, 0.35) if k else rng.uniform(0.15, 0.45),
-                           rng.uniform(0.004, 0.03)))
+    for k in range(int(rng.integers(2, 5))):  # one broad reflection, a few sharp glints
+        d = _unit(np.array([*(light[:2] + rng.normal(0, 0.3, 2)), 1.0]))
+        if k == 0:
+            highlights.append((d, rng.uniform(0.12, 0.35), rng.uniform(0.01, 0.03)))
+        else:
+            highlights.append((d, rng.uniform(0.25, 0.7), rng.uniform(0.002, 0.008)))
 
     # Truss silhouette first, for the shadows it casts on the belt.
     sil = np.zeros((h, w), np.uint8)
@@ -189,9 +191,9 @@ def _draw_truss(img: np.ndarray, lay: TrussLayout, rng: np.random.Generator
     stem_shadow = _blur(_shift(a_stem, *(-light[:2] / light[2] * rng.uniform(2.0, 6.0))), 2.0)
     img *= (1.0 - rng.uniform(0.2, 0.4) * stem_shadow)[..., None]
 
-    red = rng.uniform(45, 75)
-    green = np.array([red, red + rng.uniform(25, 45), rng.uniform(25, 50)], np.float32)
-    sepal = green * np.array([rng.uniform(1.0, 1.25), rng.uniform(1.05, 1.3), rng.uniform(0.9, 1.2)],
+    red = rng.uniform(42, 70)
+    green = np.array([red, red + rng.uniform(18, 38), red * rng.uniform(0.55, 0.85)], np.float32)
+    sepal = green * np.array([rng.uniform(1.05, 1.3), rng.uniform(1.1, 1.35), rng.uniform(0.8, 1.1)],
                              np.float32)
     binary = (a_stem > 0.5).astype(np.uint8)
     depth = cv2.distanceTransform(binary, cv2.DIST_L2, 3)
@@ -225,7 +227,7 @@ def render(lay: TrussLayout, width: int, height: int, rng: np.random.Generator) 
     cx, cy = w * rng.uniform(0.4, 0.6), h * rng.uniform(0.4, 0.6)
     vignette = 1.0 - rng.uniform(0.04, 0.18) * 0.5 * (((xx - cx) / (w / 2)) ** 2 + ((yy - cy) / (h / 2)) ** 2)
     img *= (vignette * _smooth_field(rng, w, h, rng.uniform(0.02, 0.06)))[..., None]
-    img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.5, 1.2))
+    img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.4, 0.9))
     noise_sigma = np.float32(rng.uniform(1.0, 3.5))
     img += rng.standard_normal(img.shape, dtype=np.float32) * noise_sigma
     rgb = np.clip(img + 0.5, 0, 255).astype(np.uint8)
