@@ -1,0 +1,281 @@
+"""The pick log: one JSON object per line, one line per attempt (plus a few run events).
+
+An attempt line has ``"event": "attempt"`` and the keys ``trial``, ``time`` (ISO 8601 UTC),
+``outcome`` (one of :data:`OUTCOMES`), ``reason``, ``timing_ms``, ``features`` (the features JSON
+of DESIGN.md), ``plan`` (grasp 2D and 3D, tool positions and joint targets per stage, IK errors),
+``motions`` (each executed step: target, reached, largest joint error), ``recovery`` and, in
+simulation, ``truth`` (the true peduncle and junctions) with ``truth_check``. Other lines are run
+events: ``start`` (set-up, mode), ``error`` (a run-level failure with its message),
+``interrupted`` (Ctrl-C: what the arm was left doing) and ``end``.
+
+:func:`replay` re-reads a log, re-checks every attempt against what the library computes from the
+logged data (FK of the joint targets, the grasp re-planned from the logged features, the truth
+check) and re-prints the summary.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from vinejax.errors import InputError, VinejaxError
+from vinejax.features import Grasp2D, TrussFeatures
+
+#: Attempt outcomes: success, or the paper's failure modes.
+OUTCOMES = ("success", "vision", "planning", "control", "overload")
+
+
+def now_iso() -> str:
+    """Current UTC time, ISO 8601 with milliseconds."""
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds")
+
+
+def _clean(v: Any) -> Any:
+    """JSON-safe copy: numpy → Python, non-finite floats → None (a log never holds NaN)."""
+    if isinstance(v, dict):
+        return {str(k): _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _clean(v.tolist())
+    if isinstance(v, (np.floating, float)):
+        f = float(v)
+        return f if math.isfinite(f) else None
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, np.bool_):
+        return bool(v)
+    return v
+
+
+class PickLog:
+    """Append-only JSON-lines writer (flushed after every line, so a crash keeps what happened).
+
+    Args:
+        path: the log file; None = keep records in memory only (:attr:`records`).
+        force: allow replacing an existing file (otherwise InputError).
+    """
+
+    def __init__(self, path: str | Path | None = None, *, force: bool = False):
+        self.path = None if path is None else Path(path)
+        self.records: list[dict[str, Any]] = []
+        self._fh: TextIO | None = None
+        if self.path is not None:
+            if self.path.exists() and not force:
+                raise InputError(f"{self.path} exists; choose another --log or pass --force to replace it")
+            if not self.path.parent.is_dir():
+                raise InputError(f"{self.path.parent}: no such folder for the log")
+            self._fh = self.path.open("w")
+
+    def write(self, record: dict[str, Any]) -> dict[str, Any]:
+        rec = _clean(record)
+        rec.setdefault("time", now_iso())
+        self.records.append(rec)
+        if self._fh is not None:
+            self._fh.write(json.dumps(rec, separators=(",", ":")) + "\n")
+            self._fh.flush()
+        return rec
+
+    def event(self, kind: str, **fields: Any) -> dict[str, Any]:
+        return self.write({"event": kind, **fields})
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
+    def __enter__(self) -> "PickLog":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def read_log(path: str | Path) -> list[dict[str, Any]]:
+    """All records of a pick log; InputError naming the line for anything that is not JSON."""
+    p = Path(path)
+    try:
+        lines = p.read_text().splitlines()
+    except FileNotFoundError:
+        raise InputError(f"{p}: no such log file") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{p}: not a text file") from None
+    out = []
+    for i, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError as e:
+            raise InputError(f"{p}:{i}: not a JSON line ({e.msg})") from None
+        if not isinstance(rec, dict):
+            raise InputError(f"{p}:{i}: a log line must be a JSON object")
+        out.append(rec)
+    return out
+
+
+def attempts(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [r for r in records if r.get("event") == "attempt"]
+
+
+@dataclass
+class Summary:
+    """Counts of a run: attempts, successes and failures by mode, and median timings (ms)."""
+
+    counts: Counter = field(default_factory=Counter)
+    timing_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def attempts(self) -> int:
+        return sum(self.counts.values())
+
+    @property
+    def success_rate(self) -> float:
+        return self.counts["success"] / self.attempts if self.attempts else 0.0
+
+    @classmethod
+    def of(cls, records: list[dict[str, Any]]) -> "Summary":
+        att = attempts(records)
+        counts = Counter({k: 0 for k in OUTCOMES})
+        counts.update(r.get("outcome", "?") for r in att)
+        stages: dict[str, list[float]] = {}
+        for r in att:
+            for k, v in (r.get("timing_ms") or {}).items():
+                if isinstance(v, (int, float)):
+                    stages.setdefault(k, []).append(float(v))
+        return cls(counts, {k: float(np.median(v)) for k, v in stages.items()})
+
+    def table(self) -> str:
+        """The paper-style table: attempts, successes, failures by mode."""
+        cols = ("attempts", "success") + OUTCOMES[1:] + ("success rate",)
+        vals = [str(self.attempts), str(self.counts["success"])] + [str(self.counts[k]) for k in OUTCOMES[1:]]
+        vals.append(f"{100 * self.success_rate:.1f} %")
+        other = sorted(k for k in self.counts if k not in OUTCOMES and self.counts[k])
+        w = [max(len(c), len(v)) for c, v in zip(cols, vals)]
+        lines = ["  ".join(c.rjust(n) for c, n in zip(cols, w)),
+                 "  ".join(v.rjust(n) for v, n in zip(vals, w))]
+        if other:
+            lines.append("unclassified: " + ", ".join(f"{k} {self.counts[k]}" for k in other))
+        keys = [k for k in ("detect", "grasp", "lift", "ik", "plan", "motion", "attempt") if k in self.timing_ms]
+        if keys:
+            lines.append("median ms: " + ", ".join(f"{k} {self.timing_ms[k]:.1f}" for k in keys))
+        return "\n".join(lines)
+
+
+@dataclass
+class ReplayReport:
+    """What :func:`replay` found: the summary and one problem per line that did not re-check."""
+
+    summary: Summary
+    problems: list[str]
+    checked: int
+
+
+def _recheck_attempt(rec: dict[str, Any], chain: Any, gripper: Any, tol_m: float) -> list[str]:
+    """Problems found re-checking one attempt line (empty = consistent)."""
+    from vinejax.control.sim import check_grasp_on_truth
+
+    out: list[str] = []
+    outcome = rec.get("outcome")
+    if outcome not in OUTCOMES:
+        return [f"outcome {outcome!r} is not one of {', '.join(OUTCOMES)}"]
+    feats = None
+    if rec.get("features") is not None:
+        try:
+            feats = TrussFeatures.from_json(rec["features"])
+        except VinejaxError as e:
+            out.append(f"features do not parse: {e}")
+    plan = rec.get("plan") or {}
+    logged_grasp = plan.get("grasp")
+    # planning stage: the grasp re-planned from the logged features is the logged grasp
+    if feats is not None and feats.status == "ok" and logged_grasp is not None and gripper is not None:
+        from vinejax.control.planner import plan_grasp_padded
+
+        g = plan_grasp_padded(feats, gripper)
+        lg = Grasp2D.from_json(logged_grasp)
+        if g.found != lg.found:
+            out.append(f"re-planned grasp found={g.found}, logged found={lg.found}")
+        elif g.found and (np.max(np.abs(g.xy - lg.xy)) > 0.05 or abs(math.remainder(g.angle - lg.angle, math.pi)) > 1e-3):
+            out.append(f"re-planned grasp {np.round(g.xy, 2).tolist()} @ {g.angle:.4f} rad != logged "
+                       f"{np.round(lg.xy, 2).tolist()} @ {lg.angle:.4f} rad")
+    # IK stage: forward kinematics of every joint target lands on its logged tool position
+    targets = plan.get("joint_targets") or {}
+    positions = plan.get("positions") or {}
+    if targets and chain is not None and plan.get("ok"):
+        names = [s for s in targets if s in positions]
+        q = np.asarray([targets[s] for s in names], np.float32)
+        T = np.asarray(chain.fk(q), float)
+        err = np.linalg.norm(T[:, :3, 3] - np.asarray([positions[s] for s in names], float), axis=1)
+        for s, e in zip(names, err):
+            if e > tol_m:
+                out.append(f"FK of the {s} target is {e * 1000:.1f} mm from its logged position")
+    # sim: the truth check recomputed from the logged truth agrees with the log
+    if rec.get("truth") is not None and rec.get("truth_check") is not None and logged_grasp is not None:
+        truth = TrussFeatures.from_json(rec["truth"])
+        chk = check_grasp_on_truth(Grasp2D.from_json(logged_grasp), truth)
+        if chk.ok != bool(rec["truth_check"].get("ok")):
+            out.append(f"truth check now {chk.ok} ({chk.reason}), logged {rec['truth_check'].get('ok')}")
+    # outcome consistent with what was logged
+    motions = rec.get("motions") or []
+    if outcome == "success":
+        if not plan.get("ok"):
+            out.append("success without a complete plan")
+        if any(not m.get("ok", False) for m in motions):
+            out.append("success with a failed motion")
+        if rec.get("truth_check") is not None and not rec["truth_check"].get("ok"):
+            out.append("success although the grasp missed the true peduncle")
+    return out
+
+
+def replay(path: str | Path, *, check: bool = True) -> ReplayReport:
+    """Re-read a pick log, re-check each attempt (see module doc) and summarise it.
+
+    Raises:
+        InputError: a missing or malformed file, or one without attempts.
+    """
+    records = read_log(path)
+    att = attempts(records)
+    if not att:
+        raise InputError(f"{path}: no attempt records in this log")
+    chain = gripper = None
+    tol = 0.004
+    if check:
+        from vinejax.control.planner import TOOL_LINK
+        from vinejax.geometry import GripperParams
+        from vinejax.kinematics import load_robot
+
+        chain = load_robot().chain(TOOL_LINK)
+        gripper = GripperParams.default()
+        start = next((r for r in records if r.get("event") == "start"), {})
+        if start.get("gripper"):
+            gripper = GripperParams(**start["gripper"])
+        tol = float(start.get("ik_pos_tol_m", tol)) + 1e-3
+    problems = []
+    for rec in att:
+        for p in (_recheck_attempt(rec, chain, gripper, tol) if check else []):
+            problems.append(f"trial {rec.get('trial')}: {p}")
+    return ReplayReport(Summary.of(records), problems, len(att))
+
+
+def format_attempt(rec: dict[str, Any]) -> str:
+    """One line per attempt for the console: trial, outcome, grasp, time, reason."""
+    plan = rec.get("plan") or {}
+    g = plan.get("grasp") or {}
+    where = ""
+    if g.get("found"):
+        where = f"grasp ({g['xy'][0]:.0f}, {g['xy'][1]:.0f}) px {math.degrees(g['angle']):+.0f} deg"
+        pose = plan.get("pose")
+        if pose:
+            p = pose["position"]
+            where += f" -> ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m"
+    t = (rec.get("timing_ms") or {}).get("plan")
+    ms = f" plan {t:.0f} ms" if isinstance(t, (int, float)) else ""
+    reason = f"  [{rec.get('reason')}]" if rec.get("reason") else ""
+    return f"trial {rec.get('trial'):>3}  {rec.get('outcome', '?'):<8}  {where}{ms}{reason}"

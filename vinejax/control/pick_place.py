@@ -1,0 +1,291 @@
+"""The sense-plan-act pick-and-place routine (the paper's experiment), one logged attempt at a time.
+
+    sense: camera frame → plan: Planner (detect → grasp → 3D pose → IK for 5 targets)
+    act:   pre-grasp → open → grasp → close (caging) → lift → place → release → pre-place → home
+
+Each attempt ends with an outcome: ``success`` or the paper's failure mode — ``vision`` (no usable
+features or camera frame; in simulation also a grasp off the true peduncle), ``planning`` (no
+grasp, or a target out of reach or refused by the driver's limit check before anything moved),
+``control`` (a motion did not reach its target within tolerance, or the bus stopped answering) or
+``overload`` (a servo reported a hardware error). After ``control`` / ``overload`` the arm is
+recovered (reboot the faulted servos, open, home) before the next attempt. Ctrl-C stops the run
+leaving the arm holding its pose (torque on) when it holds a truss, else moving it to sleep; it is
+never left limp in mid-air.
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+from collections.abc import Callable
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from vinejax.control.log import PickLog, Summary
+from vinejax.control.planner import STAGES, Planner, PlanResult
+from vinejax.errors import CameraError, DriverError, InputError, LimitError, ServoFault
+
+#: Executed steps, in order: (name, kind) with kind "move" (a joint target of the plan),
+#: "open" / "close" (gripper) or "home".
+SEQUENCE = (("pre_grasp", "move"), ("open", "open"), ("grasp", "move"), ("close", "close"),
+            ("lift", "move"), ("place", "move"), ("release", "open"), ("pre_place", "move"),
+            ("home", "home"))
+
+
+@dataclass(frozen=True)
+class ActParams:
+    """Motion timing and the reach tolerance.
+
+    Attributes:
+        move_s: duration of each arm move, s.
+        tol_rad: a move counts as reached when every joint is within this of its target, rad.
+    """
+
+    move_s: float = 1.5
+    tol_rad: float = 0.05
+
+
+#: Words of a ServoFault's reason that mean a hardware error of the servo (the paper's
+#: "overload" failure); other faults (no status packet, CRC) are communication errors.
+HARDWARE_WORDS = ("overload", "overheat", "hardware error", "electrical", "encoder", "voltage", "alert")
+
+
+def is_hardware_fault(e: ServoFault) -> bool:
+    """Whether a ServoFault is a servo hardware error (vs a servo that did not answer)."""
+    return any(w in e.reason.lower() for w in HARDWARE_WORDS)
+
+
+class RunAborted(Exception):
+    """The run cannot go on (camera gone, arm does not recover); the message says why."""
+
+
+@contextmanager
+def _no_sigint():
+    """Defer Ctrl-C while the arm is being made safe (a second Ctrl-C must not leave it limp)."""
+    pending = []
+    try:
+        old = signal.signal(signal.SIGINT, lambda *a: pending.append(a))
+    except ValueError:  # not the main thread: nothing to defer
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+class PickPlace:
+    """Runs pick-and-place attempts with a given arm, camera and planner, logging each one.
+
+    Args:
+        arm: a connected ``PincherArm`` (or anything with its interface).
+        camera: ``RealSenseCamera`` / ``SimTrussCamera`` (``get_frame() -> Frame``).
+        planner: a :class:`Planner` (warmed up or not).
+        log: where attempt records go (default: in memory).
+        act: motion timing and tolerance.
+        judge: ``(PlanResult) -> (ok, record dict)`` run after a complete plan; in simulation the
+            check against the synthetic truth. A failed judgement makes the outcome ``vision``.
+        before_attempt: ``(trial) -> None`` called before each attempt (simulation: fault injection).
+    """
+
+    def __init__(self, arm: Any, camera: Any, planner: Planner, *, log: PickLog | None = None,
+                 act: ActParams | None = None,
+                 judge: Callable[[PlanResult], tuple[bool, dict[str, Any]]] | None = None,
+                 before_attempt: Callable[[int], None] | None = None):
+        self.arm, self.camera, self.planner = arm, camera, planner
+        self.log = log if log is not None else PickLog(None)
+        self.act = act if act is not None else ActParams()
+        self.judge = judge
+        self.before_attempt = before_attempt
+        self.holding = False  # gripper closed on a truss (between "close" and "release")
+
+    # -- one attempt ------------------------------------------------------------------------
+    def attempt(self, trial: int) -> dict[str, Any]:
+        """Sense, plan and act once; returns (and logs) the attempt record.
+
+        Raises:
+            RunAborted: the camera stopped, or the arm could not be recovered (the record is logged
+                first and the arm made safe).
+            KeyboardInterrupt: after making the arm safe and logging an ``interrupted`` event.
+        """
+        rec: dict[str, Any] = {"event": "attempt", "trial": trial, "outcome": None, "reason": "",
+                               "timing_ms": {}, "features": None, "plan": None, "motions": [],
+                               "recovery": None}
+        t_start = time.perf_counter()
+        try:
+            if self.before_attempt is not None:
+                self.before_attempt(trial)
+            try:
+                frame = self.camera.get_frame()
+            except CameraError as e:
+                rec.update(outcome="vision", reason=f"camera: {e}")
+                self._finish(rec, t_start)
+                self._make_safe()
+                raise RunAborted(f"camera stopped: {e}") from None
+            t0 = time.perf_counter()
+            try:
+                plan = self.planner.plan(frame.rgb, frame.depth_m)
+            except InputError as e:
+                rec.update(outcome="vision", reason=f"unusable image: {e}")
+                return self._finish(rec, t_start)
+            rec["timing_ms"].update({k: v for k, v in plan.timing_ms.items() if k != "total"})
+            rec["timing_ms"]["plan"] = (time.perf_counter() - t0) * 1e3
+            rec["features"] = None if plan.features is None else plan.features.to_json()
+            rec["plan"] = plan.to_json()
+            judged_ok, judgement = True, None
+            if self.judge is not None:
+                judged_ok, judgement = self.judge(plan)
+                rec.update(judgement)
+            if not plan.ok:
+                rec.update(outcome=plan.failure, reason=plan.reason)
+                return self._finish(rec, t_start)
+            t0 = time.perf_counter()
+            outcome, reason = self._execute(plan, rec["motions"])
+            rec["timing_ms"]["motion"] = (time.perf_counter() - t0) * 1e3
+            if outcome in ("control", "overload") or (outcome == "planning" and reason.startswith("refused")):
+                rec["recovery"] = self.recover()
+            if outcome == "success" and not judged_ok:
+                outcome = "vision"
+                reason = (judgement or {}).get("truth_check", {}).get("reason", "judged a miss")
+                reason = f"grasp missed the true peduncle: {reason}"
+            rec.update(outcome=outcome, reason=reason)
+            self._finish(rec, t_start)
+            if rec["recovery"] is not None and not rec["recovery"]["ok"]:
+                self._make_safe()
+                raise RunAborted(f"the arm did not recover after trial {trial}: {rec['recovery']['error']}")
+            return rec
+        except KeyboardInterrupt:
+            left = self._interrupt_safe()
+            if rec["outcome"] is None:
+                self.log.event("interrupted", trial=trial, arm=left, motions=rec["motions"])
+            raise
+
+    def _finish(self, rec: dict[str, Any], t_start: float) -> dict[str, Any]:
+        rec["timing_ms"]["attempt"] = (time.perf_counter() - t_start) * 1e3
+        return self.log.write(rec)
+
+    def _execute(self, plan: PlanResult, motions: list[dict[str, Any]]) -> tuple[str, str]:
+        """Run :data:`SEQUENCE`; returns (outcome, reason). Appends one record per step."""
+        for name, kind in SEQUENCE:
+            step: dict[str, Any] = {"step": name, "ok": False}
+            motions.append(step)
+            t0 = time.perf_counter()
+            try:
+                if kind == "move":
+                    target = np.asarray(plan.targets[name], float)
+                    step["target"] = target
+                    reached = bool(self.arm.move(target, duration_s=self.act.move_s, wait=True))
+                    err = self._joint_error(target)
+                    step.update(reached=reached, max_err_rad=err)
+                    step["ok"] = reached and err <= self.act.tol_rad
+                elif kind == "open":
+                    self.arm.open_gripper()
+                    self.holding = False
+                    step["ok"] = True
+                elif kind == "close":
+                    self.arm.close_gripper()
+                    self.holding = True
+                    step["ok"] = True
+                else:
+                    reached = self.arm.home(duration_s=self.act.move_s)
+                    step["ok"] = reached is not False
+            except ServoFault as e:
+                step.update(error=str(e), servo_id=e.servo_id, joint=e.joint)
+                if is_hardware_fault(e):
+                    return "overload", f"servo fault at {name}: {e}"
+                return "control", f"bus error at {name}: {e}"
+            except LimitError as e:
+                step["error"] = str(e)
+                return "planning", f"refused by the driver at {name} (nothing sent): {e}"
+            except DriverError as e:
+                step["error"] = str(e)
+                return "control", f"bus error at {name}: {e}"
+            finally:
+                step["ms"] = (time.perf_counter() - t0) * 1e3
+            if not step["ok"]:
+                return "control", (f"{name}: target not reached (largest joint error "
+                                   f"{step.get('max_err_rad', float('nan')):.3f} rad > {self.act.tol_rad} rad)")
+        return "success", ""
+
+    def _joint_error(self, target: np.ndarray) -> float:
+        state = self.arm.read_state()
+        return float(np.max(np.abs(np.asarray(state.position, float) - target)))
+
+    # -- safety -----------------------------------------------------------------------------
+    def recover(self, tries: int = 3, pause_s: float = 0.5) -> dict[str, Any]:
+        """Reboot faulted servos, open the gripper, go home; retried (a servo that stopped
+        answering for a moment). Returns ``{"ok", "steps", "error"}``."""
+        steps: list[str] = []
+        error = ""
+        for k in range(tries):
+            try:
+                for name, fn in (("reboot", self.arm.reboot_faulted), ("open", self.arm.open_gripper),
+                                 ("home", self.arm.home)):
+                    fn()
+                    steps.append(name)
+                self.holding = False
+                return {"ok": True, "steps": steps, "error": ""}
+            except DriverError as e:
+                error = str(e)
+                steps.append(f"failed: {e}")
+                time.sleep(pause_s)
+        return {"ok": False, "steps": steps, "error": error}
+
+    def _make_safe(self) -> str:
+        """Leave the arm at rest: sleep pose (torque stays on). Returns what was done."""
+        with _no_sigint():
+            try:
+                if self.holding:
+                    return self._hold()
+                self.arm.sleep()
+                return "sleep"
+            except DriverError as e:
+                return f"could not move to sleep ({e})"
+
+    def _hold(self) -> str:
+        state = self.arm.read_state()
+        self.arm.move(np.asarray(state.position, float), duration_s=0.3, wait=True)
+        return "holding the truss at its current pose (torque on)"
+
+    def _interrupt_safe(self) -> str:
+        """Ctrl-C: stop where it is if holding a truss, otherwise go to sleep."""
+        return self._make_safe()
+
+    # -- a run ------------------------------------------------------------------------------
+    def prepare(self) -> None:
+        """Before the first attempt: open the gripper and go home."""
+        self.arm.open_gripper()
+        self.arm.home()
+
+    def run(self, trials: int, *, on_attempt: Callable[[dict[str, Any]], None] | None = None) -> Summary:
+        """Run ``trials`` attempts; returns the summary of the attempts made (see :class:`Summary`).
+
+        Raises:
+            RunAborted: the run had to stop (logged, arm made safe).
+        """
+        if trials < 1:
+            raise InputError(f"--trials must be at least 1, got {trials}")
+        self.log.event("start", trials=trials, gripper=asdict(self.planner.gripper),
+                       ik_pos_tol_m=self.planner.motion.ik_pos_tol_m, stages=list(STAGES),
+                       joint_names=list(self.planner.joint_names),
+                       T_base_cam=self.planner.setup.T_base_cam, px_per_mm=self.planner.px_per_mm)
+        try:
+            self.prepare()
+        except DriverError as e:
+            self.log.event("error", message=f"arm did not go home: {e}")
+            self._make_safe()
+            raise RunAborted(f"the arm did not go home: {e}") from None
+        try:
+            for trial in range(trials):
+                rec = self.attempt(trial)
+                if on_attempt is not None:
+                    on_attempt(rec)
+        except RunAborted as e:
+            self.log.event("error", message=str(e))
+            raise
+        summary = Summary.of(self.log.records)
+        self.log.event("end", counts=dict(summary.counts))
+        return summary

@@ -1,0 +1,332 @@
+"""The planner a control loop builds once: image (+ depth) → features → grasp → 3D pose → joint targets.
+
+    planner = Planner()                 # PincherX 150, calib/default.json, gripper.json
+    planner.warmup()                    # compile every JAX function once
+    result = planner.plan(rgb, depth)   # PlanResult: features, grasp, pose, joint targets, ms per stage
+
+Every JAX call sees the same shapes from one call to the next (IK is solved for the five motion
+targets as one batch of 5), so after :meth:`Planner.warmup` nothing recompiles.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from vinejax.camera_model import CameraSetup
+from vinejax.drivers.camera import nominal_px_per_mm
+from vinejax.errors import InputError, LimitError
+from vinejax.features import Grasp2D, TrussFeatures
+
+#: The motion targets a plan gives joint angles for, in the order they are executed.
+STAGES = ("pre_grasp", "grasp", "lift", "place", "pre_place")
+#: The tool of the PincherX 150 whose pose the grasp fixes (between the finger tips).
+TOOL_LINK = "px150/ee_gripper_link"
+#: Padded sizes of the grasp core's batch (tomatoes N, junctions J, stem segments S) and its
+#: candidate count: one compiled shape for every ordinary truss (the core's own buckets would
+#: compile a new shape for a truss with more tomatoes or a longer stem).
+GRASP_PAD = {"N": 16, "J": 16, "S": 1024}
+GRASP_CANDIDATES = 512
+
+
+def plan_grasp_padded(features: TrussFeatures, gripper: Any = None) -> Grasp2D:
+    """``vinejax.geometry.plan_grasp`` at the fixed padded sizes :data:`GRASP_PAD` /
+    :data:`GRASP_CANDIDATES` (same rule, no recompilation between trusses).
+
+    Args:
+        features: the truss, pixels (status ``ok``).
+        gripper: ``GripperParams`` (default PincherX 150).
+
+    Returns:
+        :class:`Grasp2D` (px; closing angle rad); ``found=False`` with the core's reason.
+    """
+    from vinejax.geometry import GripperParams, pack_features, plan_batch
+    from vinejax.geometry.plan import grasp_from_batch
+
+    g = gripper if gripper is not None else GripperParams.default()
+    batch = pack_features([features], min_sizes=GRASP_PAD, n_candidates=GRASP_CANDIDATES)
+    grasp = grasp_from_batch(plan_batch(batch, g), 0, float(features.px_per_mm))
+    if grasp.found and not (np.all(np.isfinite(grasp.xy)) and math.isfinite(grasp.angle)):
+        return Grasp2D(False, reason="numerical_error")  # never hand a NaN to the arm
+    return grasp
+
+
+@dataclass(frozen=True)
+class MotionParams:
+    """Where the truss goes and how the tool approaches (metres, base frame).
+
+    Attributes:
+        approach_m: height of the pre-grasp above the grasp (straight down onto the stem).
+        place_m: where the grasped peduncle is put down, ``(3,)``; beside the belt, in reach.
+        retreat_m: height of the pre-place pose above the place pose.
+        depth_window_px: half-size of the window where the depth of the grasp pixel is read.
+        height_range_m: accepted grasp heights above the table from depth; outside, the set-up's
+            nominal peduncle height is used instead (a depth hole or an outlier).
+        ik_pos_tol_m / ik_rot_tol_rad: a target counts as reachable within these IK errors.
+    """
+
+    approach_m: float = 0.06
+    place_m: tuple[float, float, float] = (0.12, -0.17, 0.06)
+    retreat_m: float = 0.06
+    depth_window_px: int = 4
+    height_range_m: tuple[float, float] = (0.005, 0.15)
+    ik_pos_tol_m: float = 0.002
+    ik_rot_tol_rad: float = 0.035
+
+
+@dataclass
+class PlanResult:
+    """What :meth:`Planner.plan` found for one image.
+
+    Attributes:
+        ok: a grasp was found and every target is reachable.
+        failure: ``""`` when ok, else the paper's failure mode: ``"vision"`` (no usable features) or
+            ``"planning"`` (no grasp, or a target out of reach).
+        reason: one line saying why it failed (``""`` when ok).
+        features: the detected features (with ``grasp`` set once planned).
+        grasp: the 2D grasp (pixels, closing angle in rad), or None before planning.
+        pose: the lifted 3D grasp (``GraspPose``: base frame, m), or None.
+        targets: joint targets per stage of :data:`STAGES`, each ``(5,)`` rad (waist, shoulder,
+            elbow, wrist_angle, wrist_rotate); empty unless IK ran.
+        positions: tool position per stage, ``(3,)`` m, base frame.
+        roll: wrist roll of the tool for the grasp, rad.
+        ik_pos_err_m / ik_rot_err_rad: IK residual per stage.
+        depth_source: ``"depth"`` (height from the depth image) or ``"nominal"`` (set-up height).
+        timing_ms: wall time per stage: ``detect``, ``grasp``, ``lift``, ``ik``, ``total``.
+    """
+
+    ok: bool
+    failure: str
+    reason: str
+    features: TrussFeatures | None
+    grasp: Grasp2D | None = None
+    pose: Any = None
+    targets: dict[str, np.ndarray] = field(default_factory=dict)
+    positions: dict[str, np.ndarray] = field(default_factory=dict)
+    roll: float = 0.0
+    ik_pos_err_m: dict[str, float] = field(default_factory=dict)
+    ik_rot_err_rad: dict[str, float] = field(default_factory=dict)
+    depth_source: str = "nominal"
+    timing_ms: dict[str, float] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain-JSON form (the pick log's ``plan`` record)."""
+        pose = None
+        if self.pose is not None:
+            pose = {"position": _l(self.pose.position), "closing_angle": float(self.pose.closing_angle),
+                    "pre_grasp": _l(self.pose.pre_grasp), "lift": _l(self.pose.lift)}
+        return {
+            "ok": self.ok, "failure": self.failure, "reason": self.reason,
+            "grasp": None if self.grasp is None else self.grasp.to_json(),
+            "pose": pose,
+            "roll": float(self.roll),
+            "depth_source": self.depth_source,
+            "positions": {k: _l(v) for k, v in self.positions.items()},
+            "joint_targets": {k: _l(v) for k, v in self.targets.items()},
+            "ik_pos_err_m": {k: float(v) for k, v in self.ik_pos_err_m.items()},
+            "ik_rot_err_rad": {k: float(v) for k, v in self.ik_rot_err_rad.items()},
+            "timing_ms": {k: round(float(v), 3) for k, v in self.timing_ms.items()},
+        }
+
+
+def _l(a: Any) -> list[float]:
+    return [float(v) for v in np.asarray(a, float).reshape(-1)]
+
+
+class Planner:
+    """Detect, plan the grasp, lift it to 3D and solve IK for the five motion targets.
+
+    Args:
+        robot: a ``vinejax.kinematics.Robot`` (default: the PincherX 150 URDF).
+        setup: camera set-up (default ``calib/default.json``).
+        gripper: ``GripperParams`` (default ``robots/pincherx150/gripper.json``).
+        motion: approach, place and tolerance parameters.
+        px_per_mm: image scale for the vision; default from the set-up at the peduncle height.
+        vision_params: passed to ``vinejax.vision.detect``.
+    """
+
+    def __init__(self, robot: Any = None, setup: CameraSetup | None = None, gripper: Any = None, *,
+                 motion: MotionParams | None = None, px_per_mm: float | None = None,
+                 vision_params: Any = None):
+        from vinejax.geometry import GripperParams
+        from vinejax.kinematics import load_robot
+
+        self.robot = robot if robot is not None else load_robot()
+        self.chain = self.robot.chain(TOOL_LINK)
+        self.joint_names = tuple(self.chain.joint_names)
+        self.setup = setup if setup is not None else CameraSetup.load()
+        self.gripper = gripper if gripper is not None else GripperParams.default()
+        self.motion = motion if motion is not None else MotionParams()
+        self.px_per_mm = float(px_per_mm) if px_per_mm is not None else nominal_px_per_mm(self.setup)
+        self.vision_params = vision_params
+        self.table_height_m = float(self.setup.extra.get("table_height_m", 0.0))
+        self.peduncle_height_m = float(self.setup.extra.get("peduncle_height_m", 0.035))
+        place = np.asarray(self.motion.place_m, float)
+        if place.shape != (3,) or not np.all(np.isfinite(place)):
+            raise InputError(f"place position must be a finite (x, y, z) in metres, got {self.motion.place_m!r}")
+        self._place = place
+        self._pre_place = place + np.array([0.0, 0.0, self.motion.retreat_m])
+        self.warm = False
+
+    # -- stages -----------------------------------------------------------------------------
+    def detect(self, rgb: np.ndarray) -> TrussFeatures:
+        """Vision: ``rgb`` RGB uint8 ``(H, W, 3)`` → features (status ``ok`` or a reason)."""
+        from vinejax.vision import detect
+
+        return detect(rgb, self.px_per_mm, params=self.vision_params)
+
+    def grasp_depth(self, depth: np.ndarray | None, xy: np.ndarray) -> float | None:
+        """Depth (m) at the grasp pixel: the near end (10th percentile) of the valid depths in a
+        small window, since the stem is the nearest surface there; None without valid depth."""
+        if depth is None:
+            return None
+        d = np.asarray(depth)
+        r = int(self.motion.depth_window_px)
+        x, y = int(round(float(xy[0]))), int(round(float(xy[1])))
+        win = d[max(0, y - r): y + r + 1, max(0, x - r): x + r + 1]
+        valid = win[np.isfinite(win) & (win > 0)]
+        if valid.size == 0:
+            return None
+        return float(np.percentile(valid, 10))
+
+    def plan(self, rgb: np.ndarray, depth: np.ndarray | None = None) -> PlanResult:
+        """Plan one pick from an image (and optionally its aligned depth, metres).
+
+        Args:
+            rgb: RGB uint8 ``(H, W, 3)``, the set-up's image size.
+            depth: float ``(H, W)`` depth in metres aligned to ``rgb`` (0 = unknown), or None.
+
+        Returns:
+            :class:`PlanResult` (never raises for a truss it cannot grasp: ``ok`` is False and
+            ``failure`` says which stage).
+
+        Raises:
+            ImageError / InputError: an unusable image or depth (wrong shape, dtype).
+        """
+        rgb = np.asarray(rgb)
+        intr = self.setup.intrinsics
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise InputError(f"plan: need an RGB uint8 (H, W, 3) image, got {rgb.dtype} {rgb.shape}")
+        if depth is not None and np.shape(depth) != rgb.shape[:2]:
+            raise InputError(f"plan: depth {np.shape(depth)} does not match the image {rgb.shape[:2]}")
+        if rgb.shape[:2] != (intr.height, intr.width):
+            raise InputError(f"plan: image is {rgb.shape[1]}x{rgb.shape[0]} but the camera set-up is "
+                             f"{intr.width}x{intr.height}")
+        t0 = time.perf_counter()
+        features = self.detect(rgb)
+        t1 = time.perf_counter()
+        result = self.plan_features(features, depth)
+        result.timing_ms = {"detect": (t1 - t0) * 1e3, **result.timing_ms}
+        result.timing_ms["total"] = (time.perf_counter() - t0) * 1e3
+        return result
+
+    def plan_features(self, features: TrussFeatures, depth: np.ndarray | None = None) -> PlanResult:
+        """Plan from features already detected (grasp → lift → IK); see :meth:`plan`."""
+        from vinejax.geometry.lift import lift_grasp
+
+        timing: dict[str, float] = {}
+        if features.status != "ok":
+            return PlanResult(False, "vision", f"vision: {features.status}", features, timing_ms=timing)
+        t0 = time.perf_counter()
+        grasp = plan_grasp_padded(features, self.gripper)
+        timing["grasp"] = (time.perf_counter() - t0) * 1e3
+        features.grasp = grasp
+        if not grasp.found:
+            return PlanResult(False, "planning", f"no grasp: {grasp.reason or 'no feasible candidate'}",
+                              features, grasp, timing_ms=timing)
+        t0 = time.perf_counter()
+        depth_at = self.grasp_depth(depth, grasp.xy)
+        source = "nominal"
+        try:
+            pose = None
+            if depth_at is not None:
+                pose = lift_grasp(grasp, self.setup, depth_m=depth_at, approach_m=self.motion.approach_m)
+                h = float(pose.position[2]) - self.table_height_m
+                lo, hi = self.motion.height_range_m
+                source = "depth" if lo <= h <= hi else "nominal"
+            if source == "nominal":
+                pose = lift_grasp(grasp, self.setup, grasp_height_m=self.peduncle_height_m,
+                                  approach_m=self.motion.approach_m)
+        except (LimitError, InputError) as e:
+            timing["lift"] = (time.perf_counter() - t0) * 1e3
+            return PlanResult(False, "planning", f"lift: {e}", features, grasp, timing_ms=timing)
+        timing["lift"] = (time.perf_counter() - t0) * 1e3
+        t0 = time.perf_counter()
+        result = self._solve_targets(features, grasp, pose)
+        timing["ik"] = (time.perf_counter() - t0) * 1e3
+        result.timing_ms = timing
+        result.depth_source = source
+        return result
+
+    def _solve_targets(self, features: TrussFeatures, grasp: Grasp2D, pose: Any) -> PlanResult:
+        from vinejax.geometry.lift import roll_for_closing_angle
+        from vinejax.kinematics import solve_ik
+
+        positions = np.stack([np.asarray(pose.pre_grasp, float), np.asarray(pose.position, float),
+                              np.asarray(pose.lift, float), self._place, self._pre_place])
+        if not np.all(np.isfinite(positions)):
+            return PlanResult(False, "planning", "lift: non-finite grasp position", features, grasp, pose)
+        gx, gy = float(pose.position[0]), float(pose.position[1])
+        roll = float(roll_for_closing_angle(float(pose.closing_angle), math.atan2(gy, gx)))
+        n = positions.shape[0]
+        res = solve_ik(self.chain, positions.astype(np.float32), np.full(n, math.pi / 2, np.float32),
+                       np.full(n, roll, np.float32))
+        q = np.asarray(res.q, float)
+        pos_err = np.asarray(res.pos_err_m, float)
+        rot_err = np.asarray(res.rot_err_rad, float)
+        success = ((pos_err <= self.motion.ik_pos_tol_m) & (rot_err <= self.motion.ik_rot_tol_rad)
+                   & np.all(np.isfinite(q), axis=1))
+        out = PlanResult(True, "", "", features, grasp, pose,
+                         targets={s: q[i] for i, s in enumerate(STAGES)},
+                         positions={s: positions[i] for i, s in enumerate(STAGES)},
+                         roll=roll,
+                         ik_pos_err_m={s: float(pos_err[i]) for i, s in enumerate(STAGES)},
+                         ik_rot_err_rad={s: float(rot_err[i]) for i, s in enumerate(STAGES)})
+        if not success.all():
+            bad = [s for s, ok in zip(STAGES, success) if not ok]
+            r = math.hypot(gx, gy)
+            out.ok, out.failure = False, "planning"
+            out.reason = (f"unreachable: no IK solution for {', '.join(bad)} (grasp at x={gx:.3f}, "
+                          f"y={gy:.3f} m, {r:.3f} m from the base axis; best error "
+                          f"{max(pos_err[~success]) * 1000:.1f} mm)")
+        return out
+
+    def warmup(self, rgb: np.ndarray | None = None, depth: np.ndarray | None = None) -> float:
+        """Compile everything once, so that no later :meth:`plan` compiles; returns the cold
+        first call's wall time in ms.
+
+        Runs IK on a batch with an out-of-reach target too (the solver's second pass compiles
+        only when a first pass fails), and plans with and without depth.
+
+        Args:
+            rgb / depth: an image to plan on (default: the demo's synthetic truss with its depth).
+        """
+        if rgb is None:
+            from vinejax.control.sim import default_scene
+
+            frame, _ = default_scene(self.setup)
+            rgb, depth = frame.rgb, frame.depth_m
+        t0 = time.perf_counter()
+        self.plan(rgb, depth)
+        cold = (time.perf_counter() - t0) * 1e3
+        self._compile_ik()
+        self.plan(rgb, None)
+        self.warm = True
+        return cold
+
+    def _compile_ik(self) -> None:
+        """Both IK passes at the batch size of :data:`STAGES` (one target out of reach)."""
+        from vinejax.kinematics import solve_ik
+
+        n = len(STAGES)
+        pos = np.tile(np.array([[0.2, 0.0, 0.1]], np.float32), (n, 1))
+        pos[-1] = (0.6, 0.0, 0.1)
+        solve_ik(self.chain, pos, np.full(n, math.pi / 2, np.float32), np.zeros(n, np.float32))
+
+
+__all__ = ["GRASP_CANDIDATES", "GRASP_PAD", "MotionParams", "PlanResult", "Planner", "STAGES", "TOOL_LINK",
+           "plan_grasp_padded"]
