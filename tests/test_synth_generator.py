@@ -173,3 +173,23 @@ def test_junctions_are_where_the_stem_skeleton_branches(truss):
     for j in truss.truth.junctions:
         d_mm = np.min(np.linalg.norm(branch_points - j, axis=1)) / truss.px_per_mm
         assert d_mm < 5.0
+
+
+@pytest.mark.parametrize("seed", range(1000, 1024))
+def test_invariants_over_many_seeds(seed):
+    tr = generate_truss(seed)
+    t, lay = tr.truth, tr.layout
+    assert np.all(np.isfinite(tr.image)) and tr.image.std() > 5
+    pts = lay.all_points()
+    assert pts.min() >= MARGIN_PX - 1e-6 and pts[:, 0].max() <= 1280 - MARGIN_PX + 1e-6
+    assert pts[:, 1].max() <= 720 - MARGIN_PX + 1e-6
+    assert _segment_distance(t.junctions, t.peduncle).max() < 1e-9
+    assert np.all(np.diff(arc_position(t.peduncle, t.junctions)) > 0)
+    # Tomatoes touch or overlap only slightly (they are spheres lying on a belt).
+    d = np.linalg.norm(t.centers[:, None] - t.centers[None], axis=-1)
+    rsum = t.radii[:, None] + t.radii[None]
+    iu = np.triu_indices(len(t.radii), 1)
+    assert np.all(d[iu] >= 0.9 * rsum[iu])
+    # Calyces of pedicel-carried tomatoes keep clear of the peduncle, so each pedicel shows.
+    for ti in lay.pedicel_tomato:
+        assert _segment_distance(t.centers[ti][None], t.peduncle)[0] > 0.35 * t.radii[ti]
