@@ -29,23 +29,33 @@ class VisionParams:
         radius_min_mm / radius_max_mm: tomato radius range.
         min_dist_factor: minimum centre distance as a multiple of ``radius_min``.
         blur_mm: Gaussian blur (sigma) of the grey image given to the Hough transform.
-        hough_dp, canny_high, hough_votes: ``cv2.HoughCircles`` resolution, Canny upper
-            threshold and accumulator threshold.
+        hough_method: ``"alt"`` (``cv2.HOUGH_GRADIENT_ALT``, few and accurate candidates),
+            ``"gradient"`` (``cv2.HOUGH_GRADIENT``, the paper's) or ``"both"`` (candidates of both).
+        hough_dp, canny_high: accumulator resolution and Canny upper threshold.
+        hough_perfectness / hough_votes: ``param2`` of the alt / gradient method.
         min_overlap: least fraction of a circle's area on the tomato segment (paper: 0.5).
+        min_rim_support: least fraction of the rim on an inward-facing edge.
+        score_radius_power: candidates are ranked by ``rim support * r ** power``.
+        refine: refit each chosen circle to its own inward-facing edge pixels.
     Peduncle:
         prune_tail_mm: junction-tail edges shorter than this are removed (paper: 10 mm).
         merge_junction_mm: junctions joined by an edge shorter than this become one.
         max_bend_deg: largest direction change along the peduncle (paper: 45 deg).
         tangent_mm: length over which edge and path directions are measured.
-        calyx_factor: junctions closer than this times the radius to a tomato centre belong to
-            the calyx, not to the peduncle.
+        calyx_factor: a vertex closer than this times r to a tomato centre with two or more
+            tails on that tomato is a calyx; its tails are sepals.
+        calyx_core: vertices closer than this times r to a tomato centre are calyxes: a path
+            may end there but not pass through.
+        calyx_reach: a side branch coming this close (times r) to a tomato centre reaches its
+            calyx.
+        min_pedicel_width_mm: a side branch reaching no calyx must be at least this wide.
     """
 
     min_saturation: int = 45
     min_hue_gap_deg: float = 40.0
     min_truss_area_mm2: float = 600.0
     close_mm: float = 1.5
-    open_mm: float = 1.0
+    open_mm: float = 0.6
     tomato_open_mm: float = 4.0
     stem_min_area_mm2: float = 15.0
     crop_margin_mm: float = 5.0
@@ -54,16 +64,24 @@ class VisionParams:
     radius_max_mm: float = 50.0
     min_dist_factor: float = 1.2
     blur_mm: float = 1.5
-    hough_dp: float = 1.0
-    canny_high: float = 60.0
-    hough_votes: float = 30.0
+    hough_method: str = "both"
+    hough_dp: float = 1.5
+    hough_perfectness: float = 0.5
+    canny_high: float = 40.0
+    hough_votes: float = 20.0
     min_overlap: float = 0.5
+    min_rim_support: float = 0.25
+    score_radius_power: float = 0.5
+    refine: bool = True
 
     prune_tail_mm: float = 10.0
     merge_junction_mm: float = 4.0
     max_bend_deg: float = 45.0
     tangent_mm: float = 12.0
     calyx_factor: float = 0.8
+    calyx_core: float = 0.15
+    calyx_reach: float = 0.3
+    min_pedicel_width_mm: float = 2.0
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> "VisionParams":

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import networkx as nx
 import numpy as np
 from skimage.morphology import skeletonize
@@ -55,6 +56,7 @@ class PeduncleResult:
     branches: list[np.ndarray] = field(default_factory=list)
     tails: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     graph: nx.MultiGraph | None = None
+    candidates: list = field(default_factory=list)
 
 
 def chord_angle(pts: np.ndarray, length_px: float) -> float:
@@ -183,15 +185,21 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
         centers: ``(N, 2)`` tomato centres, crop px; radii: ``(N,)`` px.
         px_per_mm: image scale.
     """
-    skel = skeletonize(np.asarray(stem) > 0)
-    G = skeleton_graph(skel)
+    stem_u8 = (np.asarray(stem) > 0).astype(np.uint8)
+    G = skeleton_graph(skeletonize(stem_u8 > 0))
     centers = np.asarray(centers, float).reshape(-1, 2)
     radii = np.asarray(radii, float).reshape(-1)
-    set_aside = prune_spurs(G, p.prune_tail_mm * px_per_mm, keep=set())
+    calyxes = set()
+    for n, xy in G.nodes(data="xy"):
+        if len(radii) and np.any(np.linalg.norm(centers - xy, axis=1) < p.calyx_core * radii):
+            G.nodes[n]["keep"] = True
+            calyxes.add(n)
+    set_aside = prune_spurs(G, p.prune_tail_mm * px_per_mm, keep=calyxes)
     set_aside += remove_calyx_stars(G, centers, radii, p.calyx_factor)
-    set_aside += prune_spurs(G, p.prune_tail_mm * px_per_mm, keep=set())
-    merge_close_junctions(G, p.merge_junction_mm * px_per_mm, protect=set())
-    edges = longest_bounded_path(G, np.deg2rad(p.max_bend_deg), p.tangent_mm * px_per_mm, set())
+    set_aside += prune_spurs(G, p.prune_tail_mm * px_per_mm, keep=calyxes)
+    merge_close_junctions(G, p.merge_junction_mm * px_per_mm, protect=calyxes)
+    calyxes &= set(G.nodes)
+    edges = longest_bounded_path(G, np.deg2rad(p.max_bend_deg), p.tangent_mm * px_per_mm, calyxes)
     tails = np.array([G.nodes[n]["xy"] for n in G.nodes if G.degree(n) == 1]).reshape(-1, 2)
     if not edges:
         branches = [d["pts"] for _, _, d in G.edges(data=True)] + set_aside
@@ -199,18 +207,92 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
     pieces = [edge_pts_from(G.edges[u, v, k], u) for u, v, k in edges]
     path = np.vstack([pieces[0]] + [q[1:] for q in pieces[1:]])
     on_path = {k for _, _, k in edges}
-    interior = [v for _, v, _ in edges[:-1]]
-    path_nodes = {edges[0][0]} | {v for _, v, _ in edges}
-    junctions = np.array([G.nodes[n]["xy"] for n in interior
-                          if _is_junction(G, n, path_nodes)]).reshape(-1, 2)
+    dist = cv2.distanceTransform(stem_u8, cv2.DIST_L2, 3)
+    junctions, cand = select_junctions(G, edges, path, centers, radii, dist, px_per_mm, p)
     branches = [d["pts"] for _, _, k, d in G.edges(keys=True, data=True) if k not in on_path]
-    return PeduncleResult(path, junctions, np.array([path[0], path[-1]]), branches + set_aside, tails, G)
+    return PeduncleResult(path, junctions, np.array([path[0], path[-1]]), branches + set_aside, tails, G,
+                          cand)
 
 
-def _is_junction(G: nx.MultiGraph, n: int, path_nodes: set[int]) -> bool:
-    """A path vertex is a junction when a branch leaves it that does not come straight back to
-    the path (a loop between two path vertices is a thick or doubled stem, not a pedicel)."""
-    for _, w, d in G.edges(n, data=True):
-        if w not in path_nodes:
-            return True
-    return False
+def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: np.ndarray,
+                     radii: np.ndarray, dist: np.ndarray, px_per_mm: float,
+                     p: VisionParams) -> tuple[np.ndarray, list]:
+    """Junctions among the path's interior vertices, ``(J, 2)`` px in path order.
+
+    Every tomato hangs from one pedicel, so each tomato gets at most one junction: of the path
+    vertices whose side branches reach its calyx (a sepal touching the peduncle reaches it too),
+    the one whose branch leaves widest (a pedicel is as thick as a stem, a sepal tip is thin).
+    A tomato whose calyx the peduncle itself reaches (the truss's last tomato) gets none. A side
+    branch reaching no calyx counts if it is pedicel-wide and not a loop back to the path.
+    Junctions closer than ``merge_junction_mm`` become one (two pedicels from one point).
+    Returns the junctions and, for diagnostics, ``[(xy, width_mm, tomato or -1)]`` per candidate.
+    """
+    path_nodes = {edges[0][0]} | {v for _, v, _ in edges}
+    interior = [v for _, v, _ in edges[:-1]]
+    reach = p.calyx_reach * radii
+
+    def calyx_hits(pts: np.ndarray) -> set[int]:
+        if len(radii) == 0:
+            return set()
+        d = np.linalg.norm(pts[:, None, :] - centers[None], axis=2).min(0)
+        return {int(t) for t in np.nonzero(d < reach)[0]}
+
+    if len(radii):  # tomatoes whose calyx the peduncle itself runs into
+        d_path = np.linalg.norm(path[:, None, :] - centers[None], axis=2).min(0)
+        terminal_tomatoes = {int(t) for t in np.nonzero(d_path < p.calyx_core * radii)[0]}
+    else:
+        terminal_tomatoes = set()
+    per_tomato: dict[int, tuple[float, int]] = {}
+    free: list[int] = []
+    cand = []
+    for n in interior:
+        for _, w, k, d in G.edges(n, keys=True, data=True):
+            if w == n:
+                continue
+            hits = calyx_hits(d["pts"])
+            if w not in path_nodes:  # follow the branch beyond its first vertex, off the path
+                seen, stack = {w}, [w]
+                while stack:
+                    x = stack.pop()
+                    for _, y, d2 in G.edges(x, data=True):
+                        hits |= calyx_hits(d2["pts"])
+                        if y not in seen and y not in path_nodes:
+                            seen.add(y)
+                            stack.append(y)
+            width = branch_width(edge_pts_from(d, n), dist, px_per_mm) / px_per_mm
+            hits -= terminal_tomatoes
+            for t in hits:
+                if width > per_tomato.get(t, (-1.0, -1))[0]:
+                    per_tomato[t] = (width, n)
+            if not hits and w not in path_nodes and width >= p.min_pedicel_width_mm \
+                    and d["weight"] >= p.prune_tail_mm * px_per_mm:
+                free.append(n)
+            cand.append((G.nodes[n]["xy"], width, min(hits) if hits else -1))
+    chosen = {n for _, n in per_tomato.values()} | set(free)
+    order = [n for n in interior if n in chosen]
+    xy = [G.nodes[n]["xy"] for n in order]
+    merged: list[list[np.ndarray]] = []
+    for q in xy:
+        if merged and np.linalg.norm(q - np.mean(merged[-1], axis=0)) < p.merge_junction_mm * px_per_mm:
+            merged[-1].append(q)
+        else:
+            merged.append([q])
+    return np.array([np.mean(m, axis=0) for m in merged]).reshape(-1, 2), cand
+
+
+def branch_width(pts: np.ndarray, dist: np.ndarray, px_per_mm: float) -> float:
+    """Width (px) of a branch where it leaves a vertex: twice the median distance-transform value
+    along ``pts`` (starting at the vertex) over 4 mm, beginning 1 mm beyond the vertex's own
+    half width (so the peduncle's thickness is not measured)."""
+    H, W = dist.shape
+    x0, y0 = np.clip(np.round(pts[0]).astype(int), 0, [W - 1, H - 1])
+    start = float(dist[y0, x0]) + 1.0 * px_per_mm
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    sel = (s >= start) & (s <= start + 4.0 * px_per_mm)
+    if not sel.any():
+        sel = s >= 0.5 * s[-1]
+    q = np.clip(np.round(pts[sel]).astype(int), 0, [W - 1, H - 1])
+    return 2.0 * float(np.median(dist[q[:, 1], q[:, 0]]))
+
+

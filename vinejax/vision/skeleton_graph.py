@@ -127,12 +127,13 @@ def edge_pts_from(d: dict, u: int) -> np.ndarray:
 
 
 def dissolve_degree2(G: nx.MultiGraph) -> None:
-    """Merge the two edges through every vertex of degree 2 into one edge (in place)."""
+    """Merge the two edges through every vertex of degree 2 into one edge (in place); vertices
+    with the attribute ``keep`` set stay."""
     changed = True
     while changed:
         changed = False
         for n in list(G.nodes):
-            if n not in G or G.degree(n) != 2:
+            if n not in G or G.degree(n) != 2 or G.nodes[n].get("keep"):
                 continue
             inc = list(G.edges(n, keys=True, data=True))
             if len(inc) != 2 or any(a == b for a, b, _, _ in inc):  # a self-loop: leave it

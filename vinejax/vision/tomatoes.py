@@ -39,13 +39,20 @@ def hough_candidates(grey: np.ndarray, px_per_mm: float, p: VisionParams) -> np.
     """``(C, 3)`` circle candidates ``(x, y, r)`` px of a blurred uint8 image (H, W)."""
     rmin = int(np.floor(p.radius_min_mm * px_per_mm))
     rmax = int(np.ceil(p.radius_max_mm * px_per_mm))
-    circles = cv2.HoughCircles(
-        grey, cv2.HOUGH_GRADIENT, dp=p.hough_dp, minDist=p.min_dist_factor * rmin * 0.5,
-        param1=p.canny_high, param2=p.hough_votes, minRadius=rmin, maxRadius=rmax,
-    )
-    if circles is None:
+    methods = {"alt": ["alt"], "gradient": ["gradient"], "both": ["gradient", "alt"]}[p.hough_method]
+    found = []
+    for m in methods:
+        alt = m == "alt"
+        c = cv2.HoughCircles(
+            grey, cv2.HOUGH_GRADIENT_ALT if alt else cv2.HOUGH_GRADIENT, dp=p.hough_dp,
+            minDist=p.min_dist_factor * rmin * 0.5, param1=p.canny_high,
+            param2=p.hough_perfectness if alt else p.hough_votes, minRadius=rmin, maxRadius=rmax,
+        )
+        if c is not None:
+            found.append(np.asarray(c, float).reshape(-1, c.shape[-1])[:, :3])
+    if not found:
         return np.zeros((0, 3))
-    return np.asarray(circles, float).reshape(-1, circles.shape[-1])[:, :3]
+    return np.vstack(found)
 
 
 def disk_fraction(mask: np.ndarray, circles: np.ndarray, stride: int = 2) -> np.ndarray:
@@ -66,27 +73,40 @@ def disk_fraction(mask: np.ndarray, circles: np.ndarray, stride: int = 2) -> np.
     return out
 
 
-def rim_support(edge_dist: np.ndarray, circles: np.ndarray, tol_px: float) -> np.ndarray:
-    """``(C,)`` fraction of rim samples within ``tol_px`` of an edge (``edge_dist`` = distance
-    transform of the edge-free pixels, float32 (H, W))."""
+def rim_support(edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray], circles: np.ndarray,
+                tol_px: float) -> np.ndarray:
+    """``(C,)`` fraction of each circle's rim that lies on a tomato's own edge.
+
+    A rim sample counts when an edge pixel (``edge_dist`` = distance transform of the edge-free
+    pixels, float32 (H, W)) is within ``tol_px`` and the image gradient ``grad = (gx, gy)`` there
+    points inwards, within 45 deg of the radius: a tomato is brighter than the belt, the stem and
+    the shadow around it. A circle bridging touching tomatoes crosses their inside, where edges
+    (if any) run every which way, and scores low.
+    """
     H, W = edge_dist.shape
+    gx, gy = grad
     t = np.linspace(0, 2 * np.pi, _RIM_SAMPLES, endpoint=False)
-    xs = circles[:, :1] + circles[:, 2:3] * np.cos(t)[None]
-    ys = circles[:, 1:2] + circles[:, 2:3] * np.sin(t)[None]
-    xi = np.clip(np.round(xs).astype(int), 0, W - 1)
-    yi = np.clip(np.round(ys).astype(int), 0, H - 1)
-    return (edge_dist[yi, xi] <= tol_px).mean(1)
+    ux, uy = np.cos(t)[None], np.sin(t)[None]
+    ok = np.zeros((len(circles), _RIM_SAMPLES), bool)
+    for dr in (-tol_px, 0.0, tol_px):
+        rr = circles[:, 2:3] + dr
+        xi = np.clip(np.round(circles[:, :1] + rr * ux).astype(int), 0, W - 1)
+        yi = np.clip(np.round(circles[:, 1:2] + rr * uy).astype(int), 0, H - 1)
+        g1, g2 = gx[yi, xi], gy[yi, xi]
+        inward = -(g1 * ux + g2 * uy) >= 0.7 * np.hypot(g1, g2)
+        ok |= (edge_dist[yi, xi] <= tol_px) & inward
+    return ok.mean(1)
 
 
 def choose_circles(candidates: np.ndarray, tomato: np.ndarray, edge_dist: np.ndarray,
-                   px_per_mm: float, p: VisionParams) -> np.ndarray:
+                   grad: tuple[np.ndarray, np.ndarray], px_per_mm: float, p: VisionParams) -> np.ndarray:
     """Indices of the accepted candidates (see module docstring)."""
     if len(candidates) == 0:
         return np.zeros(0, int)
     on_mask = disk_fraction(tomato, candidates)
-    support = rim_support(edge_dist, candidates, 1.5 * px_per_mm)
-    score = support * candidates[:, 2]  # edge pixels on the rim, like a Hough vote
-    order = [i for i in np.argsort(-score) if on_mask[i] >= p.min_overlap]
+    support = rim_support(edge_dist, grad, candidates, 1.0 * px_per_mm)
+    score = support * candidates[:, 2] ** p.score_radius_power
+    order = [i for i in np.argsort(-score) if on_mask[i] >= p.min_overlap and support[i] >= p.min_rim_support]
     covered = np.zeros_like(tomato)
     chosen: list[int] = []
     for i in order:
@@ -100,6 +120,42 @@ def choose_circles(candidates: np.ndarray, tomato: np.ndarray, edge_dist: np.nda
         chosen.append(int(i))
         cv2.circle(covered, (int(round(x)), int(round(y))), int(round(r)), 255, -1)
     return np.array(chosen, int)
+
+
+def fit_circle(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
+    """Algebraic least-squares circle through points ``x, y`` (M,): ``(cx, cy, r)``."""
+    A = np.stack([x, y, np.ones_like(x)], 1)
+    b = x * x + y * y
+    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+    cx, cy = sol[0] / 2, sol[1] / 2
+    return float(cx), float(cy), float(np.sqrt(max(sol[2] + cx * cx + cy * cy, 0.0)))
+
+
+def refine_circles(circles: np.ndarray, edge_xy: np.ndarray, edge_dir: np.ndarray,
+                   band: float = 0.15, iters: int = 3) -> np.ndarray:
+    """Refit each circle ``(C, 3)`` to its own edge pixels.
+
+    Edge pixels ``edge_xy`` ``(M, 2)`` with unit gradient ``edge_dir`` ``(M, 2)`` count for a
+    circle when they lie within ``band * r`` of its rim and their gradient points inwards (as
+    in :func:`rim_support`). A refit that moves the circle by more than ``band * r`` or rests on
+    less than a quarter of the rim is not taken.
+    """
+    out = circles.copy()
+    for i, (cx, cy, r) in enumerate(circles):
+        c = np.array([cx, cy, r])
+        for _ in range(iters):
+            d = edge_xy - c[:2]
+            rho = np.hypot(d[:, 0], d[:, 1])
+            u = d / np.maximum(rho, 1e-9)[:, None]
+            sel = (np.abs(rho - c[2]) < band * r) & ((-(u * edge_dir).sum(1)) >= 0.7)
+            if sel.sum() < 0.25 * 2 * np.pi * r:
+                break
+            new = np.array(fit_circle(edge_xy[sel, 0], edge_xy[sel, 1]))
+            if np.hypot(*(new[:2] - circles[i, :2])) > band * r or abs(new[2] - r) > band * r:
+                break
+            c = new
+        out[i] = c
+    return out
 
 
 def detect_tomatoes(channel: np.ndarray, tomato: np.ndarray, px_per_mm: float,
@@ -116,6 +172,12 @@ def detect_tomatoes(channel: np.ndarray, tomato: np.ndarray, px_per_mm: float,
     cand = hough_candidates(blurred, px_per_mm, p)
     edges = cv2.Canny(blurred, p.canny_high / 2, p.canny_high)
     edge_dist = cv2.distanceTransform(cv2.bitwise_not(edges), cv2.DIST_L2, 3)
-    idx = choose_circles(cand, tomato, edge_dist, px_per_mm, p)
+    grad = (cv2.Sobel(blurred, cv2.CV_32F, 1, 0), cv2.Sobel(blurred, cv2.CV_32F, 0, 1))
+    idx = choose_circles(cand, tomato, edge_dist, grad, px_per_mm, p)
     chosen = cand[idx] if len(idx) else np.zeros((0, 3))
+    if len(chosen) and p.refine:
+        ys, xs = np.nonzero(edges)
+        g = np.stack([grad[0][ys, xs], grad[1][ys, xs]], 1)
+        g /= np.maximum(np.linalg.norm(g, axis=1), 1e-9)[:, None]
+        chosen = refine_circles(chosen, np.stack([xs, ys], 1).astype(float), g)
     return TomatoResult(chosen[:, :2].copy(), chosen[:, 2].copy(), cand)
