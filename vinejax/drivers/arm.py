@@ -703,6 +703,7 @@ class PincherArm:
                     self.gripper_holding = False
                     raise DriverError(f"gripper did not reach its limit or stall within {timeout_s} s")
                 time.sleep(0.005)
+            ticks = self._gripper_ticks()  # where it came to rest
             return self.table.gripper.finger_from_angle(float(self.table.ticks_to_rad(ticks)))
 
     def open_gripper(self, timeout_s: float = 3.0) -> float:

@@ -491,6 +491,7 @@ class ServoChainEmulator:
         self._wake_w: int | None = None
         self.port: str | None = None
         self.errors: list[str] = []  # unexpected exceptions inside the thread (tests assert empty)
+        self.boot_s = _BOOT_S  # how long a rebooting servo does not answer (real time)
 
     # --- construction -----------------------------------------------------------------------
     @classmethod
@@ -699,7 +700,7 @@ class ServoChainEmulator:
                 status(s, 0, kind="ping")
             for s in targets:
                 s.reset_ram(now)
-                s.booting_until = now + _BOOT_S / s.joint.time_scale
+                s.booting_until = now + self.boot_s / s.joint.time_scale
         else:
             for s in own:
                 status(s, P.ERR_INSTRUCTION)

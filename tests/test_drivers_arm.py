@@ -1,0 +1,429 @@
+"""PincherArm through the real dynamixel-sdk against the servo-chain emulator on a pty."""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from vinejax.cli import main
+from vinejax.drivers import protocol as P
+from vinejax.drivers.arm import PincherArm, scan
+from vinejax.drivers.emulator import ServoChainEmulator
+from vinejax.drivers.safety import closed_form_points, check_points
+from vinejax.drivers.servos import ServoTable
+from vinejax.drivers.sim import start_sim_arm
+from vinejax.errors import DriverError, InputError, LimitError, ServoFault
+
+TABLE = ServoTable.load()
+TICK = 2 * math.pi / 4096
+ARM_IDS = [1, 2, 4, 6, 7]
+
+
+@pytest.fixture
+def sim():
+    with start_sim_arm() as (arm, emu):
+        yield arm, emu
+        assert emu.errors == []
+
+
+def expected_ticks(q) -> np.ndarray:
+    return np.rint(np.asarray(q) * 4096 / (2 * math.pi) + 2048).astype(int)
+
+
+def assert_goal_log_within_limits(emu: ServoChainEmulator) -> None:
+    for g in emu.goal_log:
+        spec = TABLE.by_id(g.servo_id)
+        assert spec.min_ticks <= g.ticks <= spec.max_ticks, g
+
+
+# ---------------------------------------------------------------------------------------------
+# connect
+# ---------------------------------------------------------------------------------------------
+
+
+def test_connect_configures_every_servo(sim):
+    arm, emu = sim
+    assert arm.joint_names == ("waist", "shoulder", "elbow", "wrist_angle", "wrist_rotate")
+    for spec in TABLE.servos:
+        reg = lambda name: emu.register(spec.id, name)
+        assert reg("drive_mode") == (1 if spec.reverse else 0) | 4  # reverse bit + time-based profile
+        assert reg("operating_mode") == (16 if spec.id == 8 else 3)
+        assert (reg("min_position_limit"), reg("max_position_limit")) == (spec.min_ticks, spec.max_ticks)
+        assert reg("return_delay_time") == 0 and reg("velocity_limit") == 131
+        assert reg("secondary_id") == (spec.secondary_id if spec.is_shadow else 255)
+        assert reg("torque_enable") == 1
+    # shadows calibrated through Homing Offset: they read what their masters read
+    for master, shadow, offset in ((2, 3, 7), (4, 5, -11)):
+        assert emu.register(shadow, "present_position") == emu.register(master, "present_position")
+        assert emu.register(shadow, "homing_offset") == offset
+    # no fight between master and shadow: both feel the same (gravity) load
+    assert emu.register(3, "present_load") == emu.register(2, "present_load")
+    assert any(e.kind == "configure" for e in arm.events)
+
+
+def test_connect_to_a_configured_arm_does_not_drop_torque():
+    with start_sim_arm() as (arm, emu):
+        arm.close()
+        n = len(emu.write_log)
+        arm2 = PincherArm.connect(emu.port)
+        try:
+            torque_off = [w for w in emu.write_log[n:] if w[2] == 64 and w[3] == b"\x00"]
+            eeprom = [w for w in emu.write_log[n:] if w[2] < 64]
+            assert torque_off == [] and eeprom == []
+            assert not any(e.kind == "configure" for e in arm2.events)
+        finally:
+            arm2.close()
+
+
+def test_wrong_port_is_a_one_line_driver_error():
+    with pytest.raises(DriverError, match="cannot open serial port /dev/no_such_vinejax_port") as e:
+        PincherArm.connect("/dev/no_such_vinejax_port")
+    assert "\n" not in str(e.value)
+
+
+def test_nothing_answering_on_a_bare_pty():
+    master, slave = os.openpty()
+    try:
+        with pytest.raises(DriverError, match="no servo answers on"):
+            PincherArm.connect(os.ttyname(slave))
+        assert not any(r.answered for r in scan(os.ttyname(slave)))
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_one_servo_missing_names_it():
+    with ServoChainEmulator.px150() as emu:
+        emu.set_silent(5)
+        with pytest.raises(ServoFault) as e:
+            PincherArm.connect(emu.port)
+        assert (e.value.servo_id, e.value.joint) == (5, "elbow_shadow")
+        assert "does not answer" in e.value.reason
+        assert emu.write_log == []  # nothing was written to a partly answering chain
+
+
+# ---------------------------------------------------------------------------------------------
+# move and state
+# ---------------------------------------------------------------------------------------------
+
+
+def test_move_is_one_sync_write_and_reads_back_within_one_tick(sim):
+    arm, emu = sim
+    q = np.array([0.4, -0.3, 0.5, 0.6, -0.2])
+    n_sync = emu.packet_counts[P.SYNC_WRITE]
+    n_goals = len(emu.goal_log)
+    assert arm.move(q, duration_s=1.0) is True
+    assert emu.packet_counts[P.SYNC_WRITE] == n_sync + 1
+    ticks = expected_ticks(q)
+    for sid, t in zip(ARM_IDS, ticks):
+        assert emu.register(sid, "present_position") == t
+        assert emu.register(sid, "profile_velocity") == 1000 and emu.register(sid, "profile_acceleration") == 250
+    # the shadows follow through their secondary ID and agree with their masters
+    assert emu.register(3, "present_position") == ticks[1] and emu.register(5, "present_position") == ticks[2]
+    new = emu.goal_log[n_goals:]
+    assert sorted(g.servo_id for g in new) == [1, 2, 3, 4, 5, 6, 7]
+    assert all(g.addressed_id in ARM_IDS for g in new)
+    s = arm.read_state()
+    assert np.all(np.abs(s.position - q) <= TICK)
+    # the physical joints (URDF direction) are where we asked: the reverse bits are respected
+    for name, v in zip(arm.joint_names, q):
+        assert abs(emu.joint_angle(name) - v) <= TICK
+
+
+def test_read_state_is_one_sync_read_with_signed_load(sim):
+    arm, emu = sim
+    n_sync, n_read = emu.packet_counts[P.SYNC_READ], emu.packet_counts[P.READ]
+    s = arm.read_state()
+    assert emu.packet_counts[P.SYNC_READ] == n_sync + 1 and emu.packet_counts[P.READ] == n_read
+    # resting in the sleep pose: gravity pulls the shoulder negative
+    for k, sid in enumerate(ARM_IDS):
+        assert s.load[k] == emu.register(sid, "present_load") / 1000
+    assert s.load[1] < 0
+    assert s.position == pytest.approx(TABLE.poses["sleep"], abs=TICK)
+    assert s.gripper == pytest.approx(0.037, abs=2e-4)
+
+
+def test_velocity_is_signed_rad_per_s(sim):
+    arm, emu = sim
+    q = np.array(TABLE.poses["sleep"])
+    q[0] = -1.0
+    arm.move(q, duration_s=4.0, wait=False)  # cruise at -1 / 3 rad/s from 1 s to 3 s
+    time.sleep(1.5)
+    s = arm.read_state()
+    assert s.velocity[0] == pytest.approx(-1.0 / 3.0, abs=0.229 * 2 * math.pi / 60 + 1e-9)
+
+
+def test_too_fast_move_is_stretched_to_the_velocity_limit(sim):
+    arm, emu = sim
+    q = np.array([2.0, -1.8, 1.55, 0.8, 0.0])
+    arm.move(q, duration_s=0.2, wait=False)
+    limit = 131 * 0.229 * 2 * math.pi / 60
+    assert emu.register(1, "profile_velocity") >= 2.0 / limit / 0.75 * 1000
+
+
+def test_home_and_sleep(sim):
+    arm, emu = sim
+    assert arm.home(duration_s=0.3)
+    assert arm.read_state().position == pytest.approx(np.zeros(5), abs=TICK)
+    assert arm.sleep(duration_s=0.3)
+    assert arm.read_state().position == pytest.approx(TABLE.poses["sleep"], abs=TICK)
+
+
+def test_faster_than_real_time_emulator():
+    with start_sim_arm(time_scale=5.0) as (arm, emu):
+        t0 = time.monotonic()
+        assert arm.home(duration_s=2.0)
+        assert time.monotonic() - t0 < 2.0 + 1.0  # the driver does not wait for the real-time duration
+        assert arm.read_state().position == pytest.approx(np.zeros(5), abs=TICK)
+
+
+# ---------------------------------------------------------------------------------------------
+# gripper
+# ---------------------------------------------------------------------------------------------
+
+
+def test_gripper_closes_and_opens_to_the_finger_limits(sim):
+    arm, emu = sim
+    lo, hi = TABLE.gripper.finger_limits_m
+    closed = arm.close_gripper()
+    assert lo - 5e-4 <= closed <= lo + 1e-4
+    assert emu.register(8, "goal_pwm") == 0 and not arm.gripper_holding
+    assert arm.read_state().gripper == pytest.approx(closed, abs=1e-4)
+    opened = arm.open_gripper()
+    assert hi - 1e-4 <= opened <= hi + 5e-4
+    assert emu.register(8, "goal_pwm") == 0
+
+
+def test_gripper_holds_an_object_with_pwm(sim):
+    arm, emu = sim
+    emu.set_gripper_obstacle(0.024)
+    finger = arm.close_gripper()
+    assert finger == pytest.approx(0.024, abs=3e-4)
+    assert arm.gripper_holding and emu.register(8, "goal_pwm") == TABLE.gripper.pwm_close
+    assert arm.read_state().gripper_load == pytest.approx(-250 / 885, abs=2e-3)
+
+
+# ---------------------------------------------------------------------------------------------
+# faults
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("inject,sid,joint,word", [
+    ("inject_overload", 4, "elbow", "overload"),
+    ("inject_overheating", 6, "wrist_angle", "overheating"),
+    ("inject_overload", 8, "gripper", "overload"),
+])
+def test_hardware_error_is_reported_and_cleared_by_reboot(sim, inject, sid, joint, word):
+    arm, emu = sim
+    getattr(emu, inject)(sid)
+    with pytest.raises(ServoFault) as e:
+        arm.read_state()
+    assert (e.value.servo_id, e.value.joint) == (sid, joint)
+    assert word in e.value.reason and "torque off" in e.value.reason
+    assert arm.reboot_faulted() == [sid]
+    assert emu.register(sid, "hardware_error_status") == 0 and emu.register(sid, "torque_enable") == 1
+    arm.read_state()
+    assert arm.home(duration_s=0.3)
+
+
+def test_shadow_fault_is_found_before_a_move(sim):
+    arm, emu = sim
+    emu.inject_overload(3)
+    arm.read_state()  # the shadow is not in the state read...
+    n_goals = len(emu.goal_log)
+    with pytest.raises(ServoFault) as e:
+        arm.move(np.zeros(5), duration_s=0.3)
+    assert (e.value.servo_id, e.value.joint) == (3, "shoulder_shadow") and "overload" in e.value.reason
+    assert len(emu.goal_log) == n_goals  # ...but the move was refused before sending
+    assert arm.reboot_faulted() == [3]
+    assert arm.move(np.zeros(5), duration_s=0.3)
+
+
+def test_servo_that_stops_answering(sim):
+    arm, emu = sim
+    emu.set_silent(7)
+    with pytest.raises(ServoFault) as e:
+        arm.read_state()
+    assert (e.value.servo_id, e.value.joint) == (7, "wrist_rotate")
+    assert "no status packet" in e.value.reason
+    emu.set_silent(7, False)
+    arm.read_state()
+
+
+def test_one_corrupt_packet_is_retried_and_recorded(sim):
+    arm, emu = sim
+    emu.corrupt_crc(6, count=1)
+    s = arm.read_state()
+    assert s.position == pytest.approx(TABLE.poses["sleep"], abs=TICK)
+    failed = [e for e in arm.events if e.kind == "sync read failed"]
+    assert failed and failed[-1].servo_id == 6 and "corrupt" in failed[-1].detail
+
+
+def test_persistently_corrupt_packets_are_a_fault(sim):
+    arm, emu = sim
+    emu.corrupt_crc(6, count=1000)
+    with pytest.raises(ServoFault) as e:
+        arm.read_state()
+    assert e.value.servo_id == 6 and "corrupt" in e.value.reason
+
+
+def test_slow_bus(sim):
+    arm, emu = sim
+    emu.set_bus_delay(0.004)  # slower, but inside dynamixel-sdk's reply window
+    assert arm.read_state().position == pytest.approx(TABLE.poses["sleep"], abs=TICK)
+    emu.set_bus_delay(0.2)  # far outside it
+    with pytest.raises(ServoFault) as e:
+        arm.read_state()
+    assert e.value.servo_id == 1 and "no status packet" in e.value.reason
+    emu.clear_faults()
+    time.sleep(0.5)  # let the emulator drain the late requests
+    assert arm.read_state().position == pytest.approx(TABLE.poses["sleep"], abs=TICK)
+
+
+# ---------------------------------------------------------------------------------------------
+# goals that must never reach the bus
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("k", range(5))
+def test_goal_outside_joint_limits_is_refused(sim, k):
+    arm, emu = sim
+    n_goals, n_sync = len(emu.goal_log), emu.packet_counts[P.SYNC_WRITE]
+    lo, hi = arm.guard.lower, arm.guard.upper
+    for bad in (hi[k] + 0.01, lo[k] - 0.01):
+        q = np.zeros(5)
+        q[k] = bad
+        with pytest.raises(LimitError, match=arm.joint_names[k]):
+            arm.move(q)
+    assert len(emu.goal_log) == n_goals and emu.packet_counts[P.SYNC_WRITE] == n_sync
+
+
+def test_bad_goal_values(sim):
+    arm, _ = sim
+    with pytest.raises(InputError):
+        arm.move([0.0, float("nan"), 0.0, 0.0, 0.0])
+    with pytest.raises(InputError):
+        arm.move([0.0, 0.0, 0.0])
+    with pytest.raises(InputError):
+        arm.move(np.zeros(5), duration_s=0.0)
+
+
+def test_goal_below_the_table_is_refused(sim):
+    arm, emu = sim
+    q = np.array([0.0, 1.0, 0.8, 0.6, 0.0])
+    assert closed_form_points(q[None])["fingertip"][0, 2] < 0  # independent check: it is in the table
+    n_goals = len(emu.goal_log)
+    with pytest.raises(LimitError, match="below the table"):
+        arm.move(q)
+    assert len(emu.goal_log) == n_goals
+
+
+def _path_through_table(rng, lo, hi, floor):
+    """Two poses above the table whose joint-space segment dips below it (closed-form FK)."""
+    while True:
+        a, b = rng.uniform(lo, hi, size=(2, 5))
+        ends = closed_form_points(np.stack([a, b]))
+        if min(p[:, 2].min() for p in ends.values()) < floor + 0.02:
+            continue
+        mid = closed_form_points(np.linspace(a, b, 17))
+        if min(p[:, 2].min() for p in mid.values()) < floor - 0.01:
+            return a, b
+
+
+def test_path_through_the_table_is_refused(sim):
+    arm, emu = sim
+    lo, hi = arm.guard.lower, arm.guard.upper
+    a, b = _path_through_table(np.random.default_rng(3), lo, hi, arm.guard.table_z + arm.guard.clearance_m)
+    for name, v in zip(arm.joint_names, a):  # put the arm at a by hand and hold it there
+        emu.set_joint_angle(name, float(v))
+    arm.torque(True)
+    arm.check_goal(b)  # the goal alone is fine...
+    n_goals = len(emu.goal_log)
+    with pytest.raises(LimitError, match="on the way"):
+        arm.move(b)  # ...the way there is not
+    assert len(emu.goal_log) == n_goals
+
+
+def test_random_goals_never_put_a_bad_goal_on_the_bus(sim):
+    arm, emu = sim
+    rng = np.random.default_rng(0)
+    lo, hi = arm.guard.lower, arm.guard.upper
+    floor = arm.guard.table_z + arm.guard.clearance_m
+    accepted, refused = 0, 0
+    start = len(emu.goal_log)
+    for _ in range(25):
+        q = rng.uniform(lo - 0.3, hi + 0.3)
+        try:
+            arm.move(q, duration_s=0.12)
+            accepted += 1
+        except LimitError:
+            refused += 1
+    assert accepted >= 3 and refused >= 3
+    assert_goal_log_within_limits(emu)
+    # rebuild each accepted goal from the log and check it (and the path to it) independently
+    masters = [g for g in emu.goal_log[start:] if g.servo_id == g.addressed_id]
+    goals = [np.array([TABLE.ticks_to_rad(g.ticks) for g in masters[i : i + 5]]) for i in range(0, len(masters), 5)]
+    assert len(goals) == accepted
+    prev = np.array(TABLE.poses["sleep"])
+    for q in goals:
+        pts = closed_form_points(np.linspace(prev, q, 33))
+        assert min(p[:, 2].min() for p in pts.values()) > floor - 2e-3
+        prev = q
+
+
+def test_kinematics_fk_agrees_with_the_closed_form():
+    rng = np.random.default_rng(1)
+    q = rng.uniform(-1.5, 1.5, size=(17, 5))
+    ours, kin = closed_form_points(q), check_points(q)
+    for name in ours:
+        assert np.allclose(ours[name], kin[name], atol=2e-5)
+    home = closed_form_points(np.zeros((1, 5)))["tool"][0]
+    assert home == pytest.approx([0.358575, 0.0, 0.25457], abs=1e-6)  # FACTS.md
+    sleep = closed_form_points(np.array([TABLE.poses["sleep"]]))["tool"][0]
+    assert sleep == pytest.approx([0.1231, 0.0, 0.0734], abs=1e-3)
+
+
+# ---------------------------------------------------------------------------------------------
+# CLI and clean-up
+# ---------------------------------------------------------------------------------------------
+
+
+def test_cli_state_home_sleep_ping_on_the_emulator(capsys):
+    assert main(["arm", "state", "--sim"]) == 0
+    out = capsys.readouterr().out
+    assert "wrist_angle" in out and "gripper" in out and "no hardware error" in out
+    assert main(["arm", "home", "--sim", "--duration", "0.3"]) == 0
+    assert main(["arm", "sleep", "--sim", "--duration", "0.3"]) == 0
+    assert main(["arm", "ping", "--sim"]) == 0
+    assert capsys.readouterr().out.count("model 1060") == 8
+
+
+def test_cli_wrong_port_and_no_servo(capsys):
+    assert main(["arm", "state", "--port", "/dev/no_such_vinejax_port"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("vinejax: error: cannot open serial port")
+    master, slave = os.openpty()
+    try:
+        assert main(["arm", "ping", "--port", os.ttyname(slave)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err[-1].startswith("vinejax: error: no servo answers")
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_sim_leaves_no_threads_or_file_descriptors():
+    def fds():
+        return set(os.listdir("/proc/self/fd"))
+
+    before_threads, before_fds = {t.ident for t in threading.enumerate()}, fds()
+    with start_sim_arm() as (arm, emu):
+        arm.read_state()
+        assert emu.running
+    assert {t.ident for t in threading.enumerate()} <= before_threads
+    assert fds() <= before_fds
