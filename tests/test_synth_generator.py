@@ -193,3 +193,14 @@ def test_invariants_over_many_seeds(seed):
     # Calyces of pedicel-carried tomatoes keep clear of the peduncle, so each pedicel shows.
     for ti in lay.pedicel_tomato:
         assert _segment_distance(t.centers[ti][None], t.peduncle)[0] > 0.35 * t.radii[ti]
+
+
+def test_empty_belt_image():
+    from vinejax.synth import generate_belt
+
+    a, b = generate_belt(4), generate_belt(4)
+    assert a.shape == (720, 1280, 3) and a.dtype == np.uint8 and np.array_equal(a, b)
+    r, g, bl = np.median(a.reshape(-1, 3).astype(int), 0)
+    assert bl > r + 80 and bl > g + 15
+    red = (a[..., 0].astype(int) > a[..., 1].astype(int) + 40).mean()
+    assert red == 0.0

@@ -15,6 +15,15 @@ ERROR_TITLES = {"center": "tomato centre", "radius": "tomato radius", "com": "ce
                 "junction": "junction"}
 
 
+#: The paper's published results on its 84 labelled lab images (de Haan et al., Sec. Results),
+#: printed beside ours for reference: (TPR, FDR) and (mean, std) in mm.
+PAPER = {
+    "tomatoes": (0.997, 0.0), "junctions": (0.86, 0.34),
+    "center": (3.58, 2.63), "radius": (2.43, 2.21), "com": (5.02, 3.26), "junction": (2.09, 1.78),
+    "grasp_found": 0.96,
+}
+
+
 def _pct(v: float) -> str:
     return "    -" if math.isnan(v) else f"{100 * v:5.1f} %"
 
@@ -35,20 +44,26 @@ def format_table(s: Summary) -> str:
              f"matching: one-to-one optimal assignment of centres; thresholds: tomato "
              f"{s.tomato_threshold_mm:g} mm, junction {s.junction_threshold_mm:g} mm",
              "",
-             f"{'':12s}{'TP':>7s}{'FP':>7s}{'FN':>7s}{'TPR':>10s}{'FDR':>10s}"]
+             f"{'':12s}{'TP':>7s}{'FP':>7s}{'FN':>7s}{'TPR':>10s}{'FDR':>10s}   paper TPR / FDR"]
     for what in ("tomatoes", "junctions"):
         tp, fp, fn = s.counts(what)
-        lines.append(f"{what:12s}{tp:7d}{fp:7d}{fn:7d}{_pct(s.tpr(what)):>10s}{_pct(s.fdr(what)):>10s}")
-    lines += ["", f"{'error [mm]':18s}{'mean ± std':>16s}{'median':>9s}{'max':>8s}{'n':>7s}"]
+        ptpr, pfdr = PAPER[what]
+        lines.append(f"{what:12s}{tp:7d}{fp:7d}{fn:7d}{_pct(s.tpr(what)):>10s}{_pct(s.fdr(what)):>10s}"
+                     f"   {_pct(ptpr).strip()} / {_pct(pfdr).strip()}")
+    lines += ["", f"{'error [mm]':18s}{'mean ± std':>16s}{'median':>9s}{'max':>8s}{'n':>7s}"
+                  f"   paper mean ± std"]
     for key, e in s.errors().items():
         st = _stats(e)
+        paper = f"   {PAPER[key][0]:.2f} ± {PAPER[key][1]:.2f}"
         if st["n"]:
             lines.append(f"{ERROR_TITLES[key]:18s}{st['mean']:8.2f} ± {st['std']:5.2f}"
-                         f"{st['median']:9.2f}{st['max']:8.2f}{st['n']:7d}")
+                         f"{st['median']:9.2f}{st['max']:8.2f}{st['n']:7d}{paper}")
         else:
-            lines.append(f"{ERROR_TITLES[key]:18s}{'-':>16s}{'-':>9s}{'-':>8s}{0:7d}")
+            lines.append(f"{ERROR_TITLES[key]:18s}{'-':>16s}{'-':>9s}{'-':>8s}{0:7d}{paper}")
     found = sum(e.grasp_found for e in s.images)
-    lines += ["", f"grasp found: {found}/{n} images ({_pct(s.grasp_found_share).strip()})"]
+    lines += ["", f"grasp found: {found}/{n} images ({_pct(s.grasp_found_share).strip()}; "
+                  f"paper {_pct(PAPER['grasp_found']).strip()})",
+              "(paper: 84 labelled images of its lab set-up; errors of matched features only)"]
     if s.missing:
         shown = ", ".join(s.missing[:10]) + (" ..." if len(s.missing) > 10 else "")
         lines.append(f"missing predictions: {shown}")

@@ -1,8 +1,8 @@
 """Synthetic vine-tomato truss images with ground truth (tests, benchmarks, the README demo)."""
 
-from vinejax.synth.truss import SynthTruss, generate_truss
+from vinejax.synth.truss import SynthTruss, generate_belt, generate_truss
 
-__all__ = ["SynthTruss", "generate_truss", "write_dataset"]
+__all__ = ["SynthTruss", "generate_truss", "generate_belt", "write_dataset"]
 
 
 def __getattr__(name: str):

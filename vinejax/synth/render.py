@@ -221,7 +221,19 @@ def render(lay: TrussLayout, width: int, height: int, rng: np.random.Generator) 
     a_stem[y0:y1, x0:x1] = a_stem_roi
     cover[y0:y1, x0:x1] = cover_roi
 
-    # Camera: uneven light and vignetting, optics blur, sensor noise, JPEG.
+    stem_mask = a_stem > 0.5
+    tomato_mask = (cover > 0.5) & ~stem_mask
+    return Rendered(_camera(img, rng), stem_mask, tomato_mask)
+
+
+def render_belt(width: int, height: int, rng: np.random.Generator) -> np.ndarray:
+    """An empty belt through the same camera model: RGB uint8 (height, width, 3)."""
+    return _camera(_belt(rng, int(width), int(height)), rng)
+
+
+def _camera(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Uneven light and vignetting, optics blur, sensor noise, JPEG: float RGB → uint8 RGB."""
+    h, w = img.shape[:2]
     xx = np.arange(w, dtype=np.float32)[None, :]
     yy = np.arange(h, dtype=np.float32)[:, None]
     cx, cy = w * rng.uniform(0.4, 0.6), h * rng.uniform(0.4, 0.6)
@@ -231,10 +243,6 @@ def render(lay: TrussLayout, width: int, height: int, rng: np.random.Generator) 
     noise_sigma = np.float32(rng.uniform(1.0, 3.5))
     img += rng.standard_normal(img.shape, dtype=np.float32) * noise_sigma
     rgb = np.clip(img + 0.5, 0, 255).astype(np.uint8)
-    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+    _, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
                            [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(72, 96))])
-    rgb = cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
-
-    stem_mask = a_stem > 0.5
-    tomato_mask = (cover > 0.5) & ~stem_mask
-    return Rendered(rgb, stem_mask, tomato_mask)
+    return cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)

@@ -12,7 +12,7 @@ from vinejax.errors import InputError
 from vinejax.evaluate.labels import features_to_labelme
 from vinejax.features import TrussFeatures
 from vinejax.synth.layout import TrussLayout, random_layout
-from vinejax.synth.render import render
+from vinejax.synth.render import render, render_belt
 
 #: Image scale range drawn when ``px_per_mm`` is not given, px/mm.
 PX_PER_MM_RANGE = (1.3, 2.2)
@@ -121,3 +121,14 @@ def generate_truss(seed: int, *, width: int = 1280, height: int = 720, px_per_mm
         image_size=(int(width), int(height)),
     )
     return SynthTruss(out.image, ppm, truth, out.stem_mask, out.tomato_mask, placed, int(seed))
+
+
+def generate_belt(seed: int, *, width: int = 1280, height: int = 720) -> np.ndarray:
+    """An image of the empty belt (no truss), same look and camera model; RGB uint8 (H, W, 3).
+
+    For testing the "no truss" path of a detector; deterministic per ``seed``.
+    """
+    if int(width) < 32 or int(height) < 32:
+        raise InputError(f"image size {width}x{height} too small")
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 20261]))
+    return render_belt(int(width), int(height), rng)
