@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -11,6 +12,11 @@ from vinejax.features import Grasp2D, TrussFeatures
 from vinejax.geometry.batch import TrussBatch, pack_features
 from vinejax.geometry.candidates import REASONS, GraspBatch, gripper_vector, plan_batch_jit
 from vinejax.geometry.gripper import GripperParams
+from vinejax.geometry.lift import wrap_half_pi
+
+
+#: Minimum padded sizes :func:`plan_grasp` uses for a single truss.
+SINGLE_TRUSS_SIZES = {"N": 16, "J": 16, "S": 64, "C": 512}
 
 
 def plan_batch(batch: TrussBatch, gripper: GripperParams | None = None) -> GraspBatch:
@@ -41,14 +47,15 @@ def grasp_from_batch(result: GraspBatch, i: int, px_per_mm: float) -> Grasp2D:
     if bool(result.found[i]):
         extra["s_mm"] = float(result.s[i]) / px_per_mm
         extra["com_distance_mm"] = float(result.distance[i]) / px_per_mm
-        return Grasp2D(True, np.asarray(result.xy[i], np.float64), float(result.angle[i]), "", extra)
+        return Grasp2D(True, np.asarray(result.xy[i], np.float64),
+                       wrap_half_pi(float(result.angle[i])), "", extra)
     reason = REASONS[int(result.reason[i])]
     if reason == "no_clear_candidate":
         paper = np.asarray(result.caged[i]) & np.asarray(result.spaced[i])
         d = np.where(paper, np.asarray(result.cand_distance[i]), np.inf)
         j = int(np.argmin(d))
         extra["fallback"] = {"xy": [float(v) for v in np.asarray(result.cand_xy[i, j])],
-                             "angle": float(result.cand_angle[i, j]),
+                             "angle": wrap_half_pi(float(result.cand_angle[i, j])),
                              "note": "closest to the centre of mass ignoring clearance (the paper's rule)"}
     return Grasp2D(False, np.zeros(2), 0.0, reason, extra)
 
@@ -68,7 +75,10 @@ def plan_grasp(features: TrussFeatures, gripper: GripperParams | None = None) ->
     Raises:
         InputError: NaN coordinates, non-positive radii or px_per_mm.
     """
-    batch = pack_features([features])
+    # Generous fixed padding for one truss: the control loop compiles once, not per tomato count.
+    batch = pack_features([features], min_sizes=SINGLE_TRUSS_SIZES)
+    if batch.n_candidates < SINGLE_TRUSS_SIZES["C"]:
+        batch = dataclasses.replace(batch, n_candidates=SINGLE_TRUSS_SIZES["C"])
     result = plan_batch(batch, gripper)
     grasp = grasp_from_batch(result, 0, float(features.px_per_mm))
     if grasp.found and not (np.all(np.isfinite(grasp.xy)) and math.isfinite(grasp.angle)):
