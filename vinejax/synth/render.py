@@ -179,7 +179,10 @@ def _draw_truss(img: np.ndarray, lay: TrussLayout, rng: np.random.Generator
     tube = np.zeros((h, w), np.uint8)
     _draw_tube(tube, lay.peduncle, lay.peduncle_width)
     for line, pw in zip(lay.pedicels, lay.pedicel_width):
-        taper = pw * np.linspace(1.0, rng.uniform(0.8, 1.1), len(line))
+        u = np.linspace(0.0, 1.0, len(line))
+        knuckle = rng.uniform(0.35, 0.6)   # the pedicel's joint (abscission zone): a slight swelling
+        taper = pw * (1.0 + (rng.uniform(0.8, 1.1) - 1.0) * u
+                      + rng.uniform(0.15, 0.35) * np.exp(-0.5 * ((u - knuckle) / 0.05) ** 2))
         _draw_tube(tube, line, taper)
     star = np.zeros((h, w), np.uint8)
     for cal in lay.calyces:
