@@ -20,7 +20,6 @@ import argparse
 import statistics
 import time
 
-import numpy as np
 from dynamixel_sdk import COMM_SUCCESS, GroupSyncWrite
 
 from vinejax.drivers import protocol as P

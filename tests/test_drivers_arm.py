@@ -176,9 +176,9 @@ def test_home_and_sleep(sim):
 
 def test_faster_than_real_time_emulator():
     with start_sim_arm(time_scale=5.0) as (arm, emu):
-        t0 = time.monotonic()
         assert arm.home(duration_s=2.0)
-        assert time.monotonic() - t0 < 2.0 + 1.0  # the driver does not wait for the real-time duration
+        assert emu.register(1, "profile_velocity") == 2000  # the driver still asks for 2 s...
+        assert emu.joints["shoulder"].traj.duration == pytest.approx(0.4)  # ...the emulator runs it 5x faster
         assert arm.read_state().position == pytest.approx(np.zeros(5), abs=TICK)
 
 

@@ -196,11 +196,12 @@ def test_torque_on_holds_and_time_based_profile_reaches_goal(emu, client):
     client.request(1, P.WRITE, write_params(10, 4, 1))  # time-based profile
     client.request(1, P.WRITE, write_params(64, 1, 1))
     assert emu.register(1, "goal_position") == emu.register(1, "present_position")  # no jump
-    client.request(1, P.WRITE, write_params(112, 200, 4))  # move time 200 ms
-    client.request(1, P.WRITE, write_params(108, 50, 4))
+    client.request(1, P.WRITE, write_params(112, 600, 4))  # move time 600 ms
+    client.request(1, P.WRITE, write_params(108, 150, 4))
     client.request(1, P.WRITE, write_params(116, 2548, 4))
     assert emu.register(1, "moving") == 1
-    time.sleep(0.35)
+    assert emu.joints["waist"].traj.duration == pytest.approx(0.6) and emu.joints["waist"].traj.accel == pytest.approx(0.15)
+    time.sleep(0.8)
     assert emu.register(1, "present_position") == 2548 and emu.register(1, "moving") == 0
     assert emu.joint_angle("waist") == pytest.approx(500 * 2 * math.pi / 4096)
 

@@ -180,6 +180,7 @@ class PincherArm:
         self._grip_closed_ticks = int(table.rad_to_ticks(g.angle_from_finger(lo)))
         self._grip_open_ticks = int(table.rad_to_ticks(g.angle_from_finger(hi)))
         self.gripper_holding = False
+        self.configured = True  # False when connect(configure=False) found EEPROM differences
         self._closed = False
 
     # ------------------------------------------------------------------------------------------
@@ -211,6 +212,12 @@ class PincherArm:
             arm._ping_all()
             if configure:
                 arm._configure()
+            else:
+                diffs = arm._eeprom_differences()
+                if diffs:
+                    arm.configured = False
+                    arm._event(None, "not configured", f"EEPROM differs from servos.json on servos {sorted(diffs)}; "
+                               "positions of reversed servos may read mirrored until a configuring connect", logging.INFO)
             if torque_on:
                 arm.torque(True)
         except BaseException:
@@ -526,6 +533,8 @@ class PincherArm:
             ids = [f.servo_id for f in self.faults()]
             for sid in ids:
                 self._reboot_one(sid)
+                if sid == self._grip.id:
+                    self.gripper_holding = False
             if ids and torque_on:
                 specs = [self.table.by_id(i) for i in ids]
                 self._hold_here(specs)

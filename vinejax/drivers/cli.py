@@ -73,6 +73,9 @@ def run_arm(args: argparse.Namespace) -> int:
         if args.action == "state":
             arm = PincherArm.connect(port, args.baud, configure=False, torque_on=False)
             try:
+                if not arm.configured:
+                    print("note: the servos are not set up as in servos.json yet (run `vinejax arm home` once); "
+                          "reversed servos may read mirrored")
                 _print_state(arm)
             finally:
                 arm.close()

@@ -30,7 +30,7 @@ import threading
 import time
 import tty
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from vinejax.drivers import protocol as P
 from vinejax.drivers.servos import ServoTable
