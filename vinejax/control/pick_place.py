@@ -186,8 +186,8 @@ class PickPlace:
                     self.holding = False
                     step["ok"] = True
                 elif kind == "close":
+                    self.holding = True  # from the moment the fingers close on the stem
                     self.arm.close_gripper()
-                    self.holding = True
                     step["ok"] = True
                 else:
                     reached = self.arm.home(duration_s=self.act.move_s)

@@ -137,6 +137,16 @@ def _l(a: Any) -> list[float]:
     return [float(v) for v in np.asarray(a, float).reshape(-1)]
 
 
+def grasp_candidates(features: TrussFeatures, gripper: Any = None) -> tuple[np.ndarray, np.ndarray]:
+    """The feasible grasp candidates of a truss (for drawing): ``(xy (M, 2) px, angle (M,) rad)``."""
+    from vinejax.geometry import GripperParams, pack_features, plan_batch
+
+    g = gripper if gripper is not None else GripperParams.default()
+    res = plan_batch(pack_features([features], min_sizes=GRASP_PAD, n_candidates=GRASP_CANDIDATES), g)
+    ok = np.asarray(res.feasible[0], bool)
+    return np.asarray(res.cand_xy[0], float)[ok], np.asarray(res.cand_angle[0], float)[ok]
+
+
 class Planner:
     """Detect, plan the grasp, lift it to 3D and solve IK for the five motion targets.
 

@@ -1,0 +1,231 @@
+"""The pick-and-place routine end to end on the emulated PincherX 150 (real dynamixel-sdk driver
+against the protocol-level servo emulator) with synthetic trusses: outcomes, recovery, safety on
+a lost camera and on Ctrl-C, the log and its replay, and the ``vinejax pick`` command.
+
+References: the emulator's own state (true joint angles, torque and hardware-error registers,
+the log of goals that reached the bus) and the synthetic truth.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from vinejax.camera_model import CameraSetup
+from vinejax.cli import main
+from vinejax.control.log import OUTCOMES, PickLog, attempts, read_log, replay
+from vinejax.control.pick_place import SEQUENCE, ActParams, PickPlace, RunAborted
+from vinejax.control.planner import Planner
+from vinejax.control.sim import check_grasp_on_truth, run_sim, truss_in_reach
+from vinejax.drivers.camera import SimTrussCamera
+from vinejax.drivers.sim import start_sim_arm
+
+ARM_IDS = (1, 2, 4, 6, 7)
+ARM_JOINTS = ("waist", "shoulder", "elbow", "wrist_angle", "wrist_rotate")
+SLEEP = np.array([0.0, -1.80, 1.55, 0.8, 0.0])
+ACT = ActParams(move_s=1.0)
+
+
+@pytest.fixture(scope="module")
+def setup():
+    return CameraSetup.load()
+
+
+@pytest.fixture(scope="module")
+def planner(setup):
+    p = Planner(setup=setup)
+    p.warmup()
+    return p
+
+
+@pytest.fixture(scope="module")
+def good_truss(planner, setup):
+    """A sim truss the pipeline plans and that passes the truth check (first of seeds 0..)."""
+    for seed in range(30):
+        truss = truss_in_reach(seed, setup)
+        frame = SimTrussCamera(setup, source=lambda k: truss).get_frame()
+        res = planner.plan(frame.rgb, frame.depth_m)
+        if res.ok and check_grasp_on_truth(res.grasp, truss.truth).ok:
+            return truss
+    pytest.fail("no synthetic truss among seeds 0..29 was planned correctly")
+
+
+@pytest.fixture(scope="module")
+def sim_arm():
+    with start_sim_arm(time_scale=5.0) as (arm, emu):
+        yield arm, emu
+
+
+@pytest.fixture
+def arm_emu(sim_arm):
+    """The shared emulated arm, recovered to home with the gripper open before each test."""
+    arm, emu = sim_arm
+    emu.clear_faults()
+    arm.reboot_faulted()
+    arm.open_gripper()
+    arm.home(duration_s=1.0)
+    return arm, emu
+
+
+def _angles(emu) -> np.ndarray:
+    return np.array([emu.joint_angle(j) for j in ARM_JOINTS])
+
+
+def _torques(emu) -> list[int]:
+    return [emu.register(i, "torque_enable") for i in ARM_IDS]
+
+
+def _routine(arm, planner, setup, truss, **kw):
+    cam = kw.pop("camera", None) or SimTrussCamera(setup, source=lambda k: truss)
+    return PickPlace(arm, cam, planner, act=ACT, **kw)
+
+
+def test_success_runs_the_whole_sequence(arm_emu, planner, setup, good_truss):
+    arm, emu = arm_emu
+    routine = _routine(arm, planner, setup, good_truss)
+    rec = routine.attempt(0)
+    assert rec["outcome"] == "success", rec["reason"]
+    assert [m["step"] for m in rec["motions"]] == [s for s, _ in SEQUENCE]
+    # every arm target reached the bus and the emulated joints reached it
+    for m in rec["motions"]:
+        if "target" in m:
+            assert m["ok"] and m["max_err_rad"] <= ACT.tol_rad
+    np.testing.assert_allclose(_angles(emu), 0.0, atol=0.03)  # ends at home
+    grasp_q = np.asarray(rec["plan"]["joint_targets"]["grasp"])
+    ticks = emu.goals(4)  # elbow goals, ticks: 2048 at zero, 4096 per turn
+    assert any(abs(t - (2048 + grasp_q[2] * 4096 / (2 * np.pi))) <= 1.5 for t in ticks)
+
+
+def test_overload_is_classified_and_recovered(arm_emu, planner, setup, good_truss):
+    arm, emu = arm_emu
+
+    def fault(trial):
+        if trial == 0:
+            emu.inject_overload(4)
+
+    routine = _routine(arm, planner, setup, good_truss, before_attempt=fault)
+    first = routine.attempt(0)
+    assert first["outcome"] == "overload"
+    assert "servo 4" in first["reason"] and "overload" in first["reason"]
+    assert first["recovery"]["ok"] and first["recovery"]["steps"] == ["reboot", "open", "home"]
+    assert emu.register(4, "hardware_error_status") == 0 and _torques(emu) == [1] * 5
+    second = routine.attempt(1)
+    assert second["outcome"] == "success", second["reason"]
+
+
+def test_unreachable_grasp_sends_no_goal(arm_emu, planner, setup, good_truss):
+    arm, emu = arm_emu
+    far = replace(setup, T_base_cam=setup.T_base_cam.copy())
+    far.T_base_cam[0, 3] += 0.35
+    p = Planner(setup=far)
+    n_goals = len(emu.goal_log)
+    rec = _routine(arm, p, far, good_truss).attempt(0)
+    assert rec["outcome"] == "planning" and "unreachable" in rec["reason"]
+    assert len(emu.goal_log) == n_goals  # nothing reached the bus
+    assert rec["plan"]["joint_targets"]  # the best IK attempt is in the log
+
+
+def test_camera_unplugged_mid_run(arm_emu, planner, setup, good_truss, tmp_path):
+    arm, emu = arm_emu
+    cam = SimTrussCamera(setup, source=lambda k: good_truss, stop_after=1)
+    log = PickLog(tmp_path / "run.jsonl")
+    routine = _routine(arm, planner, setup, good_truss, camera=cam, log=log)
+    with pytest.raises(RunAborted, match="camera stopped"):
+        routine.run(3)
+    log.close()
+    recs = read_log(tmp_path / "run.jsonl")
+    att = attempts(recs)
+    assert [a["outcome"] for a in att][1:] == ["vision"] and att[1]["reason"].startswith("camera:")
+    assert recs[-1]["event"] == "error"
+    np.testing.assert_allclose(_angles(emu), SLEEP, atol=0.03)  # left asleep, not limp
+    assert _torques(emu) == [1] * 5
+
+
+class _InterruptAfter:
+    """Our arm driver, with a Ctrl-C arriving right after one of its calls (a test double of the
+    user, not of a library: every call still goes to the real driver and the emulator)."""
+
+    def __init__(self, arm, method: str):
+        self._arm, self._method = arm, method
+
+    def __getattr__(self, name):
+        fn = getattr(self._arm, name)
+        if name != self._method:
+            return fn
+
+        def wrapped(*a, **k):
+            fn(*a, **k)
+            self._method = None  # only once
+            raise KeyboardInterrupt
+
+        return wrapped
+
+
+def test_ctrl_c_while_holding_keeps_the_pose(arm_emu, planner, setup, good_truss):
+    arm, emu = arm_emu
+    routine = _routine(_InterruptAfter(arm, "close_gripper"), planner, setup, good_truss)
+    with pytest.raises(KeyboardInterrupt):
+        routine.attempt(0)
+    event = routine.log.records[-1]
+    assert event["event"] == "interrupted" and event["arm"].startswith("holding")
+    grasp_q = np.asarray(event["motions"][2]["target"])  # pre_grasp, open, grasp
+    np.testing.assert_allclose(_angles(emu), grasp_q, atol=0.03)
+    assert _torques(emu) == [1] * 5
+
+
+def test_ctrl_c_before_the_grasp_goes_to_sleep(arm_emu, planner, setup, good_truss):
+    arm, emu = arm_emu
+    routine = _routine(_InterruptAfter(arm, "move"), planner, setup, good_truss)
+    with pytest.raises(KeyboardInterrupt):
+        routine.attempt(0)
+    assert routine.log.records[-1]["arm"] == "sleep"
+    np.testing.assert_allclose(_angles(emu), SLEEP, atol=0.03)
+    assert _torques(emu) == [1] * 5
+
+
+def test_sim_run_log_replays(planner, tmp_path):
+    path = tmp_path / "sim.jsonl"
+    with PickLog(path) as log:
+        summary = run_sim(planner, 3, log=log, seed=0, fault_rate=0.0)
+    assert summary.attempts == 3 and sum(summary.counts[k] for k in OUTCOMES) == 3
+    recs = read_log(path)
+    for a in attempts(recs):
+        assert a["outcome"] in OUTCOMES and a["truth"] and "truth_check" in a
+        if a["outcome"] == "success":
+            assert a["truth_check"]["ok"] and all(m["ok"] for m in a["motions"])
+    report = replay(path)
+    assert report.problems == [] and report.checked == 3
+    # a tampered joint target no longer re-checks
+    lines = path.read_text().splitlines()
+    for i, line in enumerate(lines):
+        rec = json.loads(line)
+        if rec.get("event") == "attempt" and rec["plan"] and rec["plan"]["ok"]:
+            rec["plan"]["joint_targets"]["grasp"][1] += 0.2
+            lines[i] = json.dumps(rec)
+            break
+    else:
+        pytest.skip("no planned attempt to tamper with")
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text("\n".join(lines) + "\n")
+    problems = replay(bad).problems
+    assert len(problems) == 1 and "grasp target" in problems[0]
+
+
+def test_pick_cli(tmp_path, capsys, planner):
+    log = tmp_path / "cli.jsonl"
+    assert main(["pick", "--sim", "--trials", "1", "--log", str(log), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "attempts" in out and "success rate" in out and str(log) in out
+    assert main(["pick", "--replay", str(log)]) == 0
+    assert "all consistent" in capsys.readouterr().out
+    assert main(["pick", "--sim", "--trials", "1", "--log", str(log)]) == 2
+    assert "exists" in capsys.readouterr().err
+    assert main(["pick", "--port", "/dev/nonexistent-port"]) == 2
+    assert "needs a camera" in capsys.readouterr().err
+    assert main(["pick", "--port", "/dev/nonexistent-port", "--recording", str(tmp_path / "x.db3")]) == 2
+    assert "no such recording" in capsys.readouterr().err
+    assert main(["pick", "--replay", str(tmp_path / "missing.jsonl")]) == 2
+    assert main(["pick", "--sim", "--trials", "0", "--log", str(tmp_path / "z.jsonl")]) == 2

@@ -1,0 +1,195 @@
+"""Planner, sim placement and the truth check, against closed forms and the synthetic truth.
+
+References: the pinhole closed form of the default set-up (camera 0.57 m above the table looking
+straight down, image up = base +x, image right = base −y), forward kinematics of the URDF chain,
+and hand-built grasps on a true peduncle.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import jax
+import numpy as np
+import pytest
+
+from vinejax.camera_model import CameraSetup
+from vinejax.control.planner import STAGES, Planner
+from vinejax.control.sim import (
+    Reach,
+    check_grasp_on_truth,
+    place_in_reach,
+    project_on_polyline,
+    truss_in_reach,
+)
+from vinejax.drivers.camera import SimTrussCamera
+from vinejax.errors import InputError
+from vinejax.features import Grasp2D, TrussFeatures
+
+
+@pytest.fixture(scope="module")
+def setup():
+    return CameraSetup.load()
+
+
+@pytest.fixture(scope="module")
+def planner(setup):
+    p = Planner(setup=setup)
+    p.warmup()
+    return p
+
+
+def _frame(setup, seed):
+    truss = truss_in_reach(seed, setup)
+    cam = SimTrussCamera(setup, source=lambda k: truss)
+    return cam.get_frame(), truss
+
+
+@pytest.fixture(scope="module")
+def planned(planner, setup):
+    """The first sim truss (seeds 0..) the whole pipeline plans; with its frame and truth."""
+    for seed in range(30):
+        frame, truss = _frame(setup, seed)
+        res = planner.plan(frame.rgb, frame.depth_m)
+        if res.ok:
+            return res, frame, truss
+    pytest.fail("no synthetic truss among seeds 0..29 could be planned")
+
+
+def _pinhole_on_plane(setup, xy, height):
+    """Base-frame point at pixel xy on z = height for the default straight-down set-up (closed form)."""
+    intr = setup.intrinsics
+    T = setup.T_base_cam
+    assert np.allclose(T[:3, :3], [[0, -1, 0], [-1, 0, 0], [0, 0, -1]])  # the form below assumes it
+    d = T[2, 3] - height
+    xc, yc = (xy[0] - intr.cx) / intr.fx * d, (xy[1] - intr.cy) / intr.fy * d
+    return np.array([T[0, 3] - yc, T[1, 3] - xc, T[2, 3] - d])
+
+
+def test_plan_pose_and_joint_targets(planned, planner, setup):
+    res, frame, truss = planned
+    assert res.ok and res.failure == "" and set(res.targets) == set(STAGES)
+    h = setup.extra["peduncle_height_m"]
+    np.testing.assert_allclose(res.pose.position, _pinhole_on_plane(setup, res.grasp.xy, h), atol=1e-3)
+    assert res.depth_source == "depth"
+    # FK of every joint target: tool at its position, pointing straight down, fingers closing
+    # along the planned closing direction (tool y axis, modulo pi: the gripper is symmetric).
+    q = np.stack([res.targets[s] for s in STAGES]).astype(np.float32)
+    T = np.asarray(planner.chain.fk(q), float)
+    for i, s in enumerate(STAGES):
+        np.testing.assert_allclose(T[i, :3, 3], res.positions[s], atol=2e-3)
+        assert T[i, :3, 0] @ np.array([0, 0, -1.0]) > math.cos(0.035)  # tool x axis down
+        lo, hi = np.asarray(planner.chain.lower), np.asarray(planner.chain.upper)
+        assert np.all(q[i] >= lo - 1e-6) and np.all(q[i] <= hi + 1e-6)
+    y_tool = T[1, :3, 1]
+    diff = math.remainder(math.atan2(y_tool[1], y_tool[0]) - res.pose.closing_angle, math.pi)
+    assert abs(diff) < 0.04
+    np.testing.assert_allclose(res.positions["pre_grasp"] - res.positions["grasp"],
+                               [0, 0, planner.motion.approach_m], atol=1e-6)
+    assert set(res.timing_ms) >= {"detect", "grasp", "lift", "ik", "total"}
+
+
+def test_depth_and_nominal_height_agree(planned, planner):
+    res, frame, _ = planned
+    nominal = planner.plan(frame.rgb, None)
+    assert nominal.depth_source == "nominal"
+    np.testing.assert_allclose(nominal.pose.position, res.pose.position, atol=1e-3)
+
+
+def test_no_recompile_after_warmup(planner, setup):
+    compiles = []
+
+    def listener(event, duration, **kw):
+        if event.endswith("backend_compile_duration"):
+            compiles.append(event)
+
+    frames = [_frame(setup, s)[0] for s in (1, 2, 4)]  # different tomato and junction counts
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        for f in frames:
+            planner.plan(f.rgb, f.depth_m)
+            planner.plan(f.rgb, None)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    assert compiles == []
+
+
+def test_unreachable_grasp_is_a_planning_failure(planned, setup):
+    res, frame, _ = planned
+    far = replace(setup, T_base_cam=setup.T_base_cam.copy())
+    far.T_base_cam[0, 3] += 0.35  # the same image seen 35 cm further out: out of reach
+    p = Planner(setup=far)
+    out = p.plan(frame.rgb, None)
+    assert not out.ok and out.failure == "planning" and "unreachable" in out.reason
+    assert out.targets  # the best IK attempt is kept for the log
+
+
+def test_vision_failure_and_bad_input(planner, setup):
+    intr = setup.intrinsics
+    blank = np.zeros((intr.height, intr.width, 3), np.uint8)
+    blank[..., 2] = 180  # an empty blue belt
+    out = planner.plan(blank)
+    assert not out.ok and out.failure == "vision"
+    with pytest.raises(InputError):
+        planner.plan(blank[..., 0])
+    with pytest.raises(InputError):
+        planner.plan(blank[:100])
+    with pytest.raises(InputError):
+        planner.plan(blank, np.zeros((10, 10)))
+
+
+# --- truth check and placement --------------------------------------------------------------
+
+def _straight_truth(ppm=2.0):
+    """A horizontal peduncle y = 100 from x = 0 to 400 px, junctions at x = 100, 200, 300."""
+    xs = np.linspace(0, 400, 81)
+    return TrussFeatures(px_per_mm=ppm, centers=np.array([[200.0, 160.0]]), radii=np.array([40.0]),
+                         peduncle=np.stack([xs, np.full_like(xs, 100.0)], 1),
+                         junctions=np.array([[100.0, 100.0], [200.0, 100.0], [300.0, 100.0]]))
+
+
+def test_truth_check_cases():
+    t = _straight_truth()
+    across = math.pi / 2  # closing across a horizontal stem
+    assert check_grasp_on_truth(Grasp2D(True, np.array([150.0, 100.0]), across), t).ok
+    ok = check_grasp_on_truth(Grasp2D(True, np.array([150.0, 102.0]), across), t)
+    assert ok.ok and ok.off_stem_mm == pytest.approx(1.0) and ok.junction_clearance_mm == pytest.approx(25.0)
+    assert not check_grasp_on_truth(Grasp2D(True, np.array([150.0, 110.0]), across), t).ok  # 5 mm off
+    assert not check_grasp_on_truth(Grasp2D(True, np.array([50.0, 100.0]), across), t).ok   # end side
+    assert not check_grasp_on_truth(Grasp2D(True, np.array([205.0, 100.0]), across), t).ok  # 2.5 mm from junction
+    assert not check_grasp_on_truth(Grasp2D(True, np.array([150.0, 100.0]), 0.0), t).ok     # along the stem
+    assert check_grasp_on_truth(Grasp2D(True, np.array([150.0, 100.0]), across - math.radians(15)), t).ok
+    assert not check_grasp_on_truth(Grasp2D(False), t).ok
+
+
+def test_projection_on_polyline():
+    poly = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]])
+    d, s, tangent = project_on_polyline(poly, np.array([12.0, 4.0]))
+    assert d == pytest.approx(2.0) and s == pytest.approx(14.0)
+    np.testing.assert_allclose(tangent, [0.0, 1.0])
+
+
+def test_place_in_reach_moves_image_and_truth(setup):
+    from vinejax.control.sim import _shift_truss
+    from vinejax.synth import generate_truss
+
+    truss = generate_truss(11, px_per_mm=1.7)
+    reach = Reach()
+    placed = place_in_reach(truss, setup, np.random.default_rng(0), reach)
+    assert placed is not None
+    dx, dy = placed.truth.extra["shift_px"]
+    # the image moved with the truth: a truss pixel is found at its shifted place
+    ys, xs = np.nonzero(truss.stem_mask)
+    np.testing.assert_array_equal(placed.image[ys + dy, xs + dx], truss.image[ys, xs])
+    np.testing.assert_allclose(placed.truth.peduncle, truss.truth.peduncle + (dx, dy))
+    # the peduncle point nearest the centre of mass lies in the reach ring (closed-form lifting)
+    _, s, _ = project_on_polyline(placed.truth.peduncle, placed.truth.com)
+    arc = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(placed.truth.peduncle, axis=0), axis=1))])
+    anchor = np.array([np.interp(s, arc, placed.truth.peduncle[:, i]) for i in range(2)])
+    p = _pinhole_on_plane(setup, anchor, setup.extra["peduncle_height_m"])
+    assert reach.target_m[0] - 0.01 <= math.hypot(p[0], p[1]) <= reach.target_m[1] + 0.01
+    on = placed.stem_mask | placed.tomato_mask
+    ys, xs = np.nonzero(on)
+    assert xs.min() >= reach.margin_px - 1 and xs.max() < setup.intrinsics.width - reach.margin_px + 1
+    assert _shift_truss(truss, 0, 0).image is not truss.image  # a copy, never the caller's array
