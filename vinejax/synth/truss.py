@@ -80,6 +80,8 @@ def generate_truss(seed: int, *, width: int = 1280, height: int = 720, px_per_mm
         width, height: image size, px (at least 320 × 240).
         px_per_mm: image scale; default drawn from :data:`PX_PER_MM_RANGE`.
         n_tomatoes: number of tomatoes (1..16); default drawn from :data:`N_TOMATOES_RANGE`.
+            A truss that does not fit the frame at the requested scale is shrunk (in mm) until it
+            does, so large counts at large scales can give radii below ``RADIUS_MM``.
 
     Returns:
         :class:`SynthTruss` with the image and its ground truth in original-frame pixels.
