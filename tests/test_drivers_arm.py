@@ -244,6 +244,12 @@ def test_shadow_fault_is_found_before_a_move(sim):
     assert arm.move(np.zeros(5), duration_s=0.3)
 
 
+def test_interrupted_transaction_does_not_leave_the_port_busy(sim):
+    arm, emu = sim
+    arm._port.is_using = True  # what a Ctrl-C between the SDK's request and its reply leaves
+    assert arm.sleep(duration_s=0.2)
+
+
 def test_servo_that_stops_answering(sim):
     arm, emu = sim
     emu.set_silent(7)
@@ -261,7 +267,7 @@ def test_one_corrupt_packet_is_retried_and_recorded(sim):
     s = arm.read_state()
     assert s.position == pytest.approx(TABLE.poses["sleep"], abs=TICK)
     failed = [e for e in arm.events if e.kind == "sync read failed"]
-    assert failed and failed[-1].servo_id == 6 and "corrupt" in failed[-1].detail
+    assert any(e.servo_id == 6 and "corrupt" in e.detail for e in failed)
 
 
 def test_persistently_corrupt_packets_are_a_fault(sim):

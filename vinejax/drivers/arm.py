@@ -253,6 +253,12 @@ class PincherArm:
         self.events.append(DriverEvent(time.monotonic(), servo_id, name, kind, detail))
         log.log(level, "servo %s (%s): %s: %s", servo_id, name, kind, detail)
 
+    def _free_port(self) -> None:
+        """dynamixel-sdk marks the port busy from a request until its reply is parsed; an exception
+        (Ctrl-C, a timeout in our code) in between would leave it busy forever. Transactions here
+        run under ``self._lock``, so clearing the mark before each one is safe."""
+        self._port.is_using = False
+
     def _fault(self, servo_id: int, reason: str) -> ServoFault:
         return ServoFault(servo_id, self.table.joint_of(servo_id), reason)
 
@@ -260,7 +266,10 @@ class PincherArm:
         """READ, tried up to 3 times; ServoFault on failure or a status error."""
         result, error, data = COMM_RX_TIMEOUT, 0, []
         for attempt, pause in enumerate(RETRY_PAUSES_S):
+            self._free_port()
             data, result, error = self._ph.readTxRx(self._port, servo_id, addr, size)
+            if result == COMM_SUCCESS and len(data) != size:
+                result = COMM_RX_CORRUPT  # a late reply to an earlier request of another length
             if result == COMM_SUCCESS:
                 break
             self._event(servo_id, "retry", f"READ {addr}/{size} try {attempt + 1}: {_result_reason(result)}")
@@ -277,6 +286,7 @@ class PincherArm:
         data = list(P.le_bytes(value, size))
         result, error = COMM_RX_TIMEOUT, 0
         for attempt, pause in enumerate(RETRY_PAUSES_S):
+            self._free_port()
             result, error = self._ph.writeTxRx(self._port, servo_id, addr, size, data)
             if result == COMM_SUCCESS:
                 break
@@ -300,11 +310,14 @@ class PincherArm:
         data: dict[int, bytes] = {}
         errors: dict[int, int] = {}
         failed: dict[int, int] = {}
+        self._free_port()
         result = group.txPacket()
         if result != COMM_SUCCESS:
             return data, errors, {ids[0]: result}
         for sid in ids:
             payload, result, error = self._ph.readRx(self._port, sid, size)
+            if result == COMM_SUCCESS and len(payload) != size:
+                result = COMM_RX_CORRUPT
             if result != COMM_SUCCESS:
                 failed[sid] = result
                 break  # later packets are unusable after a lost one; they get flushed
@@ -328,7 +341,10 @@ class PincherArm:
         for s in ids:
             res, err, payload = COMM_RX_TIMEOUT, 0, []
             for pause in RETRY_PAUSES_S:
+                self._free_port()
                 payload, res, err = self._ph.readTxRx(self._port, s, addr, size)
+                if res == COMM_SUCCESS and len(payload) != size:
+                    res = COMM_RX_CORRUPT
                 if res == COMM_SUCCESS:
                     break
                 time.sleep(pause)
@@ -355,6 +371,7 @@ class PincherArm:
         for s in self.table.servos:
             model, result = None, COMM_RX_TIMEOUT
             for pause in RETRY_PAUSES_S:
+                self._free_port()
                 model, result, _err = self._ph.ping(self._port, s.id)
                 if result == COMM_SUCCESS:
                     break
@@ -509,12 +526,14 @@ class PincherArm:
             raise faults[0]
 
     def _reboot_one(self, sid: int) -> None:
+        self._free_port()
         result, _error = self._ph.reboot(self._port, sid)
         if result != COMM_SUCCESS:
             raise self._fault(sid, f"REBOOT not acknowledged: {_result_reason(result)}")
         deadline = time.monotonic() + 2.0
         while True:  # the servo does not answer while it boots
             time.sleep(0.02)
+            self._free_port()
             _m, result, _e = self._ph.ping(self._port, sid)
             if result == COMM_SUCCESS:
                 break
@@ -629,6 +648,7 @@ class PincherArm:
             writer = GroupSyncWrite(self._port, self._ph, ADDR_PROFILE_ACCELERATION, MOVE_LENGTH)
             for s, t in zip(self._arm, ticks):
                 writer.addParam(s.id, list(P.le_bytes(acc_ms, 4) + P.le_bytes(vel_ms, 4) + P.le_bytes(int(t), 4)))
+            self._free_port()
             result = writer.txPacket()
             if result != COMM_SUCCESS:
                 raise DriverError(f"Sync Write of the goal failed on {self.port}: {_result_reason(result)}")
