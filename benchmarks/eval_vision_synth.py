@@ -22,13 +22,15 @@ JUNCTION_MM = 10.0
 
 
 def match(truth: np.ndarray, pred: np.ndarray, max_dist: float) -> tuple[np.ndarray, np.ndarray]:
-    """One-to-one matching minimising the total distance; pairs farther than ``max_dist`` are
-    dropped. Returns index arrays ``(i_truth, i_pred)``."""
+    """One-to-one matching: the most pairs within ``max_dist``, and among those the smallest
+    total distance (pairs beyond ``max_dist`` cost more than any set of close ones). Returns
+    index arrays ``(i_truth, i_pred)``."""
     truth, pred = np.reshape(truth, (-1, 2)), np.reshape(pred, (-1, 2))
     if len(truth) == 0 or len(pred) == 0:
         return np.zeros(0, int), np.zeros(0, int)
     d = np.linalg.norm(truth[:, None] - pred[None], axis=2)
-    r, c = linear_sum_assignment(np.minimum(d, 10 * max_dist))
+    big = 1e3 * max_dist * (1 + min(len(truth), len(pred)))
+    r, c = linear_sum_assignment(np.where(d <= max_dist, d, big))
     ok = d[r, c] <= max_dist
     return r[ok], c[ok]
 

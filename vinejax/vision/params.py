@@ -75,7 +75,7 @@ class VisionParams:
     refine: bool = True
 
     prune_tail_mm: float = 10.0
-    merge_junction_mm: float = 4.0
+    merge_junction_mm: float = 8.0
     max_bend_deg: float = 45.0
     tangent_mm: float = 12.0
     calyx_factor: float = 0.8

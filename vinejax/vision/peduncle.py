@@ -137,42 +137,72 @@ def merge_close_junctions(G: nx.MultiGraph, max_len_px: float, protect: set[int]
         dissolve_degree2(G)
 
 
+def trailing_angle(pieces: list[np.ndarray], length_px: float) -> float:
+    """Direction (radians) of travel at the end of a path given as consecutive polylines: the
+    chord from the point ``length_px`` back along the path to its last point."""
+    last = pieces[-1][-1]
+    acc = []
+    total = 0.0
+    for q in reversed(pieces):
+        acc.append(q[::-1])
+        total += float(np.linalg.norm(np.diff(q, axis=0), axis=1).sum())
+        if total >= length_px:
+            break
+    back = np.vstack([acc[0]] + [q[1:] for q in acc[1:]])
+    return chord_angle(back, length_px) + np.pi if len(back) > 1 else 0.0
+
+
 def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
                          terminals: set[int]) -> list[tuple[int, int, int]]:
     """Longest path of ``G`` with every bend < ``max_bend`` (radians), as oriented edges
     ``[(u, v, key), ...]``. Vertices are used at most once; ``terminals`` may end a path but
-    not be passed through. Depth-first search from every vertex over the branch graph."""
-    dep: dict[tuple[int, int], float] = {}  # (edge key, from vertex) -> departure direction
-    arr: dict[tuple[int, int], float] = {}  # (edge key, from vertex) -> arrival direction at the far end
-    for u, v, k, d in G.edges(keys=True, data=True):
-        for a in {u, v}:
-            p = edge_pts_from(d, a)
-            dep[(k, a)] = chord_angle(p, tangent_px)
-            q = p[::-1]
-            arr[(k, a)] = chord_angle(q, tangent_px) + np.pi
+    not be passed through. Depth-first search from every vertex over the branch graph.
+
+    The bend at a vertex compares the chord over the last ``tangent_px`` of the path with the
+    chord over the next ``tangent_px`` ahead. When the next edge is shorter than that (a
+    junction cluster the skeleton split into vertices a few px apart), the check waits for the
+    edge after it, so the short link's own direction, which says nothing about the stem, is
+    never used; a path may not end on such an unchecked link.
+    """
     best: tuple[float, list] = (0.0, [])
     expansions = 0
+    pts_from = {}
+    for u, v, k, d in G.edges(keys=True, data=True):
+        pts_from[(k, u)] = edge_pts_from(d, u)
+        pts_from[(k, v)] = edge_pts_from(d, v)
 
-    def dfs(n: int, visited: set[int], path: list, length: float, heading: float | None) -> None:
+    def dfs(n: int, visited: set[int], path: list, pieces: list, length: float,
+            pending: tuple[np.ndarray, float | None] | None) -> None:
         nonlocal best, expansions
         expansions += 1
-        if length > best[0]:
+        if pending is None and length > best[0]:
             best = (length, list(path))
         if expansions > _MAX_EXPANSIONS or (path and n in terminals):
             return
         for _, w, k, d in G.edges(n, keys=True, data=True):
             if w in visited or w == n:
                 continue
-            if heading is not None and circular_distance(dep[(k, n)], heading) >= max_bend:
+            q = pts_from[(k, n)]
+            if pending is None:
+                ahead, heading = q, (trailing_angle(pieces, tangent_px) if pieces else None)
+            else:
+                ahead, heading = np.vstack([pending[0], q[1:]]), pending[1]
+            ahead_len = float(np.linalg.norm(np.diff(ahead, axis=0), axis=1).sum())
+            nxt = None
+            if ahead_len < tangent_px:
+                nxt = (ahead, heading)
+            elif heading is not None and circular_distance(chord_angle(ahead, tangent_px), heading) >= max_bend:
                 continue
             visited.add(w)
             path.append((n, w, k))
-            dfs(w, visited, path, length + d["weight"], arr[(k, n)])
+            pieces.append(q)
+            dfs(w, visited, path, pieces, length + d["weight"], nxt)
+            pieces.pop()
             path.pop()
             visited.discard(w)
 
     for s in G.nodes:
-        dfs(s, {s}, [], 0.0, None)
+        dfs(s, {s}, [], [], 0.0, None)
     return best[1]
 
 
@@ -245,9 +275,10 @@ def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: n
     per_tomato: dict[int, tuple[float, int]] = {}
     free: list[int] = []
     cand = []
+    on_path = {k for _, _, k in edges}
     for n in interior:
         for _, w, k, d in G.edges(n, keys=True, data=True):
-            if w == n:
+            if w == n or k in on_path:
                 continue
             hits = calyx_hits(d["pts"])
             if w not in path_nodes:  # follow the branch beyond its first vertex, off the path
