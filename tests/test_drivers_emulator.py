@@ -222,6 +222,27 @@ def test_trapezoid_in_time_closed_form():
     assert T2 == pytest.approx(3.0 / (131 * 0.229 * 2 * math.pi / 60))
 
 
+def test_velocity_based_profile_closed_form():
+    speed = 100 * 0.229 * 2 * math.pi / 60  # Profile Velocity 100 = 22.9 rev/min
+    assert _trapezoid_times(1.0, False, 100, 0, 265) == pytest.approx((1.0 / speed, 0.0))
+    acc = 50 * 214.577 * 2 * math.pi / 3600  # Profile Acceleration 50 (214.577 rev/min² units)
+    T, Ta = _trapezoid_times(1.0, False, 100, 50, 265)
+    assert Ta == pytest.approx(speed / acc) and T == pytest.approx(1.0 / speed + speed / acc)
+    T, Ta = _trapezoid_times(0.01, False, 100, 50, 265)  # too short to reach the speed: a triangle
+    assert Ta == pytest.approx(math.sqrt(0.01 / acc)) and T == pytest.approx(2 * Ta)
+
+
+def test_broadcast_write_and_status_return_level(emu, client):
+    client.send(P.instruction_packet(P.BROADCAST_ID, P.WRITE, write_params(65, 1, 1)))  # every LED on
+    assert client.silence(0.1)
+    assert all(emu.register(i, "led") == 1 for i in range(1, 9))
+    client.request(2, P.WRITE, write_params(68, 1, 1))  # status return level 1: PING and READ only
+    client.send(P.instruction_packet(2, P.WRITE, write_params(65, 0, 1)))
+    assert client.silence(0.1) and emu.register(2, "led") == 0
+    (r,) = client.request(2, P.READ, read_params(65, 1))
+    assert r.params == b"\x00"
+
+
 def test_reverse_mode_and_homing_offset_change_the_reading(emu, client):
     theta = emu.joint_angle("wrist_angle")  # sleep pose: 0.8 rad
     ticks = lambda: P.le_value(client.request(6, P.READ, read_params(132, 4))[0].params, signed=True)
