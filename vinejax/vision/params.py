@@ -81,7 +81,7 @@ class VisionParams:
     calyx_factor: float = 0.8
     calyx_core: float = 0.15
     calyx_reach: float = 0.3
-    min_pedicel_width_mm: float = 2.0
+    min_pedicel_width_mm: float = 3.0
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> "VisionParams":

@@ -281,12 +281,17 @@ def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: n
             if w == n or k in on_path:
                 continue
             hits = calyx_hits(d["pts"])
+            reach_len = d["weight"]
             if w not in path_nodes:  # follow the branch beyond its first vertex, off the path
-                seen, stack = {w}, [w]
+                seen, stack, seen_edges = {w}, [w], {k}
                 while stack:
                     x = stack.pop()
-                    for _, y, d2 in G.edges(x, data=True):
+                    for _, y, k2, d2 in G.edges(x, keys=True, data=True):
+                        if k2 in seen_edges or k2 in on_path:
+                            continue
+                        seen_edges.add(k2)
                         hits |= calyx_hits(d2["pts"])
+                        reach_len += d2["weight"]
                         if y not in seen and y not in path_nodes:
                             seen.add(y)
                             stack.append(y)
@@ -296,7 +301,7 @@ def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: n
                 if width > per_tomato.get(t, (-1.0, -1))[0]:
                     per_tomato[t] = (width, n)
             if not hits and w not in path_nodes and width >= p.min_pedicel_width_mm \
-                    and d["weight"] >= p.prune_tail_mm * px_per_mm:
+                    and reach_len >= p.prune_tail_mm * px_per_mm:
                 free.append(n)
             cand.append((G.nodes[n]["xy"], width, min(hits) if hits else -1))
     chosen = {n for _, n in per_tomato.values()} | set(free)
