@@ -200,7 +200,7 @@ def refine_and_report(batch: TrussBatch, i: int, s0: float, gripper: GripperPara
     t = truss_at(batch, i)
     s, hist = _refine_jit(t, g, jnp.asarray(s0, t.centers.dtype), steps, params)
     sens = _sens_jit(t, g, s, params)
-    m = soft_margins(s, t, g, params.smooth_mm)
+    m, cost_end = _margins_cost_jit(s, t, g, params)
     ppm = float(t.px_per_mm)
     mask = np.asarray(t.tomato_mask)
     dxy_dc = np.asarray(sens["d_xy_d_centers"])[mask]
@@ -208,7 +208,7 @@ def refine_and_report(batch: TrussBatch, i: int, s0: float, gripper: GripperPara
     return {
         "s_mm": float(s) / ppm, "moved_mm": abs(float(s) - float(s0)) / ppm,
         "xy": np.asarray(m["xy"], np.float64), "angle": float(m["angle"]),
-        "cost_start_mm": float(hist[0]), "cost_end_mm": float(soft_cost(s, t, g, params)),
+        "cost_start_mm": float(hist[0]), "cost_end_mm": float(cost_end),
         "com_distance_mm": float(m["com_mm"]),
         "d_xy_d_centers": dxy_dc, "d_xy_d_radii": dxy_dr,
         "center_gain": np.linalg.norm(dxy_dc, ord=2, axis=(1, 2)) if len(dxy_dc) else np.zeros(0),
@@ -220,3 +220,16 @@ def refine_and_report(batch: TrussBatch, i: int, s0: float, gripper: GripperPara
 _refine_jit = jax.jit(lambda t, g, s0, steps, params: refine_grasp(t, g, s0, steps=steps, params=params),
                       static_argnums=(3, 4))
 _sens_jit = jax.jit(sensitivity, static_argnums=(3,))
+_margins_cost_jit = jax.jit(
+    lambda s, t, g, params: (soft_margins(s, t, g, params.smooth_mm), soft_cost(s, t, g, params)),
+    static_argnums=(3,))
+
+
+def _refine_batch(batch: TrussBatch, gripper: jax.Array, s0: jax.Array, steps: int,
+                  params: SoftParams) -> tuple[jax.Array, jax.Array]:
+    return jax.vmap(lambda t, s: refine_grasp(t, gripper, s, steps=steps, params=params))(batch, s0)
+
+
+#: ``refine_batch(batch, gripper (7,), s0 (B,), steps, params) -> (s (B,), cost history (B, steps))``:
+#: :func:`refine_grasp` over a whole batch, compiled.
+refine_batch = jax.jit(_refine_batch, static_argnums=(3, 4))
