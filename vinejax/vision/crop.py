@@ -80,8 +80,8 @@ def rotated_crop(blob: np.ndarray, margin_px: float) -> RotatedCrop:
 
     The rectangle's long side becomes the crop's x axis; ``margin_px`` is added on every side.
     """
-    pts = cv2.findNonZero(blob)
-    (cx, cy), (w, h), ang_deg = cv2.minAreaRect(pts)
+    contours, _ = cv2.findContours(blob, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    (cx, cy), (w, h), ang_deg = cv2.minAreaRect(np.vstack(contours))
     if h > w:  # make the long side horizontal
         w, h, ang_deg = h, w, ang_deg - 90.0
     ang_deg = (ang_deg + 90.0) % 180.0 - 90.0  # a rectangle is symmetric: keep |angle| <= 90 deg

@@ -37,6 +37,7 @@ class VisionParams:
         min_rim_support: least fraction of the rim on an inward-facing edge.
         score_radius_power: candidates are ranked by ``rim support * r ** power``.
         refine: refit each chosen circle to its own inward-facing edge pixels.
+        hough_px_per_mm: image scale at which candidates are found and chosen (speed).
     Peduncle:
         prune_tail_mm: junction-tail edges shorter than this are removed (paper: 10 mm).
         merge_junction_mm: junctions joined by an edge shorter than this become one.
@@ -73,6 +74,7 @@ class VisionParams:
     min_rim_support: float = 0.25
     score_radius_power: float = 0.5
     refine: bool = True
+    hough_px_per_mm: float = 1.3
 
     prune_tail_mm: float = 10.0
     merge_junction_mm: float = 8.0

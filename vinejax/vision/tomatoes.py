@@ -169,15 +169,26 @@ def detect_tomatoes(channel: np.ndarray, tomato: np.ndarray, px_per_mm: float,
         px_per_mm: image scale.
     """
     blurred = cv2.GaussianBlur(channel, (0, 0), p.blur_mm * px_per_mm)
-    cand = hough_candidates(blurred, px_per_mm, p)
-    edges = cv2.Canny(blurred, p.canny_high / 2, p.canny_high)
+    # Candidates and their choice at a working scale of about hough_px_per_mm (the Hough
+    # transform's cost grows with the image area), the refit at full resolution.
+    f = min(1.0, p.hough_px_per_mm / px_per_mm)
+    if f < 0.95:
+        small = cv2.resize(blurred, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
+        small_mask = cv2.resize(tomato, (small.shape[1], small.shape[0]), interpolation=cv2.INTER_NEAREST)
+    else:
+        f, small, small_mask = 1.0, blurred, tomato
+    ppm_small = px_per_mm * f
+    cand = hough_candidates(small, ppm_small, p)
+    edges = cv2.Canny(small, p.canny_high / 2, p.canny_high)
     edge_dist = cv2.distanceTransform(cv2.bitwise_not(edges), cv2.DIST_L2, 3)
-    grad = (cv2.Sobel(blurred, cv2.CV_32F, 1, 0), cv2.Sobel(blurred, cv2.CV_32F, 0, 1))
-    idx = choose_circles(cand, tomato, edge_dist, grad, px_per_mm, p)
-    chosen = cand[idx] if len(idx) else np.zeros((0, 3))
+    grad = (cv2.Sobel(small, cv2.CV_32F, 1, 0), cv2.Sobel(small, cv2.CV_32F, 0, 1))
+    idx = choose_circles(cand, small_mask, edge_dist, grad, ppm_small, p)
+    chosen = cand[idx] / f if len(idx) else np.zeros((0, 3))
     if len(chosen) and p.refine:
+        edges = cv2.Canny(blurred, p.canny_high / 2, p.canny_high)
         ys, xs = np.nonzero(edges)
-        g = np.stack([grad[0][ys, xs], grad[1][ys, xs]], 1)
+        g = np.stack([cv2.Sobel(blurred, cv2.CV_32F, 1, 0)[ys, xs],
+                      cv2.Sobel(blurred, cv2.CV_32F, 0, 1)[ys, xs]], 1)
         g /= np.maximum(np.linalg.norm(g, axis=1), 1e-9)[:, None]
         chosen = refine_circles(chosen, np.stack([xs, ys], 1).astype(float), g)
-    return TomatoResult(chosen[:, :2].copy(), chosen[:, 2].copy(), cand)
+    return TomatoResult(chosen[:, :2].copy(), chosen[:, 2].copy(), cand / f)
