@@ -86,6 +86,12 @@ def test_wrong_port_is_a_one_line_driver_error():
     assert "\n" not in str(e.value)
 
 
+def test_unsupported_baud_rate():
+    with ServoChainEmulator.px150() as emu:
+        with pytest.raises(DriverError, match="baud rate 12345 is not supported"):
+            PincherArm.connect(emu.port, baud=12345)
+
+
 def test_nothing_answering_on_a_bare_pty():
     master, slave = os.openpty()
     try:
@@ -355,8 +361,12 @@ def test_path_through_the_table_is_refused(sim):
     assert len(emu.goal_log) == n_goals
 
 
-def test_random_goals_never_put_a_bad_goal_on_the_bus(sim):
-    arm, emu = sim
+def test_random_goals_never_put_a_bad_goal_on_the_bus():
+    with start_sim_arm(time_scale=10.0) as (arm, emu):  # long random moves, run 10x faster
+        _random_goals(arm, emu)
+
+
+def _random_goals(arm, emu):
     rng = np.random.default_rng(0)
     lo, hi = arm.guard.lower, arm.guard.upper
     floor = arm.guard.table_z + arm.guard.clearance_m

@@ -120,13 +120,13 @@ def open_port(port: str, baud: int = 1_000_000) -> PortHandler:
     if not ok:
         raise DriverError(f"cannot open serial port {port}")
     try:
-        if not handler.setBaudRate(int(baud)):
-            handler.closePort()
-            raise DriverError(f"baud rate {baud} is not supported on {port}")
-    except DriverError:
-        raise
+        ok = handler.setBaudRate(int(baud))
     except Exception as e:
+        handler.closePort()
         raise DriverError(f"cannot set {baud} baud on {port}: {e}") from None
+    if not ok:
+        handler.closePort()
+        raise DriverError(f"baud rate {baud} is not supported on {port}")
     return handler
 
 
@@ -251,6 +251,8 @@ class PincherArm:
     def _event(self, servo_id: int | None, kind: str, detail: str, level: int = logging.WARNING) -> None:
         name = self.table.joint_of(servo_id) if servo_id is not None else ""
         self.events.append(DriverEvent(time.monotonic(), servo_id, name, kind, detail))
+        if len(self.events) > 1000:  # a long run: keep the recent ones
+            del self.events[:100]
         log.log(level, "servo %s (%s): %s: %s", servo_id, name, kind, detail)
 
     def _free_port(self) -> None:
