@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+import jax
 import numpy as np
 
 from vinejax.camera_model import CameraSetup
@@ -49,7 +50,9 @@ def plan_grasp_padded(features: TrussFeatures, gripper: Any = None) -> Grasp2D:
 
     g = gripper if gripper is not None else GripperParams.default()
     batch = pack_features([features], min_sizes=GRASP_PAD, n_candidates=GRASP_CANDIDATES)
-    grasp = grasp_from_batch(plan_batch(batch, g), 0, float(features.px_per_mm))
+    # to NumPy first: indexing device arrays eagerly would compile small ops on new paths
+    result = jax.tree_util.tree_map(np.asarray, plan_batch(batch, g))
+    grasp = grasp_from_batch(result, 0, float(features.px_per_mm))
     if grasp.found and not (np.all(np.isfinite(grasp.xy)) and math.isfinite(grasp.angle)):
         return Grasp2D(False, reason="numerical_error")  # never hand a NaN to the arm
     return grasp
