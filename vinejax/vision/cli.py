@@ -1,0 +1,136 @@
+"""``vinejax detect``: features JSON (and optionally an annotated PNG) for each image."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import cv2
+
+from vinejax.errors import InputError, VinejaxError
+
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "detect",
+        help="detect tomatoes, centre of mass, peduncle and junctions in truss images",
+        description="Detect truss features in images (files or folders) and write one features "
+                    "JSON per image. px_per_mm comes from --px-per-mm or from <id>_info.json "
+                    "beside each image.",
+    )
+    p.add_argument("inputs", nargs="+", metavar="IMAGE_OR_DIR")
+    p.add_argument("--px-per-mm", type=float, default=None, help="image scale (else <id>_info.json)")
+    p.add_argument("--out", type=Path, default=Path("detections"), help="output folder (default ./detections)")
+    p.add_argument("--plot", action="store_true", help="also write <id>_features.png")
+    p.add_argument("--plan", action="store_true", help="plan the grasp too (vinejax.geometry.plan_grasp)")
+    p.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    p.set_defaults(func=run_detect)
+
+
+def collect_images(inputs: list[str]) -> list[Path]:
+    """Image files named by ``inputs`` (files, or folders searched non-recursively), sorted and
+    without duplicates; a missing path is kept so it is reported as a failure."""
+    out: list[Path] = []
+    for s in inputs:
+        p = Path(s)
+        if p.is_dir():
+            out.extend(sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES
+                              and not q.stem.endswith("_features")))
+        else:
+            out.append(p)
+    seen, unique = set(), []
+    for p in out:
+        if p.resolve() not in seen:
+            seen.add(p.resolve())
+            unique.append(p)
+    return unique
+
+
+def px_per_mm_for(image: Path, flag: float | None) -> float:
+    """Image scale from the flag, else from ``<id>_info.json`` beside the image."""
+    if flag is not None:
+        return flag
+    info = image.with_name(image.stem + "_info.json")
+    if not info.is_file():
+        raise InputError(f"{image}: no px_per_mm (give --px-per-mm or put {info.name} beside it)")
+    try:
+        value = float(json.loads(info.read_text())["px_per_mm"])
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError, UnicodeDecodeError):
+        raise InputError(f"{info}: needs {{\"px_per_mm\": <number>}}") from None
+    if not math.isfinite(value):
+        raise InputError(f"{info}: px_per_mm is not finite")
+    return value
+
+
+def run_detect(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from vinejax.vision.detect import check_px_per_mm, detect, load_image
+    from vinejax.vision.params import VisionParams
+
+    if args.px_per_mm is not None:
+        check_px_per_mm(args.px_per_mm, (10**6, 10**6), VisionParams())
+    images = collect_images(args.inputs)
+    if not images:
+        raise InputError("no images found in " + ", ".join(args.inputs))
+    out_dir: Path = args.out
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"--out {out_dir} exists and is not a folder")
+    targets = [out_dir / f"{p.stem}.json" for p in images]
+    if not args.force:
+        existing = [t for t in targets if t.exists()]
+        if existing:
+            raise InputError(f"{existing[0]} exists ({len(existing)} output(s) would be overwritten); "
+                             f"use --force or another --out")
+    if len({t.name for t in targets}) < len(targets):
+        raise InputError("two inputs share a file name; they would write the same output")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    plan = None
+    if args.plan:
+        try:
+            from vinejax.geometry import plan_grasp as plan
+        except ImportError as e:
+            raise InputError(f"--plan needs vinejax.geometry.plan_grasp ({e})") from None
+
+    n_ok, failures, total_ms = 0, [], 0.0
+    bar = tqdm(images, unit="img", disable=len(images) < 3 or not sys.stderr.isatty(), file=sys.stderr)
+    for path, target in zip(bar, targets):
+        try:
+            rgb = load_image(path)
+            ppm = px_per_mm_for(path, args.px_per_mm)
+            t0 = time.perf_counter()
+            feats = detect(rgb, ppm, image_name=path.name)
+            if plan is not None and feats.status == "ok":
+                t1 = time.perf_counter()
+                feats.grasp = plan(feats)
+                feats.timing_ms["grasp"] = 1e3 * (time.perf_counter() - t1)
+                if not feats.grasp.found:
+                    feats.status = "no_grasp"
+            total_ms += 1e3 * (time.perf_counter() - t0)
+            feats.save(target)
+            if args.plot:
+                from vinejax.vision.plot import draw_features
+
+                img = draw_features(rgb, feats)
+                cv2.imwrite(str(out_dir / f"{path.stem}_features.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+        except VinejaxError as e:
+            failures.append(path)
+            tqdm.write(f"vinejax detect: {e}", file=sys.stderr)
+            continue
+        if feats.status == "ok":
+            n_ok += 1
+        else:
+            reason = feats.extra.get("reason") or "; ".join(feats.extra.get("warnings", []))
+            tqdm.write(f"vinejax detect: {path.name}: {feats.status}" + (f" ({reason})" if reason else ""),
+                       file=sys.stderr)
+    n_done = len(images) - len(failures)
+    ms = total_ms / n_done if n_done else 0.0
+    print(f"images: {len(images)}, ok: {n_ok}, failures: {len(failures)}, "
+          f"other status: {n_done - n_ok}, {ms:.1f} ms/image -> {out_dir}")
+    return 0 if not failures else 1
