@@ -2,8 +2,9 @@
 
 A move of the PincherX 150 under a time-based profile is a straight line in joint space (every
 joint shares the same move and acceleration time), so the guard checks the goal AND
-``n_path`` points on the segment from the present position: the fingertip, the tool point
-(``px150/ee_gripper_link``) and the wrist (``px150/wrist_link``) must stay ``clearance_m`` above the
+``n_path`` points on the segment from the present position: the fingertips (centre and both
+corners, fingers fully open), the tool point (``px150/ee_gripper_link``) and the wrist
+(``px150/wrist_link``) must stay ``clearance_m`` above the
 table plane ``z = table_z`` of the base frame. Positions come from engineer KIN's
 ``vinejax.kinematics.load_robot().chain(link).fk``; a closed-form fallback (the URDF origins in
 FACTS.md) is used only where that package is unavailable.
@@ -23,6 +24,8 @@ TOOL_LINK = "px150/ee_gripper_link"
 WRIST_LINK = "px150/wrist_link"
 #: The fingers' collision boxes reach 0.040 m past fingers_link; the tool point sits at 0.027575.
 FINGERTIP_BEYOND_TOOL_M = 0.0125
+#: Fingers at their widest (the URDF's left_finger upper limit), m from the tool axis.
+FINGER_OPEN_Y_M = 0.037
 
 
 # --------------------------------------------------------------------------------------------
@@ -49,6 +52,21 @@ def _rot_y(a: np.ndarray) -> np.ndarray:
     return R
 
 
+def _rot_x(a: np.ndarray) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    R = np.zeros(a.shape + (3, 3))
+    R[..., 0, 0], R[..., 1, 1], R[..., 1, 2], R[..., 2, 1], R[..., 2, 2] = 1.0, c, -s, s, c
+    return R
+
+
+def _fingertips(p_tool: np.ndarray, R_tool: np.ndarray) -> dict[str, np.ndarray]:
+    """Centre and both corners of the fingertips (N, 3), fingers fully open (conservative)."""
+    ahead = FINGERTIP_BEYOND_TOOL_M * R_tool[..., :, 0]
+    side = FINGER_OPEN_Y_M * R_tool[..., :, 1]
+    tip = p_tool + ahead
+    return {"fingertip": tip, "left fingertip": tip + side, "right fingertip": tip - side}
+
+
 def _rot_z(a: np.ndarray) -> np.ndarray:
     c, s = np.cos(a), np.sin(a)
     R = np.zeros(a.shape + (3, 3))
@@ -68,15 +86,15 @@ def closed_form_points(q: np.ndarray) -> dict[str, np.ndarray]:
     R2 = R1 @ _rot_y(q[:, 2])
     p_wr = p_el + R2 @ np.array([0.15, 0.0, 0.0])
     R3 = R2 @ _rot_y(q[:, 3])
-    # wrist_rotate turns about x, which leaves points on the x axis where they are
+    R4 = R3 @ _rot_x(q[:, 4])
     tool_x = 0.065 + 0.043 + 0.023 + 0.027575
-    p_tool = p_wr + R3 @ np.array([tool_x, 0.0, 0.0])
-    p_tip = p_wr + R3 @ np.array([tool_x + FINGERTIP_BEYOND_TOOL_M, 0.0, 0.0])
-    return {"fingertip": p_tip, "tool": p_tool, "wrist": p_wr}
+    p_tool = p_wr + R4 @ np.array([tool_x, 0.0, 0.0])
+    return {**_fingertips(p_tool, R4), "tool": p_tool, "wrist": p_wr}
 
 
 def check_points(q: np.ndarray) -> dict[str, np.ndarray]:
-    """Fingertip, tool and wrist positions (N, 3) m in the base frame for q (N, 5) rad."""
+    """Check points (N, 3) m in the base frame for q (N, 5) rad: the fingertip centre and its two
+    corners with the fingers fully open, the tool point and the wrist."""
     chains = _kin_chains()
     if chains is None:
         return closed_form_points(q)
@@ -84,8 +102,7 @@ def check_points(q: np.ndarray) -> dict[str, np.ndarray]:
     q32 = np.asarray(q, dtype=np.float32)
     T_tool = np.asarray(tool_chain.fk(q32), dtype=np.float64)
     T_wrist = np.asarray(wrist_chain.fk(q32[:, : wrist_chain.n]), dtype=np.float64)
-    tip = T_tool[:, :3, 3] + FINGERTIP_BEYOND_TOOL_M * T_tool[:, :3, 0]
-    return {"fingertip": tip, "tool": T_tool[:, :3, 3], "wrist": T_wrist[:, :3, 3]}
+    return {**_fingertips(T_tool[:, :3, 3], T_tool[:, :3, :3]), "tool": T_tool[:, :3, 3], "wrist": T_wrist[:, :3, 3]}
 
 
 # --------------------------------------------------------------------------------------------
