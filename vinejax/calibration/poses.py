@@ -4,7 +4,9 @@ Candidates are drawn in joint space inside the URDF limits (so every one is reac
 through FK and kept only if the visibility test passes: all four marker corners inside the image
 with a margin, the marker large enough, its normal within a cone around the line of sight, and the
 marker above the table. A farthest-point selection over position and orientation then picks the
-requested number, so the rotations between poses span several axes (hand-eye needs that).
+requested number, so the rotations between poses span several axes (hand-eye needs that); of a
+dozen such sets the one with the smallest predicted uncertainty of T_base_cam (from the solver's
+information matrix at the nominal set-up) is used.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from vinejax.calibration.lie import invert
 from vinejax.calibration.samples import MarkerSpec
 from vinejax.camera_model import CameraSetup
 from vinejax.errors import CalibrationError
+
 
 
 def project_points(T_cam_points: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -74,10 +77,20 @@ def _farthest_points(features: np.ndarray, n: int, rng: np.random.Generator) -> 
     return np.array(chosen)
 
 
+def design_score(q: np.ndarray, fk: FkFn, setup: CameraSetup, marker: MarkerSpec, T_ee_marker: np.ndarray) -> float:
+    """Predicted T_base_cam variance of a pose set, in units of the targets: Σ var_t/(1 mm)² + Σ var_r/(0.1°)²."""
+    from vinejax.calibration.solve import predicted_covariance
+
+    cov = predicted_covariance(q, fk, setup.intrinsics, marker, setup.T_base_cam, T_ee_marker)
+    d = np.diag(cov)
+    score = float(np.sum(d[3:6]) / 1e-3**2 + np.sum(d[0:3]) / np.radians(0.1) ** 2)
+    return score if np.isfinite(score) else np.inf
+
+
 def generate_poses(fk: FkFn, setup: CameraSetup, n: int, *, marker: MarkerSpec | None = None,
                    T_ee_marker: np.ndarray | None = None, lower: np.ndarray | None = None,
                    upper: np.ndarray | None = None, seed: int = 0, n_candidates: int = 6000,
-                   max_view_angle_deg: float = 50.0, **visibility_kw) -> np.ndarray:
+                   max_view_angle_deg: float = 50.0, n_designs: int = 12, **visibility_kw) -> np.ndarray:
     """n diverse joint configurations with the marker visible and facing the camera.
 
     Args:
@@ -115,7 +128,15 @@ def generate_poses(fk: FkFn, setup: CameraSetup, n: int, *, marker: MarkerSpec |
     if len(q) < n:
         raise CalibrationError(f"only {len(q)} of {m} candidate poses keep the marker visible; "
                                "check T_base_cam of the set-up or ask for fewer poses")
+    # Several diverse sets (farthest-point selections from random starts and random halves of the
+    # candidates); keep the one with the smallest predicted uncertainty of T_base_cam.
     feats = np.c_[T[:, :3, 3] / 0.05, T[:, :3, :3].reshape(-1, 9) / 0.35]
-    pick = _farthest_points(feats, n, rng)
-    q = q[pick]
+    best, best_score = None, np.inf
+    for k in range(max(1, n_designs)):
+        pool = np.arange(len(q)) if k == 0 else np.sort(rng.choice(len(q), max(n, len(q) // 2), replace=False))
+        pick = pool[_farthest_points(feats[pool], n, rng)]
+        score = design_score(q[pick], fk, setup, marker, T_em) if n_designs > 1 else 0.0
+        if score < best_score:
+            best, best_score = pick, score
+    q = q[best]
     return q[np.argsort(q[:, 0])]

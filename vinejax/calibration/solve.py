@@ -23,7 +23,7 @@ the number of samples or rejected samples changes. The solve runs in float64 (a 
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import jax
 import jax.numpy as jnp
@@ -33,7 +33,8 @@ from vinejax.calibration.fk import FkFn
 from vinejax.calibration.handeye import all_closed_form
 from vinejax.calibration.lie import invert, make_transform, matrix_to_rotvec, rotvec_to_matrix, so3_exp
 from vinejax.calibration.marker import marker_pose_pnp
-from vinejax.calibration.samples import CalibrationSamples
+from vinejax.calibration.samples import CalibrationSamples, MarkerSpec
+from vinejax.camera_model import Intrinsics
 from vinejax.errors import CalibrationError
 
 TICK_RAD = 2 * np.pi / 4096
@@ -48,28 +49,31 @@ class SolveOptions:
 
     Attributes:
         loss: "cauchy", "huber" or "l2".
-        loss_scale_px: corner error (px) where the robust loss starts to down-weight.
+        loss_scale_px: RMS corner error (px) of a sample where the robust loss starts to down-weight it.
         pixel_sigma_px: assumed corner noise σ, px (sets the balance against the joint priors).
         joint_sigma_rad: per-sample encoder noise σ (rad); 0 treats the measured joints as exact.
         estimate_joint_offsets: also estimate shoulder / elbow / wrist_angle zero offsets.
         joint_offset_sigma_rad: prior σ of those offsets, rad.
         reject_outliers: drop samples whose RMS is far above the rest, and re-solve.
-        outlier_min_px: a sample is never called an outlier below this RMS, px.
-        outlier_mad_k: ... nor below median + k·MAD of the samples' RMS.
+        outlier_chi2: a sample is an outlier if its whitened χ² (8 corner coordinates + joint priors)
+            exceeds this (χ²₈ at p = 1e-4 is 31.8) ...
+        outlier_median_k: ... and k × the median χ² (adapts to noise larger than assumed) ...
+        outlier_min_px: ... and its RMS corner error is at least this, px.
         min_samples: fewest usable samples accepted.
         iterations: LM iterations per solve.
         max_std_mm, max_std_deg: larger standard deviations of T_base_cam mean degenerate poses.
     """
 
     loss: str = "cauchy"
-    loss_scale_px: float = 2.0
+    loss_scale_px: float = 1.5
     pixel_sigma_px: float = 0.5
     joint_sigma_rad: float = TICK_RAD
     estimate_joint_offsets: bool = False
     joint_offset_sigma_rad: float = float(np.radians(3.0))
     reject_outliers: bool = True
-    outlier_min_px: float = 2.0
-    outlier_mad_k: float = 6.0
+    outlier_chi2: float = 31.8
+    outlier_median_k: float = 5.0
+    outlier_min_px: float = 1.0
     min_samples: int = 6
     iterations: int = 40
     max_std_mm: float = 10.0
@@ -154,22 +158,30 @@ def _residuals(delta, state, data, fk):
     return r_px, r_dq, r_off
 
 
-def _corner_weights(r_px: jnp.ndarray, c: jnp.ndarray, loss: str) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """IRLS weights (n, 4) and robust cost (n, 4) of whitened corner errors; c in σ units."""
-    s = jnp.sum(r_px * r_px, -1)
+def sample_chi2(r_px: jnp.ndarray, r_dq: jnp.ndarray) -> jnp.ndarray:
+    """Per-sample whitened χ² (n,): 8 corner residuals + 5 joint-correction priors."""
+    return jnp.sum(r_px * r_px, axis=(1, 2)) + jnp.sum(r_dq * r_dq, axis=1)
+
+
+def _sample_weights(s: jnp.ndarray, c2: jnp.ndarray, loss: str) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """IRLS weights (n,) and robust cost (n,) of per-sample χ² values s; c2 = the χ² where it bends.
+
+    The loss acts on whole samples (corners and joint corrections together), so a bad sample
+    cannot escape it by pushing its error into its own joint corrections.
+    """
     if loss == "cauchy":
-        return 1.0 / (1.0 + s / c**2), c**2 * jnp.log1p(s / c**2)
+        return 1.0 / (1.0 + s / c2), c2 * jnp.log1p(s / c2)
     if loss == "huber":
-        e = jnp.sqrt(s + 1e-30)
-        return jnp.where(e <= c, 1.0, c / e), jnp.where(e <= c, s, 2 * c * e - c * c)
+        e, c = jnp.sqrt(s + 1e-30), jnp.sqrt(c2)
+        return jnp.where(e <= c, 1.0, c / e), jnp.where(e <= c, s, 2 * c * e - c2)
     return jnp.ones_like(s), s
 
 
 def _cost(state, data, fk, loss):
     zero = jnp.zeros(17 + 5 * state["dq"].shape[0], state["t_c"].dtype)
     r_px, r_dq, r_off = _residuals(zero, state, data, fk)
-    _, rho = _corner_weights(r_px, data["loss_c"], loss)
-    return jnp.sum(rho) + jnp.sum(r_dq**2) + jnp.sum(r_off**2)
+    _, rho = _sample_weights(sample_chi2(r_px, r_dq), data["loss_c2"], loss)
+    return jnp.sum(rho) + jnp.sum(r_off**2)
 
 
 def _normal_equations(state, data, fk, loss):
@@ -184,8 +196,9 @@ def _normal_equations(state, data, fk, loss):
     r = flat(zero)
     J = jax.jacfwd(flat)(zero)
     r_px = r[: n * 8].reshape(n, 4, 2)
-    w_corner, _ = _corner_weights(r_px, data["loss_c"], loss)
-    w = jnp.concatenate([jnp.repeat(w_corner.ravel(), 2), jnp.ones(r.shape[0] - n * 8, r.dtype)])
+    r_dq = r[n * 8: n * 13].reshape(n, 5)
+    w_s, _ = _sample_weights(sample_chi2(r_px, r_dq), data["loss_c2"], loss)
+    w = jnp.concatenate([jnp.repeat(w_s, 8), jnp.repeat(w_s, 5), jnp.ones(5, r.dtype)])
     pmask = data["param_mask"]
     Jw = J * pmask[None, :]
     H = Jw.T @ (w[:, None] * Jw)
@@ -268,7 +281,7 @@ def _data(samples: CalibrationSamples, opts: SolveOptions, mask: np.ndarray) -> 
             "cam": f64([intr.fx, intr.fy, intr.cx, intr.cy, dist[0], dist[1], dist[2], dist[3], dist[4]]),
             "pixel_sigma": f64(opts.pixel_sigma_px), "joint_sigma": f64(max(opts.joint_sigma_rad, 1e-12)),
             "offset_sigma": f64(opts.joint_offset_sigma_rad), "off_mask": f64(off_mask),
-            "use_dq": f64(use_dq), "loss_c": f64(opts.loss_scale_px / opts.pixel_sigma_px),
+            "use_dq": f64(use_dq), "loss_c2": f64(8.0 * (opts.loss_scale_px / opts.pixel_sigma_px) ** 2),
             "param_mask": f64(pmask)}
 
 
@@ -276,6 +289,80 @@ def _state(T_bc: np.ndarray, T_em: np.ndarray, m: int, off=None) -> dict:
     f64 = lambda a: jnp.asarray(a, jnp.float64)  # noqa: E731
     return {"R_c": f64(T_bc[:3, :3]), "t_c": f64(T_bc[:3, 3]), "R_m": f64(T_em[:3, :3]),
             "t_m": f64(T_em[:3, 3]), "off": f64(np.zeros(5) if off is None else off), "dq": f64(np.zeros((m, 5)))}
+
+
+def _solve_rejecting(state: dict, samples: CalibrationSamples, opts: SolveOptions, mask: np.ndarray,
+                     fk: FkFn) -> tuple[dict, np.ndarray, np.ndarray]:
+    """LM, then drop samples far above the others and solve again, until none is dropped.
+
+    A sample is an outlier if its whitened χ² (corners + joint corrections) is above both
+    ``outlier_chi2`` and ``outlier_median_k`` × the median, and its RMS is ≥ ``outlier_min_px``.
+    Returns (state, inlier mask (N,), RMS corner error per sample (N,) px).
+    """
+    n = len(samples)
+    _, _, px_fn = _compiled(fk, opts.loss)
+    data = _data(samples, opts, mask)
+    rms = np.zeros(n)
+    for _ in range(6):
+        state, _ = _levenberg_marquardt(state, data, fk, opts.loss, opts.iterations)
+        err = np.asarray(px_fn(state, data))[:n] - samples.corners
+        rms = np.sqrt(np.mean(np.sum(err**2, -1), -1))
+        if not opts.reject_outliers:
+            break
+        r_px, r_dq, _ = _compiled_residuals(fk)(state, data)
+        chi2 = np.asarray(sample_chi2(r_px, r_dq))[:n]
+        limit = max(opts.outlier_chi2, opts.outlier_median_k * float(np.median(chi2[mask])))
+        bad = mask & (chi2 > limit) & (rms > opts.outlier_min_px)
+        if not bad.any():
+            break
+        mask = mask & ~bad
+        if mask.sum() < opts.min_samples:
+            raise CalibrationError(f"only {int(mask.sum())} consistent samples remain after rejecting "
+                                   "outliers; record more samples and check the arm settles before each frame")
+        data = _data(samples, opts, mask)
+        # restart the joint corrections of the rejected samples (they no longer enter the cost)
+        state = dict(state, dq=state["dq"] * data["mask"][:, None])
+    return state, mask, rms
+
+
+def _covariance(fk: FkFn, loss: str, state: dict, data: dict, n_inliers: int, *, scale_by_chi2: bool) -> np.ndarray:
+    """Covariance (P, P) of all parameters: (JᵀWJ)⁻¹ at ``state``, optionally × the reduced χ²."""
+    step_fn, cost_fn, _ = _compiled(fk, loss)
+    # JᵀWJ at the optimum (the step function returns it for the state it starts from)
+    H = np.asarray(step_fn(state, jnp.asarray(1e-3, jnp.float64), cost_fn(state, data), data)[3])
+    pmask = np.asarray(data["param_mask"]) > 0
+    try:
+        cov_a = np.linalg.inv(H[np.ix_(pmask, pmask)] + 1e-12 * np.eye(int(pmask.sum())))
+    except np.linalg.LinAlgError:
+        raise CalibrationError("the poses do not determine the camera pose (singular problem); "
+                               "record more varied poses") from None
+    chi2 = 1.0
+    if scale_by_chi2:
+        # the priors add as many residuals as the parameters they constrain: dof = 8 n − 12
+        r_px, r_dq, r_off = (np.asarray(b) for b in _compiled_residuals(fk)(state, data))
+        chi2 = float(np.sum(r_px**2) + np.sum(r_dq**2) + np.sum(r_off**2)) / max(8 * n_inliers - 12, 1)
+    cov = np.zeros_like(H)
+    cov[np.ix_(pmask, pmask)] = cov_a * chi2
+    return cov
+
+
+def predicted_covariance(joints: np.ndarray, fk: FkFn, intrinsics: Intrinsics, marker: MarkerSpec,
+                         T_base_cam: np.ndarray, T_ee_marker: np.ndarray, opts: SolveOptions | None = None) -> np.ndarray:
+    """Covariance (12, 12) the calibration would have at these poses if the noise is as assumed in opts.
+
+    Used to plan poses. Args: joints (N, 5) rad; T_base_cam, T_ee_marker (4, 4) a nominal set-up.
+    Order of the parameters: rot_cam, t_cam (base frame), rot_marker, t_marker (link frame); rad, m.
+    """
+    opts = opts or SolveOptions()
+    n = len(joints)
+    with jax.enable_x64(True):
+        m = _padded_size(n)
+        s = CalibrationSamples(intrinsics, marker, joints, np.zeros((n, 4, 2)))
+        data = _data(s, opts, np.ones(n, bool))
+        state = _state(T_base_cam, T_ee_marker, m)
+        _, _, px_fn = _compiled(fk, opts.loss)
+        data["corners"] = px_fn(state, data)  # exact corners: residuals 0, weights 1
+        return _covariance(fk, opts.loss, state, data, n, scale_by_chi2=False)[:12, :12]
 
 
 def check_pose_diversity(T_base_ee: np.ndarray) -> None:
@@ -358,40 +445,9 @@ def calibrate(samples: CalibrationSamples, fk: FkFn, opts: SolveOptions | None =
         init_name = min(costs, key=costs.get)
         state = _state(*starts[init_name], m)
 
-        rms = np.zeros(n)
-        for _ in range(5):
-            state, _ = _levenberg_marquardt(state, data, fk, opts.loss, opts.iterations)
-            err = np.asarray(px_fn(state, data))[:n] - samples.corners
-            rms = np.sqrt(np.mean(np.sum(err**2, -1), -1))
-            if not opts.reject_outliers:
-                break
-            inl = rms[mask]
-            med = np.median(inl)
-            mad = 1.4826 * np.median(np.abs(inl - med))
-            thr = max(opts.outlier_min_px, med + opts.outlier_mad_k * mad)
-            bad = mask & (rms > thr)
-            if not bad.any():
-                break
-            mask = mask & ~bad
-            if mask.sum() < opts.min_samples:
-                raise CalibrationError(f"only {int(mask.sum())} consistent samples remain after rejecting "
-                                       f"outliers; record more samples and check the arm settles before each frame")
-            data = _data(samples, opts, mask)
-
-        # JᵀWJ at the optimum (the step function returns it for the state it starts from)
-        H = np.asarray(step_fn(state, jnp.asarray(1e-3, jnp.float64), cost_fn(state, data), data)[3])
-        pmask = np.asarray(data["param_mask"]) > 0
-        Ha = H[np.ix_(pmask, pmask)]
-        try:
-            cov_a = np.linalg.inv(Ha + 1e-12 * np.eye(len(Ha)))
-        except np.linalg.LinAlgError:
-            raise CalibrationError("the poses do not determine the camera pose (singular problem); "
-                                   "record more varied poses") from None
-        dof = max(8 * int(mask.sum()) - 12 - int(np.asarray(data["off_mask"]).sum()) * 0, 1)
-        r_px, r_dq, r_off = (np.asarray(b) for b in _compiled_residuals(fk)(state, data))
-        chi2 = float(np.sum(r_px**2) + np.sum(r_dq**2) + np.sum(r_off**2)) / dof
-        cov_full = np.zeros((len(H), len(H)))
-        cov_full[np.ix_(pmask, pmask)] = cov_a * chi2
+        state, mask, rms = _solve_rejecting(state, samples, opts, np.ones(n, bool), fk)
+        data = _data(samples, opts, mask)
+        cov_full = _covariance(fk, opts.loss, state, data, int(mask.sum()), scale_by_chi2=True)
         cov12 = cov_full[:12, :12]
         std = _std_report(cov12, np.diag(cov_full[12:17, 12:17]))
 
