@@ -188,6 +188,19 @@ def test_faster_than_real_time_emulator():
         assert arm.read_state().position == pytest.approx(np.zeros(5), abs=TICK)
 
 
+def test_blocked_joint_means_move_returns_false(sim):
+    arm, emu = sim
+    q = np.array(TABLE.poses["sleep"])
+    q[2] = 1.3  # from the sleep pose's 1.55 rad...
+    emu.block_joint("elbow", lo=1.45)  # ...but something stops the elbow at 1.45 rad
+    assert arm.move(q, duration_s=0.3, timeout_s=0.3) is False
+    s = arm.read_state()
+    assert s.position[2] == pytest.approx(1.45, abs=TICK)
+    assert s.load[2] == emu.register(4, "present_load") / 1000 < -0.3  # pushing hard against it
+    emu.block_joint("elbow")
+    assert arm.move(q, duration_s=0.3)
+
+
 # ---------------------------------------------------------------------------------------------
 # gripper
 # ---------------------------------------------------------------------------------------------

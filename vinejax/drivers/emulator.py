@@ -389,12 +389,16 @@ class _Joint:
         self.gravity = gravity  # load in 0.1 % at sin(theta) = 1
         self.stops = stops  # mechanical stops (rad), e.g. of the gripper
         self.obstacle: float | None = None  # an object between the fingers (rad where they stop)
+        self.block: tuple[float, float] | None = None  # something in the way of the arm (rad)
 
     def state(self, now: float) -> tuple[float, float, bool]:
-        return self.traj.at(now)
+        theta, omega, moving = self.traj.at(now)
+        if self.block is not None and not self.block[0] <= theta <= self.block[1]:
+            return min(max(theta, self.block[0]), self.block[1]), 0.0, moving
+        return theta, omega, moving
 
     def freeze(self, now: float) -> None:
-        theta, _, _ = self.traj.at(now)
+        theta, _, _ = self.state(now)
         self.traj = _Trajectory(theta0=theta, t0=now, theta1=theta)
 
     def _driver(self) -> EmulatedServo | None:
@@ -405,7 +409,7 @@ class _Joint:
 
     def replan(self, now: float) -> None:
         """Start the motion the torqued servo (master first) asks for, from where the joint is."""
-        theta, _, _ = self.traj.at(now)
+        theta, _, _ = self.state(now)
         s = self._driver()
         if s is None:
             self.traj = _Trajectory(theta0=theta, t0=now, theta1=theta)
@@ -425,7 +429,7 @@ class _Joint:
 
     def load(self, now: float, who: EmulatedServo) -> float:
         """Load (0.1 %, joint direction) that servo ``who`` feels."""
-        theta, omega, moving = self.traj.at(now)
+        theta, omega, moving = self.state(now)
         if not who.torque:
             return 0.0
         if who.mode == 16:
@@ -433,6 +437,10 @@ class _Joint:
             force = pwm / _PWM_MAX * 1000 * who._frame_sign()
             return force if not moving else 0.1 * force
         load = self.gravity * math.sin(theta) + 100.0 * omega / (math.pi * self.time_scale)
+        if self.block is not None and who.goal_theta is not None:
+            # pushing against the obstacle: PWM = P gain / 128 x position error (XL430 P control)
+            wanted, _, _ = self.traj.at(now)
+            load += who.get("position_p_gain") / 128 * (wanted - theta) * _K * 1000 / _PWM_MAX
         # a shadow whose Homing Offset disagrees with its master pulls against it
         driver = self._driver()
         if driver is not None and driver is not who and who.goal_theta is not None and driver.goal_theta is not None:
@@ -754,6 +762,19 @@ class ServoChainEmulator:
         """A slow bus: every reply is sent ``seconds`` late."""
         with self._lock:
             self._faults.bus_delay_s = float(seconds)
+
+    def block_joint(self, joint: str, lo: float | None = None, hi: float | None = None) -> None:
+        """Something in the way of an arm joint: it cannot go below ``lo`` / above ``hi`` (rad)
+        whatever the goal (the servo then pushes at full load). No arguments: remove it."""
+        with self._lock:
+            j = self.joints[joint]
+            now = time.monotonic()
+            j.freeze(now)
+            if lo is None and hi is None:
+                j.block = None
+            else:
+                j.block = (-math.inf if lo is None else float(lo), math.inf if hi is None else float(hi))
+            j.replan(now)
 
     def set_gripper_obstacle(self, finger_m: float | None, table: ServoTable | None = None) -> None:
         """An object between the fingers: closing stops with the finger at ``finger_m`` (m from the
