@@ -5,9 +5,9 @@ Seen from above, each finger is a rectangle ``finger_width_mm`` long along the s
 ``opening_mm`` apart, centred on the stem. ``space_mm`` is the paper's distance L that a grasp must
 keep from every junction along the stem (L > finger width).
 
-Tomatoes are modelled as balls whose tops are level with the peduncle (the peduncle rests on them,
-stem facing up, as in the paper's trusses); the fingertips reach ``finger_depth_mm`` below the
-peduncle to cage it. A fingertip at horizontal distance d from a tomato's centre then hits it only
+Tomatoes are modelled as balls whose tops touch the underside of the peduncle (the peduncle rests
+on them, stem facing up, as in the paper's trusses); the fingertips reach ``finger_depth_mm`` below
+the peduncle's underside to cage it. A fingertip at horizontal distance d from a tomato's centre then hits it only
 where the ball is higher than the fingertip, d < sqrt(D (2R - D)) (D = depth, R = radius): the
 *effective* obstacle disc of :func:`effective_tomato_radius`.
 """
@@ -43,8 +43,8 @@ class GripperParams:
         space_mm: L, minimum arc-length distance of the grasp centre from every junction; > width.
         stem_margin_mm: clearance kept between a finger and other stem parts (pedicel half-thickness).
         tomato_margin_mm: clearance kept between a finger and a tomato's effective disc.
-        finger_depth_mm: how far the fingertips reach below the peduncle (sets the effective
-            tomato discs; a value >= the radius gives the full disc).
+        finger_depth_mm: how far the fingertips reach below the peduncle's underside (sets the
+            effective tomato discs; a value >= the radius gives the full disc).
     """
 
     finger_width_mm: float = 8.0
@@ -53,7 +53,7 @@ class GripperParams:
     space_mm: float = 10.0
     stem_margin_mm: float = 1.5
     tomato_margin_mm: float = 0.0
-    finger_depth_mm: float = 6.0
+    finger_depth_mm: float = 3.0
 
     def __post_init__(self) -> None:
         for name in _FIELDS:
