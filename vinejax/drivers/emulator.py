@@ -13,7 +13,8 @@ answers them), drive mode reverse and homing offset, time-based and velocity-bas
 trapezoid in time), present position / velocity / load, PWM mode for the gripper (the finger moves
 until its mechanical stop or an object). Faults: hardware error bits with a torque drop (per the
 Shutdown register) and the alert bit in every status packet until REBOOT, a servo that stops
-answering, corrupted CRCs, a slow bus. Every Goal Position that arrives is logged per servo.
+answering, corrupted CRCs, a slow bus, something in the way of a joint. Every Goal Position that
+arrives is logged per servo (``goal_log``, ``goals(id)``), every applied write in ``write_log``.
 
 Mechanics: servos that share a joint (master + shadow) drive one angle ``theta`` (rad, URDF
 convention). A servo mounted mirrored (``mount_sign = -1``) sees ``-theta``; the emulator mounts the
