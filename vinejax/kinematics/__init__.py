@@ -6,6 +6,8 @@
     T = chain.fk(q)                                 # (..., 5) -> (..., 4, 4)
 """
 
+from vinejax.kinematics.ik import IKResult, solve_ik, solve_ik_pose, tool_rotation
 from vinejax.kinematics.robot import Chain, Robot, load_robot, robot_from_urdf_string
 
-__all__ = ["Chain", "Robot", "load_robot", "robot_from_urdf_string"]
+__all__ = ["Chain", "IKResult", "Robot", "load_robot", "robot_from_urdf_string", "solve_ik",
+           "solve_ik_pose", "tool_rotation"]

@@ -84,12 +84,21 @@ def cross(a: Sequence[Entry], b: Sequence[Entry]) -> tuple[Entry, Entry, Entry]:
     )
 
 
+@jax.tree_util.register_pytree_node_class
 @dataclass(frozen=True)
 class Frame:
     """A rigid transform ``T = [[R, t], [0, 1]]``; ``R[i][j]`` and ``t[i]`` are entries."""
 
     R: tuple[tuple[Entry, Entry, Entry], ...]
     t: tuple[Entry, Entry, Entry]
+
+    def tree_flatten(self):
+        return (self.R, self.t), None
+
+    @classmethod
+    def tree_unflatten(cls, _, children):
+        R, t = children
+        return cls(tuple(tuple(r) for r in R), tuple(t))
 
     @staticmethod
     def identity() -> Frame:
@@ -118,10 +127,31 @@ class Frame:
         return all(is_const(e) for row in self.R for e in row) and all(is_const(e) for e in self.t)
 
 
+def barrier(x):
+    """Materialise the array entries of a pytree (Frame, list, ...) once, before they are used.
+
+    XLA's CPU fusion otherwise copies the shared FK sub-expressions (sin, cos, products) into every
+    consumer fusion and recomputes them there (~20× for a linearised LM step); an optimization
+    barrier does not stop that on CPU, but a ``lax.cond`` is a fusion boundary. Both branches return
+    the same values (the predicate only has to be unknown at compile time), so the result is exact;
+    under ``vmap`` the cond becomes a select of two equal values.
+    """
+    leaves, tree = jax.tree_util.tree_flatten(x)
+    idx = [i for i, a in enumerate(leaves) if not isinstance(a, float)]
+    arrays = [leaves[i] for i in idx]
+    if not arrays or any(jnp.size(a) == 0 for a in arrays):
+        return x
+    first = jnp.ravel(arrays[0])[0]
+    out = jax.lax.cond(first == first, lambda a: list(a), lambda a: [v * 1 for v in a], arrays)
+    for i, a in zip(idx, out):
+        leaves[i] = a
+    return jax.tree_util.tree_unflatten(tree, leaves)
+
+
 def rotation_about(axis: np.ndarray, angle: jax.Array) -> Frame:
     """Rotation by ``angle`` (rad, array) about a constant unit ``axis`` (3,)."""
     axis = np.asarray(axis, dtype=np.float64)
-    c, s = jnp.cos(angle), jnp.sin(angle)
+    c, s = barrier((jnp.cos(angle), jnp.sin(angle)))
     k = int(np.argmax(np.abs(axis)))
     if abs(abs(axis[k]) - 1.0) < 1e-12:  # a principal axis (the common case): no Rodrigues terms
         sgn = float(np.sign(axis[k]))

@@ -69,6 +69,8 @@ class Chain:
         self.upper = tree.upper[self.q_index].copy()
         self.velocity = tree.velocity[self.q_index].copy()
         self.n = len(used)
+        by_name = {s.name: s for s in tree.joints}
+        self._is_prismatic = np.array([by_name[tree.actuated[k]].is_prismatic for k in used], dtype=bool)
         local = {k: i for i, k in enumerate(used)}
         # Path joints with their variable renumbered to this chain's q.
         self._specs = [
@@ -98,7 +100,7 @@ class Chain:
                 moving.append((T, spec))
                 value = _joint_value(spec, qs)
                 motion = (E.translation_along if spec.is_prismatic else E.rotation_about)(spec.axis, value)
-                T = T @ motion
+                T = E.barrier(T @ motion)
         return T, moving
 
     def tip_and_jacobian(self, qs):
