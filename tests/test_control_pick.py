@@ -229,3 +229,53 @@ def test_pick_cli(tmp_path, capsys, planner):
     assert "no such recording" in capsys.readouterr().err
     assert main(["pick", "--replay", str(tmp_path / "missing.jsonl")]) == 2
     assert main(["pick", "--sim", "--trials", "0", "--log", str(tmp_path / "z.jsonl")]) == 2
+
+
+def test_pick_cli_real_path_with_a_recording_and_the_emulated_bus(setup, good_truss, planner, tmp_path, capsys):
+    """``vinejax pick --port --recording``: the real camera driver plays a recorded scene, the real
+    arm driver talks to the emulated bus; the recording ends after one frame, like a camera
+    unplugged mid-run: the second attempt is logged, the arm goes to sleep, exit status 2."""
+    from vinejax.drivers.camera import write_recording
+    from vinejax.drivers.emulator import ServoChainEmulator
+
+    frame = SimTrussCamera(setup, source=lambda k: good_truss).get_frame()
+    rec = write_recording(tmp_path / "scene.db3", [frame])
+    log = tmp_path / "real.jsonl"
+    emu = ServoChainEmulator.px150(time_scale=5.0)
+    port = emu.start()
+    try:
+        rc = main(["pick", "--port", port, "--recording", str(rec), "--trials", "2", "--log", str(log),
+                   "--move-time", "1.0", "--quiet"])
+        err = capsys.readouterr().err
+        assert rc == 2 and "camera stopped" in err and "recording ended" in err
+        att = attempts(read_log(log))
+        assert [a["outcome"] for a in att] == ["success", "vision"], att[0]["reason"]
+        assert att[1]["reason"].startswith("camera:")
+        np.testing.assert_allclose(_angles(emu), SLEEP, atol=0.03)
+        assert _torques(emu) == [1] * 5
+    finally:
+        emu.stop()
+    assert main(["pick", "--port", "/dev/nonexistent-port", "--recording", str(rec), "--log",
+                 str(tmp_path / "wrong.jsonl")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("vinejax: error:") and "/dev/nonexistent-port" in err and len(err.splitlines()) == 1
+
+
+def test_pick_cli_no_servo_answering(setup, good_truss, tmp_path, capsys):
+    from vinejax.drivers.camera import write_recording
+    from vinejax.drivers.emulator import ServoChainEmulator
+
+    rec = write_recording(tmp_path / "scene.db3", [SimTrussCamera(setup, source=lambda k: good_truss).get_frame()])
+    emu = ServoChainEmulator.px150()
+    port = emu.start()
+    try:
+        for servo_id in range(1, 9):
+            emu.set_silent(servo_id)
+        log = tmp_path / "silent.jsonl"
+        assert main(["pick", "--port", port, "--recording", str(rec), "--log", str(log)]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("vinejax: error:") and "no servo answers" in err
+        assert read_log(log)[-1]["event"] == "error"
+        assert emu.goal_log == []  # nothing was commanded
+    finally:
+        emu.stop()

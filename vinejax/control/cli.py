@@ -84,7 +84,7 @@ def run_pick(args: argparse.Namespace) -> int:
 
     from vinejax.camera_model import CameraSetup
     from vinejax.control.log import PickLog
-    from vinejax.control.pick_place import ActParams, PickPlace, RunAborted
+    from vinejax.control.pick_place import ActParams, RunAborted
     from vinejax.control.planner import Planner
 
     setup = CameraSetup.load(args.setup)
@@ -93,11 +93,10 @@ def run_pick(args: argparse.Namespace) -> int:
     on_attempt = None if args.quiet else (lambda rec: print(format_attempt(rec), flush=True))
     try:
         planner = Planner(setup=setup)
-        print("warming up the planner (JIT) ...", flush=True)
-        planner.warmup()
         if args.sim:
             from vinejax.control.sim import run_sim
 
+            _warm(planner)
             act = ActParams(move_s=args.move_time or 1.0)
             summary = run_sim(planner, args.trials, log=log, act=act, seed=args.seed,
                               fault_rate=args.faults, on_attempt=on_attempt)
@@ -115,6 +114,11 @@ def run_pick(args: argparse.Namespace) -> int:
     return 0
 
 
+def _warm(planner: Any) -> None:
+    print("warming up the planner (JIT compilation, once) ...", flush=True)
+    planner.warmup()
+
+
 def _print_partial(log: Any) -> None:
     from vinejax.control.log import Summary, attempts
 
@@ -123,15 +127,19 @@ def _print_partial(log: Any) -> None:
 
 
 def _run_real(args: argparse.Namespace, planner: Any, log: Any, act: Any, on_attempt: Any) -> Any:
-    from vinejax.control.pick_place import PickPlace, RunAborted
+    from vinejax.control.pick_place import PickPlace
     from vinejax.drivers.arm import PincherArm
     from vinejax.drivers.camera import RealSenseCamera
     from vinejax.errors import DriverError
 
-    if args.recording:
-        camera = RealSenseCamera(recording=args.recording)
-    else:
-        camera = RealSenseCamera(args.camera or None)
+    try:
+        if args.recording:
+            camera = RealSenseCamera(recording=args.recording)
+        else:
+            camera = RealSenseCamera(args.camera or None)
+    except DriverError as e:
+        log.event("error", message=f"camera: {e}")
+        raise
     try:
         try:
             arm = PincherArm.connect(args.port)
@@ -139,13 +147,12 @@ def _run_real(args: argparse.Namespace, planner: Any, log: Any, act: Any, on_att
             log.event("error", message=f"arm: {e}")
             raise
         try:
+            _warm(planner)  # after the hardware answered: a wrong port fails at once
             routine = PickPlace(arm, camera, planner, log=log, act=act)
             summary = routine.run(args.trials, on_attempt=on_attempt)
             arm.sleep()
             return summary
-        except RunAborted:
-            raise
         finally:
-            arm.close()
+            arm.close()  # torque stays on: the arm keeps its pose
     finally:
         camera.close()

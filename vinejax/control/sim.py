@@ -33,6 +33,10 @@ DEFAULT_SEED = 3
 class Reach:
     """Where trusses are put: distances from the base's z axis (m) and the image margin (px).
 
+    From above (pitch pi/2) the PincherX 150 reaches its tool to about 0.29 m from the base axis at
+    the peduncle height and 0.26 m at the pre-grasp 6 cm higher (IK of the URDF); the ring keeps
+    the stem around the expected grasp inside that.
+
     Attributes:
         target_m: the peduncle point nearest the CoM is placed at a radius drawn from this range.
         stem_m: the peduncle within ``stem_span_mm`` of that point stays within this range.
@@ -41,9 +45,9 @@ class Reach:
         min_x_m: smallest base-frame x of the target (in front of the arm, not beside it).
     """
 
-    target_m: tuple[float, float] = (0.13, 0.21)
-    stem_m: tuple[float, float] = (0.10, 0.24)
-    stem_span_mm: float = 25.0
+    target_m: tuple[float, float] = (0.12, 0.20)
+    stem_m: tuple[float, float] = (0.09, 0.25)
+    stem_span_mm: float = 40.0
     margin_px: int = 12
     min_x_m: float = 0.08
 

@@ -241,6 +241,79 @@ class RealSenseCamera:
         self.close()
 
 
+def write_recording(path: str | Path, frames: list[Frame], *, depth_scale: float = 0.001,
+                    fps: int = D435_FPS) -> Path:
+    """Record frames to a RealSense recording (``.db3``) through ``rs.software_device`` + ``rs.recorder``.
+
+    The recording holds a colour (rgb8) and a depth (z16) stream with the frames' intrinsics and
+    identity extrinsics, so that playing it back (``RealSenseCamera(recording=path)``) serves the
+    same RGB images bit-exactly and the depth quantised to ``depth_scale``. Useful to replay a
+    simulated or captured scene through the real camera path.
+
+    Args:
+        path: output file; pyrealsense2 2.59 writes rosbag2 SQLite, so it should end in ``.db3``.
+        frames: frames of one size, each with a depth image (m).
+        depth_scale: metres per depth unit.
+
+    Raises:
+        InputError: no frames, mixed sizes, missing depth, or an existing file.
+    """
+    rs = _rs()
+    path = Path(path)
+    if path.exists():
+        raise InputError(f"{path} exists; not overwriting a recording")
+    if not frames or any(f.depth_m is None for f in frames):
+        raise InputError("write_recording needs at least one frame, each with depth")
+    intr = frames[0].intrinsics
+    h, w = frames[0].rgb.shape[:2]
+    if any(f.rgb.shape != (h, w, 3) or f.depth_m.shape != (h, w) for f in frames):
+        raise InputError("write_recording: all frames must have the same size")
+    dev = rs.software_device()
+    depth_sensor, colour_sensor = dev.add_sensor("Depth"), dev.add_sensor("Color")
+
+    def stream(kind, uid, fmt, bpp):
+        st = rs.video_stream()
+        st.type, st.index, st.uid, st.width, st.height, st.fps, st.bpp, st.fmt = kind, 0, uid, w, h, fps, bpp, fmt
+        st.intrinsics = rs_intrinsics(intr)
+        return st
+
+    dprof = depth_sensor.add_video_stream(stream(rs.stream.depth, 0, rs.format.z16, 2))
+    cprof = colour_sensor.add_video_stream(stream(rs.stream.color, 1, rs.format.rgb8, 3))
+    depth_sensor.add_read_only_option(rs.option.depth_units, float(depth_scale))
+    ex = rs.extrinsics()
+    ex.rotation, ex.translation = [1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0], [0.0, 0.0, 0.0]
+    dprof.register_extrinsics_to(cprof, ex)
+    recorder = rs.recorder(str(path), dev)
+    sync = rs.syncer()
+    depth_sensor.open(dprof)
+    colour_sensor.open(cprof)
+    depth_sensor.start(sync)
+    colour_sensor.start(sync)
+    try:
+        for k, f in enumerate(frames):
+            raw = np.clip(np.round(np.asarray(f.depth_m, float) / depth_scale), 0, 65535).astype(np.uint16)
+            for sensor, prof, pix, bpp in ((depth_sensor, dprof, raw, 2),
+                                           (colour_sensor, cprof, np.ascontiguousarray(f.rgb, np.uint8), 3)):
+                vf = rs.software_video_frame()
+                vf.pixels, vf.stride, vf.bpp = pix, w * bpp, bpp
+                vf.timestamp, vf.frame_number = k * 1000.0 / fps, k
+                vf.domain = rs.timestamp_domain.hardware_clock
+                vf.profile = prof.as_video_stream_profile()
+                if bpp == 2:
+                    vf.depth_units = float(depth_scale)
+                sensor.on_video_frame(vf)
+            sync.wait_for_frames(5000)
+    finally:
+        for sensor in (depth_sensor, colour_sensor):
+            sensor.stop()
+            sensor.close()
+        del recorder, dev  # the recorder finalises the file when released
+        import gc
+
+        gc.collect()
+    return path
+
+
 def plane_depth(setup: CameraSetup, height_m: float) -> np.ndarray:
     """Depth image of the horizontal base-frame plane ``z = height_m`` as the camera sees it.
 
