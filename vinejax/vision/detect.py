@@ -172,7 +172,7 @@ def detect(image_rgb: np.ndarray, px_per_mm: float, *, image_name: str | None = 
     timer.lap("peduncle")
 
     _to_original(out, crop, toms, ped)
-    if ped.graph is not None and _second_peduncle(ped, ppm):
+    if _second_peduncle(ped, ppm, p):
         warnings.append("a second peduncle: two trusses may touch")
     if len(out.radii) == 0:
         out.status, out.extra["reason"] = "no_tomatoes", "no circle passed the tomato tests"
@@ -199,22 +199,10 @@ def _to_original(out: TrussFeatures, crop: RotatedCrop, toms: TomatoResult, ped:
     out.extra["tails"] = [[float(x), float(y)] for x, y in crop.to_original(ped.tails)]
 
 
-def _second_peduncle(ped: PeduncleResult, ppm: float) -> bool:
-    """True when a stem component apart from the peduncle's is itself peduncle-sized."""
-    import networkx as nx
-
-    from vinejax.vision.peduncle import longest_bounded_path
-
-    G = ped.graph
-    if len(ped.path) == 0 or G.number_of_nodes() == 0:
+def _second_peduncle(ped: PeduncleResult, ppm: float, p: VisionParams) -> bool:
+    """True when, without the peduncle, the stem graph still holds a peduncle-long path: the
+    stem of a second truss touching this one (pedicels are shorter)."""
+    if len(ped.path) == 0:
         return False
-    main_len = float(np.linalg.norm(np.diff(ped.path, axis=0), axis=1).sum())
-    start = tuple(ped.path[0])
-    for comp in nx.connected_components(G):
-        sub = G.subgraph(comp)
-        if any(np.allclose(sub.nodes[n]["xy"], start) for n in comp):
-            continue
-        total = sum(d["weight"] for _, _, d in sub.edges(data=True))
-        if total >= max(0.6 * main_len, 40 * ppm):
-            return True
-    return False
+    main = float(np.linalg.norm(np.diff(ped.path, axis=0), axis=1).sum())
+    return ped.second_length >= max(p.second_stem_mm * ppm, 0.5 * main)

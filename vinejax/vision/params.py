@@ -50,6 +50,7 @@ class VisionParams:
         calyx_reach: a side branch coming this close (times r) to a tomato centre reaches its
             calyx.
         min_pedicel_width_mm: a side branch reaching no calyx must be at least this wide.
+        second_stem_mm: a stem path this long left beside the peduncle means a second truss.
     """
 
     min_saturation: int = 45
@@ -84,6 +85,7 @@ class VisionParams:
     calyx_core: float = 0.15
     calyx_reach: float = 0.3
     min_pedicel_width_mm: float = 3.0
+    second_stem_mm: float = 60.0
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> "VisionParams":

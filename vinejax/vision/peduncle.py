@@ -48,6 +48,9 @@ class PeduncleResult:
         branches: other stem polylines (pedicels, sepals, pruned spurs), each ``(M, 2)``.
         tails: ``(T, 2)`` tail vertices of the final graph (for plots).
         graph: the final branch graph.
+        candidates: ``[(xy, width_mm, tomato)]`` per side branch at a path vertex (diagnostics).
+        second_length: longest bent-limited path left once the peduncle's vertices are removed,
+            px (long when a second truss touches this one).
     """
 
     path: np.ndarray
@@ -57,6 +60,7 @@ class PeduncleResult:
     tails: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     graph: nx.MultiGraph | None = None
     candidates: list = field(default_factory=list)
+    second_length: float = 0.0
 
 
 def chord_angle(pts: np.ndarray, length_px: float) -> float:
@@ -239,9 +243,14 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
     on_path = {k for _, _, k in edges}
     dist = cv2.distanceTransform(stem_u8, cv2.DIST_L2, 3)
     junctions, cand = select_junctions(G, edges, path, centers, radii, dist, px_per_mm, p)
+    # A second truss touching this one leaves another long stem once the peduncle is removed.
+    rest = G.copy()
+    rest.remove_nodes_from({edges[0][0]} | {v for _, v, _ in edges})
+    second = longest_bounded_path(rest, np.deg2rad(p.max_bend_deg), p.tangent_mm * px_per_mm, calyxes)
+    second_len = sum(rest.edges[u, v, k]["weight"] for u, v, k in second)
     branches = [d["pts"] for _, _, k, d in G.edges(keys=True, data=True) if k not in on_path]
     return PeduncleResult(path, junctions, np.array([path[0], path[-1]]), branches + set_aside, tails, G,
-                          cand)
+                          cand, second_len)
 
 
 def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: np.ndarray,
