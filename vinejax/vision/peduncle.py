@@ -240,6 +240,7 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
         return PeduncleResult(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)), branches, tails, G)
     pieces = [edge_pts_from(G.edges[u, v, k], u) for u, v, k in edges]
     path = np.vstack([pieces[0]] + [q[1:] for q in pieces[1:]])
+    path = extend_ends(path, stem_u8, p.tangent_mm * px_per_mm, 15.0 * px_per_mm)
     on_path = {k for _, _, k in edges}
     dist = cv2.distanceTransform(stem_u8, cv2.DIST_L2, 3)
     junctions, cand = select_junctions(G, edges, path, centers, radii, dist, px_per_mm, p)
@@ -251,6 +252,30 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
     branches = [d["pts"] for _, _, k, d in G.edges(keys=True, data=True) if k not in on_path]
     return PeduncleResult(path, junctions, np.array([path[0], path[-1]]), branches + set_aside, tails, G,
                           cand, second_len)
+
+
+def extend_ends(path: np.ndarray, stem: np.ndarray, tangent_px: float, max_px: float) -> np.ndarray:
+    """The path with both ends carried on, straight along their end direction, to where the stem
+    mask stops (at most ``max_px``): a skeleton stops about half a stem width short of a tip, and
+    pruning a forked tip shortens it more."""
+    H, W = stem.shape
+
+    def march(p_end: np.ndarray, direction: float) -> np.ndarray | None:
+        u = np.array([np.cos(direction), np.sin(direction)])
+        last = None
+        for t in np.arange(1.0, max_px, 1.0):
+            x, y = np.round(p_end + t * u).astype(int)
+            if not (0 <= x < W and 0 <= y < H) or not stem[y, x]:
+                break
+            last = p_end + t * u
+        return last
+
+    if len(path) < 2:
+        return path
+    head = march(path[0], trailing_angle([path[::-1]], tangent_px))
+    tail = march(path[-1], trailing_angle([path], tangent_px))
+    parts = ([head[None]] if head is not None else []) + [path] + ([tail[None]] if tail is not None else [])
+    return np.vstack(parts)
 
 
 def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: np.ndarray,

@@ -20,11 +20,13 @@ import numpy as np
 _OFFSETS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
 
 
-def polyline_length(pts: np.ndarray) -> float:
-    """Length of a ``(M, 2)`` polyline, px."""
+def polyline_length(pts: np.ndarray, step: int = 4) -> float:
+    """Length of a ``(M, 2)`` pixel chain, px, measured through every ``step``-th pixel: the
+    8-connected staircase itself overestimates oblique lengths by up to 8 %."""
     if len(pts) < 2:
         return 0.0
-    return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+    idx = np.unique(np.r_[np.arange(0, len(pts), step), len(pts) - 1])
+    return float(np.linalg.norm(np.diff(pts[idx], axis=0), axis=1).sum())
 
 
 def _neighbour_count(skel: np.ndarray) -> np.ndarray:

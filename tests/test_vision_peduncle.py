@@ -1,0 +1,88 @@
+"""Skeleton branch graph, spur pruning, bend-limited longest path and junction choice."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from skimage.morphology import skeletonize
+
+from vinejax.synth import generate_truss
+from vinejax.vision import detect
+from vinejax.vision.params import VisionParams
+from vinejax.vision.peduncle import find_peduncle, longest_bounded_path, prune_spurs
+from vinejax.vision.skeleton_graph import skeleton_graph
+
+
+def _draw(lines, shape=(200, 300), width=5):
+    m = np.zeros(shape, np.uint8)
+    for a, b in lines:
+        cv2.line(m, a, b, 255, width)
+    return m
+
+
+def test_graph_of_a_t_shape():
+    m = _draw([((20, 100), (280, 100)), ((150, 100), (150, 20))])
+    G = skeleton_graph(skeletonize(m > 0))
+    deg = sorted(d for _, d in G.degree())
+    assert deg == [1, 1, 1, 3]
+    lengths = sorted(d["weight"] for _, _, d in G.edges(data=True))
+    # Arms 130, 130 and 80 px long, less what skeletonisation trims at the tips.
+    assert lengths == pytest.approx([78, 128, 128], abs=5)
+
+
+def test_staircase_corners_are_not_vertices():
+    m = _draw([((20, 20), (280, 180))], width=3)  # a diagonal line: many staircase steps
+    G = skeleton_graph(skeletonize(m > 0))
+    assert G.number_of_nodes() == 2 and G.number_of_edges() == 1
+    (_, _, d), = G.edges(data=True)
+    assert d["weight"] == pytest.approx(np.hypot(260, 160), rel=0.05)
+
+
+def test_prune_spurs_removes_short_tails_only():
+    m = _draw([((20, 100), (280, 100)), ((150, 100), (150, 92)), ((220, 100), (220, 40))])
+    G = skeleton_graph(skeletonize(m > 0))
+    removed = prune_spurs(G, 15.0, keep=set())
+    assert len(removed) == 1  # the 8 px stub
+    assert sorted(d for _, d in G.degree()) == [1, 1, 1, 3]
+
+
+def test_longest_path_splits_at_a_sharp_bend():
+    # A 200 px straight stem, a 120 px arm at 90 deg and a 60 px arm continuing straight.
+    m = _draw([((20, 100), (220, 100)), ((220, 100), (220, 10)), ((220, 100), (280, 100))])
+    G = skeleton_graph(skeletonize(m > 0))
+    edges = longest_bounded_path(G, np.deg2rad(45), 20.0, set())
+    xs = np.array([G.nodes[v]["xy"][0] for _, v, _ in edges] + [G.nodes[edges[0][0]]["xy"][0]])
+    ys = np.array([G.nodes[v]["xy"][1] for _, v, _ in edges] + [G.nodes[edges[0][0]]["xy"][1]])
+    assert np.all(np.abs(ys - 100) < 3)  # stays on the straight line, never turns up the arm
+    assert xs.max() - xs.min() > 240
+    # Without the bend limit the longer route through the arm wins.
+    edges = longest_bounded_path(G, np.deg2rad(179), 20.0, set())
+    ys = [G.nodes[v]["xy"][1] for _, v, _ in edges] + [G.nodes[edges[0][0]]["xy"][1]]
+    assert min(ys) < 20
+
+
+def test_peduncle_with_pedicels_to_drawn_tomatoes():
+    ppm = 1.0
+    m = _draw([((20, 100), (280, 100)), ((80, 100), (80, 40)), ((160, 100), (160, 160)),
+               ((240, 100), (240, 40))], width=5)
+    centers = np.array([[80.0, 35.0], [160.0, 165.0], [240.0, 35.0]])
+    res = find_peduncle(m, centers, np.full(3, 30.0), ppm, VisionParams())
+    assert len(res.junctions) == 3
+    assert np.abs(np.sort(res.junctions[:, 0]) - [80, 160, 240]).max() < 4
+    assert np.abs(res.junctions[:, 1] - 100).max() < 4
+    assert len(res.branches) >= 3
+
+
+@pytest.mark.parametrize("seed", [10001, 10009, 10021])
+def test_synthetic_junctions(seed):
+    truss = generate_truss(seed)
+    f = detect(truss.image, truss.px_per_mm)
+    T, ppm = truss.truth, truss.px_per_mm
+    d = np.linalg.norm(T.junctions[:, None] - f.junctions[None], axis=2) / ppm
+    assert (d.min(1) < 10).sum() >= len(T.junctions) - 1
+    assert (d.min(0) >= 10).sum() <= 1
+    # The peduncle follows the true one: most of its points lie within 3 mm of it.
+    dp = np.linalg.norm(f.peduncle[:, None] - T.peduncle[None], axis=2).min(1) / ppm
+    assert np.mean(dp < 3.0) > 0.8
+    assert all(len(b) >= 2 for b in f.branches)
