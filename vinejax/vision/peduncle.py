@@ -45,7 +45,8 @@ class PeduncleResult:
         path: ``(K, 2)`` peduncle polyline (K = 0 when none was found).
         junctions: ``(J, 2)`` junctions along the path, in path order.
         ends: ``(2, 2)`` first and last path point (``(0, 2)`` without a path).
-        branches: other stem polylines (pedicels, sepals, pruned spurs), each ``(M, 2)``.
+        branches: other stem polylines (pedicels, sepals), each ``(M, 2)``; skeleton spurs
+            shorter than ``prune_tail_mm`` are not stem parts and are left out.
         tails: ``(T, 2)`` tail vertices of the final graph (for plots).
         graph: the final branch graph.
         candidates: ``[(xy, width_mm, tomato)]`` per side branch at a path vertex (diagnostics).
@@ -228,9 +229,11 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
         if len(radii) and np.any(np.linalg.norm(centers - xy, axis=1) < p.calyx_core * radii):
             G.nodes[n]["keep"] = True
             calyxes.add(n)
-    set_aside = prune_spurs(G, p.prune_tail_mm * px_per_mm, keep=calyxes)
-    set_aside += remove_calyx_stars(G, centers, radii, p.calyx_factor)
-    set_aside += prune_spurs(G, p.prune_tail_mm * px_per_mm, keep=calyxes)
+    # Pruned spurs are skeleton artefacts of a thick stem, not stem parts: they are dropped.
+    # Sepals are real (they can block fingers) and stay in the branches.
+    prune_spurs(G, p.prune_tail_mm * px_per_mm, keep=calyxes)
+    set_aside = remove_calyx_stars(G, centers, radii, p.calyx_factor)
+    prune_spurs(G, p.prune_tail_mm * px_per_mm, keep=calyxes)
     merge_close_junctions(G, p.merge_junction_mm * px_per_mm, protect=calyxes)
     calyxes &= set(G.nodes)
     edges = longest_bounded_path(G, np.deg2rad(p.max_bend_deg), p.tangent_mm * px_per_mm, calyxes)
@@ -252,6 +255,33 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
     branches = [d["pts"] for _, _, k, d in G.edges(keys=True, data=True) if k not in on_path]
     return PeduncleResult(path, junctions, np.array([path[0], path[-1]]), branches + set_aside, tails, G,
                           cand, second_len)
+
+
+def clear_of_path(branches: list[np.ndarray], path: np.ndarray, stem: np.ndarray,
+                  dist: np.ndarray, px_per_mm: float) -> list[np.ndarray]:
+    """Branch polylines without their parts inside the peduncle's own body.
+
+    A pedicel's skeleton starts on the peduncle's centre line, and a thick stem can skeletonise
+    into two parallel lines: neither is an obstacle beside the peduncle. Points closer to the
+    path than the stem's half width plus 1 mm are cut; pieces shorter than 2 mm are dropped.
+    """
+    H, W = stem.shape
+    line = np.full((H, W), 255, np.uint8)
+    cv2.polylines(line, [np.round(path).astype(np.int32)], False, 0, 1)
+    to_path = cv2.distanceTransform(line, cv2.DIST_L2, 3)
+    q = np.clip(np.round(path).astype(int), 0, [W - 1, H - 1])
+    half = float(np.median(dist[q[:, 1], q[:, 0]])) + 1.0 * px_per_mm
+    out = []
+    for b in branches:
+        bi = np.clip(np.round(b).astype(int), 0, [W - 1, H - 1])
+        keep = to_path[bi[:, 1], bi[:, 0]] > half
+        # Split into runs of kept points.
+        edges = np.flatnonzero(np.diff(np.r_[0, keep.astype(int), 0]))
+        for s, e in zip(edges[::2], edges[1::2]):
+            piece = b[s:e]
+            if len(piece) >= 2 and np.linalg.norm(np.diff(piece, axis=0), axis=1).sum() >= 2.0 * px_per_mm:
+                out.append(piece)
+    return out
 
 
 def extend_ends(path: np.ndarray, stem: np.ndarray, tangent_px: float, max_px: float) -> np.ndarray:
