@@ -168,6 +168,7 @@ def levenberg_marquardt(chain, qs, p_t, R_t, *, weights, iterations: int, tool_f
         return qs, cand, state, mu
 
     mu = jnp.full(shape, mu0 * 3.0, dtype)  # the first (always accepted) trip divides by 3
+    # ``iterations`` may be a traced integer: one executable serves every iteration count
     qs, _, state, _ = jax.lax.fori_loop(0, iterations + 1, body, (cand0, cand0, state0, mu))
     cost, A, g, e, angle = state
     return list(qs), Linearization(cost, dict(zip(keys, A)), list(g), list(e), angle)

@@ -10,10 +10,10 @@ Two entry points:
   frees that axis (e.g. the rotation about the tool's approach axis with ``frame="tool"``).
 
 How: the targets are solved in two passes. Pass 1 runs a few LM iterations from the best of the
-closed-form seeds of a PincherX-type arm (see ``seeds.py``) plus the caller's ``q_seed`` — or from
-the caller's seed, the limits' mid-point and fixed random seeds for other chains. Targets that
-fail go to pass 2 (more seeds, more iterations), in chunks of a size fixed by the batch size, so
-the same batch size never recompiles. Joint limits are hard bounds (every step is projected onto
+closed-form seeds of a PincherX-type arm (see ``seeds.py``) and the caller's ``q_seed``. Targets
+that fail go to pass 2: more iterations from every seed (geometric, the caller's, fixed random
+ones; for other chains the limits' mid-point instead of geometric seeds, and pass 2 only). Work
+is done in row chunks of 16, 256 or 2048, so every batch size reuses the same few executables. Joint limits are hard bounds (every step is projected onto
 them), unreachable targets come back as ``success = False`` with the best (nearest, in the
 weighted pose error) configuration found, and nothing is NaN.
 """
@@ -67,127 +67,129 @@ def tool_rotation(yaw, pitch, roll) -> np.ndarray:
 
 
 # --- the jitted core ---------------------------------------------------------------------------------
+#
+# Three small compiled functions, each applied in chunks of a few fixed sizes (16, 256, 2048 rows),
+# so any batch size reuses the same executables: ``_seeds`` (candidate start configurations),
+# ``_rank`` (the best candidate per target by FK cost) and ``_lm_rows`` (LM from one start per row,
+# with the iteration count a run-time argument, shared by both passes).
 
-@dataclass(frozen=True)
-class _Config:
-    weights: tuple[float, ...]
-    tool_frame: bool
-    iterations: int
-    n_random: int
-    use_geometric: bool
-
-
-def _core(chain: Chain, arm, cfg: _Config, random_seeds: np.ndarray, p, R, q_seed, has_seed):
-    """p (B, 3), R (B, 3, 3), q_seed (B, n), has_seed () bool → q (B, n), cost, pos_err, rot_err.
-
-    Seeds (B, S, n): geometric (4, when ``arm``), the caller's, the limits' mid-point (no geometric
-    seeds), ``random_seeds`` (K, n). With geometric seeds and ``n_random == 0`` only the best seed
-    by its initial cost is polished (pass 1); otherwise every seed is and the best result is kept.
-    """
-    dtype = p.dtype
-    B = p.shape[0]
-    seeds = []
-    if arm is not None and cfg.use_geometric:
-        seeds.append(planar_arm_seeds(arm, p, R[..., :, 0], R[..., :, 1]).astype(dtype))
-    seeds.append(q_seed[:, None, :])
-    if arm is None:
-        mid = np.where(np.isfinite(chain.lower) & np.isfinite(chain.upper),
-                       0.5 * (chain.lower + chain.upper), 0.0)
-        seeds.append(jnp.broadcast_to(jnp.asarray(mid, dtype), (B, 1, chain.n)))
-    if cfg.n_random:
-        seeds.append(jnp.broadcast_to(jnp.asarray(random_seeds, dtype), (B, cfg.n_random, chain.n)))
-    Q = jnp.concatenate(seeds, axis=1)  # (B, S, n)
-    w = np.asarray(cfg.weights, dtype=np.float64)
-    p_t = [p[:, None, i] for i in range(3)]
-    R_t = [[R[:, None, i, j] for j in range(3)] for i in range(3)]
-
-    def run(Q, iterations):
-        qs = [Q[..., i] for i in range(chain.n)]
-        qs, lin = _lm.levenberg_marquardt(chain, qs, p_t, R_t, weights=w, iterations=iterations,
-                                          tool_frame=cfg.tool_frame)
-        return jnp.stack(qs, axis=-1), lin
-
-    # Without a caller's seed its slot repeats the first seed (its result can only tie).
-    if arm is not None and cfg.use_geometric:
-        Q = Q.at[:, 4, :].set(jnp.where(has_seed, Q[:, 4, :], Q[:, 0, :]))
-    if arm is not None and cfg.use_geometric and cfg.n_random == 0:
-        # polish only the seed with the lowest initial cost (ranked by FK alone)
-        Q = jnp.stack(_lm.project([Q[..., i] for i in range(chain.n)], chain.lower, chain.upper,
-                                  _lm.full_turn(chain)), axis=-1)
-        c0 = _lm.pose_cost(chain, [Q[..., i] for i in range(chain.n)], p_t, R_t, w)
-        best = jnp.argmin(c0, axis=1)
-        Q = jnp.take_along_axis(Q, best[:, None, None], axis=1)
-    Qf, lin = run(Q, cfg.iterations)
-    best = jnp.argmin(lin.cost, axis=1)  # (B,)
-    pick = lambda a: jnp.take_along_axis(jnp.broadcast_to(a, lin.cost.shape), best[:, None], axis=1)[:, 0]  # noqa: E731
-    q = jnp.take_along_axis(Qf, best[:, None, None], axis=1)[:, 0, :]
-    e = [pick(jnp.asarray(x, dtype)) for x in lin.e]
-    wpos, wrot = w[:3] > 0, w[3:] > 0
-    pos_err = jnp.sqrt(sum((e[i] * e[i] for i in range(3) if wpos[i]), jnp.zeros((B,), dtype)))
-    if wrot.all():
-        rot_err = pick(lin.angle)
+def _seeds(chain: Chain, arm, random_seeds: np.ndarray, p, R, q_seed):
+    """Candidate starts (B, S, n): [4 geometric (PincherX-type arms) | limits' mid-point], the
+    caller's seed, then ``random_seeds`` (K, n)."""
+    dtype, B = p.dtype, p.shape[0]
+    out = []
+    if arm is not None:
+        out.append(planar_arm_seeds(arm, p, R[..., :, 0], R[..., :, 1]).astype(dtype))
     else:
-        rot_err = jnp.sqrt(sum((e[3 + i] * e[3 + i] for i in range(3) if wrot[i]), jnp.zeros((B,), dtype)))
-    return q, pick(lin.cost), pos_err, rot_err
+        mid = np.where(np.isfinite(chain.lower) & np.isfinite(chain.upper), 0.5 * (chain.lower + chain.upper), 0.0)
+        out.append(jnp.broadcast_to(jnp.asarray(mid, dtype), (B, 1, chain.n)))
+    out.append(q_seed[:, None, :])
+    if len(random_seeds):
+        out.append(jnp.broadcast_to(jnp.asarray(random_seeds, dtype), (B, len(random_seeds), chain.n)))
+    return jnp.concatenate(out, axis=1)
+
+
+def _targets(p, R, lead):
+    idx = (slice(None),) + (None,) * lead
+    return [p[(*idx, i)] for i in range(3)], [[R[(*idx, i, j)] for j in range(3)] for i in range(3)]
+
+
+def _rank(chain: Chain, weights, p, R, Q):
+    """The candidate (B, S, n) → (B, n) with the lowest weighted pose cost once projected on the limits."""
+    p_t, R_t = _targets(p, R, 1)
+    qs = _lm.project([Q[..., i] for i in range(chain.n)], chain.lower, chain.upper, _lm.full_turn(chain))
+    cost = _lm.pose_cost(chain, qs, p_t, R_t, np.asarray(weights))
+    best = jnp.argmin(cost, axis=1)
+    return jnp.take_along_axis(jnp.stack(qs, axis=-1), best[:, None, None], axis=1)[:, 0, :]
+
+
+def _lm_rows(chain: Chain, weights, tool_frame: bool, p, R, q0, iterations):
+    """LM from q0 (M, n) toward (p, R) per row → q (M, n), cost, position and rotation errors (M,)."""
+    w = np.asarray(weights, dtype=np.float64)
+    p_t, R_t = _targets(p, R, 0)
+    qs, lin = _lm.levenberg_marquardt(chain, [q0[:, i] for i in range(chain.n)], p_t, R_t, weights=w,
+                                      iterations=iterations, tool_frame=tool_frame)
+    e, dtype = lin.e, p.dtype
+    zero = jnp.zeros(p.shape[:1], dtype)
+    pos_err = jnp.sqrt(sum((e[i] * e[i] for i in range(3) if w[i] > 0), zero))
+    if np.all(w[3:] > 0):
+        rot_err = lin.angle
+    else:
+        rot_err = jnp.sqrt(sum((e[3 + i] * e[3 + i] for i in range(3) if w[3 + i] > 0), zero))
+    return jnp.stack(qs, axis=-1), lin.cost, pos_err, rot_err
+
+
+def _chunk_size(M: int) -> int:
+    return 16 if M <= 16 else 256 if M <= 256 else 2048
+
+
+def _chunked(fn, arrays, *extra):
+    """Apply ``fn`` to row chunks of fixed sizes (the last one padded by repeating row 0); NumPy out."""
+    M = len(arrays[0])
+    C = _chunk_size(M)
+    outs = []
+    for start in range(0, M, C):
+        part = [a[start:start + C] for a in arrays]
+        n = len(part[0])
+        if n < C:
+            pad = np.zeros(C - n, dtype=np.int64)
+            part = [np.concatenate([a, a[pad]]) for a in part]
+        res = fn(*part, *extra)
+        res = res if isinstance(res, tuple) else (res,)
+        outs.append([np.asarray(r)[:n] for r in res])
+    cat = tuple(np.concatenate(col) for col in zip(*outs))
+    return cat if len(cat) > 1 else cat[0]
 
 
 class _Solver:
-    """Compiled passes for one chain and one configuration (cached on the chain)."""
+    """Compiled pieces for one chain and one configuration (cached on the chain).
+
+    PincherX-type arms: pass 1 polishes the best geometric seed (or the caller's) with
+    ``iterations[0]`` LM steps; targets still failing go to pass 2, which runs ``iterations[1]``
+    steps from every seed (4 geometric, the caller's, ``n_random`` random) and keeps the best.
+    Other chains: pass 2 directly (mid-point, caller's, random seeds).
+    """
 
     def __init__(self, chain: Chain, weights, tool_frame: bool, iterations: tuple[int, int],
                  n_random: int, rng_seed: int = 0):
         self.chain = chain
         self.arm = detect_planar_arm(chain)
+        self.iterations = iterations
         rng = np.random.default_rng(rng_seed)
         lo = np.where(np.isfinite(chain.lower), chain.lower, -np.pi)
         hi = np.where(np.isfinite(chain.upper), chain.upper, np.pi)
-        self.random_seeds = rng.uniform(lo, hi, size=(n_random, chain.n))
-        geometric = self.arm is not None
-        thorough = _Config(tuple(weights), tool_frame, iterations[1], n_random, geometric)
-        # without a geometric seed there is no cheap first pass: pass 1 is the thorough one
-        fast = _Config(tuple(weights), tool_frame, iterations[0], 0, True) if geometric else thorough
-        self.pass1 = jax.jit(partial(_core, chain, self.arm, fast, self.random_seeds))
-        self.pass2 = jax.jit(partial(_core, chain, self.arm, thorough, self.random_seeds))
-        self.two_pass = geometric
+        random_seeds = rng.uniform(lo, hi, size=(n_random, chain.n))
+        self.seeds = jax.jit(partial(_seeds, chain, self.arm, random_seeds))
+        self.rank = jax.jit(partial(_rank, chain, tuple(weights)))
+        self.lm = jax.jit(partial(_lm_rows, chain, tuple(weights), tool_frame))
 
     def __call__(self, p, R, q_seed, has_seed, pos_tol, rot_tol):
-        B = len(p)
-        padded = _bucket(B)  # compile once per bucket of batch sizes, not per size
-        if padded != B:
-            pad = np.zeros(padded - B, dtype=np.int64)
-            p, R, q_seed = (np.concatenate([a, a[pad]]) for a in (p, R, q_seed))
-        q, cost, pe, re = self._solve_padded(p, R, q_seed, has_seed, pos_tol, rot_tol)
-        return q[:B], (pe[:B] <= pos_tol) & (re[:B] <= rot_tol), pe[:B], re[:B]
-
-    def _solve_padded(self, p, R, q_seed, has_seed, pos_tol, rot_tol):
-        q, cost, pe, re = (np.array(a) for a in self.pass1(p, R, q_seed, has_seed))
-        ok = (pe <= pos_tol) & (re <= rot_tol)
-        if self.two_pass and not ok.all():
-            B = len(p)
-            chunk = _retry_chunk(B)
-            bad = np.flatnonzero(~ok)
-            for start in range(0, len(bad), chunk):
-                idx = bad[start:start + chunk]
-                take = np.concatenate([idx, np.repeat(idx[:1], chunk - len(idx))])  # pad to the chunk
-                q2, c2, pe2, re2 = (np.array(a) for a in self.pass2(p[take], R[take], q_seed[take], has_seed))
-                n = len(idx)
-                better = c2[:n] < cost[idx]
-                sel = idx[better]
-                q[sel], cost[sel], pe[sel], re[sel] = q2[:n][better], c2[:n][better], pe2[:n][better], re2[:n][better]
-        return q, cost, pe, re
-
-
-def _bucket(B: int) -> int:
-    """Padded batch size: 16, then powers of two up to 1024, then multiples of 1024 (≤ 10 %
-    padding), so a handful of compiled sizes serve every batch (16 targets cost no more than 1)."""
-    if B <= 16:
-        return 16
-    return 1 << (B - 1).bit_length() if B <= 1024 else -(-B // 1024) * 1024
-
-
-def _retry_chunk(B: int) -> int:
-    """Size of the pass-2 batches (padded batch B): 16, or 256 for batches above 4096."""
-    return 16 if B <= 4096 else 256
+        n = self.chain.n
+        Q = _chunked(self.seeds, [p, R, q_seed])  # (B, S, n)
+        if not has_seed:  # drop the caller's (zero) slot
+            k = 4 if self.arm is not None else 1
+            Q = np.concatenate([Q[:, :k], Q[:, k + 1:]], axis=1)
+        B, S = Q.shape[:2]
+        if self.arm is not None:
+            k = 5 if has_seed else 4
+            start = _chunked(self.rank, [p, R, np.ascontiguousarray(Q[:, :k])])
+            q, cost, pe, re = _chunked(self.lm, [p, R, start], np.int32(self.iterations[0]))
+            todo = np.flatnonzero(~((pe <= pos_tol) & (re <= rot_tol)))
+        else:
+            q = np.zeros((B, n), p.dtype)
+            cost = np.full(B, np.inf, p.dtype)
+            pe, re = cost.copy(), cost.copy()
+            todo = np.arange(B)
+        if len(todo):
+            rows = np.repeat(todo, S)
+            q2, c2, pe2, re2 = _chunked(self.lm, [p[rows], R[rows], Q[todo].reshape(-1, n)],
+                                        np.int32(self.iterations[1]))
+            best = np.argmin(c2.reshape(-1, S), axis=1)
+            pick = np.arange(len(todo)) * S + best
+            better = c2[pick] < cost[todo]
+            sel = todo[better]
+            q[sel], cost[sel], pe[sel], re[sel] = (a[pick][better] for a in (q2, c2, pe2, re2))
+        return q, (pe <= pos_tol) & (re <= rot_tol), pe, re
 
 
 def _solver(chain: Chain, weights, tool_frame, iterations, n_random) -> _Solver:
