@@ -11,6 +11,8 @@ information matrix at the nominal set-up) is used.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -77,6 +79,12 @@ def _farthest_points(features: np.ndarray, n: int, rng: np.random.Generator) -> 
     return np.array(chosen)
 
 
+@functools.lru_cache(maxsize=8)
+def batched_fk(fk: FkFn):
+    """jit(vmap(fk)), compiled once per FK function and batch shape."""
+    return jax.jit(jax.vmap(fk))
+
+
 def design_score(q: np.ndarray, fk: FkFn, setup: CameraSetup, marker: MarkerSpec, T_ee_marker: np.ndarray) -> float:
     """Predicted T_base_cam variance of a pose set, in units of the targets: Σ var_t/(1 mm)² + Σ var_r/(0.1°)²."""
     from vinejax.calibration.solve import predicted_covariance
@@ -121,9 +129,9 @@ def generate_poses(fk: FkFn, setup: CameraSetup, n: int, *, marker: MarkerSpec |
     pitch = rng.uniform(-0.6, 0.6, m)
     q[:, 3] = pitch - q[:, 1] - q[:, 2]
     q[:, 4] = rng.uniform(-0.7, 0.7, m)
-    q = q[np.all((q > lo + 0.05) & (q < hi - 0.05), axis=1)]
-    T = np.asarray(jax.jit(jax.vmap(fk))(jnp.asarray(q, jnp.float32)), float) @ T_em
+    T = np.asarray(batched_fk(fk)(jnp.asarray(q, jnp.float32)), float) @ T_em
     ok = visibility(T, setup, marker, max_view_angle_deg=max_view_angle_deg, **visibility_kw)
+    ok &= np.all((q > lo + 0.05) & (q < hi - 0.05), axis=1)
     q, T = q[ok], T[ok]
     if len(q) < n:
         raise CalibrationError(f"only {len(q)} of {m} candidate poses keep the marker visible; "

@@ -185,25 +185,51 @@ def _cost(state, data, fk, loss):
 
 
 def _normal_equations(state, data, fk, loss):
-    """H = JᵀWJ, g = JᵀWr at the current state (Jacobian by forward-mode AD)."""
+    """H = JᵀWJ (P, P) and g = JᵀWr (P,) at the current state, P = 17 + 5 n.
+
+    Each sample's 8 corner residuals depend only on the 17 shared parameters and its own 5 joint
+    corrections, so the Jacobian is built per sample (forward-mode AD, vmapped) and assembled
+    into the arrow-shaped normal matrix.
+    """
     n = state["dq"].shape[0]
-    P = 17 + 5 * n
+    dtype = state["t_c"].dtype
 
-    def flat(delta):
-        return jnp.concatenate([b.ravel() for b in _residuals(delta, state, data, fk)])
+    def sample_px(dg, dl, q_i, dq_i, c_i):
+        R_c = so3_exp(dg[0:3]) @ state["R_c"]
+        t_c = state["t_c"] + dg[3:6]
+        R_m = state["R_m"] @ so3_exp(dg[6:9])
+        t_m = state["t_m"] + dg[9:12]
+        T = fk(q_i + state["off"] + dg[12:17] + dq_i + dl).astype(dtype)
+        p_base = (data["obj"] @ R_m.T + t_m) @ T[:3, :3].T + T[:3, 3]
+        p_cam = (p_base - t_c) @ R_c
+        return ((_project(p_cam, data["cam"]) - c_i) / data["pixel_sigma"]).ravel()
 
-    zero = jnp.zeros(P, state["t_c"].dtype)
-    r = flat(zero)
-    J = jax.jacfwd(flat)(zero)
-    r_px = r[: n * 8].reshape(n, 4, 2)
-    r_dq = r[n * 8: n * 13].reshape(n, 5)
-    w_s, _ = _sample_weights(sample_chi2(r_px, r_dq), data["loss_c2"], loss)
-    w = jnp.concatenate([jnp.repeat(w_s, 8), jnp.repeat(w_s, 5), jnp.ones(5, r.dtype)])
-    pmask = data["param_mask"]
-    Jw = J * pmask[None, :]
-    H = Jw.T @ (w[:, None] * Jw)
-    g = Jw.T @ (w * r)
-    return H, g
+    z17, z5 = jnp.zeros(17, dtype), jnp.zeros(5, dtype)
+
+    def per_sample(q_i, dq_i, c_i):
+        jg, jl = jax.jacfwd(sample_px, argnums=(0, 1))(z17, z5, q_i, dq_i, c_i)
+        return sample_px(z17, z5, q_i, dq_i, c_i), jg, jl
+
+    r, Jg, Jl = jax.vmap(per_sample)(data["joints"], state["dq"], data["corners"])  # (n,8) (n,8,17) (n,8,5)
+    m = data["mask"]
+    pg = data["param_mask"][:17]
+    pl = data["param_mask"][17:].reshape(n, 5)
+    r = r * m[:, None]
+    Jg = Jg * (m[:, None, None] * pg)
+    Jl = Jl * (m[:, None, None] * pl[:, None, :])
+    a = data["use_dq"] * m / data["joint_sigma"]                 # (n,) prior scale of the joint corrections
+    r_dq = state["dq"] * a[:, None]
+    w, _ = _sample_weights(jnp.sum(r * r, 1) + jnp.sum(r_dq * r_dq, 1), data["loss_c2"], loss)
+    b_off = data["off_mask"] / data["offset_sigma"]
+    prior_g = jnp.zeros(17, dtype).at[12:17].set(b_off * b_off)
+    Hgg = jnp.einsum("n,nki,nkj->ij", w, Jg, Jg) + jnp.diag(prior_g * pg)
+    Hgl = jnp.einsum("n,nki,nkj->inj", w, Jg, Jl).reshape(17, 5 * n)
+    Hll = jnp.einsum("n,nki,nkj->nij", w, Jl, Jl) + (w * a * a)[:, None, None] * jax.vmap(jnp.diag)(pl)
+    Hll = (jnp.eye(n, dtype=dtype)[:, None, :, None] * Hll[:, :, None, :]).reshape(5 * n, 5 * n)
+    H = jnp.block([[Hgg, Hgl], [Hgl.T, Hll]])
+    gg = jnp.einsum("n,nki,nk->i", w, Jg, r) + jnp.zeros(17, dtype).at[12:17].set(b_off * b_off * state["off"]) * pg
+    gl = jnp.einsum("n,nki,nk->ni", w, Jl, r) + (w * a)[:, None] * r_dq * pl
+    return H, jnp.concatenate([gg, gl.ravel()])
 
 
 def _lm_step(state, lam, cost, data, fk, loss):
@@ -309,8 +335,8 @@ def _solve_rejecting(state: dict, samples: CalibrationSamples, opts: SolveOption
         rms = np.sqrt(np.mean(np.sum(err**2, -1), -1))
         if not opts.reject_outliers:
             break
-        r_px, r_dq, _ = _compiled_residuals(fk)(state, data)
-        chi2 = np.asarray(sample_chi2(r_px, r_dq))[:n]
+        r_px, r_dq, _ = (np.asarray(b) for b in _compiled_residuals(fk)(state, data))
+        chi2 = (np.sum(r_px**2, axis=(1, 2)) + np.sum(r_dq**2, axis=1))[:n]
         limit = max(opts.outlier_chi2, opts.outlier_median_k * float(np.median(chi2[mask])))
         bad = mask & (chi2 > limit) & (rms > opts.outlier_min_px)
         if not bad.any():

@@ -17,7 +17,7 @@ import numpy as np
 
 from vinejax.calibration.fk import FkFn
 from vinejax.calibration.lie import invert, make_transform, rotvec_to_matrix
-from vinejax.calibration.poses import generate_poses
+from vinejax.calibration.poses import batched_fk, generate_poses
 from vinejax.calibration.samples import CalibrationSamples, MarkerSpec
 from vinejax.camera_model import CameraSetup, Intrinsics
 
@@ -66,7 +66,8 @@ def random_truth(rng: np.random.Generator, setup: CameraSetup | None = None, *,
 
 def project_marker(truth: SyntheticTruth, fk: FkFn, q_true: np.ndarray) -> np.ndarray:
     """Exact corners (N, 4, 2) px of the marker at true joint angles q_true (N, 5) rad."""
-    T_be = np.asarray(jax.vmap(fk)(jnp.asarray(q_true, jnp.float32)), float)
+    with jax.enable_x64(True):  # exact synthetic corners
+        T_be = np.asarray(batched_fk(fk)(jnp.asarray(q_true, jnp.float64)), float)
     T_cm = invert(truth.T_base_cam) @ T_be @ truth.T_ee_marker
     intr = truth.intrinsics
     out = []
@@ -87,7 +88,7 @@ def make_samples(truth: SyntheticTruth, fk: FkFn, q_true: np.ndarray, rng: np.ra
         pixel_noise_px: σ of the Gaussian corner noise, px.
         joint_noise_rad: σ of the Gaussian encoder noise, rad (default one tick, 0.088°).
         outlier_fraction: share of samples corrupted on purpose: half of them with a joint reading
-            2–5° off (a servo that slipped / had not settled), half with corners displaced 8–25 px
+            3–8° off (a servo that slipped / had not settled), half with corners displaced 8–25 px
             (a bad detection). Their names go to ``truth.outliers``.
     Returns:
         CalibrationSamples with the measured joints (q_true − offsets + noise) and noisy corners;
@@ -103,7 +104,7 @@ def make_samples(truth: SyntheticTruth, fk: FkFn, q_true: np.ndarray, rng: np.ra
     for j, i in enumerate(bad):
         if j % 2 == 0:
             joint = rng.choice([0, 1, 2, 3])
-            joints[i, joint] += rng.choice([-1, 1]) * np.radians(rng.uniform(2, 5))
+            joints[i, joint] += rng.choice([-1, 1]) * np.radians(rng.uniform(3, 8))
         else:
             ang = rng.uniform(0, 2 * np.pi)
             corners[i] += rng.uniform(8, 25) * np.array([np.cos(ang), np.sin(ang)]) + rng.normal(0, 2, (4, 2))
