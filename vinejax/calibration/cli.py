@@ -138,7 +138,7 @@ def _record_sim(fk, setup, samples_out: Path, args):
 
     rng = np.random.default_rng(args.seed)
     truth = random_truth(rng, setup)
-    with start_sim_arm() as (arm, _emu):
+    with start_sim_arm(time_scale=5.0) as (arm, _emu):
         def marker_link_pose():
             # the true angle differs from the reading by the encoder's resolution
             q = np.asarray(arm.read_state().position, float) + rng.normal(0, TICK_RAD, 5)

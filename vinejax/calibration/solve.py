@@ -13,7 +13,7 @@ that treats FK as exact can end worse than a closed form when the arm has pose e
 Corner residuals are whitened by ``pixel_sigma_px`` and pass a robust loss (Cauchy or Huber, by
 iteratively re-weighted Gauss–Newton steps inside LM); samples whose RMS stays far above the others
 are rejected by name and the problem is solved again. The covariance of the 12 pose parameters is
-the 12×12 block of (JᵀWJ)⁻¹ at the optimum, scaled by the reduced χ².
+the 12×12 block of (JᵀWJ)⁻¹ at the optimum, scaled by the reduced χ² when that exceeds 1.
 
 Shapes are padded to a power of two (≥ 16 samples) with a mask, so the compiled LM is reused when
 the number of samples or rejected samples changes. The solve runs in float64 (a local
@@ -352,7 +352,7 @@ def _solve_rejecting(state: dict, samples: CalibrationSamples, opts: SolveOption
 
 
 def _covariance(fk: FkFn, loss: str, state: dict, data: dict, n_inliers: int, *, scale_by_chi2: bool) -> np.ndarray:
-    """Covariance (P, P) of all parameters: (JᵀWJ)⁻¹ at ``state``, optionally × the reduced χ²."""
+    """Covariance (P, P) of all parameters: (JᵀWJ)⁻¹ at ``state``, optionally × max(1, reduced χ²)."""
     step_fn, cost_fn, _ = _compiled(fk, loss)
     # JᵀWJ at the optimum (the step function returns it for the state it starts from)
     H = np.asarray(step_fn(state, jnp.asarray(1e-3, jnp.float64), cost_fn(state, data), data)[3])
@@ -367,6 +367,8 @@ def _covariance(fk: FkFn, loss: str, state: dict, data: dict, n_inliers: int, *,
         # the priors add as many residuals as the parameters they constrain: dof = 8 n − 12
         r_px, r_dq, r_off = (np.asarray(b) for b in _compiled_residuals(fk)(state, data))
         chi2 = float(np.sum(r_px**2) + np.sum(r_dq**2) + np.sum(r_off**2)) / max(8 * n_inliers - 12, 1)
+        # never shrink below the assumed noise: a small pixel misfit says nothing about encoder noise
+        chi2 = max(chi2, 1.0)
     cov = np.zeros_like(H)
     cov[np.ix_(pmask, pmask)] = cov_a * chi2
     return cov
