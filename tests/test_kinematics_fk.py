@@ -246,6 +246,13 @@ def test_jacobian_matches_jacfwd(robot, dtype, tol):
         assert float(jnp.max(jnp.abs(J - J_ad))) < tol
 
 
+def test_reverse_mode_gradient_is_the_jacobian(robot):
+    ch = robot.chain(TOOL)
+    q = _random_q(ch.lower, ch.upper, 1, seed=8)[0].astype(np.float32)
+    g = jax.grad(lambda x: ch.fk(x)[:3, 3].sum())(q)  # d(x + y + z)/dq
+    np.testing.assert_allclose(g, np.asarray(ch.jacobian(q))[:3].sum(0), atol=2e-6)
+
+
 def test_float32_close_to_float64(robot):
     ch = robot.chain(TOOL)
     q = _random_q(ch.lower, ch.upper, 500, seed=6)

@@ -84,6 +84,19 @@ def test_single_target_home_and_straight_down(chain):
     np.testing.assert_allclose(T[:3, 3], [0.25, 0.1, 0.05], atol=1e-4)
 
 
+def test_float64_solve(chain):
+    import jax
+    q0 = np.array([0.3, -0.2, 0.4, 0.5, 0.1])
+    with jax.enable_x64(True):
+        T = _fk64(chain, q0[None])[0]
+        res = solve_ik(chain, T[:3, 3], q0[1] + q0[2] + q0[3], q0[4], dtype=np.float64)
+    assert res.q.dtype == np.float64 and bool(res.success)
+    assert res.pos_err_m < 1e-10 and res.rot_err_rad < 1e-9
+    np.testing.assert_allclose(res.q, q0, atol=1e-9)
+    with pytest.raises(InputError, match="jax_enable_x64"):
+        solve_ik(chain, T[:3, 3], 0.0, 0.0, dtype=np.float64)
+
+
 def test_on_the_z_axis_yaw_is_zero(chain):
     # x = y = 0: atan2(0, 0) = 0, so the waist comes out at 0 (or ±π, reaching over)
     res = solve_ik(chain, [0.0, 0.0, 0.42], -np.pi / 2, 0.0)

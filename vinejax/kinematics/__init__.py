@@ -8,6 +8,7 @@
 
 from vinejax.kinematics.ik import IKResult, solve_ik, solve_ik_pose, tool_rotation
 from vinejax.kinematics.robot import Chain, Robot, load_robot, robot_from_urdf_string
+from vinejax.kinematics.track import track_ik
 
 __all__ = ["Chain", "IKResult", "Robot", "load_robot", "robot_from_urdf_string", "solve_ik",
-           "solve_ik_pose", "tool_rotation"]
+           "solve_ik_pose", "tool_rotation", "track_ik"]
