@@ -49,7 +49,8 @@ def measured_joints(arm: Any, reads: int = 3) -> np.ndarray:
 def record_samples(arm: Any, camera: Any, fk: FkFn, setup: CameraSetup, out_path: str | Path, *,
                    marker: MarkerSpec | None = None, n_poses: int = 15, seed: int = 0,
                    poses: np.ndarray | None = None, move_duration_s: float = 2.0,
-                   progress: bool = True, log: Callable[[str], None] = print) -> CalibrationSamples:
+                   plan_margin_px: float = 100.0, progress: bool = True,
+                   log: Callable[[str], None] = print) -> CalibrationSamples:
     """Drive the arm through visible poses and record a samples file.
 
     Args:
@@ -59,6 +60,7 @@ def record_samples(arm: Any, camera: Any, fk: FkFn, setup: CameraSetup, out_path
         setup: the nominal set-up (T_base_cam guess; the intrinsics are taken from the camera).
         out_path: samples JSON, rewritten after every pose.
         poses: (M, 5) rad to use instead of generating n_poses.
+        plan_margin_px: planned marker corners stay this far inside the image (set-up error allowance).
     Returns:
         The recorded samples (also in ``out_path``).
     """
@@ -69,7 +71,8 @@ def record_samples(arm: Any, camera: Any, fk: FkFn, setup: CameraSetup, out_path
     intr = first.intrinsics
     setup = CameraSetup(intr, setup.T_base_cam)
     if poses is None:
-        poses = generate_poses(fk, setup, n_poses, marker=marker, seed=seed)
+        # a wide margin: the nominal T_base_cam may be centimetres off
+        poses = generate_poses(fk, setup, n_poses, marker=marker, seed=seed, margin_px=plan_margin_px)
     detector = MarkerDetector(marker)
     joints, corners, names = [], [], []
     bar = tqdm(poses, desc="calibration poses", unit="pose", disable=not progress)
