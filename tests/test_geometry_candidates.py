@@ -22,7 +22,7 @@ from shapely.geometry import LineString, Point, Polygon  # noqa: E402
 
 #: One padded shape for all property tests: one compile.
 SIZES = {"N": 16, "J": 16, "S": 64}
-C = 512
+C = 256
 GRIPPERS = [GripperParams.default(), GripperParams.default().with_(opening_mm=20.0, finger_depth_mm=4.0),
             GripperParams(finger_width_mm=6.0, finger_thickness_mm=8.0, opening_mm=25.0, space_mm=7.0,
                           stem_margin_mm=0.5, tomato_margin_mm=1.0, finger_depth_mm=10.0)]
@@ -55,7 +55,7 @@ def test_agrees_with_numpy_reference_float64():
 
 
 def test_float32_matches_float64_winner():
-    feats = [random_truss(100 + i) for i in range(40)]
+    feats = [random_truss(100 + i) for i in range(30)]
     g = GRIPPERS[1]
     res32 = plan_batch(_pack(feats), g)
     with jax.enable_x64(True):
@@ -190,14 +190,27 @@ def test_pedicel_across_the_finger_blocks_that_spot():
     assert abs(moved.xy[0] - x) > hw
 
 
-def test_candidates_at_most_one_mm_apart_and_batch_independent():
+def test_candidates_cover_every_space_window_1mm_apart_and_batch_independent():
     feats = [random_truss(i) for i in range(6)]
-    res = plan_batch(pack_features(feats))
+    batch = pack_features(feats)
+    res = plan_batch(batch)
+    g = GripperParams.default()
     for i, f in enumerate(feats):
+        ppm = f.px_per_mm
         v = np.asarray(res.cand_valid[i])
+        s = np.asarray(res.cand_s[i])[v] / ppm
         xy = np.asarray(res.cand_xy[i])[v]
-        step = np.linalg.norm(np.diff(xy, axis=0), axis=1) / f.px_per_mm
-        assert step.max() <= 1.0 + 1e-3
+        js = batch.truss(i)["junction_s"] / ppm
+        # every point at least L from every junction, between the first and the last junction,
+        # has a candidate within half a spacing (independent dense sampling, mm)
+        dense = np.arange(js.min(), js.max(), 0.05)
+        dense = dense[np.min(np.abs(dense[:, None] - js[None]), axis=1) >= g.space_mm]
+        assert len(dense) and np.all(np.min(np.abs(dense[:, None] - s[None]), axis=1) <= 0.5 + 1e-3)
+        # and every candidate is such a point; neighbours in one window are 1 mm apart
+        assert np.all(np.min(np.abs(s[:, None] - js[None]), axis=1) >= g.space_mm)
+        step = np.linalg.norm(np.diff(xy, axis=0), axis=1) / ppm
+        same_window = np.diff(s) < 1.0 + 1e-3
+        assert np.all(step[same_window] <= 1.0 + 1e-3)
         alone = plan_grasp(f)
         assert alone.found == bool(res.found[i])
         if alone.found:

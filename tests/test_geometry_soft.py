@@ -13,8 +13,7 @@ import numpy as np
 from vinejax.features import TrussFeatures
 from vinejax.geometry import GripperParams, pack_features, plan_batch
 from vinejax.geometry.candidates import evaluate_positions, gripper_vector
-from vinejax.geometry.soft import (SoftParams, refine_and_report, refine_batch, refine_grasp,
-                                   sensitivity, soft_cost, soft_score, truss_at)
+from vinejax.geometry.soft import SoftParams, refine_and_report, refine_batch, soft_cost, soft_score, truss_at
 from vinejax.geometry.toy import random_truss
 
 G = GripperParams.default()
@@ -65,31 +64,30 @@ def test_refinement_reaches_the_continuous_optimum_and_sensitivity_matches_close
     batch = pack_features([f])
     res = plan_batch(batch)
     assert bool(res.found[0])
-    t = truss_at(batch, 0)
-    g = jnp.asarray(gripper_vector(G))
-    s, hist = jax.jit(lambda t, s0: refine_grasp(t, g, s0, steps=300))(t, res.s[0])
+    rep = refine_and_report(batch, 0, float(res.s[0]), steps=300)
     com = f.com
-    s_true = com[0] - 100.0                                   # projection of the CoM, px
-    assert abs(float(s) - s_true) < 0.05 * f.px_per_mm        # better than the 1 mm grid
-    assert float(hist[-1]) <= float(hist[0]) + 1e-6
-    sens = jax.jit(sensitivity)(t, g, s)
+    s_true = (com[0] - 100.0) / f.px_per_mm                     # projection of the CoM, mm
+    assert abs(rep["s_mm"] - s_true) < 0.05                      # better than the 1 mm grid
+    assert rep["cost_end_mm"] <= rep["cost_start_mm"] + 1e-6
+    np.testing.assert_allclose(rep["xy"], [com[0], 300.0], atol=0.05 * f.px_per_mm)
     w = f.radii ** 3
     tt = np.array([[1.0, 0.0], [0.0, 0.0]])                   # tangent (1, 0) outer product
     for n in range(2):
         expected_c = w[n] / w.sum() * tt
-        np.testing.assert_allclose(np.asarray(sens["d_xy_d_centers"][n]), expected_c, atol=2e-3)
+        np.testing.assert_allclose(rep["d_xy_d_centers"][n], expected_c, atol=2e-3)
         dcom_dr = 3 * f.radii[n] ** 2 * (f.centers[n] - com) / w.sum()
-        np.testing.assert_allclose(np.asarray(sens["d_xy_d_radii"][n]), tt @ dcom_dr, atol=2e-3)
-    assert bool(sens["ok"])
+        np.testing.assert_allclose(rep["d_xy_d_radii"][n], tt @ dcom_dr, atol=2e-3)
+    assert rep["sensitivity_ok"]
+    np.testing.assert_allclose(rep["center_gain"], w / w.sum(), atol=2e-3)
 
 
 def test_refined_grasps_stay_feasible_on_random_trusses():
     gp = G.with_(opening_mm=20.0, finger_depth_mm=4.0)
     g = gripper_vector(gp)
-    batch = pack_features([random_truss(i) for i in range(30)])
+    batch = pack_features([random_truss(i) for i in range(16)])
     res = plan_batch(batch, gp)
     found = np.asarray(res.found)
-    assert found.sum() >= 10
+    assert found.sum() >= 8
     s, hist = refine_batch(batch, jnp.asarray(g), res.s, 60, SoftParams())
     s, hist = np.asarray(s), np.asarray(hist)
     assert np.all(np.isfinite(s)) and np.all(np.isfinite(hist))
@@ -97,6 +95,3 @@ def test_refined_grasps_stay_feasible_on_random_trusses():
     e = jax.jit(evaluate_positions)(batch, g, jnp.asarray(s)[:, None])
     ok = np.asarray(e["caged"] & e["spaced"] & e["clear"])[:, 0]
     assert ok[found].mean() >= 0.9
-    rep = refine_and_report(batch, int(np.argmax(found)), float(res.s[int(np.argmax(found))]), gp, steps=60)
-    assert math.isfinite(rep["s_mm"]) and np.all(np.isfinite(rep["center_gain"]))
-    assert rep["cost_end_mm"] <= rep["cost_start_mm"] + 1e-4

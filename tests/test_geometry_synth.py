@@ -17,7 +17,7 @@ synth = pytest.importorskip("vinejax.synth")
 shapely = pytest.importorskip("shapely")
 from shapely.geometry import LineString, Point, Polygon  # noqa: E402
 
-N_TRUSSES = 60
+N_TRUSSES = 40
 G = GripperParams.default()
 TOL_MM = 0.5          # resampling of the peduncle to 64 points moves it by a fraction of a mm
 

@@ -28,7 +28,7 @@ from vinejax.features import TrussFeatures
 TOMATO_BUCKETS = (8, 16, 32, 64)
 JUNCTION_BUCKETS = (8, 16, 32)
 SEGMENT_BUCKETS = (16, 32, 64, 128)
-CANDIDATE_BUCKETS = (32, 64, 128, 256, 512, 1024)
+CANDIDATE_BUCKETS = (16, 32, 64, 128, 256, 512, 1024)
 #: Peduncle samples per truss.
 DEFAULT_K = 64
 #: Candidate spacing the packer guarantees along the caged part of the peduncle, mm.
@@ -226,26 +226,30 @@ def _pack_one(f: TrussFeatures, k: int, label: str) -> _Packed:
     return _Packed(centers, radii, poly, step, js, segments, ppm)
 
 
-def candidate_count(spans_mm: Iterable[float], spacing_mm: float = CANDIDATE_SPACING_MM) -> int:
-    """Bucketed candidate count C that covers the longest span with samples ``spacing_mm`` apart."""
-    longest = max([0.0, *[float(s) for s in spans_mm]])
-    return bucket(int(math.ceil(longest / spacing_mm)), CANDIDATE_BUCKETS)
+def window_candidates(junction_s: np.ndarray, px_per_mm: float, space_mm: float,
+                      spacing_mm: float = CANDIDATE_SPACING_MM) -> int:
+    """Number of candidates ``spacing_mm`` apart in the space windows ``[s_j + L, s_{j+1} - L]``
+    between consecutive junctions (arc lengths ``junction_s`` px, sorted)."""
+    js = np.sort(np.asarray(junction_s, np.float64))
+    lengths = (js[1:] - js[:-1] - 2 * space_mm * px_per_mm) / (spacing_mm * px_per_mm)
+    return int(np.where(lengths >= 0, np.floor(lengths) + 1, 0).sum()) if len(js) >= 2 else 0
 
 
 def pack_features(features: Sequence[TrussFeatures] | TrussFeatures, *, k: int = DEFAULT_K,
                   n_candidates: int | None = None, min_sizes: dict[str, int] | None = None,
                   candidate_spacing_mm: float = CANDIDATE_SPACING_MM,
-                  dtype: Any = jnp.float32) -> TrussBatch:
+                  space_mm: float | None = None, dtype: Any = jnp.float32) -> TrussBatch:
     """Pack trusses into a :class:`TrussBatch`.
 
     Args:
         features: one or more :class:`TrussFeatures` (pixels).
         k: peduncle samples K.
-        n_candidates: candidate count C; default: the bucket that covers every truss's caged span
-            (first to last junction) with candidates ``candidate_spacing_mm`` apart (a smaller
-            C leaves the far end of long spans unsampled).
+        n_candidates: candidate count C; default: the bucket that holds every truss's candidates
+            (``candidate_spacing_mm`` apart in the space windows of a gripper with L =
+            ``space_mm``); planning with a smaller L re-runs with a larger C automatically.
         candidate_spacing_mm: candidate spacing along the stem, mm (the same on every truss,
             so a truss gets the same candidates whatever batch it is packed in).
+        space_mm: L used to size C; default the PincherX 150 gripper's.
         min_sizes: lower bounds for the padded sizes ``{"N", "J", "S"}`` (to share a compiled
             function between batches).
         dtype: float dtype of the arrays (float32 default).
@@ -265,9 +269,12 @@ def pack_features(features: Sequence[TrussFeatures] | TrussFeatures, *, k: int =
     j = bucket(max(mins["J"], *[len(p.junction_s) for p in packed]), JUNCTION_BUCKETS)
     s = bucket(max(mins["S"], *[len(p.segments) for p in packed]), SEGMENT_BUCKETS)
     if n_candidates is None:
-        spans = [(p.junction_s[-1] - p.junction_s[0]) / p.px_per_mm
-                 for p in packed if len(p.junction_s) >= 2]
-        n_candidates = candidate_count(spans, candidate_spacing_mm)
+        if space_mm is None:
+            from vinejax.geometry.gripper import GripperParams
+            space_mm = GripperParams.default().space_mm
+        need = max(window_candidates(p.junction_s, p.px_per_mm, space_mm, candidate_spacing_mm)
+                   for p in packed)
+        n_candidates = bucket(need, CANDIDATE_BUCKETS)
     b = len(packed)
     centers = np.zeros((b, n, 2)); radii = np.zeros((b, n)); tmask = np.zeros((b, n), bool)
     ped = np.zeros((b, k, 2)); step = np.zeros(b); pvalid = np.zeros(b, bool)

@@ -1,9 +1,9 @@
 """Hard grasp-candidate scoring along the peduncle (JAX, batched, fixed shapes).
 
-Candidates are points ``candidate_spacing_mm`` (1 mm) apart in arc length over the caged part of
-the peduncle, from the first to the last junction (outside it condition (a) cannot hold); the
-C - (span / spacing + 1) padding candidates past the last junction are marked invalid (all
-conditions False). Each is scored by:
+Candidates are points ``candidate_spacing_mm`` (1 mm) apart in arc length along the peduncle,
+inside the space windows ``[s_j + L, s_{j+1} - L]`` between consecutive junctions: everywhere else
+(a) or (b) fails by definition, so sampling only the windows gives the same winner for a
+fraction of the work (:func:`candidate_positions`); padding candidates are marked invalid. Each is scored by:
 
 (a) rigid-part caging: a junction strictly before and one strictly after it along the stem;
 (b) space: at least L (``space_mm``) from every junction along the stem;
@@ -56,7 +56,9 @@ class GraspBatch:
             padding candidates past the last junction).
         feasible: all three and the truss usable ``(B, C)`` bool.
         cand_distance: distance to the centre of mass ``(B, C)`` px.
-        cand_valid: ``(B, C)`` bool, a real candidate (not padding past the last junction).
+        cand_valid: ``(B, C)`` bool, a real candidate (not padding).
+        needed: ``(B,)`` int32, candidates the truss's space windows hold (> C: truncated;
+            :func:`vinejax.geometry.plan_batch` then re-runs with a larger C).
     """
 
     found: jax.Array
@@ -76,6 +78,7 @@ class GraspBatch:
     feasible: jax.Array
     cand_distance: jax.Array
     cand_valid: jax.Array
+    needed: jax.Array
 
 
 jax.tree_util.register_dataclass(
@@ -99,32 +102,61 @@ def interp_polyline(poly: jax.Array, step: jax.Array, s: jax.Array) -> jax.Array
     return p0 + frac * (p1 - p0)
 
 
-def _segments_hit_box(u0, v0, u1, v1, ulo, uhi, vlo, vhi):
-    """Segments (u0, v0)-(u1, v1) intersecting the axis-aligned box [ulo, uhi] x [vlo, vhi]
-    (separating-axis test: bounding boxes overlap and the box straddles the segment's line)."""
-    bbox = ((jnp.maximum(u0, u1) >= ulo) & (jnp.minimum(u0, u1) <= uhi)
-            & (jnp.maximum(v0, v1) >= vlo) & (jnp.minimum(v0, v1) <= vhi))
+def _segments_hit_footprints(u0, v0, u1, v1, h, vlo, vhi):
+    """Do segments (u0, v0)-(u1, v1) meet the box [-h, h] x [vlo, vhi] or its mirror
+    [-h, h] x [-vhi, -vlo]? Separating-axis test (bounding boxes overlap and the box straddles the
+    segment's line), with the line-side terms shared between the two mirrored boxes."""
     du, dv = u1 - u0, v1 - v0
-    a_lo, a_hi = (ulo - u0) * dv, (uhi - u0) * dv
-    b_lo, b_hi = (vlo - v0) * du, (vhi - v0) * du
-    f_max = jnp.maximum(a_lo, a_hi) - jnp.minimum(b_lo, b_hi)
-    f_min = jnp.minimum(a_lo, a_hi) - jnp.maximum(b_lo, b_hi)
-    return bbox & (f_min <= 0) & (f_max >= 0)
+    u_overlap = (jnp.maximum(u0, u1) >= -h) & (jnp.minimum(u0, u1) <= h)
+    v_max, v_min = jnp.maximum(v0, v1), jnp.minimum(v0, v1)
+    # f(cu, cv) = cu dv - cv du - w is the signed side of corner (cu, cv) of the segment's line.
+    w = u0 * dv - v0 * du
+    big = h * jnp.abs(dv)
+    p_, q_ = jnp.minimum(vlo * du, vhi * du), jnp.maximum(vlo * du, vhi * du)
+    hit1 = ((v_max >= vlo) & (v_min <= vhi) & (-big - q_ - w <= 0) & (big - p_ - w >= 0))
+    hit2 = ((v_max >= -vhi) & (v_min <= -vlo) & (-big + p_ - w <= 0) & (big + q_ - w >= 0))
+    return u_overlap & (hit1 | hit2)
 
 
-def candidate_positions(batch: TrussBatch) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Candidate arc lengths ``s (B, C)`` px, ``candidate_spacing_mm`` apart from half a spacing
-    past the first junction; ``valid (B, C)``: up to the last junction; ``has_pair (B,)``: a peduncle with at
-    least two junctions exists."""
+def candidate_positions(batch: TrussBatch, gripper: jax.Array
+                        ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """Candidate arc lengths along the peduncle, ``candidate_spacing_mm`` apart, in the *space
+    windows* ``[s_j + L, s_{j+1} - L]`` between consecutive junctions, centred in each window so
+    that no point of a window is more than half a spacing from a candidate. Outside the windows
+    (a) or (b) fails by definition, so they are not sampled.
+
+    Args:
+        batch: B trusses; ``junction_s`` sorted with ``junction_mask`` a prefix (as packed).
+        gripper: ``(7,)`` mm.
+
+    Returns:
+        ``s (B, C)`` px, ``valid (B, C)`` (a real candidate; padding sits at the first junction),
+        ``has_pair (B,)`` (a peduncle with at least two junctions), ``needed (B,)`` int32 (how many
+        candidates the windows hold; more than C means the last ones were not sampled).
+    """
+    dt = batch.centers.dtype
+    g = jnp.asarray(gripper, dt)
     jm, js = batch.junction_mask, batch.junction_s
     has_pair = (jnp.sum(jm, axis=1) >= 2) & batch.peduncle_valid
-    s_lo = jnp.where(has_pair, jnp.min(jnp.where(jm, js, jnp.inf), axis=1), 0.0)
-    s_hi = jnp.where(has_pair, jnp.max(jnp.where(jm, js, -jnp.inf), axis=1), 0.0)
-    step = batch.candidate_spacing_mm * batch.px_per_mm
-    # Half a step in: no candidate sits exactly L (a whole number of mm) from the first junction.
-    s = s_lo[:, None] + step[:, None] * (jnp.arange(batch.n_candidates, dtype=batch.centers.dtype)[None] + 0.5)
-    valid = (s <= s_hi[:, None]) & has_pair[:, None]
-    return jnp.where(valid, s, s_lo[:, None]), valid, has_pair
+    step = (batch.candidate_spacing_mm * batch.px_per_mm)[:, None]
+    space = (g[3] * batch.px_per_mm)[:, None]
+    lo = js[:, :-1] + space                                            # (B, J-1) window starts
+    hi = js[:, 1:] - space
+    ok = jm[:, :-1] & jm[:, 1:] & has_pair[:, None]
+    length = hi - lo
+    # n = floor(len / step) + 1 candidates, centred in the window: both ends <= step / 2 away.
+    count = jnp.where(ok & (length >= 0), jnp.floor(length / step) + 1.0, 0.0)
+    first = lo + 0.5 * (length - (count - 1.0) * step)
+    end = jnp.cumsum(count, axis=1)
+    start = end - count
+    c = jnp.arange(batch.n_candidates, dtype=dt)[None, :]
+    s = jnp.broadcast_to(js[:, :1], (js.shape[0], batch.n_candidates))
+    for j in range(lo.shape[1]):          # unrolled over windows: selects, no gathers
+        inside = (c >= start[:, j:j + 1]) & (c < end[:, j:j + 1])
+        s = jnp.where(inside, first[:, j:j + 1] + (c - start[:, j:j + 1]) * step, s)
+    needed = end[:, -1] if lo.shape[1] else jnp.zeros(js.shape[0], dt)
+    valid = c < needed[:, None]
+    return s, valid, has_pair, needed.astype(jnp.int32)
 
 
 def evaluate_positions(batch: TrussBatch, gripper: jax.Array, s: jax.Array) -> dict[str, jax.Array]:
@@ -157,41 +189,50 @@ def evaluate_positions(batch: TrussBatch, gripper: jax.Array, s: jax.Array) -> d
     ty = jnp.where(ok, chord[..., 1] / jnp.where(ok, norm, 1.0), 0.0)
     nx, ny = -ty, tx                                                  # closing direction
 
+    # The obstacle loops below are unrolled over the (static) padded counts: each step is an
+    # elementwise update of (B, C) planes, so XLA fuses all of them into one vectorised pass over
+    # the candidates instead of materialising (B, C, N) arrays and reducing a short minor axis.
     # (a) caging and (b) space, along the stem.
-    before = jnp.any(jm[:, None, :] & (js[:, None, :] < s[..., None]), axis=-1)
-    after = jnp.any(jm[:, None, :] & (js[:, None, :] > s[..., None]), axis=-1)
+    before = jnp.zeros(s.shape, bool)
+    after = jnp.zeros(s.shape, bool)
+    gap = jnp.full(s.shape, jnp.inf, dt)
+    for j in range(js.shape[1]):
+        sj, mj = js[:, j:j + 1], jm[:, j:j + 1]
+        before = before | (mj & (sj < s))
+        after = after | (mj & (sj > s))
+        gap = jnp.where(mj, jnp.minimum(gap, jnp.abs(s - sj)), gap)
     caged = before & after & has_pair[:, None]
-    gap = jnp.min(jnp.where(jm[:, None, :], jnp.abs(s[..., None] - js[:, None, :]), jnp.inf), axis=-1)
     spaced = (gap >= space) & has_pair[:, None]
 
     # (c) clearance: tomato discs against both footprints (symmetric in |v|).
-    hw, a_, b_ = half_w[..., None], inner[..., None], outer[..., None]
-    rx = batch.centers[:, None, :, 0] - p[..., 0:1]                   # (B, C, N)
-    ry = batch.centers[:, None, :, 1] - p[..., 1:2]
-    u = rx * tx[..., None] + ry * ty[..., None]
-    v = jnp.abs(rx * nx[..., None] + ry * ny[..., None])
-    dx = jnp.maximum(jnp.abs(u) - hw, 0.0)
-    dy = jnp.maximum(jnp.maximum(a_ - v, v - b_), 0.0)
-    rr = (effective_tomato_radius(batch.radii, g[6] * ppm, jnp) + m_tom)[:, None, :]
-    tomato_hit = jnp.any((dx * dx + dy * dy < rr * rr) & batch.tomato_mask[:, None, :], axis=-1)
+    px, py = p[..., 0], p[..., 1]
+    reach = effective_tomato_radius(batch.radii, g[6] * ppm, jnp) + m_tom          # (B, N)
+    hit = jnp.zeros(s.shape, bool)
+    for n in range(batch.radii.shape[1]):
+        rx = batch.centers[:, n, 0:1] - px
+        ry = batch.centers[:, n, 1:2] - py
+        u = rx * tx + ry * ty
+        v = jnp.abs(rx * nx + ry * ny)
+        dx = jnp.maximum(jnp.abs(u) - half_w, 0.0)
+        dy = jnp.maximum(jnp.maximum(inner - v, v - outer), 0.0)
+        r = reach[:, n:n + 1]
+        hit = hit | ((dx * dx + dy * dy < r * r) & batch.tomato_mask[:, n:n + 1])
 
     # (c) clearance: stem segments against each footprint (the second one by mirroring v).
     seg = batch.segments
-    def local(e):                                                      # (B, S, 2) -> (B, C, S) x2
-        ex = e[:, None, :, 0] - p[..., 0:1]
-        ey = e[:, None, :, 1] - p[..., 1:2]
-        return ex * tx[..., None] + ey * ty[..., None], ex * nx[..., None] + ey * ny[..., None]
-    u0, v0 = local(seg[:, :, 0])
-    u1, v1 = local(seg[:, :, 1])
-    ms = m_stem[..., None]
-    box = (-hw - ms, hw + ms, a_ - ms, b_ + ms)
-    seg_hit = (_segments_hit_box(u0, v0, u1, v1, *box) | _segments_hit_box(u0, -v0, u1, -v1, *box))
-    seg_hit = jnp.any(seg_hit & batch.segment_mask[:, None, :], axis=-1)
+    for k in range(seg.shape[1]):
+        ex0, ey0 = seg[:, k, 0, 0:1] - px, seg[:, k, 0, 1:2] - py
+        ex1, ey1 = seg[:, k, 1, 0:1] - px, seg[:, k, 1, 1:2] - py
+        u0, v0 = ex0 * tx + ey0 * ty, ex0 * nx + ey0 * ny
+        u1, v1 = ex1 * tx + ey1 * ty, ex1 * nx + ey1 * ny
+        crosses = _segments_hit_footprints(u0, v0, u1, v1, half_w + m_stem, inner - m_stem, outer + m_stem)
+        hit = hit | (crosses & batch.segment_mask[:, k:k + 1])
+    clear = ~hit
 
     com, has_tomatoes = center_of_mass(batch.centers, batch.radii, batch.tomato_mask)
     dist = jnp.sqrt(jnp.sum((p - com[:, None, :]) ** 2, axis=-1))    # (B, C)
     return {"xy": p, "tangent": jnp.stack([tx, ty], -1), "angle": wrap_half_pi(jnp.arctan2(ny, nx)),
-            "caged": caged, "spaced": spaced, "clear": ~tomato_hit & ~seg_hit, "distance": dist,
+            "caged": caged, "spaced": spaced, "clear": clear, "distance": dist,
             "com": com, "has_tomatoes": has_tomatoes}
 
 
@@ -203,7 +244,7 @@ def score_candidates(batch: TrussBatch, gripper: jax.Array) -> GraspBatch:
         batch: B trusses, px.
         gripper: ``(7,)`` mm, from :func:`gripper_vector`.
     """
-    s, valid, has_pair = candidate_positions(batch)
+    s, valid, has_pair, needed = candidate_positions(batch, gripper)
     e = evaluate_positions(batch, gripper, s)
     caged, spaced, clear, dist = (e["caged"] & valid, e["spaced"] & valid, e["clear"] & valid,
                                   e["distance"])
@@ -221,7 +262,7 @@ def score_candidates(batch: TrussBatch, gripper: jax.Array) -> GraspBatch:
         s=jnp.where(found, pick(s), 0.0), index=idx, com=e["com"],
         distance=jnp.where(found, pick(dist), jnp.inf),
         cand_xy=p, cand_s=s, cand_angle=e["angle"], caged=caged, spaced=spaced, clear=clear,
-        feasible=feasible, cand_distance=dist, cand_valid=valid)
+        feasible=feasible, cand_distance=dist, cand_valid=valid, needed=needed)
 
 
 #: Compiled :func:`score_candidates`; recompiles only when a padded size (B, N, K, J, S, C) changes.

@@ -9,14 +9,14 @@ from typing import Any
 import numpy as np
 
 from vinejax.features import Grasp2D, TrussFeatures
-from vinejax.geometry.batch import TrussBatch, pack_features
+from vinejax.geometry.batch import CANDIDATE_BUCKETS, TrussBatch, bucket, pack_features
 from vinejax.geometry.candidates import REASONS, GraspBatch, gripper_vector, plan_batch_jit
 from vinejax.geometry.gripper import GripperParams
 from vinejax.geometry.lift import wrap_half_pi
 
 
 #: Minimum padded sizes :func:`plan_grasp` uses for a single truss.
-SINGLE_TRUSS_SIZES = {"N": 16, "J": 16, "S": 64, "C": 512}
+SINGLE_TRUSS_SIZES = {"N": 16, "J": 16, "S": 64, "C": 256}
 
 
 def plan_batch(batch: TrussBatch, gripper: GripperParams | None = None) -> GraspBatch:
@@ -31,7 +31,12 @@ def plan_batch(batch: TrussBatch, gripper: GripperParams | None = None) -> Grasp
         :class:`~vinejax.geometry.candidates.GraspBatch` (px, rad), winners and candidates.
     """
     g = gripper or GripperParams.default()
-    return plan_batch_jit(batch, gripper_vector(g))
+    result = plan_batch_jit(batch, gripper_vector(g))
+    need = int(np.max(np.asarray(result.needed))) if batch.size else 0
+    if need > batch.n_candidates:   # packed for a larger L: sample every window, not a prefix
+        batch = dataclasses.replace(batch, n_candidates=bucket(need, CANDIDATE_BUCKETS))
+        result = plan_batch_jit(batch, gripper_vector(g))
+    return result
 
 
 def grasp_from_batch(result: GraspBatch, i: int, px_per_mm: float) -> Grasp2D:
@@ -76,10 +81,11 @@ def plan_grasp(features: TrussFeatures, gripper: GripperParams | None = None) ->
         InputError: NaN coordinates, non-positive radii or px_per_mm.
     """
     # Generous fixed padding for one truss: the control loop compiles once, not per tomato count.
-    batch = pack_features([features], min_sizes=SINGLE_TRUSS_SIZES)
+    g = gripper or GripperParams.default()
+    batch = pack_features([features], min_sizes=SINGLE_TRUSS_SIZES, space_mm=g.space_mm)
     if batch.n_candidates < SINGLE_TRUSS_SIZES["C"]:
         batch = dataclasses.replace(batch, n_candidates=SINGLE_TRUSS_SIZES["C"])
-    result = plan_batch(batch, gripper)
+    result = plan_batch(batch, g)
     grasp = grasp_from_batch(result, 0, float(features.px_per_mm))
     if grasp.found and not (np.all(np.isfinite(grasp.xy)) and math.isfinite(grasp.angle)):
         return Grasp2D(False, reason="numerical_error")  # never hand a NaN to the arm

@@ -80,15 +80,23 @@ def reference_plan(truss: dict[str, Any], gripper: GripperParams | None = None) 
     out = {k: np.zeros(c, bool) for k in ("caged", "spaced", "clear", "feasible", "cand_valid")}
     out.update(cand_xy=np.zeros((c, 2)), cand_s=np.zeros(c), cand_angle=np.zeros(c),
                cand_distance=np.zeros(c))
+    # Candidates: 1 mm apart inside each window [s_j + L, s_{j+1} - L], centred, in order.
     spacing = truss["candidate_spacing_mm"] * ppm
+    positions = []
+    if has_pair:
+        for j in range(len(js) - 1):
+            lo, hi = js[j] + g.space_mm * ppm, js[j + 1] - g.space_mm * ppm
+            if hi < lo:
+                continue
+            n = int(math.floor((hi - lo) / spacing)) + 1
+            margin = 0.5 * ((hi - lo) - (n - 1) * spacing)
+            positions.extend(lo + margin + k * spacing for k in range(n))
+    out["needed"] = len(positions)
     for i in range(c):
-        s = s_lo + spacing * (i + 0.5)
-        if not has_pair or s > s_hi:       # padding past the last junction: no candidate
-            s = s_lo
-            out["cand_s"][i] = s
-            if has_ped:
-                out["cand_xy"][i] = _point_at(poly, step, s)
+        if i >= len(positions):        # padding: no candidate
+            out["cand_s"][i] = s_lo
             continue
+        s = positions[i]
         out["cand_s"][i] = s
         out["cand_valid"][i] = True
         p = _point_at(poly, step, s)
