@@ -145,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
           + ", ".join(f"{k} {np.median(v):.1f}" for k, v in steps.items()))
 
     print("\ntomato step on detect's crop and mask: ours vs baselines (same run; TP/FP at 15 mm)")
-    print(f"{"method":<38}{'median ms':>10}{'TP / FP / truth':>18}")
+    print(f"{'method':<38}{'median ms':>10}{'TP / FP / truth':>18}")
     from vinejax.evaluate.metrics import match_points
 
     rows: dict[str, list] = {"vinejax (blurred red + choice + refit)": []}

@@ -18,7 +18,7 @@ import numpy as np
 from vinejax.errors import InputError
 
 #: Machine-readable status values of a features record.
-STATUSES = ("ok", "no_truss", "no_tomatoes", "no_peduncle", "no_grasp", "bad_image")
+STATUSES = ("ok", "no_truss", "no_tomatoes", "no_peduncle", "no_grasp", "bad_image", "several_trusses")
 
 
 @dataclass

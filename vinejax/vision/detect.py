@@ -13,7 +13,7 @@ import numpy as np
 from vinejax.errors import ImageError, InputError
 from vinejax.features import Grasp2D, TrussFeatures
 from vinejax.vision.crop import (
-    RotatedCrop, components, drop_small, fill_small_holes, open_close, rotated_crop,
+    RotatedCrop, components, disk, drop_small, fill_small_holes, open_close, rotated_crop,
 )
 from vinejax.vision.params import VisionParams
 from vinejax.vision.peduncle import PeduncleResult, find_peduncle
@@ -125,7 +125,8 @@ def detect(image_rgb: np.ndarray, px_per_mm: float, *, image_name: str | None = 
         debug: if a dict is given, it receives the intermediate results (crop, masks, candidates).
     Returns:
         :class:`TrussFeatures` in original-image pixels, ``status`` one of ``ok``, ``no_truss``,
-        ``no_tomatoes``, ``no_peduncle``, ``several_trusses`` (features of the largest one), with
+        ``no_tomatoes``, ``no_peduncle``, ``several_trusses`` (separate trusses in view:
+        features of the largest one, ``extra["warnings"]`` says so), with
         ``timing_ms`` per step (``segment``, ``tomatoes``, ``peduncle``). ``grasp`` is not planned.
     Raises:
         ImageError: not an RGB uint8 image, greyscale, or smaller than 64 px.
@@ -147,10 +148,12 @@ def detect(image_rgb: np.ndarray, px_per_mm: float, *, image_name: str | None = 
     blob = None
     if np.rad2deg(thr.gap) >= p.min_hue_gap_deg:
         coarse = open_close(truss_mask(hsv, thr, p.min_saturation), p.open_mm * ppm, p.close_mm * ppm)
-        labels, areas = components(coarse)
+        # Parts closer than blob_gap_mm belong together (a tomato whose pedicel is hidden).
+        labels, _ = components(cv2.dilate(coarse, disk(0.5 * p.blob_gap_mm * ppm)))
+        areas = np.bincount(labels[coarse > 0], minlength=labels.max() + 1)[1:]
         if len(areas) and areas.max() >= min_area:
             order = np.argsort(-areas)
-            blob = np.where(labels == 1 + order[0], 255, 0).astype(np.uint8)
+            blob = np.where(labels == 1 + order[0], coarse, 0).astype(np.uint8)
             if len(areas) > 1 and areas[order[1]] >= max(min_area, 0.3 * areas[order[0]]):
                 warnings.append("several trusses in view; features of the largest")
     if blob is None:
@@ -172,8 +175,8 @@ def detect(image_rgb: np.ndarray, px_per_mm: float, *, image_name: str | None = 
     timer.lap("peduncle")
 
     _to_original(out, crop, toms, ped)
-    if _second_peduncle(ped, ppm, p):
-        warnings.append("a second peduncle: two trusses may touch")
+    if _second_peduncle(ped, ppm, p):  # a hint only: a broken or forked stem looks alike
+        out.extra.setdefault("notes", []).append("a long stem besides the peduncle: two trusses may touch")
     if len(out.radii) == 0:
         out.status, out.extra["reason"] = "no_tomatoes", "no circle passed the tomato tests"
     elif len(out.peduncle) == 0:

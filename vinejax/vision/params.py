@@ -25,6 +25,7 @@ class VisionParams:
         tomato_open_mm: opening of the tomato mask (removes thin red slivers).
         stem_min_area_mm2: stem fragments smaller than this are dropped.
         crop_margin_mm: margin kept around the truss's rotated rectangle.
+        blob_gap_mm: truss parts closer than this are one truss.
     Tomatoes:
         radius_min_mm / radius_max_mm: tomato radius range.
         min_dist_factor: minimum centre distance as a multiple of ``radius_min``.
@@ -61,6 +62,7 @@ class VisionParams:
     tomato_open_mm: float = 4.0
     stem_min_area_mm2: float = 15.0
     crop_margin_mm: float = 5.0
+    blob_gap_mm: float = 6.0
 
     radius_min_mm: float = 15.0
     radius_max_mm: float = 50.0
