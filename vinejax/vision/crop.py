@@ -70,9 +70,11 @@ class RotatedCrop:
         return p @ Mi[:, :2].T + Mi[:, 2]
 
     def warp(self, image: np.ndarray, nearest: bool = False) -> np.ndarray:
-        """The crop of ``image`` (any channel count); border pixels replicate the edge."""
+        """The crop of ``image`` (any channel count). Pixels outside the image are black (no
+        hue, so background), never copies of a truss cut by the image border."""
         flags = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
-        return cv2.warpAffine(image, self.M, self.size, flags=flags, borderMode=cv2.BORDER_REPLICATE)
+        return cv2.warpAffine(image, self.M, self.size, flags=flags, borderMode=cv2.BORDER_CONSTANT,
+                              borderValue=0)
 
 
 def rotated_crop(blob: np.ndarray, margin_px: float) -> RotatedCrop:
