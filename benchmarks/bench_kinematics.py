@@ -124,8 +124,9 @@ def main() -> None:
             print(row([what, B, f"{B / t_v:,.0f}", f"{B / t_p:,.0f}", f"{t_p / t_v:.1f}×"], w))
 
     print(f"\n## IK, FK-generated targets, tolerances {POS_TOL * 1e3:g} mm / {ROT_TOL * 1e3:g} mrad")
-    print("vinejax: solve_ik (geometric seeds + projected LM); pytorch-kinematics: PseudoInverseIK, "
-          "10 random retries, 50 iterations, its joint-limit enforcement")
+    print("vinejax: solve_ik (geometric seeds + projected LM; 'no geo seed': mid-point + 8 random seeds, "
+          "40 LM iterations each); pytorch-kinematics: PseudoInverseIK, 10 random retries, 50 iterations, "
+          "its joint-limit enforcement")
     w = (20, 6, 11, 10, 9, 11, 11, 11, 9)
     print(row(["solver", "batch", "solves/s", "latency", "success", "pos p50", "pos p99", "rot p99", "limits"], w))
     pk_solver = pk_ik_solver(pk_chain, chain, retries=10, iterations=50)
@@ -143,6 +144,10 @@ def main() -> None:
         if B == 1:  # latency: median of a few more single solves
             t_p = median_time(lambda: pk_solve(pk_solver, p[:1], R[:1]), min(repeats, 5))
         results["pytorch-kinematics"] = (t_p, q_pk, nb)
+        if B == 10_000:  # the optimiser alone: multi-start LM from the mid-point, random seeds
+            kw = dict(geometric_seeds=False)
+            t_g = median_time(lambda: solve_ik(chain, p, pitch, roll, **kw), 2)
+            results["vinejax, no geo seed"] = (t_g, solve_ik(chain, p, pitch, roll, **kw).q, B)
         for name, (t, qs, n) in results.items():
             pos, rot, inside = errors(chain, qs, p[:n], R[:n])
             ok = (pos <= POS_TOL) & (rot <= ROT_TOL) & inside

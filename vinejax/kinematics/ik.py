@@ -151,9 +151,9 @@ class _Solver:
     """
 
     def __init__(self, chain: Chain, weights, tool_frame: bool, iterations: tuple[int, int],
-                 n_random: int, rng_seed: int = 0):
+                 n_random: int, geometric: bool = True, rng_seed: int = 0):
         self.chain = chain
-        self.arm = detect_planar_arm(chain)
+        self.arm = detect_planar_arm(chain) if geometric else None
         self.iterations = iterations
         rng = np.random.default_rng(rng_seed)
         lo = np.where(np.isfinite(chain.lower), chain.lower, -np.pi)
@@ -192,9 +192,9 @@ class _Solver:
         return q, (pe <= pos_tol) & (re <= rot_tol), pe, re
 
 
-def _solver(chain: Chain, weights, tool_frame, iterations, n_random) -> _Solver:
+def _solver(chain: Chain, weights, tool_frame, iterations, n_random, geometric=True) -> _Solver:
     cache = chain.__dict__.setdefault("_ik_solvers", {})
-    key = (tuple(float(w) for w in weights), bool(tool_frame), tuple(iterations), int(n_random))
+    key = (tuple(float(w) for w in weights), bool(tool_frame), tuple(iterations), int(n_random), bool(geometric))
     if key not in cache:
         cache[key] = _Solver(chain, *key)
     return cache[key]
@@ -239,12 +239,14 @@ def _dtype(dtype):
 def solve_ik_pose(chain: Chain, T_target, *, weights=DEFAULT_WEIGHTS, frame: str = "base",
                   q_seed=None, pos_tol: float = 1e-4, rot_tol: float = 1e-3,
                   iterations: tuple[int, int] = (3, 40), n_random: int = 8,
-                  dtype=np.float32) -> IKResult:
+                  geometric_seeds: bool = True, dtype=np.float32) -> IKResult:
     """Full-pose IK: ``T_target`` (B, 4, 4) or (4, 4) base-frame poses of ``chain.tip``.
 
     ``weights`` (6,): x, y, z (per m) and rotation about x, y, z (per rad) in ``frame`` ("base" or
     "tool"); a zero weight leaves that axis free and out of the errors. ``q_seed`` (n,) or (B, n)
-    adds a seed (e.g. the current joint angles). ``iterations`` = (pass 1, pass 2) LM iterations.
+    adds a seed (e.g. the current joint angles). ``iterations`` = (pass 1, pass 2) LM iterations;
+    ``n_random`` fixed random seeds in pass 2; ``geometric_seeds=False`` turns the closed-form seeds
+    of PincherX-type arms off (the plain multi-start LM, for comparison).
     Returns an :class:`IKResult` (a (4, 4) input gives unbatched arrays).
     """
     _check_chain(chain)
@@ -260,13 +262,13 @@ def solve_ik_pose(chain: Chain, T_target, *, weights=DEFAULT_WEIGHTS, frame: str
     if frame not in ("base", "tool"):
         raise InputError(f"frame must be 'base' or 'tool', got {frame!r}")
     res = _solve(chain, T[:, :3, 3], T[:, :3, :3], w, frame == "tool", q_seed, pos_tol, rot_tol,
-                 iterations, n_random, dtype)
+                 iterations, n_random, geometric_seeds, dtype)
     return _unbatch(res) if single else res
 
 
 def solve_ik(chain: Chain, position, pitch, roll, *, yaw=None, q_seed=None, pos_tol: float = 1e-4,
              rot_tol: float = 1e-3, rot_weight: float = 0.1, iterations: tuple[int, int] = (3, 40),
-             n_random: int = 8, dtype=np.float32) -> IKResult:
+             n_random: int = 8, geometric_seeds: bool = True, dtype=np.float32) -> IKResult:
     """IK of a 5-DoF arm's tool: ``position`` (B, 3) m in the base frame, ``pitch``, ``roll`` (B,) rad.
 
     The target orientation is R = Rz(yaw)·Ry(pitch)·Rx(roll) with yaw = atan2(y, x) of the target
@@ -274,7 +276,8 @@ def solve_ik(chain: Chain, position, pitch, roll, *, yaw=None, q_seed=None, pos_
     given. Scalars broadcast; a (3,) position gives unbatched results. ``q_seed`` (n,) or (B, n)
     adds a seed. ``rot_weight`` (m/rad) trades orientation against position for unreachable
     targets. Success: position error ≤ ``pos_tol`` m and rotation error ≤ ``rot_tol`` rad, with
-    every joint inside its limits (always). Returns :class:`IKResult` (NumPy arrays).
+    every joint inside its limits (always). ``iterations``, ``n_random``, ``geometric_seeds``: as
+    in :func:`solve_ik_pose`. Returns :class:`IKResult` (NumPy arrays).
     """
     _check_chain(chain)
     p = np.asarray(position, dtype=np.float64)
@@ -299,15 +302,16 @@ def solve_ik(chain: Chain, position, pitch, roll, *, yaw=None, q_seed=None, pos_
     w = np.array([1.0, 1.0, 1.0, rot_weight, rot_weight, rot_weight])
     if not (np.isfinite(rot_weight) and rot_weight > 0):
         raise InputError(f"rot_weight must be a positive number, got {rot_weight}")
-    res = _solve(chain, p, R, w, False, q_seed, pos_tol, rot_tol, iterations, n_random, dtype)
+    res = _solve(chain, p, R, w, False, q_seed, pos_tol, rot_tol, iterations, n_random, geometric_seeds, dtype)
     return _unbatch(res) if single else res
 
 
-def _solve(chain, p, R, w, tool_frame, q_seed, pos_tol, rot_tol, iterations, n_random, dtype) -> IKResult:
+def _solve(chain, p, R, w, tool_frame, q_seed, pos_tol, rot_tol, iterations, n_random, geometric,
+           dtype) -> IKResult:
     dt = _dtype(dtype)
     B = len(p)
     qs, has_seed = _seed_array(chain, q_seed, B, dt)
-    solver = _solver(chain, w, tool_frame, iterations, n_random)
+    solver = _solver(chain, w, tool_frame, iterations, n_random, geometric)
     q, ok, pe, re = solver(np.ascontiguousarray(p, dt), np.ascontiguousarray(R, dt), qs,
                            np.bool_(has_seed), pos_tol, rot_tol)
     q = np.clip(q, chain.lower, chain.upper)  # already inside; guards float rounding at the bounds

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vinejax import paths
-from vinejax.errors import InputError, RobotModelError
+from vinejax.errors import InputError
 from vinejax.kinematics import _entries as E
 from vinejax.kinematics.urdf import JointSpec, KinematicTree, load_tree
 
