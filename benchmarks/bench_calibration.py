@@ -4,7 +4,8 @@ For each configuration (corner noise σ, number of poses, outlier share; encoder
 0.088° throughout) and each trial seed, one synthetic data set (perturbed ``calib/default.json``
 geometry, diverse visible poses, FK from the URDF) is solved by
 ``cv2.calibrateHandEye`` (Tsai, Park, Horaud, Andreff, Daniilidis; per-sample IPPE_SQUARE PnP,
-eye-to-hand inversions), ``cv2.calibrateRobotWorldHandEye`` (Shah, Li) and ``vinejax.calibration.calibrate``.
+eye-to-hand inversions), ``cv2.calibrateRobotWorldHandEye`` (Shah, Li) and ``vinejax.calibration.calibrate`` (also without
+its per-sample joint terms, as an ablation).
 The table gives the median T_base_cam error (translation mm / rotation deg) over the trials.
 
     python benchmarks/bench_calibration.py [--quick] [--trials N]
@@ -21,14 +22,14 @@ from vinejax.calibration.fk import marker_link_fk
 from vinejax.calibration.handeye import all_closed_form
 from vinejax.calibration.lie import transform_error
 from vinejax.calibration.marker import marker_pose_pnp
-from vinejax.calibration.solve import calibrate
+from vinejax.calibration.solve import SolveOptions, calibrate
 from vinejax.calibration.synthetic import synthetic_dataset
 
 OPENCV = ("tsai", "park", "horaud", "andreff", "daniilidis", "rw_shah", "rw_li")
 
 
 def run_config(fk, fk_batch, noise_px: float, n_poses: int, outliers: float, trials: int) -> dict[str, np.ndarray]:
-    errs: dict[str, list] = {m: [] for m in (*OPENCV, "ours")}
+    errs: dict[str, list] = {m: [] for m in (*OPENCV, "ours_fk_exact", "ours")}
     solve_s = []
     for seed in range(trials):
         samples, truth, _ = synthetic_dataset(1000 + seed, fk, n_poses=n_poses, pixel_noise_px=noise_px,
@@ -43,6 +44,8 @@ def run_config(fk, fk_batch, noise_px: float, n_poses: int, outliers: float, tri
         res = calibrate(samples, fk)
         solve_s.append(time.perf_counter() - t)
         errs["ours"].append(transform_error(res.T_base_cam, truth.T_base_cam))
+        exact = calibrate(samples, fk, SolveOptions(joint_sigma_rad=0.0))  # ablation: FK taken as exact
+        errs["ours_fk_exact"].append(transform_error(exact.T_base_cam, truth.T_base_cam))
     out = {m: np.median(np.array(v), axis=0) * [1e3, np.degrees(1)] for m, v in errs.items()}
     out["solve_s"] = np.median(solve_s[1:] if len(solve_s) > 1 else solve_s)
     return out
@@ -62,7 +65,8 @@ def main() -> None:
     fk_batch = jax.jit(jax.vmap(fk))
     print(f"T_base_cam error, median over {trials} trials: translation mm / rotation deg "
           "(encoder noise 1 tick = 0.088 deg; PnP per sample for OpenCV)")
-    head = f"{'noise px':>8} {'poses':>5} {'outl':>5} | " + " ".join(f"{m:>12}" for m in (*OPENCV, "ours")) \
+    cols = (*OPENCV, "ours_fk_exact", "ours")
+    head = f"{'noise px':>8} {'poses':>5} {'outl':>5} | " + " ".join(f"{m:>13}" for m in cols) \
         + f" | {'best CV / ours':>15} {'ours solve s':>12}"
     print(head)
     print("-" * len(head))
@@ -70,11 +74,12 @@ def main() -> None:
         r = run_config(fk, fk_batch, noise, n, outl, trials)
         best_t = min(r[m][0] for m in OPENCV)
         best_r = min(r[m][1] for m in OPENCV)
-        cells = " ".join(f"{r[m][0]:5.2f}/{r[m][1]:6.3f}" for m in (*OPENCV, "ours"))
+        cells = " ".join(f"{r[m][0]:6.2f}/{r[m][1]:6.3f}" for m in cols)
         ratio = f"{best_t / r['ours'][0]:5.1f}x/{best_r / r['ours'][1]:5.1f}x"
         print(f"{noise:8.2f} {n:5d} {outl:5.0%} | {cells} | {ratio:>15} {r['solve_s']:12.3f}", flush=True)
     print("cells: translation mm / rotation deg; 'best CV / ours' = best OpenCV method's error over ours "
-          "(> 1: ours is better). 'inf' = the method failed.")
+          "(> 1: ours is better); 'inf' = the method failed. ours_fk_exact = our refinement without the "
+          "per-sample joint terms (ablation).")
 
 
 if __name__ == "__main__":

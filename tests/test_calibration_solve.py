@@ -7,7 +7,7 @@ import pytest
 
 from vinejax.calibration.fk import marker_link_fk
 from vinejax.calibration.handeye import all_closed_form
-from vinejax.calibration.lie import invert, make_transform, rotvec_to_matrix, transform_error
+from vinejax.calibration.lie import invert, make_transform, matrix_to_rotvec, transform_error
 from vinejax.calibration.marker import marker_pose_pnp
 from vinejax.calibration.reference_fk import px150_ar_tag_fk
 from vinejax.calibration.samples import CalibrationSamples
@@ -76,17 +76,12 @@ def test_reported_std_matches_the_actual_errors(fk, trials):
     z = []
     for samples, truth, _ in trials:
         r = calibrate(samples, fk)
-        d_rot = np.degrees(rotvec_to_matrix_inv(r.T_base_cam[:3, :3] @ truth.T_base_cam[:3, :3].T))
+        # left-increment rotation error in the base frame, as the std devs are reported
+        d_rot = np.degrees(matrix_to_rotvec(r.T_base_cam[:3, :3] @ truth.T_base_cam[:3, :3].T))
         d_t = (r.T_base_cam[:3, 3] - truth.T_base_cam[:3, 3]) * 1e3
         z.append(np.r_[d_rot / r.std["T_base_cam"]["rotation_deg"], d_t / r.std["T_base_cam"]["translation_mm"]])
     rms = np.sqrt(np.mean(np.square(z)))
     assert 0.6 < rms < 1.6, rms
-
-
-def rotvec_to_matrix_inv(R):
-    from vinejax.calibration.lie import matrix_to_rotvec
-
-    return matrix_to_rotvec(R)
 
 
 def test_ten_percent_outliers_stay_within_2mm_0p2deg_and_are_named(fk, trials):

@@ -46,6 +46,23 @@ def measured_joints(arm: Any, reads: int = 3) -> np.ndarray:
     return np.mean([np.asarray(arm.read_state().position, float) for _ in range(reads)], axis=0)
 
 
+def _feasible(arm: Any, poses: np.ndarray, log: Callable[[str], None]) -> np.ndarray:
+    """Poses that pass the driver's own goal and path check (limits, table plane), before any motion."""
+    check = getattr(arm, "check_goal", None)
+    if check is None:
+        return poses
+    keep, prev = [], None
+    for i, q in enumerate(poses):
+        try:
+            check(q, prev)
+        except LimitError as e:
+            log(f"planned pose {i:02d} dropped before moving: {e}")
+            continue
+        keep.append(q)
+        prev = q
+    return np.reshape(keep, (-1, 5))
+
+
 def record_samples(arm: Any, camera: Any, fk: FkFn, setup: CameraSetup, out_path: str | Path, *,
                    marker: MarkerSpec | None = None, n_poses: int = 15, seed: int = 0,
                    poses: np.ndarray | None = None, move_duration_s: float = 2.0,
@@ -73,6 +90,7 @@ def record_samples(arm: Any, camera: Any, fk: FkFn, setup: CameraSetup, out_path
     if poses is None:
         # a wide margin: the nominal T_base_cam may be centimetres off
         poses = generate_poses(fk, setup, n_poses, marker=marker, seed=seed, margin_px=plan_margin_px)
+    poses = _feasible(arm, np.asarray(poses, float), log)
     detector = MarkerDetector(marker)
     joints, corners, names = [], [], []
     bar = tqdm(poses, desc="calibration poses", unit="pose", disable=not progress)

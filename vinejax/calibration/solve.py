@@ -10,9 +10,11 @@ with a Gaussian prior, and per-sample joint errors ``δq_i`` (5,) with a prior o
 The per-sample terms make this the maximum-likelihood estimate under encoder noise: a refinement
 that treats FK as exact can end worse than a closed form when the arm has pose errors (FACTS.md).
 
-Corner residuals are whitened by ``pixel_sigma_px`` and pass a robust loss (Cauchy or Huber, by
-iteratively re-weighted Gauss–Newton steps inside LM); samples whose RMS stays far above the others
-are rejected by name and the problem is solved again. The covariance of the 12 pose parameters is
+Corner residuals are whitened by ``pixel_sigma_px``; each sample's χ² (its 8 corner coordinates and
+its joint-correction priors together) passes a robust loss (Cauchy or Huber, by re-weighted
+Gauss–Newton steps inside LM), so a bad sample cannot hide its error in its own joint
+corrections. Samples whose χ² stays far above the others are rejected by name and the problem is
+solved again. The covariance of the 12 pose parameters is
 the 12×12 block of (JᵀWJ)⁻¹ at the optimum, scaled by the reduced χ² when that exceeds 1.
 
 Shapes are padded to a power of two (≥ 16 samples) with a mask, so the compiled LM is reused when
@@ -23,7 +25,7 @@ the number of samples or rejected samples changes. The solve runs in float64 (a 
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import jax
 import jax.numpy as jnp
@@ -31,7 +33,7 @@ import numpy as np
 
 from vinejax.calibration.fk import FkFn
 from vinejax.calibration.handeye import all_closed_form
-from vinejax.calibration.lie import invert, make_transform, matrix_to_rotvec, rotvec_to_matrix, so3_exp
+from vinejax.calibration.lie import make_transform, matrix_to_rotvec, so3_exp
 from vinejax.calibration.marker import marker_pose_pnp
 from vinejax.calibration.samples import CalibrationSamples, MarkerSpec
 from vinejax.camera_model import Intrinsics
@@ -507,4 +509,4 @@ def reprojection_rms(samples: CalibrationSamples, fk: FkFn, T_base_cam: np.ndarr
 
 
 __all__ = ["SolveOptions", "CalibrationResult", "calibrate", "check_pose_diversity", "initial_estimates",
-           "reprojection_rms", "invert", "rotvec_to_matrix"]
+           "predicted_covariance", "reprojection_rms"]
