@@ -72,7 +72,7 @@ class VisionParams:
     hough_dp: float = 1.5
     hough_perfectness: float = 0.5
     canny_high: float = 40.0
-    hough_votes: float = 20.0
+    hough_votes: float = 40.0
     min_overlap: float = 0.5
     min_rim_support: float = 0.25
     score_radius_power: float = 0.5

@@ -171,10 +171,13 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
     """
     best: tuple[float, list] = (0.0, [])
     expansions = 0
-    pts_from = {}
+    pts_from, departure, arrival = {}, {}, {}
     for u, v, k, d in G.edges(keys=True, data=True):
-        pts_from[(k, u)] = edge_pts_from(d, u)
-        pts_from[(k, v)] = edge_pts_from(d, v)
+        for a in (u, v):
+            q = edge_pts_from(d, a)
+            pts_from[(k, a)] = q
+            departure[(k, a)] = chord_angle(q, tangent_px)
+            arrival[(k, a)] = chord_angle(q[::-1], tangent_px) + np.pi
 
     def dfs(n: int, visited: set[int], path: list, pieces: list, length: float,
             pending: tuple[np.ndarray, float | None] | None) -> None:
@@ -184,19 +187,26 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
             best = (length, list(path))
         if expansions > _MAX_EXPANSIONS or (path and n in terminals):
             return
+        heading_here = None
+        if pending is None and path:
+            u0, _, k0 = path[-1]
+            long_last = G.edges[u0, n, k0]["weight"] >= tangent_px
+            heading_here = arrival[(k0, u0)] if long_last else trailing_angle(pieces, tangent_px)
         for _, w, k, d in G.edges(n, keys=True, data=True):
             if w in visited or w == n:
                 continue
             q = pts_from[(k, n)]
             if pending is None:
-                ahead, heading = q, (trailing_angle(pieces, tangent_px) if pieces else None)
+                ahead, heading, ahead_len = q, heading_here, d["weight"]
+                out_dir = departure[(k, n)] if ahead_len >= tangent_px else None
             else:
                 ahead, heading = np.vstack([pending[0], q[1:]]), pending[1]
-            ahead_len = float(np.linalg.norm(np.diff(ahead, axis=0), axis=1).sum())
+                ahead_len = float(np.linalg.norm(np.diff(ahead, axis=0), axis=1).sum())
+                out_dir = chord_angle(ahead, tangent_px) if ahead_len >= tangent_px else None
             nxt = None
             if ahead_len < tangent_px:
                 nxt = (ahead, heading)
-            elif heading is not None and circular_distance(chord_angle(ahead, tangent_px), heading) >= max_bend:
+            elif heading is not None and circular_distance(out_dir, heading) >= max_bend:
                 continue
             visited.add(w)
             path.append((n, w, k))
