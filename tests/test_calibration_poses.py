@@ -39,6 +39,8 @@ def test_poses_are_within_limits_visible_facing_and_diverse(fk):
         to_cam = -Ti[:3, 3] / np.linalg.norm(Ti[:3, 3])
         assert Ti[:3, 2] @ to_cam > np.cos(np.radians(50.5))
     assert np.all(T[:, 2, 3] > 0.08)  # marker above the table
+    tip = np.asarray(batched_fk(load_robot().chain("px150/ee_gripper_link").fk)(np.asarray(q, np.float32)))
+    assert np.all(tip[:, 2, 3] > 0.03)  # and the gripper too
     rel = np.array([np.linalg.norm(matrix_to_rotvec(T[0, :3, :3].T @ Ti[:3, :3])) for Ti in T])
     assert np.degrees(rel.max()) > 30
     np.testing.assert_array_equal(q, generate_poses(fk_fn, setup, 15, seed=2))  # deterministic

@@ -25,6 +25,11 @@ from vinejax.errors import CalibrationError
 
 
 
+#: Gripper points in the ar_tag_link frame (FACTS.md joint table): ee_gripper_link is at
+#: (0.023 + 0.027575 + 0.017, 0, −0.04155) from ar_tag_link; the fingers reach ±0.037 m along y.
+_TOOL_POINTS = np.array([[0.067575, 0.0, -0.04155], [0.067575, 0.037, -0.04155], [0.067575, -0.037, -0.04155]])
+
+
 def project_points(T_cam_points: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pinhole projection without distortion.
 
@@ -98,7 +103,8 @@ def design_score(q: np.ndarray, fk: FkFn, setup: CameraSetup, marker: MarkerSpec
 def generate_poses(fk: FkFn, setup: CameraSetup, n: int, *, marker: MarkerSpec | None = None,
                    T_ee_marker: np.ndarray | None = None, lower: np.ndarray | None = None,
                    upper: np.ndarray | None = None, seed: int = 0, n_candidates: int = 6000,
-                   max_view_angle_deg: float = 50.0, n_designs: int = 12, **visibility_kw) -> np.ndarray:
+                   max_view_angle_deg: float = 50.0, n_designs: int = 12,
+                   min_tool_height_m: float = 0.03, **visibility_kw) -> np.ndarray:
     """n diverse joint configurations with the marker visible and facing the camera.
 
     Args:
@@ -108,6 +114,7 @@ def generate_poses(fk: FkFn, setup: CameraSetup, n: int, *, marker: MarkerSpec |
         T_ee_marker: (4, 4) nominal marker mount on the link (default: identity, marker on +z).
         lower, upper: (5,) joint limits, rad (default: the PX150's).
         seed: random seed; the result is deterministic per seed.
+        min_tool_height_m: lowest allowed height of the gripper tip and fingers (m, base frame).
     Returns:
         (n, 5) joint angles, rad, in a travel-friendly order (sorted by waist angle).
     Raises:
@@ -129,9 +136,14 @@ def generate_poses(fk: FkFn, setup: CameraSetup, n: int, *, marker: MarkerSpec |
     pitch = rng.uniform(-0.6, 0.6, m)
     q[:, 3] = pitch - q[:, 1] - q[:, 2]
     q[:, 4] = rng.uniform(-0.7, 0.7, m)
-    T = np.asarray(batched_fk(fk)(jnp.asarray(q, jnp.float32)), float) @ T_em
+    T_link = np.asarray(batched_fk(fk)(jnp.asarray(q, jnp.float32)), float)
+    T = T_link @ T_em
     ok = visibility(T, setup, marker, max_view_angle_deg=max_view_angle_deg, **visibility_kw)
     ok &= np.all((q > lo + 0.05) & (q < hi - 0.05), axis=1)
+    # keep the fingers well above the table (the driver refuses goals below it + clearance)
+    tool_z = np.einsum("bj,nj->bn", T_link[:, 2, :3], _TOOL_POINTS) + T_link[:, 2, 3:4]
+    ok &= np.all(tool_z > min_tool_height_m, axis=1)
+
     q, T = q[ok], T[ok]
     if len(q) < n:
         raise CalibrationError(f"only {len(q)} of {m} candidate poses keep the marker visible; "
