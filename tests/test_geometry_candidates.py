@@ -46,6 +46,7 @@ def test_agrees_with_numpy_reference_float64():
             for k in ("cand_xy", "cand_s", "cand_angle", "cand_distance"):
                 np.testing.assert_allclose(np.asarray(getattr(res, k)[i])[v], ref[k][v], atol=1e-5, err_msg=k)
             assert bool(res.found[i]) == ref["found"]
+            assert int(res.needed[i]) == ref["needed"]
             assert REASONS[int(res.reason[i])] == ref["reason"]
             if ref["found"]:
                 assert int(res.index[i]) == ref["index"]
@@ -226,3 +227,12 @@ def test_no_recompile_when_tomato_count_changes():
     # a different gripper is data, not a new shape
     plan_batch_jit(_pack([random_truss(1)] * 2), gripper_vector(GRIPPERS[2])).found.block_until_ready()
     assert plan_batch_jit._cache_size() == before
+
+
+def test_large_padding_uses_the_scanned_loops_with_identical_results():
+    feats = [random_truss(200 + i) for i in range(6)]
+    small = plan_batch(pack_features(feats, n_candidates=C))                      # unrolled loops
+    large = plan_batch(pack_features(feats, n_candidates=C, min_sizes={"N": 80, "J": 80, "S": 130}))
+    for k in ("found", "reason", "index", "feasible", "clear", "caged", "spaced"):
+        np.testing.assert_array_equal(np.asarray(getattr(small, k)), np.asarray(getattr(large, k)), err_msg=k)
+    np.testing.assert_allclose(np.asarray(small.xy), np.asarray(large.xy), atol=1e-4)

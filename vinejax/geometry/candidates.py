@@ -20,6 +20,7 @@ finger width, and the closing direction is perpendicular to it.
 from __future__ import annotations
 
 from dataclasses import dataclass
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -118,6 +119,21 @@ def _segments_hit_footprints(u0, v0, u1, v1, h, vlo, vhi):
     return u_overlap & (hit1 | hit2)
 
 
+def _fold(step, init, xs, unroll_max: int = 64, unroll: int = 16):
+    """``acc = step(acc, (x[:, k:k+1] for x in xs))`` for k over the second axis of the ``(B, M)``
+    arrays ``xs``: unrolled in Python when M <= ``unroll_max`` (fastest), else a ``lax.scan``
+    unrolled ``unroll`` steps at a time (bounded compile time for large padded counts)."""
+    m = xs[0].shape[1]
+    if m <= unroll_max:
+        acc = init
+        for k in range(m):
+            acc = step(acc, tuple(x[:, k:k + 1] for x in xs))
+        return acc
+    major = tuple(jnp.moveaxis(x, 1, 0)[..., None] for x in xs)     # (M, B, 1)
+    acc, _ = jax.lax.scan(lambda a, x: (step(a, x), None), init, major, unroll=unroll)
+    return acc
+
+
 def candidate_positions(batch: TrussBatch, gripper: jax.Array
                         ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """Candidate arc lengths along the peduncle, ``candidate_spacing_mm`` apart, in the *space
@@ -189,44 +205,49 @@ def evaluate_positions(batch: TrussBatch, gripper: jax.Array, s: jax.Array) -> d
     ty = jnp.where(ok, chord[..., 1] / jnp.where(ok, norm, 1.0), 0.0)
     nx, ny = -ty, tx                                                  # closing direction
 
-    # The obstacle loops below are unrolled over the (static) padded counts: each step is an
-    # elementwise update of (B, C) planes, so XLA fuses all of them into one vectorised pass over
-    # the candidates instead of materialising (B, C, N) arrays and reducing a short minor axis.
+    # Loops over junctions, tomatoes and stem segments: each step is an elementwise update of
+    # (B, C) planes, so XLA fuses the unrolled steps into one vectorised pass over the candidates
+    # instead of materialising (B, C, N) arrays and reducing a short minor axis.
     # (a) caging and (b) space, along the stem.
-    before = jnp.zeros(s.shape, bool)
-    after = jnp.zeros(s.shape, bool)
-    gap = jnp.full(s.shape, jnp.inf, dt)
-    for j in range(js.shape[1]):
-        sj, mj = js[:, j:j + 1], jm[:, j:j + 1]
-        before = before | (mj & (sj < s))
-        after = after | (mj & (sj > s))
-        gap = jnp.where(mj, jnp.minimum(gap, jnp.abs(s - sj)), gap)
+    def junction_step(acc, x):
+        before, after, gap = acc
+        sj, mj = x
+        return (before | (mj & (sj < s)), after | (mj & (sj > s)),
+                jnp.where(mj, jnp.minimum(gap, jnp.abs(s - sj)), gap))
+
+    init = (jnp.zeros(s.shape, bool), jnp.zeros(s.shape, bool), jnp.full(s.shape, jnp.inf, dt))
+    before, after, gap = _fold(junction_step, init, (js, jm))
     caged = before & after & has_pair[:, None]
     spaced = (gap >= space) & has_pair[:, None]
 
     # (c) clearance: tomato discs against both footprints (symmetric in |v|).
     px, py = p[..., 0], p[..., 1]
-    reach = effective_tomato_radius(batch.radii, g[6] * ppm, jnp) + m_tom          # (B, N)
-    hit = jnp.zeros(s.shape, bool)
-    for n in range(batch.radii.shape[1]):
-        rx = batch.centers[:, n, 0:1] - px
-        ry = batch.centers[:, n, 1:2] - py
+
+    def tomato_step(hit, x):
+        cx, cy, r, m = x                                               # (B, 1) each
+        rx, ry = cx - px, cy - py
         u = rx * tx + ry * ty
         v = jnp.abs(rx * nx + ry * ny)
         dx = jnp.maximum(jnp.abs(u) - half_w, 0.0)
         dy = jnp.maximum(jnp.maximum(inner - v, v - outer), 0.0)
-        r = reach[:, n:n + 1]
-        hit = hit | ((dx * dx + dy * dy < r * r) & batch.tomato_mask[:, n:n + 1])
+        return hit | ((dx * dx + dy * dy < r * r) & m)
 
-    # (c) clearance: stem segments against each footprint (the second one by mirroring v).
-    seg = batch.segments
-    for k in range(seg.shape[1]):
-        ex0, ey0 = seg[:, k, 0, 0:1] - px, seg[:, k, 0, 1:2] - py
-        ex1, ey1 = seg[:, k, 1, 0:1] - px, seg[:, k, 1, 1:2] - py
+    reach = effective_tomato_radius(batch.radii, g[6] * ppm, jnp) + m_tom          # (B, N)
+    hit = _fold(tomato_step, jnp.zeros(s.shape, bool),
+                (batch.centers[..., 0], batch.centers[..., 1], reach, batch.tomato_mask))
+
+    # (c) clearance: stem segments against each footprint and its mirror.
+    def segment_step(hit, x):
+        x0, y0, x1, y1, m = x
+        ex0, ey0, ex1, ey1 = x0 - px, y0 - py, x1 - px, y1 - py
         u0, v0 = ex0 * tx + ey0 * ty, ex0 * nx + ey0 * ny
         u1, v1 = ex1 * tx + ey1 * ty, ex1 * nx + ey1 * ny
         crosses = _segments_hit_footprints(u0, v0, u1, v1, half_w + m_stem, inner - m_stem, outer + m_stem)
-        hit = hit | (crosses & batch.segment_mask[:, k:k + 1])
+        return hit | (crosses & m)
+
+    seg = batch.segments
+    hit = _fold(segment_step, hit, (seg[:, :, 0, 0], seg[:, :, 0, 1], seg[:, :, 1, 0], seg[:, :, 1, 1],
+                                    batch.segment_mask))
     clear = ~hit
 
     com, has_tomatoes = center_of_mass(batch.centers, batch.radii, batch.tomato_mask)

@@ -16,7 +16,7 @@ from vinejax.geometry.lift import wrap_half_pi
 
 
 #: Minimum padded sizes :func:`plan_grasp` uses for a single truss.
-SINGLE_TRUSS_SIZES = {"N": 16, "J": 16, "S": 64, "C": 256}
+SINGLE_TRUSS_SIZES = {"N": 16, "J": 16, "S": 32, "C": 128}
 
 
 def plan_batch(batch: TrussBatch, gripper: GripperParams | None = None) -> GraspBatch:
