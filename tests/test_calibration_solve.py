@@ -200,3 +200,16 @@ def test_no_nan_for_garbage_corners(fk, trials):
     except CalibrationError:
         return
     assert np.all(np.isfinite(r.T_base_cam)) and np.all(np.isfinite(r.residuals_px))
+
+
+def test_fewer_samples_or_rejections_do_not_recompile(fk, trials):
+    from vinejax.calibration.solve import _compiled
+
+    samples = trials[1][0]
+    calibrate(samples, fk)
+    step = _compiled(fk, "cauchy")[0]
+    size = step._cache_size()
+    sub = CalibrationSamples(samples.intrinsics, samples.marker, samples.joints[:11], samples.corners[:11])
+    calibrate(sub, fk)
+    calibrate(sub, fk, SolveOptions(estimate_joint_offsets=True))
+    assert step._cache_size() == size
