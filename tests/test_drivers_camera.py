@@ -103,7 +103,7 @@ def recording(tmp_path_factory):
 
 
 def test_playback_is_bit_exact_with_intrinsics_and_scale(recording):
-    with RealSenseCamera(recording=recording.path, timeout_s=1.0) as cam:
+    with RealSenseCamera(recording=recording.path, timeout_s=10.0) as cam:
         assert cam.intrinsics == Intrinsics(fx=300.0, fy=300.0, cx=160.0, cy=120.0, width=W, height=H,
                                             dist=(0.0,) * 5)
         assert cam.depth_scale == pytest.approx(DEPTH_UNITS, rel=1e-6)
@@ -117,7 +117,7 @@ def test_playback_is_bit_exact_with_intrinsics_and_scale(recording):
 
 def test_depth_is_aligned_to_colour(recording):
     """Aligned depth vs a forward projection of the two planes into the colour camera."""
-    with RealSenseCamera(recording=recording.path, timeout_s=1.0) as cam:
+    with RealSenseCamera(recording=recording.path, timeout_s=10.0) as cam:
         depth = cam.get_frame().depth_m
     # Right edge of the near plane (depth column W/2 - 1/2) seen in colour: u = fx (X + tx) / Z + cx.
     x_edge = (W / 2 - 0.5 - DEPTH["ppx"]) / DEPTH["fx"] * Z_NEAR
@@ -129,15 +129,16 @@ def test_depth_is_aligned_to_colour(recording):
     assert valid[away].mean() > 0.95  # rs.align leaves a few hole columns
     np.testing.assert_allclose(depth[away & valid], expected[away & valid], atol=DEPTH_UNITS)
     # Without alignment the depth image comes back as recorded (edge at column W/2).
-    with RealSenseCamera(recording=recording.path, timeout_s=1.0, align=False) as cam:
+    with RealSenseCamera(recording=recording.path, timeout_s=10.0, align=False) as cam:
         raw = cam.get_frame().depth_m
     np.testing.assert_allclose(raw, recording.depth * np.float32(DEPTH_UNITS), rtol=1e-6)
 
 
 def test_frames_stop_raise_camera_error(recording):
-    cam = RealSenseCamera(recording=recording.path, timeout_s=0.5)
+    cam = RealSenseCamera(recording=recording.path, timeout_s=10.0)  # generous: a loaded machine
     for _ in range(N_FRAMES):
         cam.get_frame()
+    cam.timeout_s = 0.5
     with pytest.raises(CameraError, match="no frame within"):
         cam.get_frame()
     cam.close()
@@ -147,7 +148,7 @@ def test_frames_stop_raise_camera_error(recording):
 
 def test_deprojection_matches_pinhole(recording):
     rng = np.random.default_rng(1)
-    with RealSenseCamera(recording=recording.path, timeout_s=1.0) as cam:
+    with RealSenseCamera(recording=recording.path, timeout_s=10.0) as cam:
         for _ in range(20):
             x, y, z = rng.uniform(0, W), rng.uniform(0, H), rng.uniform(0.2, 2.0)
             expected = [(x - 160.0) / 300.0 * z, (y - 120.0) / 300.0 * z, z]

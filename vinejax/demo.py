@@ -88,28 +88,26 @@ def run(seed: int | None = None, setup_path: str | Path | None = None) -> DemoRe
 
 
 def annotate(rgb: np.ndarray, plan: Any, planner: Any) -> np.ndarray:
-    """The paper-style picture: GRASP's feasible candidates (black lines) under VISION's drawing of
-    the features and the chosen grasp, and a caption strip with the joint angles.
+    """The paper-style picture: VISION's drawing of the features and the chosen grasp, with the
+    grasp core's feasible candidates as black closing segments, and a caption strip with the
+    joint angles.
 
     Returns:
         RGB uint8 ``(H + strip, W, 3)``.
     """
-    from dataclasses import replace
-
     from vinejax.control.planner import grasp_candidates
-    from vinejax.geometry.plot import draw_grasp
     from vinejax.vision.plot import draw_features
 
     feats = plan.features
     img = np.ascontiguousarray(rgb, np.uint8)
     if feats is not None:
+        segments = None
         if feats.status == "ok":
-            # only the candidates: a truss without tomatoes, stems or grasp draws nothing else
-            bare = replace(feats, centers=np.zeros((0, 2)), radii=np.zeros(0), peduncle=np.zeros((0, 2)),
-                           junctions=np.zeros((0, 2)), branches=[], grasp=None)
-            img = draw_grasp(img, bare, None, candidates=grasp_candidates(feats, planner.gripper),
-                             gripper=planner.gripper)
-        img = draw_features(img, feats)
+            xy, angle = grasp_candidates(feats, planner.gripper)
+            half = 0.5 * planner.gripper.opening_mm * feats.px_per_mm
+            d = half * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+            segments = np.stack([xy - d, xy + d], axis=1)  # (C, 2, 2) px
+        img = draw_features(img, feats, candidates=segments)
     return np.vstack([img, caption(plan, img.shape[1])])
 
 

@@ -156,8 +156,13 @@ def _shift_truss(truss: Any, dx: int, dy: int) -> Any:
 
 
 def place_in_reach(truss: Any, setup: CameraSetup, rng: np.random.Generator, reach: Reach = Reach(),
-                   tries: int = 60) -> Any | None:
+                   tries: int = 60, anchor: np.ndarray | None = None) -> Any | None:
     """Move a synthetic truss in the image so that its grasp region is in the arm's reach.
+
+    Args:
+        anchor: the pixel ``(2,)`` to bring into the reach ring (default: the point of the true
+            peduncle nearest the true centre of mass); the true peduncle within
+            ``reach.stem_span_mm`` of its foot on the peduncle must be in reach too.
 
     Returns:
         the moved ``SynthTruss`` (truth in the new pixels), or None if no tried position fits.
@@ -174,7 +179,7 @@ def place_in_reach(truss: Any, setup: CameraSetup, rng: np.random.Generator, rea
     com = truss.truth.com
     if len(poly) < 2 or com is None:
         return None
-    _, s_star, _ = project_on_polyline(poly, com)
+    _, s_star, _ = project_on_polyline(poly, com if anchor is None else np.asarray(anchor, float))
     arc = _arc(poly)
     span = reach.stem_span_mm * truss.px_per_mm
     near = poly[np.abs(arc - s_star) <= span]
@@ -201,13 +206,13 @@ def place_in_reach(truss: Any, setup: CameraSetup, rng: np.random.Generator, rea
     return None
 
 
-def graspable(truss: Any, gripper: Any = None) -> bool:
-    """Whether the truss's TRUE features admit a caging grasp that passes the truth check
+def true_grasp(truss: Any, gripper: Any = None) -> Grasp2D | None:
+    """The grasp planned on the truss's TRUE features, if it passes the truth check, else None
     (the sim shows only trusses a perfect vision front-end could get right)."""
     from vinejax.control.planner import plan_grasp_padded
 
     g = plan_grasp_padded(truss.truth, gripper)
-    return bool(g.found and check_grasp_on_truth(g, truss.truth).ok)
+    return g if g.found and check_grasp_on_truth(g, truss.truth).ok else None
 
 
 def truss_in_reach(seed: int, setup: CameraSetup, reach: Reach = Reach(), *,
@@ -215,8 +220,9 @@ def truss_in_reach(seed: int, setup: CameraSetup, reach: Reach = Reach(), *,
     """A synthetic truss for trial ``seed`` at the set-up's scale, placed in reach (deterministic).
 
     Draws sub-seeds ``seed * 1000 + k`` until a truss fits the reachable part of the view and, with
-    ``require_graspable``, its true features admit a grasp (:func:`graspable`). The number of
-    rejected draws is kept in ``truth.extra["rejected_draws"]``.
+    ``require_graspable``, its true features admit a grasp (:func:`true_grasp`); that grasp is then
+    the point placed in the reach ring (else the peduncle point nearest the centre of mass). The
+    number of rejected draws is kept in ``truth.extra["rejected_draws"]``.
 
     Raises:
         InputError: no draw fits.
@@ -228,8 +234,15 @@ def truss_in_reach(seed: int, setup: CameraSetup, reach: Reach = Reach(), *,
     for sub in range(max_draws):
         s = int(seed) * 1000 + sub
         truss = generate_truss(s, width=intr.width, height=intr.height, px_per_mm=ppm)
-        placed = place_in_reach(truss, setup, np.random.default_rng([int(seed), sub, 77]), reach)
-        if placed is None or (require_graspable and not graspable(placed)):
+        anchor = None
+        if require_graspable:
+            g = true_grasp(truss)
+            if g is None:
+                continue
+            anchor = g.xy
+        placed = place_in_reach(truss, setup, np.random.default_rng([int(seed), sub, 77]), reach,
+                                anchor=anchor)
+        if placed is None:
             continue
         placed.truth.extra["rejected_draws"] = sub
         return placed
@@ -346,4 +359,4 @@ def run_sim(planner: Any, trials: int, *, log: Any = None, act: Any = None, seed
 
 
 __all__ = ["DEFAULT_SEED", "FaultInjector", "run_sim", "Reach", "TruthCheck", "check_grasp_on_truth", "default_scene",
-           "place_in_reach", "project_on_polyline", "truss_in_reach"]
+           "place_in_reach", "project_on_polyline", "true_grasp", "truss_in_reach"]
