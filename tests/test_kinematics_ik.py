@@ -175,6 +175,8 @@ def test_bad_input_names_what_is_wrong(chain, tmp_path):
         solve_ik(chain, [0.2, 0, 0.1], 0.0, np.inf)
     with pytest.raises(InputError, match="T_target"):
         solve_ik_pose(chain, np.eye(3))
+    with pytest.raises(InputError, match="no rotation matrix"):
+        solve_ik_pose(chain, np.diag([2.0, 1.0, 1.0, 1.0]))
     with pytest.raises(InputError, match="Chain"):
         solve_ik("px150", [0.2, 0, 0.1], 0.0, 0.0)
     with pytest.raises(RobotModelError, match="unknown link 'px150/nope'"):
@@ -203,7 +205,7 @@ def test_no_recompilation_for_the_same_batch_size(chain):
         p = T[:, :3, 3].copy()
         p[:5] = [2.0, 0.0, 0.0]  # a few unreachable ones exercise the retry pass too
         solve_ik(chain, p, q[:, 1] + q[:, 2] + q[:, 3], q[:, 4], yaw=q[:, 0])
-        sizes.append((solver.seeds._cache_size(), solver.rank._cache_size(), solver.lm._cache_size()))
+        sizes.append((solver.pass1._cache_size(), solver.seeds._cache_size(), solver.lm._cache_size()))
     assert sizes[0] == sizes[1] == sizes[2]
     n_fk = chain._fk._cache_size()
     chain.fk(rng.uniform(size=(7, 5)))

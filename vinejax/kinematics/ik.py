@@ -13,9 +13,10 @@ How: the targets are solved in two passes. Pass 1 runs a few LM iterations from 
 closed-form seeds of a PincherX-type arm (see ``seeds.py``) and the caller's ``q_seed``. Targets
 that fail go to pass 2: more iterations from every seed (geometric, the caller's, fixed random
 ones; for other chains the limits' mid-point instead of geometric seeds, and pass 2 only). Work
-is done in row chunks of 16, 256 or 2048, so every batch size reuses the same few executables. Joint limits are hard bounds (every step is projected onto
-them), unreachable targets come back as ``success = False`` with the best (nearest, in the
-weighted pose error) configuration found, and nothing is NaN.
+is done in row chunks of 16, 256 or 2048, so every batch size reuses the same few executables.
+Joint limits are hard bounds (every step is projected onto them), unreachable targets come back
+as ``success = False`` with the best (nearest, in the weighted pose error) configuration found,
+and nothing is NaN.
 """
 
 from __future__ import annotations
@@ -119,6 +120,13 @@ def _lm_rows(chain: Chain, weights, tool_frame: bool, p, R, q0, iterations):
     return jnp.stack(qs, axis=-1), lin.cost, pos_err, rot_err
 
 
+def _pass1(chain: Chain, arm, weights, tool_frame: bool, p, R, q_seed, has_seed, iterations):
+    """Geometric seeds and the caller's → the best one → LM: one dispatch for the common case."""
+    Q = _seeds(chain, arm, np.zeros((0, chain.n)), p, R, q_seed)  # (B, 5, n)
+    Q = Q.at[:, 4].set(jnp.where(has_seed, Q[:, 4], Q[:, 0]))  # no caller's seed: repeat seed 0
+    return _lm_rows(chain, weights, tool_frame, p, R, _rank(chain, weights, p, R, Q), iterations)
+
+
 def _chunk_size(M: int) -> int:
     return 16 if M <= 16 else 256 if M <= 256 else 2048
 
@@ -160,20 +168,14 @@ class _Solver:
         hi = np.where(np.isfinite(chain.upper), chain.upper, np.pi)
         random_seeds = rng.uniform(lo, hi, size=(n_random, chain.n))
         self.seeds = jax.jit(partial(_seeds, chain, self.arm, random_seeds))
-        self.rank = jax.jit(partial(_rank, chain, tuple(weights)))
         self.lm = jax.jit(partial(_lm_rows, chain, tuple(weights), tool_frame))
+        if self.arm is not None:
+            self.pass1 = jax.jit(partial(_pass1, chain, self.arm, tuple(weights), tool_frame))
 
     def __call__(self, p, R, q_seed, has_seed, pos_tol, rot_tol):
-        n = self.chain.n
-        Q = _chunked(self.seeds, [p, R, q_seed])  # (B, S, n)
-        if not has_seed:  # drop the caller's (zero) slot
-            k = 4 if self.arm is not None else 1
-            Q = np.concatenate([Q[:, :k], Q[:, k + 1:]], axis=1)
-        B, S = Q.shape[:2]
+        n, B = self.chain.n, len(p)
         if self.arm is not None:
-            k = 5 if has_seed else 4
-            start = _chunked(self.rank, [p, R, np.ascontiguousarray(Q[:, :k])])
-            q, cost, pe, re = _chunked(self.lm, [p, R, start], np.int32(self.iterations[0]))
+            q, cost, pe, re = _chunked(self.pass1, [p, R, q_seed], np.bool_(has_seed), np.int32(self.iterations[0]))
             todo = np.flatnonzero(~((pe <= pos_tol) & (re <= rot_tol)))
         else:
             q = np.zeros((B, n), p.dtype)
@@ -181,8 +183,13 @@ class _Solver:
             pe, re = cost.copy(), cost.copy()
             todo = np.arange(B)
         if len(todo):
+            Q = _chunked(self.seeds, [p[todo], R[todo], q_seed[todo]])  # (T, S, n)
+            if not has_seed:  # drop the caller's (zero) slot
+                k = 4 if self.arm is not None else 1
+                Q = np.concatenate([Q[:, :k], Q[:, k + 1:]], axis=1)
+            S = Q.shape[1]
             rows = np.repeat(todo, S)
-            q2, c2, pe2, re2 = _chunked(self.lm, [p[rows], R[rows], Q[todo].reshape(-1, n)],
+            q2, c2, pe2, re2 = _chunked(self.lm, [p[rows], R[rows], Q.reshape(-1, n)],
                                         np.int32(self.iterations[1]))
             best = np.argmin(c2.reshape(-1, S), axis=1)
             pick = np.arange(len(todo)) * S + best
@@ -256,6 +263,9 @@ def solve_ik_pose(chain: Chain, T_target, *, weights=DEFAULT_WEIGHTS, frame: str
     if T.ndim != 3 or T.shape[1:] != (4, 4) or len(T) == 0:
         raise InputError(f"T_target must have shape (B, 4, 4) or (4, 4), got {np.shape(T_target)}")
     _finite("T_target", T)
+    ortho = np.abs(np.einsum("bji,bjk->bik", T[:, :3, :3], T[:, :3, :3]) - np.eye(3)).max(axis=(1, 2))
+    if np.any(ortho > 1e-5) or np.any(np.linalg.det(T[:, :3, :3]) < 0):
+        raise InputError(f"T_target[{int(np.argmax(ortho > 1e-5))}] has no rotation matrix in its top-left 3×3")
     w = np.asarray(weights, dtype=np.float64)
     if w.shape != (6,) or not np.all(np.isfinite(w)) or np.any(w < 0) or not np.any(w > 0):
         raise InputError(f"weights must be 6 finite non-negative numbers, not all zero; got {weights}")
