@@ -98,6 +98,22 @@ def rim_support(edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray], circ
     return ok.mean(1)
 
 
+def best_radius(candidates: np.ndarray, edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray],
+                px_per_mm: float, p: VisionParams) -> np.ndarray:
+    """``(C, 3)``: each candidate centre with the radius (within the bounds) whose rim has the
+    most inward-facing edge support. The Hough transform finds centres well but sometimes pairs
+    a right centre with a wrong radius; both versions then compete in :func:`choose_circles`."""
+    if len(candidates) == 0:
+        return candidates
+    radii = np.arange(p.radius_min_mm * px_per_mm, p.radius_max_mm * px_per_mm + 1.0, 1.0)
+    C, R = len(candidates), len(radii)
+    trial = np.repeat(candidates[:, None, :2], R, axis=1).reshape(-1, 2)
+    trial = np.c_[trial, np.tile(radii, C)]
+    support = rim_support(edge_dist, grad, trial, 1.0 * px_per_mm).reshape(C, R)
+    best = radii[np.argmax(support * radii[None] ** p.score_radius_power, axis=1)]
+    return np.c_[candidates[:, :2], best]
+
+
 def choose_circles(candidates: np.ndarray, tomato: np.ndarray, edge_dist: np.ndarray,
                    grad: tuple[np.ndarray, np.ndarray], px_per_mm: float, p: VisionParams) -> np.ndarray:
     """Indices of the accepted candidates (see module docstring)."""
@@ -182,6 +198,7 @@ def detect_tomatoes(channel: np.ndarray, tomato: np.ndarray, px_per_mm: float,
     edges = cv2.Canny(small, p.canny_high / 2, p.canny_high)
     edge_dist = cv2.distanceTransform(cv2.bitwise_not(edges), cv2.DIST_L2, 3)
     grad = (cv2.Sobel(small, cv2.CV_32F, 1, 0), cv2.Sobel(small, cv2.CV_32F, 0, 1))
+    cand = np.vstack([cand, best_radius(cand, edge_dist, grad, ppm_small, p)])
     idx = choose_circles(cand, small_mask, edge_dist, grad, ppm_small, p)
     chosen = cand[idx] / f if len(idx) else np.zeros((0, 3))
     if len(chosen) and p.refine:
