@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vinejax.errors import InputError
+from vinejax.errors import CalibrationError, InputError
 
 
 def register(sub) -> None:
@@ -96,7 +96,13 @@ def run_calibrate(args: argparse.Namespace) -> int:
             samples = _record_real(fk, setup, samples_out, args)
         print(f"samples saved to {samples_out}")
         source = str(samples_out)
-    result = calibrate(samples, fk, opts)
+    try:
+        result = calibrate(samples, fk, opts)
+    except CalibrationError as e:
+        if args.samples:
+            raise
+        raise CalibrationError(f"{e} (the samples are kept in {samples_out}; "
+                               "after fixing, re-run with --samples)") from None
     save_result(args.out, result, samples, yaml_path=args.yaml, force=args.force, source=source, extra=extra)
     print(_summary(result))
     if args.sim:
