@@ -75,10 +75,10 @@ def run(seed: int | None = None, setup_path: str | Path | None = None) -> DemoRe
 
     from vinejax.camera_model import CameraSetup
     from vinejax.control.planner import Planner
-    from vinejax.control.sim import DEFAULT_SEED, default_scene
+    from vinejax.control.sim import default_scene
 
     setup = CameraSetup.load(setup_path)
-    frame, truss = default_scene(setup, DEFAULT_SEED if seed is None else int(seed))
+    frame, truss = default_scene(setup, seed)
     planner = Planner(setup=setup)
     t0 = time.perf_counter()
     planner.plan(frame.rgb, frame.depth_m)
@@ -138,7 +138,8 @@ def summary(res: DemoResult) -> str:
     plan = res.plan
     f = plan.features
     ppm = f.px_per_mm
-    lines = [f"truss: synthetic seed {res.truss.seed}, {f.image_size or res.image.shape[1::-1]} px, "
+    origin = "built-in synthetic truss" if getattr(res.truss, "layout", None) is None else "synthetic truss"
+    lines = [f"truss: {origin} (seed {res.truss.seed}), {f.image_size or res.image.shape[1::-1]} px, "
              f"{ppm:.3f} px/mm; vision status {f.status}"]
     radii_mm = ", ".join(f"{r / ppm:.1f}" for r in f.radii)
     lines.append(f"tomatoes: {len(f.radii)} (true {len(res.truss.truth.radii)}), radii mm [{radii_mm}]")

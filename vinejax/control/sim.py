@@ -12,10 +12,12 @@ motion reached its target with no servo fault.
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -249,12 +251,73 @@ def truss_in_reach(seed: int, setup: CameraSetup, reach: Reach = Reach(), *,
     raise InputError(f"sim: no synthetic truss for seed {seed} fits the arm's reach")
 
 
-def default_scene(setup: CameraSetup | None = None, seed: int = DEFAULT_SEED) -> tuple[Frame, Any]:
-    """The demo's / warm-up's default scene: ``(frame, truss)`` for the truss of ``seed`` in reach."""
+#: The demo's built-in truss (``DEFAULT_SEED`` rendered and placed for ``calib/default.json``),
+#: stored so that the demo does not change when the generator does: ``<stem>.png`` (RGB image),
+#: ``<stem>_mask.png`` (1 = stem, 2 = tomato) and ``<stem>.json`` (truth features and origin).
+DEMO_TRUSS = Path(__file__).resolve().parent.parent / "data" / "demo_truss"
+
+
+@dataclass
+class StoredTruss:
+    """A synthetic truss read back from files (the fields of ``SynthTruss`` the sim uses)."""
+
+    image: np.ndarray
+    px_per_mm: float
+    truth: TrussFeatures
+    stem_mask: np.ndarray
+    tomato_mask: np.ndarray
+    seed: int
+
+
+def save_truss(truss: Any, stem: str | Path) -> list[Path]:
+    """Write a truss as ``<stem>.png``, ``<stem>_mask.png`` and ``<stem>.json`` (refuses to overwrite)."""
+    import cv2
+
+    stem = Path(stem)
+    paths = [stem.with_suffix(".png"), stem.with_name(stem.name + "_mask.png"), stem.with_suffix(".json")]
+    for p in paths:
+        if p.exists():
+            raise InputError(f"{p} exists; not overwriting")
+    mask = np.zeros(truss.stem_mask.shape, np.uint8)
+    mask[truss.tomato_mask] = 2
+    mask[truss.stem_mask] = 1
+    cv2.imwrite(str(paths[0]), cv2.cvtColor(truss.image, cv2.COLOR_RGB2BGR))
+    cv2.imwrite(str(paths[1]), mask)
+    paths[2].write_text(json.dumps({"seed": int(truss.seed), "px_per_mm": float(truss.px_per_mm),
+                                    "truth": truss.truth.to_json()}, indent=1))
+    return paths
+
+
+def load_truss(stem: str | Path = DEMO_TRUSS) -> StoredTruss:
+    """Read a truss written by :func:`save_truss` (default: the demo's built-in truss)."""
+    import cv2
+
+    stem = Path(stem)
+    img = cv2.imread(str(stem.with_suffix(".png")), cv2.IMREAD_COLOR)
+    mask = cv2.imread(str(stem.with_name(stem.name + "_mask.png")), cv2.IMREAD_UNCHANGED)
+    try:
+        meta = json.loads(stem.with_suffix(".json").read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        meta = None
+    if img is None or mask is None or meta is None:
+        raise InputError(f"{stem}: stored truss missing or unreadable (.png, _mask.png, .json)")
+    return StoredTruss(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), float(meta["px_per_mm"]),
+                       TrussFeatures.from_json(meta["truth"]), mask == 1, mask == 2, int(meta["seed"]))
+
+
+def default_scene(setup: CameraSetup | None = None, seed: int | None = None) -> tuple[Frame, Any]:
+    """The demo's / warm-up's scene ``(frame, truss)``: the built-in truss (``seed`` None, when
+    its image fits the set-up) or the sim truss of ``seed``, with the simulated depth."""
     setup = setup if setup is not None else CameraSetup.load()
-    cam = SimTrussCamera(setup, source=lambda k: truss_in_reach(seed, setup))
-    frame = cam.get_frame()
-    return frame, cam.last_truss
+    truss = None
+    if seed is None:
+        stored = load_truss()
+        if stored.image.shape[:2] == (setup.intrinsics.height, setup.intrinsics.width):
+            truss = stored
+    if truss is None:
+        truss = truss_in_reach(DEFAULT_SEED if seed is None else int(seed), setup)
+    cam = SimTrussCamera(setup, source=lambda k: truss)
+    return cam.get_frame(), truss
 
 
 class FaultInjector:
@@ -358,5 +421,5 @@ def run_sim(planner: Any, trials: int, *, log: Any = None, act: Any = None, seed
     return summary
 
 
-__all__ = ["DEFAULT_SEED", "FaultInjector", "run_sim", "Reach", "TruthCheck", "check_grasp_on_truth", "default_scene",
+__all__ = ["DEFAULT_SEED", "DEMO_TRUSS", "StoredTruss", "load_truss", "save_truss", "FaultInjector", "run_sim", "Reach", "TruthCheck", "check_grasp_on_truth", "default_scene",
            "place_in_reach", "project_on_polyline", "true_grasp", "truss_in_reach"]
