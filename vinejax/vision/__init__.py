@@ -7,5 +7,6 @@ and the peduncle and its junctions on the stem skeleton's branch graph.
 
 from vinejax.vision.detect import detect, load_image
 from vinejax.vision.params import VisionParams
+from vinejax.vision.plot import draw_features
 
-__all__ = ["detect", "load_image", "VisionParams"]
+__all__ = ["detect", "load_image", "VisionParams", "draw_features"]

@@ -1,19 +1,23 @@
 """Peduncle detection on the stem skeleton's branch graph (paper § Peduncle Detection, improved).
 
-1. Skeletonise the stem segment and build the branch graph (:mod:`skeleton_graph`).
-2. Calyx vertices: vertices within ``calyx_factor * r`` of a tomato centre. The sepal arms that
-   radiate from a calyx (edges from it to a tail inside the same tomato) are set aside, so the
-   pedicel ends in the calyx as a tail.
-3. Prune junction–tail edges shorter than ``prune_tail_mm`` (skeleton spurs), repeatedly, since
-   pruning one spur can expose another; a pedicel ending in a calyx is kept whatever its length.
-4. Junctions joined by an edge shorter than ``merge_junction_mm`` are one junction (a crossing
-   or a thick node skeletonises into two nearby vertices).
+1. Skeletonise the stem segment and build the branch graph (:mod:`skeleton_graph`): tails,
+   junctions (touching junction pixels are one vertex), edges weighted by their length.
+2. Prune junction–tail edges shorter than ``prune_tail_mm`` (skeleton spurs), repeatedly, since
+   pruning one spur can expose another.
+3. Calyxes: a vertex inside a tomato with two or more tails on that tomato is a calyx and those
+   tails are its sepals; they are set aside (kept as branches), so the pedicel ends there.
+   Vertices within ``calyx_core * r`` of a tomato centre are calyxes too: a path may end in one
+   but not run through it.
+4. Junctions joined by an edge shorter than ``merge_junction_mm`` become one vertex (a pedicel
+   crossing or a thick node skeletonises into several vertices a few px apart).
 5. The peduncle is the longest path (sum of edge lengths) that never bends by ``max_bend_deg`` or
-   more at a vertex, searched by depth-first search from every vertex (so it need not be
-   tail-to-tail). A calyx vertex ends a path: pedicels lead into calyxes, never through them.
-   Directions are chords over ``tangent_mm`` of the edges on either side of the vertex, compared
-   as angles on the circle.
-6. Junctions are the path's interior vertices of degree >= 3 that are not calyxes.
+   more, searched depth-first from every vertex of the branch graph (so it need not be
+   tail-to-tail). Bends compare chords over ``tangent_mm`` before and after a vertex, as angles
+   on the circle; a link shorter than that is judged together with the edge after it.
+6. Junctions: every tomato hangs from one pedicel, so each tomato gets at most one junction —
+   the path vertex whose side branch reaching its calyx leaves the peduncle widest (a sepal
+   touching the peduncle reaches the calyx too, but is thin). Side branches reaching no calyx
+   count when pedicel-wide and long. Junctions closer than ``merge_junction_mm`` are one.
 """
 
 from __future__ import annotations
