@@ -45,7 +45,7 @@ def grasp_from_batch(result: GraspBatch, i: int, px_per_mm: float) -> Grasp2D:
     when no clear candidate exists, the paper's (clearance-blind) choice as ``fallback``."""
     feasible = np.asarray(result.feasible[i])
     extra: dict[str, Any] = {
-        "n_candidates": int(feasible.size),
+        "n_candidates": int(np.asarray(result.cand_valid[i]).sum()),
         "n_feasible": int(feasible.sum()),
         "com": [float(v) for v in np.asarray(result.com[i])],
     }
