@@ -52,6 +52,7 @@ class VisionParams:
             calyx.
         min_pedicel_width_mm: a side branch reaching no calyx must be at least this wide.
         second_stem_mm: a stem path this long left beside the peduncle means a second truss.
+        refine_junctions: place a junction where its pedicel's centre line meets the peduncle.
     """
 
     min_saturation: int = 45
@@ -88,6 +89,7 @@ class VisionParams:
     calyx_reach: float = 0.3
     min_pedicel_width_mm: float = 3.0
     second_stem_mm: float = 60.0
+    refine_junctions: bool = True
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> "VisionParams":

@@ -353,6 +353,7 @@ def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: n
     per_tomato: dict[int, tuple[float, int]] = {}
     free: list[int] = []
     cand = []
+    branch_of: dict[int, np.ndarray] = {}
     on_path = {k for _, _, k in edges}
     for n in interior:
         for _, w, k, d in G.edges(n, keys=True, data=True):
@@ -378,13 +379,16 @@ def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: n
             for t in hits:
                 if width > per_tomato.get(t, (-1.0, -1))[0]:
                     per_tomato[t] = (width, n)
+                    branch_of[n] = edge_pts_from(d, n)
             if not hits and w not in path_nodes and width >= p.min_pedicel_width_mm \
                     and reach_len >= p.prune_tail_mm * px_per_mm:
                 free.append(n)
+                branch_of.setdefault(n, edge_pts_from(d, n))
             cand.append((G.nodes[n]["xy"], width, min(hits) if hits else -1))
     chosen = {n for _, n in per_tomato.values()} | set(free)
     order = [n for n in interior if n in chosen]
-    xy = [G.nodes[n]["xy"] for n in order]
+    xy = [branch_meets_path(G.nodes[n]["xy"], branch_of[n], path, dist, px_per_mm)
+          if p.refine_junctions and n in branch_of else G.nodes[n]["xy"] for n in order]
     merged: list[list[np.ndarray]] = []
     for q in xy:
         if merged and np.linalg.norm(q - np.mean(merged[-1], axis=0)) < p.merge_junction_mm * px_per_mm:
@@ -392,6 +396,44 @@ def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: n
         else:
             merged.append([q])
     return np.array([np.mean(m, axis=0) for m in merged]).reshape(-1, 2), cand
+
+
+def branch_meets_path(vertex: np.ndarray, branch: np.ndarray, path: np.ndarray, dist: np.ndarray,
+                      px_per_mm: float) -> np.ndarray:
+    """Where a side branch's centre line, carried straight on, crosses the peduncle polyline.
+
+    The skeleton's junction vertex is pulled towards the branch side of the stem; the branch
+    beyond the peduncle's body (from its half width + 1 mm, over 5 mm) gives a line whose
+    intersection with the path is the junction as one would mark it. The vertex is kept when
+    the line is degenerate or the crossing lies more than a stem width away.
+    """
+    H, W = dist.shape
+    x0, y0 = np.clip(np.round(vertex).astype(int), 0, [W - 1, H - 1])
+    half = float(dist[y0, x0])
+    seg = np.linalg.norm(np.diff(branch, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    sel = (s >= half + 1.0 * px_per_mm) & (s <= half + 6.0 * px_per_mm)
+    if sel.sum() < 3:
+        return vertex
+    pts = branch[sel]
+    c = pts.mean(0)
+    u = np.linalg.svd(pts - c)[2][0]  # branch direction
+    # Intersect the line c + t u with each path segment a + s (b - a), 0 <= s <= 1.
+    a, b = path[:-1], path[1:]
+    e = b - a
+    den = u[0] * e[:, 1] - u[1] * e[:, 0]
+    ok = np.abs(den) > 1e-9
+    if not ok.any():
+        return vertex
+    w = a - c
+    t = np.where(ok, (w[:, 0] * e[:, 1] - w[:, 1] * e[:, 0]) / np.where(ok, den, 1), np.inf)
+    sp = np.where(ok, (w[:, 0] * u[1] - w[:, 1] * u[0]) / np.where(ok, den, 1), -1)
+    hit = ok & (sp >= 0) & (sp <= 1)
+    if not hit.any():
+        return vertex
+    pts_hit = c + t[hit, None] * u
+    q = pts_hit[np.argmin(np.linalg.norm(pts_hit - vertex, axis=1))]
+    return q if np.linalg.norm(q - vertex) <= max(2.0 * half, 2.0 * px_per_mm) else vertex
 
 
 def branch_width(pts: np.ndarray, dist: np.ndarray, px_per_mm: float) -> float:
