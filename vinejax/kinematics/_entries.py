@@ -148,10 +148,12 @@ def barrier(x):
     return jax.tree_util.tree_unflatten(tree, leaves)
 
 
-def rotation_about(axis: np.ndarray, angle: jax.Array) -> Frame:
+def rotation_about(axis: np.ndarray, angle: jax.Array, boundary: bool = True) -> Frame:
     """Rotation by ``angle`` (rad, array) about a constant unit ``axis`` (3,)."""
     axis = np.asarray(axis, dtype=np.float64)
-    c, s = barrier((jnp.cos(angle), jnp.sin(angle)))
+    c, s = jnp.cos(angle), jnp.sin(angle)
+    if boundary:
+        c, s = barrier((c, s))
     k = int(np.argmax(np.abs(axis)))
     if abs(abs(axis[k]) - 1.0) < 1e-12:  # a principal axis (the common case): no Rodrigues terms
         sgn = float(np.sign(axis[k]))

@@ -176,7 +176,7 @@ def levenberg_marquardt(chain, qs, p_t, R_t, *, weights, iterations: int, tool_f
 
 def pose_cost(chain, qs, p_t, R_t, weights: np.ndarray) -> jax.Array:
     """Weighted squared pose error from FK only (base-frame residual), for ranking seeds."""
-    T, _ = chain.frames(qs)
+    T, _ = chain.frames(qs, boundaries=False)
     e = [E.sub(p_t[i], T.t[i]) for i in range(3)] + rotation_error(T, R_t)[0]
     cost = 0.0
     for r in range(6):

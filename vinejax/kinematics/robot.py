@@ -86,11 +86,13 @@ class Chain:
         return f"Chain(tip={self.tip!r}, joints={list(self.joint_names)})"
 
     # --- entry-level kernels (used by IK too) -----------------------------------------------------
-    def frames(self, qs) -> tuple[E.Frame, list[tuple[E.Frame, JointSpec]]]:
+    def frames(self, qs, boundaries: bool = True) -> tuple[E.Frame, list[tuple[E.Frame, JointSpec]]]:
         """Tip frame and, for each moving joint on the path, its frame in the base (at the joint).
 
         ``qs`` is a sequence of n arrays of the batch shape. The joint frame is taken after the
         joint's origin and before its motion, so its axis and position are those of the joint.
+        ``boundaries``: materialise each joint's frame (see ``_entries.barrier``) — needed when
+        many outputs share the chain (Jacobians, LM); a single scalar output compiles faster without.
         """
         T = E.Frame.identity()
         moving = []
@@ -99,8 +101,13 @@ class Chain:
             if spec.moves:
                 moving.append((T, spec))
                 value = _joint_value(spec, qs)
-                motion = (E.translation_along if spec.is_prismatic else E.rotation_about)(spec.axis, value)
-                T = E.barrier(T @ motion)
+                if spec.is_prismatic:
+                    motion = E.translation_along(spec.axis, value)
+                else:
+                    motion = E.rotation_about(spec.axis, value, boundary=boundaries)
+                T = T @ motion
+                if boundaries:
+                    T = E.barrier(T)
         return T, moving
 
     def tip_and_jacobian(self, qs):
