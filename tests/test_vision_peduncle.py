@@ -86,3 +86,20 @@ def test_synthetic_junctions(seed):
     dp = np.linalg.norm(f.peduncle[:, None] - T.peduncle[None], axis=2).min(1) / ppm
     assert np.mean(dp < 3.0) > 0.8
     assert all(len(b) >= 2 for b in f.branches)
+
+
+def test_junction_lies_where_the_pedicel_axis_meets_the_peduncle():
+    # A thick peduncle (y = 100) and a pedicel leaving it at 40 deg from (150, 100): the skeleton
+    # vertex is pulled towards the pedicel; the refined junction is on the true crossing.
+    m = np.zeros((200, 300), np.uint8)
+    cv2.line(m, (20, 100), (280, 100), 255, 13)
+    tip = (150 + int(90 * np.cos(np.deg2rad(40))), 100 - int(90 * np.sin(np.deg2rad(40))))
+    cv2.line(m, (150, 100), tip, 255, 7)
+    centers, radii = np.array([[tip[0] + 5.0, tip[1] - 5.0]]), np.array([40.0])
+    # At 2 px/mm the peduncle is 6.5 mm wide, the pedicel 3.5 mm and 45 mm long.
+    on = find_peduncle(m, centers, radii, 2.0, VisionParams())
+    off = find_peduncle(m, centers, radii, 2.0, VisionParams(refine_junctions=False))
+    assert len(on.junctions) == 1 and len(off.junctions) == 1
+    err_on = np.linalg.norm(on.junctions[0] - [150, 100])
+    err_off = np.linalg.norm(off.junctions[0] - [150, 100])
+    assert err_on < 3.0 and err_on < err_off  # px (1.5 mm)

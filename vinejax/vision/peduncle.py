@@ -403,16 +403,16 @@ def branch_meets_path(vertex: np.ndarray, branch: np.ndarray, path: np.ndarray, 
     """Where a side branch's centre line, carried straight on, crosses the peduncle polyline.
 
     The skeleton's junction vertex is pulled towards the branch side of the stem; the branch
-    beyond the peduncle's body (from its half width + 1 mm, over 5 mm) gives a line whose
+    beyond the peduncle's body (from its half width + 2 mm, over 8 mm) gives a line whose
     intersection with the path is the junction as one would mark it. The vertex is kept when
-    the line is degenerate or the crossing lies more than a stem width away.
+    the line is degenerate or the crossing lies more than 1.5 stem widths (at least 4 mm) away.
     """
     H, W = dist.shape
     x0, y0 = np.clip(np.round(vertex).astype(int), 0, [W - 1, H - 1])
     half = float(dist[y0, x0])
     seg = np.linalg.norm(np.diff(branch, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
-    sel = (s >= half + 1.0 * px_per_mm) & (s <= half + 6.0 * px_per_mm)
+    sel = (s >= half + 2.0 * px_per_mm) & (s <= half + 10.0 * px_per_mm)
     if sel.sum() < 3:
         return vertex
     pts = branch[sel]
@@ -433,7 +433,7 @@ def branch_meets_path(vertex: np.ndarray, branch: np.ndarray, path: np.ndarray, 
         return vertex
     pts_hit = c + t[hit, None] * u
     q = pts_hit[np.argmin(np.linalg.norm(pts_hit - vertex, axis=1))]
-    return q if np.linalg.norm(q - vertex) <= max(2.0 * half, 2.0 * px_per_mm) else vertex
+    return q if np.linalg.norm(q - vertex) <= max(3.0 * half, 4.0 * px_per_mm) else vertex
 
 
 def branch_width(pts: np.ndarray, dist: np.ndarray, px_per_mm: float) -> float:
