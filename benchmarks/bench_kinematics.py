@@ -159,6 +159,17 @@ def main() -> None:
     print("\nvinejax / pytorch-kinematics IK throughput: "
           + ", ".join(f"batch {B}: {r:,.0f}×" for B, r in ratios.items()))
 
+    # Control-loop use: one target per call, after warm-up.
+    q, p, pitch, roll, R = fk_targets(chain, 200, seed=3)
+    solve_ik(chain, p[0], pitch[0], roll[0])
+    ts = []
+    for i in range(len(p)):
+        t = time.perf_counter()
+        solve_ik(chain, p[i], pitch[i], roll[i])
+        ts.append(time.perf_counter() - t)
+    print(f"vinejax single-target latency after warm-up ({len(ts)} calls): median {np.median(ts) * 1e3:.3f} ms, "
+          f"p90 {np.percentile(ts, 90) * 1e3:.3f} ms")
+
     # Every in-limit configuration, also reaching over the top, with the yaw given explicitly.
     rng = np.random.default_rng(7)
     q = rng.uniform(chain.lower, chain.upper, size=(10_000, 5))
