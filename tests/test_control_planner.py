@@ -193,3 +193,36 @@ def test_place_in_reach_moves_image_and_truth(setup):
     ys, xs = np.nonzero(on)
     assert xs.min() >= reach.margin_px - 1 and xs.max() < setup.intrinsics.width - reach.margin_px + 1
     assert _shift_truss(truss, 0, 0).image is not truss.image  # a copy, never the caller's array
+
+
+def test_stored_truss_round_trip(setup, tmp_path):
+    from vinejax.control.sim import load_truss, save_truss
+
+    truss = truss_in_reach(5, setup)
+    save_truss(truss, tmp_path / "t")
+    back = load_truss(tmp_path / "t")
+    np.testing.assert_array_equal(back.image, truss.image)
+    np.testing.assert_array_equal(back.stem_mask, truss.stem_mask)
+    np.testing.assert_array_equal(back.tomato_mask, truss.tomato_mask)
+    np.testing.assert_allclose(back.truth.peduncle, truss.truth.peduncle)
+    with pytest.raises(InputError, match="exists"):
+        save_truss(truss, tmp_path / "t")
+    with pytest.raises(InputError, match="missing"):
+        load_truss(tmp_path / "nothing")
+
+
+def test_attached_branch_filter():
+    from vinejax.control.planner import attached_branches, features_for_grasp
+
+    t = _straight_truth(ppm=2.0)
+    pedicel = np.array([[150.0, 104.0], [150.0, 140.0]])  # starts 2 mm from the peduncle
+    sepal = np.array([[200.0, 150.0], [210.0, 170.0]])    # 25 mm away, on a tomato
+    t.branches = [pedicel, sepal]
+    kept = attached_branches(t, tol_mm=3.0)
+    assert len(kept) == 1 and np.array_equal(kept[0], pedicel)
+    assert features_for_grasp(t, "all").branches == t.branches
+    assert len(features_for_grasp(t, "attached").branches) == 1
+    with pytest.raises(InputError):
+        features_for_grasp(t, "some")
+    with pytest.raises(InputError):
+        Planner(branch_filter="some")

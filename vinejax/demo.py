@@ -95,7 +95,7 @@ def annotate(rgb: np.ndarray, plan: Any, planner: Any) -> np.ndarray:
     Returns:
         RGB uint8 ``(H + strip, W, 3)``.
     """
-    from vinejax.control.planner import grasp_candidates
+    from vinejax.control.planner import features_for_grasp, grasp_candidates
     from vinejax.vision.plot import draw_features
 
     feats = plan.features
@@ -103,7 +103,7 @@ def annotate(rgb: np.ndarray, plan: Any, planner: Any) -> np.ndarray:
     if feats is not None:
         segments = None
         if feats.status == "ok":
-            xy, angle = grasp_candidates(feats, planner.gripper)
+            xy, angle = grasp_candidates(features_for_grasp(feats, planner.branch_filter), planner.gripper)
             half = 0.5 * planner.gripper.opening_mm * feats.px_per_mm
             d = half * np.stack([np.cos(angle), np.sin(angle)], axis=1)
             segments = np.stack([xy - d, xy + d], axis=1)  # (C, 2, 2) px

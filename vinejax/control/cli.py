@@ -40,6 +40,9 @@ def register(sub: Any) -> None:
                    help="--sim: inject a servo fault in a trial with probability P (default 0.1 when given)")
     p.add_argument("--move-time", type=float, default=None, metavar="S",
                    help="seconds per arm move (default 1.5; --sim: 1.0, run 5x faster than real time)")
+    p.add_argument("--branches", choices=("all", "attached"), default="attached",
+                   help="stem branches the grasp must keep clear of: only those attached to the "
+                        "peduncle, i.e. pedicels (default), or every detected branch (sepals too)")
     p.add_argument("--quiet", action="store_true", help="no line per attempt")
     p.set_defaults(func=run_pick)
 
@@ -92,7 +95,7 @@ def run_pick(args: argparse.Namespace) -> int:
     log = PickLog(log_path, force=args.force)
     on_attempt = None if args.quiet else (lambda rec: print(format_attempt(rec), flush=True))
     try:
-        planner = Planner(setup=setup)
+        planner = Planner(setup=setup, branch_filter=args.branches)
         if args.sim:
             from vinejax.control.sim import run_sim
 

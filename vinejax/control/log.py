@@ -178,7 +178,8 @@ class ReplayReport:
     checked: int
 
 
-def _recheck_attempt(rec: dict[str, Any], chain: Any, gripper: Any, tol_m: float) -> list[str]:
+def _recheck_attempt(rec: dict[str, Any], chain: Any, gripper: Any, tol_m: float,
+                     branch_filter: str = "all") -> list[str]:
     """Problems found re-checking one attempt line (empty = consistent)."""
     from vinejax.control.sim import check_grasp_on_truth
 
@@ -196,9 +197,9 @@ def _recheck_attempt(rec: dict[str, Any], chain: Any, gripper: Any, tol_m: float
     logged_grasp = plan.get("grasp")
     # planning stage: the grasp re-planned from the logged features is the logged grasp
     if feats is not None and feats.status == "ok" and logged_grasp is not None and gripper is not None:
-        from vinejax.control.planner import plan_grasp_padded
+        from vinejax.control.planner import features_for_grasp, plan_grasp_padded
 
-        g = plan_grasp_padded(feats, gripper)
+        g = plan_grasp_padded(features_for_grasp(feats, branch_filter), gripper)
         lg = Grasp2D.from_json(logged_grasp)
         if g.found != lg.found:
             out.append(f"re-planned grasp found={g.found}, logged found={lg.found}")
@@ -246,6 +247,7 @@ def replay(path: str | Path, *, check: bool = True) -> ReplayReport:
         raise InputError(f"{path}: no attempt records in this log")
     chain = gripper = None
     tol = 0.004
+    branch_filter = "all"
     if check:
         from vinejax.control.planner import TOOL_LINK
         from vinejax.geometry import GripperParams
@@ -257,9 +259,10 @@ def replay(path: str | Path, *, check: bool = True) -> ReplayReport:
         if start.get("gripper"):
             gripper = GripperParams(**start["gripper"])
         tol = float(start.get("ik_pos_tol_m", tol)) + 1e-3
+        branch_filter = str(start.get("branch_filter", "all"))
     problems = []
     for rec in att:
-        for p in (_recheck_attempt(rec, chain, gripper, tol) if check else []):
+        for p in (_recheck_attempt(rec, chain, gripper, tol, branch_filter) if check else []):
             problems.append(f"trial {rec.get('trial')}: {p}")
     return ReplayReport(Summary.of(records), problems, len(att))
 

@@ -270,6 +270,7 @@ class PickPlace:
             raise InputError(f"--trials must be at least 1, got {trials}")
         self.log.event("start", trials=trials, gripper=asdict(self.planner.gripper),
                        ik_pos_tol_m=self.planner.motion.ik_pos_tol_m, stages=list(STAGES),
+                       branch_filter=getattr(self.planner, "branch_filter", "all"),
                        joint_names=list(self.planner.joint_names),
                        T_base_cam=self.planner.setup.T_base_cam, px_per_mm=self.planner.px_per_mm)
         try:
