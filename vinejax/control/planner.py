@@ -30,7 +30,7 @@ TOOL_LINK = "px150/ee_gripper_link"
 #: Padded sizes of the grasp core's batch (tomatoes N, junctions J, stem segments S) and its
 #: candidate count: one compiled shape for every ordinary truss (the core's own buckets would
 #: compile a new shape for a truss with more tomatoes or a longer stem).
-GRASP_PAD = {"N": 16, "J": 16, "S": 1024}
+GRASP_PAD = {"N": 16, "J": 16, "S": 256}
 GRASP_CANDIDATES = 512
 
 
