@@ -56,6 +56,9 @@ class SynthTruss:
                                    flags={"terminal_tomato": bool(self.layout.terminal)})
 
 
+MAX_SIDE_PX = 8192  # largest image side generate_truss renders, px
+
+
 def _place(layout: TrussLayout, rng: np.random.Generator, ppm: float, width: int, height: int
            ) -> TrussLayout | None:
     """Scale, rotate and shift the layout into the frame; None if no tried rotation fits."""
@@ -91,6 +94,9 @@ def generate_truss(seed: int, *, width: int = 1280, height: int = 720, px_per_mm
     """
     if int(width) < 320 or int(height) < 240:
         raise InputError(f"image size {width}x{height} too small (at least 320x240)")
+    if int(width) > MAX_SIDE_PX or int(height) > MAX_SIDE_PX:
+        # A typo like --width 100000 would otherwise die in a 100 GiB allocation.
+        raise InputError(f"image size {width}x{height} too large (at most {MAX_SIDE_PX} px per side)")
     if px_per_mm is not None and not (math.isfinite(px_per_mm) and 0.3 <= px_per_mm <= 10.0):
         raise InputError(f"px_per_mm must be within 0.3..10, got {px_per_mm}")
     if n_tomatoes is not None and not (1 <= int(n_tomatoes) <= 16):
@@ -132,5 +138,7 @@ def generate_belt(seed: int, *, width: int = 1280, height: int = 720) -> np.ndar
     """
     if int(width) < 32 or int(height) < 32:
         raise InputError(f"image size {width}x{height} too small")
+    if int(width) > MAX_SIDE_PX or int(height) > MAX_SIDE_PX:
+        raise InputError(f"image size {width}x{height} too large (at most {MAX_SIDE_PX} px per side)")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 20261]))
     return render_belt(int(width), int(height), rng)
