@@ -72,7 +72,8 @@ def test_cli_evaluate_tables_and_outputs(truth_dir, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("case", ["no_pred_dir", "pred_is_file", "no_truth_dir", "empty_truth",
-                                  "no_overlap", "bad_pred_json", "missing_info", "bad_threshold"])
+                                  "no_overlap", "bad_pred_json", "negative_radius", "missing_info",
+                                  "bad_threshold"])
 def test_cli_evaluate_bad_input(truth_dir, tmp_path, capsys, case):
     pred, truth = tmp_path / "pred", truth_dir
     extra = []
@@ -90,6 +91,10 @@ def test_cli_evaluate_bad_input(truth_dir, tmp_path, capsys, case):
         (pred / "000100.json").rename(pred / "x.json")
     elif case == "bad_pred_json":
         (pred / "000100.json").write_text("{")
+    elif case == "negative_radius":
+        d = json.loads((pred / "000100.json").read_text())
+        d["tomatoes"][0]["radius"] = -5.0
+        (pred / "000100.json").write_text(json.dumps(d))
     elif case == "missing_info":
         truth = tmp_path / "t2"
         truth.mkdir()
@@ -98,7 +103,9 @@ def test_cli_evaluate_bad_input(truth_dir, tmp_path, capsys, case):
         extra = ["--tomato-mm", "-1"]
     rc = main(["evaluate", "--pred", str(pred), "--truth", str(truth), *extra])
     assert rc == 2
-    _err_line(capsys)
+    line = _err_line(capsys)
+    if case == "negative_radius":
+        assert "radius must be positive" in line
 
 
 def test_report_functions(tmp_path):

@@ -24,6 +24,15 @@ def _folder(path: str | Path, what: str) -> Path:
     return p
 
 
+def _load_prediction(path: Path) -> TrussFeatures:
+    """A features JSON whose radii are positive (a negative radius would skew the mm errors)."""
+    pred = TrussFeatures.load(path)
+    bad = [i for i, r in enumerate(pred.radii) if not r > 0]
+    if bad:
+        raise InputError(f"{path}: tomatoes[{bad[0]}].radius must be positive, got {pred.radii[bad[0]]:g}")
+    return pred
+
+
 def evaluate_folders(pred_dir: str | Path, truth_dir: str | Path, *,
                      tomato_threshold_mm: float = TOMATO_THRESHOLD_MM,
                      junction_threshold_mm: float = JUNCTION_THRESHOLD_MM) -> Summary:
@@ -47,7 +56,7 @@ def evaluate_folders(pred_dir: str | Path, truth_dir: str | Path, *,
     pairs = []
     for image_id, label_path in labels.items():
         truth = read_labelme(label_path)
-        pred = TrussFeatures.load(preds[image_id]) if image_id in preds else None
+        pred = _load_prediction(preds[image_id]) if image_id in preds else None
         pairs.append((image_id, pred, truth))
     return summarize(pairs, unlabelled=sorted(set(preds) - set(labels)),
                      tomato_threshold_mm=tomato_threshold_mm, junction_threshold_mm=junction_threshold_mm)
