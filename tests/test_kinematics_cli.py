@@ -91,7 +91,7 @@ def test_ik_command_bad_csv(tmp_path, capsys, content, message):
     assert not (tmp_path / "o.csv").exists()
 
 
-def test_cli_usage_errors(tmp_path, capsys):
+def test_cli_usage_errors(tmp_path, capsys, caplog):
     assert main(["ik", "0.2", "0.1"]) == 2
     assert "X Y Z" in capsys.readouterr().err
     assert main(["fk", "0", "0", "0"]) == 2
@@ -101,7 +101,14 @@ def test_cli_usage_errors(tmp_path, capsys):
     bad = tmp_path / "bad.urdf"
     bad.write_text("not xml at all")
     assert main(["fk", "0", "--robot", str(bad)]) == 2
-    assert "cannot parse URDF" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "cannot parse URDF" in err and len(err.strip().splitlines()) == 1, err
+    assert not [r for r in caplog.records if r.name.startswith("yourdfpy")]  # no extra stderr lines
+    assert main(["fk", "0", "--robot", str(tmp_path)]) == 2
+    assert "is a folder" in capsys.readouterr().err
+    assert main(["fk", "nan", "0", "0", "0", "0"]) == 2
+    out, err = capsys.readouterr()
+    assert "finite" in err and "nan" not in out
 
 
 def test_track_ik_follows_a_smooth_path():

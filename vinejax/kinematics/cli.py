@@ -151,6 +151,8 @@ def run_fk(args) -> int:
         raise InputError(f"the chain to {args.link} has {chain.n} joints ({', '.join(chain.joint_names)}), "
                          f"got {len(args.joints)} values")
     q = np.array(args.joints)
+    if not np.all(np.isfinite(q)):
+        raise InputError(f"joint angles must be finite numbers, got {' '.join(str(v) for v in args.joints)}")
     if not chain.within_limits(q):
         bad = [n for n, v, lo, hi in zip(chain.joint_names, q, chain.lower, chain.upper) if not lo <= v <= hi]
         print(f"warning: outside the joint limits: {', '.join(bad)}")

@@ -8,6 +8,7 @@ PincherX 150.
 from __future__ import annotations
 
 import io
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -95,8 +96,14 @@ def load_tree(source: str | Path | bytes) -> KinematicTree:
 
     label = "URDF text" if isinstance(source, bytes) else str(source)
     if not isinstance(source, bytes):
+        if Path(source).is_dir():
+            raise RobotModelError(f"URDF path is a folder, not a file: {source}")
         if not Path(source).is_file():
             raise RobotModelError(f"URDF file not found: {source}")
+    # yourdfpy logs the XML error and a retry note to stderr before raising; our one line says it.
+    yourdfpy_log = logging.getLogger("yourdfpy")
+    level = yourdfpy_log.level
+    yourdfpy_log.setLevel(logging.CRITICAL)
     try:
         handle = io.BytesIO(source) if isinstance(source, bytes) else str(source)
         urdf = yourdfpy.URDF.load(handle, build_scene_graph=False, load_meshes=False,
@@ -104,6 +111,8 @@ def load_tree(source: str | Path | bytes) -> KinematicTree:
     except Exception as e:  # lxml / yourdfpy raise many kinds; the user needs one line
         msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise RobotModelError(f"cannot parse URDF {label}: {msg}") from None
+    finally:
+        yourdfpy_log.setLevel(level)
     return _tree_from_yourdfpy(urdf, label)
 
 
