@@ -106,6 +106,13 @@ def test_cli_usage_errors(tmp_path, capsys, caplog):
     assert not [r for r in caplog.records if r.name.startswith("yourdfpy")]  # no extra stderr lines
     assert main(["fk", "0", "--robot", str(tmp_path)]) == 2
     assert "is a folder" in capsys.readouterr().err
+    targets = tmp_path / "t.csv"
+    targets.write_text("x,y,z,pitch,roll\n0.2,0,0.1,1.5708,0\n")
+    assert main(["ik", "--targets", str(targets), "--out", str(tmp_path), "--force"]) == 2
+    assert "is a folder" in capsys.readouterr().err
+    assert main(["ik", "--targets", str(targets), "--out", str(targets), "--force"]) == 2
+    assert "is the targets file" in capsys.readouterr().err
+    assert targets.read_text() == "x,y,z,pitch,roll\n0.2,0,0.1,1.5708,0\n"
     assert main(["fk", "nan", "0", "0", "0", "0"]) == 2
     out, err = capsys.readouterr()
     assert "finite" in err and "nan" not in out

@@ -93,6 +93,10 @@ def run_ik(args) -> int:
 
     header, rows, targets = _read_targets(args.targets)
     out = args.out
+    if out.is_dir():
+        raise InputError(f"--out {out} is a folder; give a CSV file name")
+    if out.exists() and out.resolve() == args.targets.resolve():
+        raise InputError(f"--out {out} is the targets file; write the results to another file")
     if out.exists() and not args.force:
         raise InputError(f"{out} exists; pass --force to overwrite it")
     if not out.parent.is_dir():
