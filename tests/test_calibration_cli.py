@@ -66,6 +66,12 @@ def test_malformed_json(tmp_path, capsys):
     _fails_without_output(["--samples", str(bad)], tmp_path, capsys, "not valid JSON")
 
 
+def test_samples_path_is_a_folder(tmp_path, capsys):
+    folder = tmp_path / "samples_dir"
+    folder.mkdir()
+    _fails_without_output(["--samples", str(folder)], tmp_path, capsys, "is a folder")
+
+
 def test_marker_never_seen(dataset, tmp_path, capsys):
     _, samples, _ = dataset
     blind = CalibrationSamples(samples.intrinsics, samples.marker, samples.joints, np.full((15, 4, 2), np.nan))

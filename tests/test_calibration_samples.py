@@ -70,6 +70,8 @@ def test_malformed_json_file(tmp_path):
         CalibrationSamples.load(p)
     with pytest.raises(InputError, match="no such samples file"):
         CalibrationSamples.load(tmp_path / "missing.json")
+    with pytest.raises(InputError, match="is a folder"):
+        CalibrationSamples.load(tmp_path)
 
 
 def test_easy_handeye_yaml_matches_the_transform():

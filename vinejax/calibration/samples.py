@@ -164,6 +164,8 @@ class CalibrationSamples:
             d = json.loads(p.read_text())
         except FileNotFoundError:
             raise InputError(f"{p}: no such samples file") from None
+        except IsADirectoryError:
+            raise InputError(f"{p}: is a folder, not a samples file") from None
         except (json.JSONDecodeError, UnicodeDecodeError) as e:
             raise InputError(f"{p}: not valid JSON ({e}); fix or re-record the samples") from None
         return cls.from_json(d, str(p))
