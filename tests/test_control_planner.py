@@ -159,7 +159,11 @@ def test_truth_check_cases():
     assert not check_grasp_on_truth(Grasp2D(True, np.array([50.0, 100.0]), across), t).ok   # end side
     assert not check_grasp_on_truth(Grasp2D(True, np.array([205.0, 100.0]), across), t).ok  # 2.5 mm from junction
     assert not check_grasp_on_truth(Grasp2D(True, np.array([150.0, 100.0]), 0.0), t).ok     # along the stem
-    assert check_grasp_on_truth(Grasp2D(True, np.array([150.0, 100.0]), across - math.radians(15)), t).ok
+    assert check_grasp_on_truth(Grasp2D(True, np.array([150.0, 100.0]), across - math.radians(40)), t).ok
+    assert not check_grasp_on_truth(Grasp2D(True, np.array([150.0, 100.0]), across - math.radians(50)), t).ok
+    tight = check_grasp_on_truth(Grasp2D(True, np.array([150.0, 100.0]), across - math.radians(15)), t,
+                                 angle_tol_deg=10.0)
+    assert not tight.ok and tight.to_json()["tolerances"]["angle_tol_deg"] == 10.0
     assert not check_grasp_on_truth(Grasp2D(False), t).ok
 
 

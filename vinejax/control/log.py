@@ -220,7 +220,8 @@ def _recheck_attempt(rec: dict[str, Any], chain: Any, gripper: Any, tol_m: float
     # sim: the truth check recomputed from the logged truth agrees with the log
     if rec.get("truth") is not None and rec.get("truth_check") is not None and logged_grasp is not None:
         truth = TrussFeatures.from_json(rec["truth"])
-        chk = check_grasp_on_truth(Grasp2D.from_json(logged_grasp), truth)
+        chk = check_grasp_on_truth(Grasp2D.from_json(logged_grasp), truth,
+                                   **(rec["truth_check"].get("tolerances") or {}))
         if chk.ok != bool(rec["truth_check"].get("ok")):
             out.append(f"truth check now {chk.ok} ({chk.reason}), logged {rec['truth_check'].get('ok')}")
     # outcome consistent with what was logged

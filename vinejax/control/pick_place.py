@@ -159,8 +159,8 @@ class PickPlace:
             return rec
         except KeyboardInterrupt:
             left = self._interrupt_safe()
-            if rec["outcome"] is None:
-                self.log.event("interrupted", trial=trial, arm=left, motions=rec["motions"])
+            self.log.event("interrupted", trial=trial, arm=left, motions=rec["motions"],
+                           outcome_so_far=rec["outcome"])
             raise
 
     def _finish(self, rec: dict[str, Any], t_start: float) -> dict[str, Any]:

@@ -161,14 +161,19 @@ class RealSenseCamera:
             config.enable_stream(rs.stream.depth, w, h, rs.format.z16, fps)
             source = f"camera {serial or serials[0]}"
         try:
+            if self.recording is not None:
+                # serve every frame, in order, at our pace: switch the playback device out of real
+                # time BEFORE the pipeline starts it (else frames are dropped on a busy machine)
+                resolved = config.resolve(rs.pipeline_wrapper(self._pipeline))
+                resolved.get_device().as_playback().set_real_time(False)
             profile = self._pipeline.start(config)
         except RuntimeError as e:
             raise CameraError(f"cannot start {source}: {e}") from None
         self.source = source
         device = profile.get_device()
         self._playback = device.as_playback() if device.is_playback() else None
-        if self._playback is not None:
-            self._playback.set_real_time(False)  # serve every frame, in order, at our pace
+        if self._playback is not None and self._playback.is_real_time():
+            self._playback.set_real_time(False)
         streams = {s.stream_type(): s for s in profile.get_streams()}
         if rs.stream.color not in streams:
             self._pipeline.stop()
