@@ -72,6 +72,28 @@ def test_samples_path_is_a_folder(tmp_path, capsys):
     _fails_without_output(["--samples", str(folder)], tmp_path, capsys, "is a folder")
 
 
+@pytest.mark.parametrize("content, message", [(None, "is a folder"), ("[1, 2]", "expected a JSON object"),
+                                              ('{"intrinsics": 3, "T_base_cam": []}', "intrinsics"),
+                                              ("\x89PNG", "not valid JSON")])
+def test_bad_setup_file(tmp_path, capsys, content, message):
+    setup = tmp_path / "setup.json"
+    if content is None:
+        setup.mkdir()
+    else:
+        setup.write_text(content)
+    _fails_without_output(["--sim", "--quiet", "--setup", str(setup)], tmp_path, capsys, message)
+
+
+def test_result_never_replaces_the_samples_even_with_force(dataset, tmp_path, capsys):
+    _, samples, _ = dataset
+    path = tmp_path / "s.json"
+    samples.save(path)
+    before = path.read_text()
+    assert main(["calibrate", "--samples", str(path), "--out", str(path), "--force", "--quiet"]) == 2
+    assert "same file" in capsys.readouterr().err
+    assert path.read_text() == before
+
+
 def test_marker_never_seen(dataset, tmp_path, capsys):
     _, samples, _ = dataset
     blind = CalibrationSamples(samples.intrinsics, samples.marker, samples.joints, np.full((15, 4, 2), np.nan))

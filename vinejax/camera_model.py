@@ -41,6 +41,8 @@ class Intrinsics:
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> "Intrinsics":
+        if not isinstance(d, dict):
+            raise InputError("intrinsics: expected an object with fx, fy, cx, cy, width, height")
         try:
             vals = {k: float(d[k]) for k in ("fx", "fy", "cx", "cy")}
             w, h = int(d["width"]), int(d["height"])
@@ -75,13 +77,21 @@ class CameraSetup:
             d = json.loads(p.read_text())
         except FileNotFoundError:
             raise InputError(f"{p}: no such calibration file") from None
-        except json.JSONDecodeError as e:
+        except IsADirectoryError:
+            raise InputError(f"{p}: is a folder, not a calibration file") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
             raise InputError(f"{p}: not valid JSON ({e})") from None
+        if not isinstance(d, dict):
+            raise InputError(f"{p}: expected a JSON object with intrinsics and T_base_cam")
         try:
             intr = Intrinsics.from_json(d["intrinsics"])
             T = np.asarray(d["T_base_cam"], float)
         except KeyError as e:
             raise InputError(f"{p}: missing key {e}") from None
+        except InputError as e:
+            raise InputError(f"{p}: {e}") from None
+        except (TypeError, ValueError):
+            raise InputError(f"{p}: T_base_cam must be a finite 4×4 matrix") from None
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise InputError(f"{p}: T_base_cam must be a finite 4×4 matrix")
         R = T[:3, :3]

@@ -78,6 +78,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     samples_out = args.samples_out or args.out.with_name(args.out.stem + ".samples.json")
     if not args.samples:
         check_writable(samples_out, args.force)
+    _check_distinct(args, samples_out)
 
     fk, _ = marker_link_fk(args.urdf)
     opts = SolveOptions(loss=args.loss, estimate_joint_offsets=args.joint_offsets, reject_outliers=not args.no_reject)
@@ -112,6 +113,20 @@ def run_calibrate(args: argparse.Namespace) -> int:
         print(f"error against the simulated truth: {dt * 1e3:.2f} mm, {np.degrees(dr):.3f} deg")
     print(f"wrote {args.out}" + (f" and {args.yaml}" if args.yaml else ""))
     return 0
+
+
+def _check_distinct(args, samples_out: Path) -> None:
+    """Even with --force, no output may replace an input (the recorded samples!) or another output."""
+    outputs = [("--out", args.out)] + ([("--yaml", args.yaml)] if args.yaml else [])
+    if not args.samples:
+        outputs.append(("--samples-out", samples_out))
+    inputs = [(flag, p) for flag, p in (("--samples", args.samples), ("--setup", args.setup)) if p]
+    seen: dict[Path, str] = {}
+    for flag, p in inputs + outputs:
+        key = Path(p).resolve()
+        if key in seen:
+            raise InputError(f"{flag} {p} is the same file as {seen[key]}; give distinct file names")
+        seen[key] = flag
 
 
 def _record_real(fk, setup, samples_out: Path, args):
