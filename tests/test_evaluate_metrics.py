@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from vinejax.errors import InputError
 from vinejax.evaluate.metrics import evaluate_image, match_points, summarize
 from vinejax.features import Grasp2D, TrussFeatures
 
@@ -27,6 +28,17 @@ def test_empty_inputs():
     assert (m.tp, m.fp, m.fn) == (0, 0, 1)
     m = match_points(np.array([[1.0, 1.0]]), np.zeros((0, 2)), 5.0)
     assert (m.tp, m.fp, m.fn) == (0, 1, 0)
+
+
+@pytest.mark.parametrize("pred, truth, thr, message", [
+    (np.zeros((3, 3)), np.zeros((2, 2)), 5.0, "shape"),
+    (np.array([[np.nan, 0.0]]), np.zeros((2, 2)), 5.0, "NaN"),
+    (np.zeros((1, 2)), np.zeros((2, 2)), -1.0, "positive"),
+    (np.zeros((1, 2)), np.zeros((2, 2)), float("nan"), "positive"),
+])
+def test_bad_inputs_are_input_errors(pred, truth, thr, message):
+    with pytest.raises(InputError, match=message):
+        match_points(pred, truth, thr)
 
 
 def test_threshold_is_inclusive_and_strict_beyond():

@@ -8,11 +8,13 @@ nearest-first matching can lose a pair (see the tests); this cannot.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from vinejax.errors import InputError
 from vinejax.features import TrussFeatures
 
 #: A predicted tomato centre within this distance (mm) of a labelled one can be a true positive.
@@ -55,9 +57,13 @@ def match_points(pred: np.ndarray, truth: np.ndarray, max_distance: float) -> Ma
 
     Maximises the number of pairs with distance ``<= max_distance``, then minimises their total
     distance. Units are whatever the inputs use (px or mm).
+
+    Raises:
+        InputError: points not of shape (N, 2), not finite, or a threshold that is not positive.
     """
-    p = np.asarray(pred, float).reshape(-1, 2)
-    t = np.asarray(truth, float).reshape(-1, 2)
+    p, t = _points(pred, "pred"), _points(truth, "truth")
+    if not (math.isfinite(max_distance) and max_distance > 0):
+        raise InputError(f"max_distance must be a positive number, got {max_distance}")
     if len(p) == 0 or len(t) == 0:
         empty = np.zeros(0, int)
         return Matching(empty, empty, np.zeros(0), len(p), len(t))
@@ -70,6 +76,21 @@ def match_points(pred: np.ndarray, truth: np.ndarray, max_distance: float) -> Ma
     rows, cols = linear_sum_assignment(cost)
     keep = allowed[rows, cols]
     return Matching(rows[keep], cols[keep], d[rows[keep], cols[keep]], len(p), len(t))
+
+
+def _points(a, name: str) -> np.ndarray:
+    """(N, 2) finite float points; an empty input gives (0, 2)."""
+    try:
+        p = np.asarray(a, float)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: points must be numbers") from None
+    if p.size == 0:
+        return np.zeros((0, 2))
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise InputError(f"{name}: points must have shape (N, 2), got {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise InputError(f"{name}: points contain NaN or infinity")
+    return p
 
 
 @dataclass
