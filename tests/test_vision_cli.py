@@ -87,9 +87,16 @@ def test_absurd_px_per_mm_in_info_file(batch, tmp_path, capsys):
     assert "outside the plausible range" in capsys.readouterr().err
 
 
-def test_load_image_errors(tmp_path, truss):
+def test_load_image_errors(tmp_path, truss, capfd):
     with pytest.raises(ImageError, match="no such file"):
         load_image(tmp_path / "missing.png")
+    with pytest.raises(ImageError, match="is a folder"):
+        load_image(tmp_path)
+    (tmp_path / "broken.png").write_bytes(b"\x89PNG\r\n\x1a\nxxxxgarbage")  # valid signature, bad chunks
+    capfd.readouterr()
+    with pytest.raises(ImageError, match="not a readable image"):
+        load_image(tmp_path / "broken.png")
+    assert capfd.readouterr().err == ""  # no OpenCV log line beside our one-line error
     (tmp_path / "x.png").write_bytes(b"\x89PNG garbage")
     with pytest.raises(ImageError, match="not a readable image"):
         load_image(tmp_path / "x.png")

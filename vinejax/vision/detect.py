@@ -33,10 +33,18 @@ def load_image(path: str | Path) -> np.ndarray:
         ImageError: missing or unreadable file, greyscale image, or smaller than 64 px.
     """
     p = Path(path)
+    if p.is_dir():
+        raise ImageError(f"{p}: is a folder, not an image file")
     if not p.is_file():
         raise ImageError(f"{p}: no such file")
     data = np.fromfile(str(p), dtype=np.uint8)
-    bgr = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    # OpenCV logs its own "[ERROR] ... broken or malformed" line for corrupt files; ours says it.
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    try:
+        bgr = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    finally:
+        cv2.utils.logging.setLogLevel(level)
     if bgr is None:
         raise ImageError(f"{p}: not a readable image")
     if bgr.ndim == 2 or (bgr.ndim == 3 and bgr.shape[2] == 1):
