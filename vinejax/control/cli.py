@@ -70,6 +70,9 @@ def run_pick(args: argparse.Namespace) -> int:
             print(f"replay: {len(report.problems)} problem(s) in {report.checked} attempts:", file=sys.stderr)
             for line in report.problems:
                 print(f"  {line}", file=sys.stderr)
+            if report.logged_version and report.logged_version != report.version:
+                print(f"replay: the log was written by {report.logged_version}, this is {report.version}",
+                      file=sys.stderr)
             return 1
         print(f"replay: {report.checked} attempts re-checked, all consistent")
         return 0

@@ -32,6 +32,27 @@ from vinejax.features import Grasp2D, TrussFeatures
 OUTCOMES = ("success", "vision", "planning", "control", "overload")
 
 
+def code_version() -> dict[str, Any]:
+    """vinejax's version and, in a git checkout, the commit and whether files were modified."""
+    import subprocess
+
+    import vinejax
+    from vinejax.paths import REPO_ROOT
+
+    out: dict[str, Any] = {"vinejax": vinejax.__version__}
+    try:
+        run = lambda *a: subprocess.run(["git", "-C", str(REPO_ROOT), *a], capture_output=True,  # noqa: E731
+                                        text=True, timeout=5)
+        head = run("rev-parse", "HEAD")
+        if head.returncode == 0:
+            out["commit"] = head.stdout.strip()
+            dirty = run("status", "--porcelain", "--untracked-files=no", "--", "vinejax")
+            out["modified"] = bool(dirty.stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return out
+
+
 def now_iso() -> str:
     """Current UTC time, ISO 8601 with milliseconds."""
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds")
@@ -176,6 +197,8 @@ class ReplayReport:
     summary: Summary
     problems: list[str]
     checked: int
+    logged_version: dict[str, Any] | None = None
+    version: dict[str, Any] | None = None
 
 
 def _recheck_attempt(rec: dict[str, Any], chain: Any, gripper: Any, tol_m: float,
@@ -261,11 +284,12 @@ def replay(path: str | Path, *, check: bool = True) -> ReplayReport:
             gripper = GripperParams(**start["gripper"])
         tol = float(start.get("ik_pos_tol_m", tol)) + 1e-3
         branch_filter = str(start.get("branch_filter", "all"))
+    start = next((r for r in records if r.get("event") == "start"), {})
     problems = []
     for rec in att:
         for p in (_recheck_attempt(rec, chain, gripper, tol, branch_filter) if check else []):
             problems.append(f"trial {rec.get('trial')}: {p}")
-    return ReplayReport(Summary.of(records), problems, len(att))
+    return ReplayReport(Summary.of(records), problems, len(att), start.get("version"), code_version())
 
 
 def format_attempt(rec: dict[str, Any]) -> str:

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from vinejax.control.log import PickLog, Summary
+from vinejax.control.log import PickLog, Summary, code_version
 from vinejax.control.planner import STAGES, Planner, PlanResult
 from vinejax.errors import CameraError, DriverError, InputError, LimitError, ServoFault
 
@@ -268,7 +268,7 @@ class PickPlace:
         """
         if trials < 1:
             raise InputError(f"--trials must be at least 1, got {trials}")
-        self.log.event("start", trials=trials, gripper=asdict(self.planner.gripper),
+        self.log.event("start", trials=trials, version=code_version(), gripper=asdict(self.planner.gripper),
                        ik_pos_tol_m=self.planner.motion.ik_pos_tol_m, stages=list(STAGES),
                        branch_filter=getattr(self.planner, "branch_filter", "all"),
                        joint_names=list(self.planner.joint_names),
