@@ -141,7 +141,8 @@ def test_other_image_size():
 
 @pytest.mark.parametrize("kwargs", [dict(px_per_mm=0.0), dict(px_per_mm=float("nan")), dict(n_tomatoes=0),
                                     dict(n_tomatoes=40), dict(width=100, height=50),
-                                    dict(width=100_000, height=100_000)])
+                                    dict(width=100_000, height=100_000), dict(px_per_mm="x"),
+                                    dict(n_tomatoes="many"), dict(width=None)])
 def test_bad_arguments(kwargs):
     with pytest.raises(InputError):
         generate_truss(0, **kwargs)

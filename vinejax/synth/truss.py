@@ -92,6 +92,13 @@ def generate_truss(seed: int, *, width: int = 1280, height: int = 720, px_per_mm
     Raises:
         InputError: bad size, scale or count, or a truss that cannot fit in the frame.
     """
+    try:
+        seed, width, height = int(seed), int(width), int(height)
+        n_tomatoes = None if n_tomatoes is None else int(n_tomatoes)
+        px_per_mm = None if px_per_mm is None else float(px_per_mm)
+    except (TypeError, ValueError):
+        raise InputError(f"generate_truss needs numbers: seed={seed!r}, width={width!r}, height={height!r}, "
+                         f"px_per_mm={px_per_mm!r}, n_tomatoes={n_tomatoes!r}") from None
     if int(width) < 320 or int(height) < 240:
         raise InputError(f"image size {width}x{height} too small (at least 320x240)")
     if int(width) > MAX_SIDE_PX or int(height) > MAX_SIDE_PX:
