@@ -155,6 +155,17 @@ def test_two_trusses_are_flagged():
     assert len(f.radii) >= 3  # the features of one truss are still there
 
 
+def test_force_never_replaces_a_label_beside_the_inputs(tmp_path, truss, capsys):
+    d = tmp_path / "in"
+    d.mkdir()
+    _write(d / "1.png", truss.image)
+    (d / "1.json").write_text('{"shapes": []}')  # a LabelMe label of the same id
+    rc = main(["detect", str(d), "--out", str(d), "--force", "--px-per-mm", str(truss.px_per_mm)])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("vinejax: error:") and "beside the input images" in err
+    assert (d / "1.json").read_text() == '{"shapes": []}'
+
+
 def test_batch_continues_after_a_bad_image(tmp_path, truss, capsys):
     d = tmp_path / "in"
     d.mkdir()

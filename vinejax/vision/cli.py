@@ -83,6 +83,11 @@ def run_detect(args: argparse.Namespace) -> int:
     if out_dir.exists() and not out_dir.is_dir():
         raise InputError(f"--out {out_dir} exists and is not a folder")
     targets = [out_dir / f"{p.stem}.json" for p in images]
+    # Even --force never replaces a file beside the inputs (the LabelMe labels are <id>.json there).
+    input_dirs = {p.parent.resolve() for p in images}
+    clobbered = [t for t in targets if t.exists() and t.parent.resolve() in input_dirs]
+    if clobbered:
+        raise InputError(f"{clobbered[0]} is beside the input images (a label?); write to another --out")
     if not args.force:
         existing = [t for t in targets if t.exists()]
         if existing:
