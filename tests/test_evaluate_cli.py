@@ -73,7 +73,7 @@ def test_cli_evaluate_tables_and_outputs(truth_dir, tmp_path, capsys):
 
 @pytest.mark.parametrize("case", ["no_pred_dir", "pred_is_file", "no_truth_dir", "empty_truth",
                                   "no_overlap", "bad_pred_json", "negative_radius", "missing_info",
-                                  "bad_threshold"])
+                                  "info_is_folder", "absurd_scale", "bad_threshold"])
 def test_cli_evaluate_bad_input(truth_dir, tmp_path, capsys, case):
     pred, truth = tmp_path / "pred", truth_dir
     extra = []
@@ -99,6 +99,14 @@ def test_cli_evaluate_bad_input(truth_dir, tmp_path, capsys, case):
         truth = tmp_path / "t2"
         truth.mkdir()
         shutil.copy(truth_dir / "000100.json", truth / "000100.json")
+    elif case in ("info_is_folder", "absurd_scale"):
+        truth = tmp_path / "t3"
+        shutil.copytree(truth_dir, truth)
+        (truth / "000100_info.json").unlink()
+        if case == "info_is_folder":
+            (truth / "000100_info.json").mkdir()
+        else:
+            (truth / "000100_info.json").write_text('{"px_per_mm": 1e6}')
     elif case == "bad_threshold":
         extra = ["--tomato-mm", "-1"]
     rc = main(["evaluate", "--pred", str(pred), "--truth", str(truth), *extra])
@@ -106,6 +114,10 @@ def test_cli_evaluate_bad_input(truth_dir, tmp_path, capsys, case):
     line = _err_line(capsys)
     if case == "negative_radius":
         assert "radius must be positive" in line
+    if case == "info_is_folder":
+        assert "is a folder" in line
+    if case == "absurd_scale":
+        assert "plausible range" in line
 
 
 def test_report_functions(tmp_path):

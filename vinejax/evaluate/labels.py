@@ -17,6 +17,7 @@ import numpy as np
 
 from vinejax.errors import InputError
 from vinejax.features import TrussFeatures
+from vinejax.vision.detect import PX_PER_MM_RANGE
 
 LABELME_VERSION = "4.5.6"
 
@@ -35,10 +36,15 @@ def read_px_per_mm(path: str | Path) -> float:
         v = float(d["px_per_mm"])
     except FileNotFoundError:
         raise InputError(f"{p}: no such file (it should hold {{\"px_per_mm\": ...}})") from None
+    except IsADirectoryError:
+        raise InputError(f"{p}: is a folder (it should be a file holding {{\"px_per_mm\": ...}})") from None
     except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, ValueError):
         raise InputError(f"{p}: expected a JSON object with a numeric 'px_per_mm'") from None
     if not (math.isfinite(v) and v > 0):
         raise InputError(f"{p}: px_per_mm must be a positive number, got {v}")
+    lo, hi = PX_PER_MM_RANGE
+    if not lo <= v <= hi:  # the range detect accepts; 1e6 px/mm would turn every error into ~0 mm
+        raise InputError(f"{p}: px_per_mm = {v:g} is outside the plausible range {lo:g}–{hi:g} px/mm")
     return v
 
 
