@@ -73,7 +73,8 @@ def test_cli_evaluate_tables_and_outputs(truth_dir, tmp_path, capsys):
 
 @pytest.mark.parametrize("case", ["no_pred_dir", "pred_is_file", "no_truth_dir", "empty_truth",
                                   "no_overlap", "bad_pred_json", "negative_radius", "missing_info",
-                                  "info_is_folder", "absurd_scale", "bad_threshold"])
+                                  "info_is_folder", "absurd_scale", "pred_json_is_folder",
+                                  "bad_threshold"])
 def test_cli_evaluate_bad_input(truth_dir, tmp_path, capsys, case):
     pred, truth = tmp_path / "pred", truth_dir
     extra = []
@@ -103,10 +104,13 @@ def test_cli_evaluate_bad_input(truth_dir, tmp_path, capsys, case):
         truth = tmp_path / "t3"
         shutil.copytree(truth_dir, truth)
         (truth / "000100_info.json").unlink()
-        if case == "info_is_folder":
+        if case in ("info_is_folder", "pred_json_is_folder"):
             (truth / "000100_info.json").mkdir()
         else:
             (truth / "000100_info.json").write_text('{"px_per_mm": 1e6}')
+    elif case == "pred_json_is_folder":
+        (pred / "000100.json").unlink()
+        (pred / "000100.json").mkdir()
     elif case == "bad_threshold":
         extra = ["--tomato-mm", "-1"]
     rc = main(["evaluate", "--pred", str(pred), "--truth", str(truth), *extra])
@@ -114,7 +118,7 @@ def test_cli_evaluate_bad_input(truth_dir, tmp_path, capsys, case):
     line = _err_line(capsys)
     if case == "negative_radius":
         assert "radius must be positive" in line
-    if case == "info_is_folder":
+    if case in ("info_is_folder", "pred_json_is_folder"):
         assert "is a folder" in line
     if case == "absurd_scale":
         assert "plausible range" in line

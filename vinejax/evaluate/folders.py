@@ -26,6 +26,8 @@ def _folder(path: str | Path, what: str) -> Path:
 
 def _load_prediction(path: Path) -> TrussFeatures:
     """A features JSON whose radii are positive (a negative radius would skew the mm errors)."""
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, not a features JSON file")
     pred = TrussFeatures.load(path)
     bad = [i for i, r in enumerate(pred.radii) if not r > 0]
     if bad:
