@@ -138,3 +138,10 @@ def test_report_functions(tmp_path):
     json.dumps(js, allow_nan=False)
     out = save_boxplot(s, tmp_path / "b.png")
     assert cv2.imread(str(out)) is not None
+
+
+def test_features_load_of_a_folder_is_an_input_error(tmp_path):
+    from vinejax.errors import InputError
+
+    with pytest.raises(InputError, match="is a folder"):
+        TrussFeatures.load(tmp_path)

@@ -179,6 +179,8 @@ class TrussFeatures:
             d = json.loads(p.read_text())
         except FileNotFoundError:
             raise InputError(f"{p}: no such file") from None
+        except IsADirectoryError:
+            raise InputError(f"{p}: is a folder, not a features JSON file") from None
         except (json.JSONDecodeError, UnicodeDecodeError) as e:
             raise InputError(f"{p}: not valid JSON ({e})") from None
         try:
