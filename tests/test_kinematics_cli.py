@@ -113,6 +113,10 @@ def test_cli_usage_errors(tmp_path, capsys, caplog):
     assert main(["ik", "--targets", str(targets), "--out", str(targets), "--force"]) == 2
     assert "is the targets file" in capsys.readouterr().err
     assert targets.read_text() == "x,y,z,pitch,roll\n0.2,0,0.1,1.5708,0\n"
+    bom = tmp_path / "bom.csv"  # as a spreadsheet saves it: UTF-8 byte-order mark, CRLF
+    bom.write_bytes(b"\xef\xbb\xbfx,y,z,pitch,roll\r\n0.2,0,0.1,1.5708,0\r\n")
+    assert main(["ik", "--targets", str(bom), "--out", str(tmp_path / "bom_out.csv")]) == 0
+    capsys.readouterr()
     assert main(["fk", "nan", "0", "0", "0", "0"]) == 2
     out, err = capsys.readouterr()
     assert "finite" in err and "nan" not in out

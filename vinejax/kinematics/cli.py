@@ -122,7 +122,7 @@ def _read_targets(path: Path):
     if not path.is_file():
         raise InputError(f"targets file not found: {path}")
     try:
-        with open(path, newline="") as fh:
+        with open(path, newline="", encoding="utf-8-sig") as fh:  # -sig: spreadsheets write a BOM
             reader = csv.reader(fh)
             header = [h.strip() for h in next(reader, [])]
             rows = [r for r in reader if any(c.strip() for c in r)]
