@@ -134,6 +134,17 @@ def test_requested_scale_and_count(ppm, n):
     assert tr.truth.centers.min() > 0 and tr.truth.centers[:, 0].max() < 1280
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_small_frame_keeps_real_tomato_sizes(seed):
+    # A truss too long for 320x240 at its random scale is seen from further away (lower px/mm),
+    # not turned into cherry tomatoes outside RADIUS_MM (the detector's mm priors rejected those).
+    tr = generate_truss(seed, width=320, height=240)
+    r_mm = tr.truth.radii / tr.px_per_mm
+    assert r_mm.min() >= RADIUS_MM[0] - 1e-9 and r_mm.max() <= RADIUS_MM[1] + 1e-9
+    assert tr.px_per_mm <= PX_PER_MM_RANGE[1]
+    assert tr.truth.centers.min() > 0 and tr.truth.centers[:, 0].max() < 320
+
+
 def test_other_image_size():
     tr = generate_truss(1, width=640, height=480, px_per_mm=1.0)
     assert tr.image.shape == (480, 640, 3) and tr.truth.image_size == (640, 480)

@@ -83,8 +83,9 @@ def generate_truss(seed: int, *, width: int = 1280, height: int = 720, px_per_mm
         width, height: image size, px (at least 320 × 240).
         px_per_mm: image scale; default drawn from :data:`PX_PER_MM_RANGE`.
         n_tomatoes: number of tomatoes (1..16); default drawn from :data:`N_TOMATOES_RANGE`.
-            A truss that does not fit the frame at the requested scale is shrunk (in mm) until it
-            does, so large counts at large scales can give radii below ``RADIUS_MM``.
+            A truss that does not fit the frame at a random scale gets a smaller scale (so small
+            images can have px_per_mm below the range); at a requested scale it is shrunk (in mm)
+            until it fits, so large counts at large scales can give radii below ``RADIUS_MM``.
 
     Returns:
         :class:`SynthTruss` with the image and its ground truth in original-frame pixels.
@@ -114,11 +115,14 @@ def generate_truss(seed: int, *, width: int = 1280, height: int = 720, px_per_mm
                                                                         N_TOMATOES_RANGE[1] + 1))
     layout = random_layout(rng, n)
     placed = None
-    for _ in range(12):  # a long truss at a large scale: make it a smaller truss until it fits
+    for _ in range(12):  # a long truss at a large scale does not fit the frame:
         placed = _place(layout, rng, ppm, int(width), int(height))
         if placed is not None:
             break
-        layout = layout.transformed(0.92)
+        if px_per_mm is None:  # random scale: move the camera up, the tomatoes keep real sizes (mm)
+            ppm *= 0.92
+        else:  # the caller fixed the scale: make it a smaller truss
+            layout = layout.transformed(0.92)
     if placed is None:
         raise InputError(f"a truss of {n} tomatoes does not fit {width}x{height} px at {ppm:.2f} px/mm")
 
