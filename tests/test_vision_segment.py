@@ -92,3 +92,21 @@ def test_masks_match_synthetic_truth(seed):
     core = cv2.erode(true_stem.astype(np.uint8), np.ones((3, 3))) > 0
     assert (stem & core).sum() / max(1, core.sum()) > 0.85
     assert set(np.unique(seg.tomato)) <= {0, 255} and set(np.unique(seg.stem)) <= {0, 255}
+
+
+def test_belt_stays_belt_when_no_stem_is_visible():
+    # Stem painted over with a belt colour: no green cluster, so k-means splits belt/fringe hues.
+    # The belt must remain the heaviest (belt) cluster, never be taken for the truss.
+    import cv2
+
+    from vinejax.synth import generate_truss
+    from vinejax.vision.params import VisionParams
+    from vinejax.vision.segment import hue_threshold
+
+    t = generate_truss(2)
+    im = t.image.copy()
+    im[t.stem_mask & ~t.tomato_mask] = np.median(im[:20, :20].reshape(-1, 3), 0)
+    hsv = cv2.cvtColor(im, cv2.COLOR_RGB2HSV_FULL)
+    thr = hue_threshold(hsv, VisionParams().min_saturation)
+    truss_share = (cv2.LUT(hsv[..., 0], thr.lut) > 0).mean()
+    assert truss_share < 2 * t.tomato_mask.mean() + 0.02, truss_share

@@ -117,6 +117,11 @@ def hue_threshold(hsv: np.ndarray, min_saturation: int, stride: int = 2) -> HueT
     angles = (np.arange(_HUE_BINS) + 0.5) * _BIN_ANGLE
     centres = circular_kmeans(hist, angles, k=3)
     nearest = circular_distance(angles[:, None], centres[None, :]).argmin(1)
+    # The belt is the heaviest cluster. k-means seeds it first, but with no green in view it can
+    # drift onto a small fringe cluster, and the whole belt would be taken for the truss.
+    weight = np.bincount(nearest, weights=hist, minlength=len(centres))
+    order = np.argsort(-weight, kind="stable")
+    centres, nearest = centres[order], np.argsort(order)[nearest]
     # Centre 0 is the belt; the truss hue reported is the non-belt centre farthest from it.
     others = centres[1:]
     truss = float(others[np.argmax(circular_distance(others, centres[0]))])
