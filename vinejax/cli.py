@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from vinejax.errors import VinejaxError
@@ -58,6 +59,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("vinejax: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # `vinejax ... | head`: the reader left; silence the rest of stdout and stop quietly.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
+    except OSError as e:  # permission denied, disk full, ...: the environment, not a bug
+        print(f"vinejax: error: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":
