@@ -25,7 +25,9 @@ SIZES = {"N": 16, "J": 16, "S": 64}
 C = 256
 GRIPPERS = [GripperParams.default(), GripperParams.default().with_(opening_mm=20.0, finger_depth_mm=4.0),
             GripperParams(finger_width_mm=6.0, finger_thickness_mm=8.0, opening_mm=25.0, space_mm=7.0,
-                          stem_margin_mm=0.5, tomato_margin_mm=1.0, finger_depth_mm=10.0)]
+                          stem_margin_mm=0.5, tomato_margin_mm=1.0, finger_depth_mm=10.0,
+                          stem_width_mm=3.0, position_error_mm=4.0, angle_step_deg=15.0,
+                          max_penetration_mm=0.0)]          # strict rule (c): no fallback
 
 
 def _pack(features, **kw):
@@ -83,30 +85,48 @@ def _shapely_check(f: TrussFeatures, batch, i, res, g: GripperParams):
     tol = 0.05 * ppm
     assert np.any(sj < s) and np.any(sj > s)                        # (a) caging
     assert np.min(np.abs(sj - s)) >= g.space_mm * ppm - tol         # (b) space
-    n = np.array([math.cos(angle), math.sin(angle)])
-    tan = np.array([-n[1], n[0]])
-    # The closing direction is perpendicular to the local stem (chord over the finger width).
+    # The closing direction is the stem normal (chord over the finger width) turned by the
+    # reported approach-angle offset, at most two angle steps.
     ahead = np.asarray(line.interpolate(min(s + 0.5 * g.finger_width_mm * ppm, line.length)).coords[0])
     behind = np.asarray(line.interpolate(max(s - 0.5 * g.finger_width_mm * ppm, 0)).coords[0])
     chord = (ahead - behind) / np.linalg.norm(ahead - behind)
-    assert abs(float(chord @ n)) < 2e-2
-    hw, a = 0.5 * g.finger_width_mm * ppm, 0.5 * g.opening_mm * ppm
+    offset, opening = float(res.offset[i]), float(res.opening[i])
+    assert abs(offset) <= math.radians(2 * g.angle_step_deg) + 1e-5
+    n_stem = np.array([-chord[1], chord[0]])
+    n = np.array([math.cos(angle), math.sin(angle)])
+    assert abs(abs(float(n_stem @ n)) - math.cos(offset)) < 2e-2
+    assert g.min_opening_mm - 1e-4 <= opening <= g.opening_mm + 1e-4
+    tan = np.array([-n[1], n[0]])
+    hw, a = 0.5 * g.finger_width_mm * ppm, 0.5 * opening * ppm
     b = a + g.finger_thickness_mm * ppm
     fingers = [Polygon([xy + u * tan + sg * v * n for u, v in ((-hw, a), (hw, a), (hw, b), (-hw, b))])
                for sg in (1, -1)]
+    worst = 0.0                                                     # deepest intrusion, px
     for c, r in zip(t["centers"], t["radii"]):                      # (c) tomatoes
         reach = effective_tomato_radius(r, g.finger_depth_mm * ppm) + g.tomato_margin_mm * ppm
         for fp in fingers:
-            assert fp.distance(Point(c)) >= reach - 1e-2
-    for seg in t["segments"]:                                       # (c) stem parts
-        for fp in fingers:
-            geom = LineString(seg) if np.any(seg[0] != seg[1]) else Point(seg[0])
-            assert fp.distance(geom) >= g.stem_margin_mm * ppm - 1e-2
-    # Balance: no feasible candidate (per the independent reference) is closer to the CoM.
+            worst = max(worst, reach - fp.distance(Point(c)))
+    swept = Polygon([xy + u * tan + v * n for u, v in ((-hw, -b), (hw, -b), (hw, b), (-hw, b))])
+    for seg in t["segments"]:                  # (c) stem parts: not where the fingers sweep
+        geom = LineString(seg) if np.any(seg[0] != seg[1]) else Point(seg[0])
+        worst = max(worst, g.stem_margin_mm * ppm - swept.distance(geom))
     ref = reference_plan(t, g)
     com = ref["com"]
     d = np.linalg.norm(xy - com)
-    assert np.all(ref["cand_distance"][ref["feasible"]] >= d - 1e-2)
+    if bool(res.winner_clear[i]):
+        assert worst <= 1e-2                                        # (c) holds
+        assert float(res.penetration[i]) == 0.0
+        # Balance: no clear feasible candidate (independent reference) is closer to the CoM.
+        assert np.all(ref["cand_distance"][ref["feasible"]] >= d - 1e-2)
+    else:
+        # A fallback only when the reference finds no clear candidate at all; it is obstructed
+        # (sampled penetration <= the true one) and no usable candidate is less obstructed.
+        assert not ref["feasible"].any()
+        pen = float(res.penetration[i])
+        assert worst > -1e-2 and pen <= worst / ppm + 1e-2
+        usable = ref["caged"] & ref["spaced"]
+        assert np.all(ref["cand_penetration"][usable] >= pen - 1e-3)
+        assert pen <= g.max_penetration_mm
 
 
 def _junction_points(t):
@@ -129,6 +149,8 @@ def test_every_returned_grasp_satisfies_the_conditions(seeds, gi):
         else:
             assert REASONS[int(res.reason[i])] in ("no_space", "no_clear_candidate")
             assert not np.any(np.asarray(res.feasible[i]))
+            if g.max_penetration_mm > 0:     # the fallback takes any usable candidate
+                assert REASONS[int(res.reason[i])] == "no_space"
 
 
 def _straight(theta=0.3, gaps_mm=(30.0, 30.0), ppm=2.0, tomato_offsets=None, branches=()):
@@ -170,10 +192,18 @@ def test_reasons_for_infeasible_trusses():
     tight = _straight(gaps_mm=(2 * gp.space_mm - 1.0,))
     g = plan_grasp(tight)
     assert not g.found and g.reason == "no_space" and g.xy.tolist() == [0.0, 0.0]
-    # A tomato centred beside the only gap blocks every candidate (paper's rule would grasp).
+    # A tomato centred beside the only gap blocks every candidate (paper's rule would grasp):
+    # the strict rule finds nothing, the default returns the least-obstructed grasp, flagged.
     blocked = _straight(gaps_mm=(30.0,), tomato_offsets=[(35.0, 25.0), (35.0, -25.0)])
-    g = plan_grasp(blocked)
+    g = plan_grasp(blocked, gp.with_(max_penetration_mm=0.0))
     assert g.reason == "no_clear_candidate" and "fallback" in g.extra
+    g = plan_grasp(blocked)
+    assert g.found and g.extra["clear"] is False and g.reason == ""
+    # the fingers sit in the 25 mm tomatoes' effective discs (centres 25 mm off the stem)
+    reach = effective_tomato_radius(25.0, gp.finger_depth_mm)
+    assert 0 < g.extra["penetration_mm"] <= reach + 1e-3
+    assert plan_grasp(blocked, gp.with_(max_penetration_mm=0.5 * g.extra["penetration_mm"])).reason \
+        == "no_clear_candidate"
     assert plan_grasp(TrussFeatures(2.0, f.centers, f.radii, f.peduncle, f.junctions)).found
 
 

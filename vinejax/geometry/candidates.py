@@ -10,11 +10,21 @@ fraction of the work (:func:`candidate_positions`); padding candidates are marke
 (c) clearance: the two finger footprints, rectangles ``finger_width`` along the stem by
     ``finger_thickness`` across it with inner faces ``opening`` apart, centred on the stem, overlap
     no tomato's effective disc (:func:`~vinejax.geometry.gripper.effective_tomato_radius`, grown
-    by ``tomato_margin``) and no other stem segment (footprints grown by ``stem_margin``).
+    by ``tomato_margin``), and the region they sweep when closing (both footprints and the gap
+    between them) meets no other stem segment (grown by ``stem_margin``).
 
-Among feasible candidates the one closest to the centre of mass wins (balance condition). The
-gripper is aligned with the stem: the local direction is the chord of the peduncle over the
-finger width, and the closing direction is perpendicular to it.
+Clearance is scored for several gripper *variants* at every position (:func:`variant_table`):
+openings from ``opening_mm`` down to ``stem_width + 2 * position_error`` and approach-angle
+offsets 0, +-step, +-2 step around the stem-aligned closing direction (the fingers still cage the
+stem when they close across it at a modest angle). A position is clear when one variant is; it
+takes the first clear variant in order of preference (widest opening, then smallest offset), else
+the least-obstructed one (penetration depth of the footprints into the tomato discs and stem
+segments, mm).
+
+Choice (lexicographic): among clear feasible candidates the one closest to the centre of mass
+(balance condition); when none is clear, the least-obstructed candidate satisfying (a) and (b)
+(penetration <= ``max_penetration_mm``), closest to the centre of mass among equals, flagged
+``winner_clear = False``. The stem direction is the chord of the peduncle over the finger width.
 """
 
 from __future__ import annotations
@@ -33,10 +43,36 @@ from vinejax.geometry.gripper import GripperParams, effective_tomato_radius
 REASONS = ("", "no_tomatoes", "no_peduncle", "no_junction_pair", "no_space", "no_clear_candidate")
 
 
+#: Openings tried, as fractions of the way from ``opening_mm`` (0, the widest: most tolerant of
+#: positioning error, tried first) to :attr:`GripperParams.min_opening_mm` (1).
+OPENING_FRACTIONS = (0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0)
+#: Approach-angle offsets tried, in multiples of ``angle_step_deg``, in order of preference.
+OFFSET_STEPS = (0.0, 1.0, -1.0, 2.0, -2.0)
+#: Obstacle loops inside the per-variant body are unrolled this far (bounded compile time).
+_VARIANT_UNROLL = 8
+#: Number of gripper variants (opening, offset) scored at every candidate position.
+N_VARIANTS = len(OPENING_FRACTIONS) * len(OFFSET_STEPS)
+
+
 def gripper_vector(g: GripperParams) -> np.ndarray:
-    """The gripper as a ``(7,)`` float32 vector (mm) so that changing it does not recompile."""
+    """The gripper as an ``(11,)`` float32 vector (mm, deg) so that changing it does not
+    recompile: finger width, thickness, opening, space L, stem margin, tomato margin, finger
+    depth, stem width, position error, angle step (deg), max penetration."""
     return np.array([g.finger_width_mm, g.finger_thickness_mm, g.opening_mm, g.space_mm,
-                     g.stem_margin_mm, g.tomato_margin_mm, g.finger_depth_mm], np.float32)
+                     g.stem_margin_mm, g.tomato_margin_mm, g.finger_depth_mm, g.stem_width_mm,
+                     g.position_error_mm, g.angle_step_deg, g.max_penetration_mm], np.float32)
+
+
+def variant_table(gripper: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Openings ``(NO,)`` mm (widest first) and approach-angle offsets ``(NA,)`` rad (0 first)
+    of the gripper variants; variant ``v = k * NA + a`` is opening k with offset a."""
+    g = jnp.asarray(gripper)
+    if g.shape[0] < 11:   # a 7-vector of an older caller: the single stem-aligned variant
+        g = jnp.concatenate([g, jnp.stack([g[2], 0.0 * g[2], 0.0 * g[2], 0.0 * g[2]])])
+    o_min = jnp.minimum(g[2], g[7] + 2.0 * g[8])
+    openings = g[2] - jnp.asarray(OPENING_FRACTIONS, g.dtype) * (g[2] - o_min)
+    offsets = jnp.deg2rad(g[9]) * jnp.asarray(OFFSET_STEPS, g.dtype)
+    return openings, offsets
 
 
 @dataclass(frozen=True)
@@ -60,6 +96,14 @@ class GraspBatch:
         cand_valid: ``(B, C)`` bool, a real candidate (not padding).
         needed: ``(B,)`` int32, candidates the truss's space windows hold (> C: truncated;
             :func:`vinejax.geometry.plan_batch` then re-runs with a larger C).
+        winner_clear: ``(B,)`` bool, the winner satisfies (c) (False: the least-obstructed
+            fallback, or not found).
+        penetration: winner's penetration ``(B,)`` mm (0 when clear).
+        opening: winner's finger opening ``(B,)`` mm.
+        offset: winner's approach-angle offset from the stem-aligned closing direction ``(B,)`` rad.
+        cand_penetration, cand_opening, cand_offset: the same per candidate ``(B, C)``, for its
+            chosen variant (the first clear one in preference order, else the least obstructed);
+            ``cand_angle`` is that variant's closing direction.
     """
 
     found: jax.Array
@@ -80,6 +124,13 @@ class GraspBatch:
     cand_distance: jax.Array
     cand_valid: jax.Array
     needed: jax.Array
+    winner_clear: jax.Array
+    penetration: jax.Array
+    opening: jax.Array
+    offset: jax.Array
+    cand_penetration: jax.Array
+    cand_opening: jax.Array
+    cand_offset: jax.Array
 
 
 jax.tree_util.register_dataclass(
@@ -220,41 +271,88 @@ def evaluate_positions(batch: TrussBatch, gripper: jax.Array, s: jax.Array) -> d
     caged = before & after & has_pair[:, None]
     spaced = (gap >= space) & has_pair[:, None]
 
-    # (c) clearance: tomato discs against both footprints (symmetric in |v|).
+    # (c) clearance, per gripper variant (opening k, approach-angle offset a): the finger pair is
+    # a box and its mirror in the stem frame rotated by the offset. The variants run one after
+    # the other (lax.map) over (B, C) planes: one small compiled body, fused loops inside.
+    openings, offsets = variant_table(g)
+    n_off = len(OFFSET_STEPS)
+    var_open = jnp.repeat(openings, n_off)                           # (V,) mm, opening-major
+    var_off = jnp.tile(offsets, len(OPENING_FRACTIONS))              # (V,) rad
     px, py = p[..., 0], p[..., 1]
-
-    def tomato_step(hit, x):
-        cx, cy, r, m = x                                               # (B, 1) each
-        rx, ry = cx - px, cy - py
-        u = rx * tx + ry * ty
-        v = jnp.abs(rx * nx + ry * ny)
-        dx = jnp.maximum(jnp.abs(u) - half_w, 0.0)
-        dy = jnp.maximum(jnp.maximum(inner - v, v - outer), 0.0)
-        return hit | ((dx * dx + dy * dy < r * r) & m)
-
     reach = effective_tomato_radius(batch.radii, g[6] * ppm, jnp) + m_tom          # (B, N)
-    hit = _fold(tomato_step, jnp.zeros(s.shape, bool),
-                (batch.centers[..., 0], batch.centers[..., 1], reach, batch.tomato_mask))
-
-    # (c) clearance: stem segments against each footprint and its mirror.
-    def segment_step(hit, x):
-        x0, y0, x1, y1, m = x
-        ex0, ey0, ex1, ey1 = x0 - px, y0 - py, x1 - px, y1 - py
-        u0, v0 = ex0 * tx + ey0 * ty, ex0 * nx + ey0 * ny
-        u1, v1 = ex1 * tx + ey1 * ty, ex1 * nx + ey1 * ny
-        crosses = _segments_hit_footprints(u0, v0, u1, v1, half_w + m_stem, inner - m_stem, outer + m_stem)
-        return hit | (crosses & m)
-
     seg = batch.segments
-    hit = _fold(segment_step, hit, (seg[:, :, 0, 0], seg[:, :, 0, 1], seg[:, :, 1, 0], seg[:, :, 1, 1],
-                                    batch.segment_mask))
-    clear = ~hit
+    neg = jnp.full(s.shape, -jnp.inf, dt)
+
+    def sdf(u, v, lo, hi):
+        """Signed distance of local points (u, |v|) to the box [-w/2, w/2] x [lo, hi]."""
+        ax = jnp.abs(u) - half_w
+        ay = jnp.maximum(lo - v, v - hi)
+        out = jnp.sqrt(jnp.maximum(ax, 0.0) ** 2 + jnp.maximum(ay, 0.0) ** 2)
+        return out + jnp.minimum(jnp.maximum(ax, ay), 0.0)
+
+    def variant(ov):
+        opening, off = ov
+        inner = 0.5 * opening * ppm
+        outer = inner + g[1] * ppm
+        co, so = jnp.cos(off), jnp.sin(off)
+        tax, tay = tx * co - ty * so, tx * so + ty * co               # rotated stem frame
+        nax, nay = -tay, tax
+
+        def tomato_step(pen, x):
+            cx, cy, r, m = x                                           # (B, 1) each
+            rx, ry = cx - px, cy - py
+            u = rx * tax + ry * tay
+            v = jnp.abs(rx * nax + ry * nay)
+            return jnp.maximum(pen, jnp.where(m, r - sdf(u, v, inner, outer), -jnp.inf))
+
+        tomato_pen = _fold(tomato_step, neg,
+                           (batch.centers[..., 0], batch.centers[..., 1], reach, batch.tomato_mask),
+                           unroll_max=_VARIANT_UNROLL, unroll=_VARIANT_UNROLL)
+
+        # Stem segments: exact hit test (separating axes) against the region the fingers sweep
+        # when they close, [-w/2, w/2] x [-outer, outer] (a pedicel between the fingers would be
+        # pinched with the peduncle), grown by the stem margin; graded penetration from the
+        # segment's ends and midpoint.
+        def segment_step(acc, x):
+            hit, pen = acc
+            x0, y0, x1, y1, m = x
+            ex0, ey0, ex1, ey1 = x0 - px, y0 - py, x1 - px, y1 - py
+            u0, v0 = ex0 * tax + ey0 * tay, ex0 * nax + ey0 * nay
+            u1, v1 = ex1 * tax + ey1 * tay, ex1 * nax + ey1 * nay
+            crosses = _segments_hit_footprints(u0, v0, u1, v1, half_w + m_stem, -outer - m_stem,
+                                               outer + m_stem)
+            zero = jnp.zeros((), dt)
+            depth = m_stem - jnp.minimum(
+                jnp.minimum(sdf(u0, jnp.abs(v0), zero, outer), sdf(u1, jnp.abs(v1), zero, outer)),
+                sdf(0.5 * (u0 + u1), jnp.abs(0.5 * (v0 + v1)), zero, outer))
+            return hit | (crosses & m), jnp.maximum(pen, jnp.where(m, depth, -jnp.inf))
+
+        seg_hit, seg_pen = _fold(segment_step, (jnp.zeros(s.shape, bool), neg),
+                                 (seg[:, :, 0, 0], seg[:, :, 0, 1], seg[:, :, 1, 0], seg[:, :, 1, 1],
+                                  batch.segment_mask), unroll_max=_VARIANT_UNROLL, unroll=_VARIANT_UNROLL)
+        ok = (tomato_pen <= 0) & ~seg_hit
+        pen = jnp.where(ok, 0.0, jnp.maximum(jnp.maximum(tomato_pen, seg_pen), 0.0)) / ppm   # mm
+        return ok, pen
+
+    variant_clear, variant_pen = jax.lax.map(variant, (var_open, var_off))          # (V, B, C)
+    vshape = (len(OPENING_FRACTIONS), n_off)
+    # Per position: the first clear variant in preference order, else the least obstructed one.
+    any_clear = jnp.any(variant_clear, axis=0)
+    best = jnp.where(any_clear, jnp.argmax(variant_clear, axis=0),
+                     jnp.argmin(variant_pen, axis=0)).astype(jnp.int32)           # (B, C)
+    penetration = jnp.take_along_axis(variant_pen, best[None], axis=0)[0]
+    k_open, a_off = best // vshape[1], best % vshape[1]
+    offset = offsets[a_off]
+    angle = wrap_half_pi(jnp.arctan2(ny, nx) + offset)
+    clear = any_clear
 
     com, has_tomatoes = center_of_mass(batch.centers, batch.radii, batch.tomato_mask)
     dist = jnp.sqrt(jnp.sum((p - com[:, None, :]) ** 2, axis=-1))    # (B, C)
-    return {"xy": p, "tangent": jnp.stack([tx, ty], -1), "angle": wrap_half_pi(jnp.arctan2(ny, nx)),
+    return {"xy": p, "tangent": jnp.stack([tx, ty], -1), "angle": angle,
+            "stem_angle": wrap_half_pi(jnp.arctan2(ny, nx)),
             "caged": caged, "spaced": spaced, "clear": clear, "distance": dist,
-            "com": com, "has_tomatoes": has_tomatoes}
+            "penetration": penetration, "opening": openings[k_open], "offset": offset,
+            "variant": best, "com": com, "has_tomatoes": has_tomatoes}
 
 
 def score_candidates(batch: TrussBatch, gripper: jax.Array) -> GraspBatch:
@@ -267,11 +365,23 @@ def score_candidates(batch: TrussBatch, gripper: jax.Array) -> GraspBatch:
     """
     s, valid, has_pair, needed = candidate_positions(batch, gripper)
     e = evaluate_positions(batch, gripper, s)
+    g = jnp.asarray(gripper, batch.centers.dtype)
+    cap = g[10] if g.shape[0] > 10 else jnp.zeros((), g.dtype)
     caged, spaced, clear, dist = (e["caged"] & valid, e["spaced"] & valid, e["clear"] & valid,
                                   e["distance"])
-    feasible = caged & spaced & clear & e["has_tomatoes"][:, None]
-    idx = jnp.argmin(jnp.where(feasible, dist, jnp.inf), axis=1).astype(jnp.int32)
-    found = jnp.any(feasible, axis=1)
+    usable = caged & spaced & e["has_tomatoes"][:, None]
+    feasible = usable & clear
+    pen = e["penetration"]
+    # Lexicographic: clear candidates first (closest to the CoM), else the least-obstructed one
+    # within the cap (closest to the CoM among equal penetrations).
+    obstructed = usable & ~clear & (pen <= cap) & (cap > 0)
+    found_clear = jnp.any(feasible, axis=1)
+    idx_clear = jnp.argmin(jnp.where(feasible, dist, jnp.inf), axis=1)
+    key = jnp.where(obstructed, pen, jnp.inf)
+    tie = obstructed & (key <= jnp.min(key, axis=1, keepdims=True))
+    idx_obst = jnp.argmin(jnp.where(tie, dist, jnp.inf), axis=1)
+    idx = jnp.where(found_clear, idx_clear, idx_obst).astype(jnp.int32)
+    found = found_clear | jnp.any(obstructed, axis=1)
     pick = lambda a: jnp.take_along_axis(a, idx[:, None], axis=1)[:, 0]  # noqa: E731
     p = e["xy"]
     xy = jnp.where(found[:, None], jnp.take_along_axis(p, idx[:, None, None], axis=1)[:, 0], 0.0)
@@ -283,7 +393,11 @@ def score_candidates(batch: TrussBatch, gripper: jax.Array) -> GraspBatch:
         s=jnp.where(found, pick(s), 0.0), index=idx, com=e["com"],
         distance=jnp.where(found, pick(dist), jnp.inf),
         cand_xy=p, cand_s=s, cand_angle=e["angle"], caged=caged, spaced=spaced, clear=clear,
-        feasible=feasible, cand_distance=dist, cand_valid=valid, needed=needed)
+        feasible=feasible, cand_distance=dist, cand_valid=valid, needed=needed,
+        winner_clear=found_clear, penetration=jnp.where(found, pick(pen), 0.0),
+        opening=jnp.where(found, pick(e["opening"]), 0.0),
+        offset=jnp.where(found, pick(e["offset"]), 0.0),
+        cand_penetration=pen, cand_opening=e["opening"], cand_offset=e["offset"])
 
 
 #: Compiled :func:`score_candidates`; recompiles only when a padded size (B, N, K, J, S, C) changes.

@@ -29,7 +29,8 @@ from vinejax.paths import PX150_DIR
 GRIPPER_JSON = PX150_DIR / "gripper.json"
 
 _FIELDS = ("finger_width_mm", "finger_thickness_mm", "opening_mm", "space_mm",
-           "stem_margin_mm", "tomato_margin_mm", "finger_depth_mm")
+           "stem_margin_mm", "tomato_margin_mm", "finger_depth_mm", "stem_width_mm",
+           "position_error_mm", "angle_step_deg", "max_penetration_mm")
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,15 @@ class GripperParams:
         tomato_margin_mm: clearance kept between a finger and a tomato's effective disc.
         finger_depth_mm: how far the fingertips reach below the peduncle's underside (sets the
             effective tomato discs; a value >= the radius gives the full disc).
+        stem_width_mm: peduncle thickness the open fingers must straddle.
+        position_error_mm: positioning error of the arm the open fingers must absorb on each
+            side: the narrowest opening tried is ``stem_width + 2 * position_error``
+            (:attr:`min_opening_mm`), the widest ``opening_mm``.
+        angle_step_deg: step of the approach-angle offsets tried around the stem-aligned
+            closing direction (0, +-step, +-2 step); 0 = stem-aligned only.
+        max_penetration_mm: when no candidate is clear, the least-obstructed one satisfying
+            (a) and (b) is returned (``extra["clear"] = False``) if its fingers penetrate the
+            obstacles by at most this much; 0 = only clear grasps (the strict rule (c)).
     """
 
     finger_width_mm: float = 8.0
@@ -54,6 +64,10 @@ class GripperParams:
     stem_margin_mm: float = 1.5
     tomato_margin_mm: float = 0.0
     finger_depth_mm: float = 3.0
+    stem_width_mm: float = 4.0
+    position_error_mm: float = 6.0
+    angle_step_deg: float = 10.0
+    max_penetration_mm: float = 1000.0
 
     def __post_init__(self) -> None:
         for name in _FIELDS:
@@ -64,11 +78,22 @@ class GripperParams:
                      "finger_depth_mm"):
             if getattr(self, name) <= 0:
                 raise InputError(f"gripper: {name} must be positive, got {getattr(self, name)}")
-        if self.stem_margin_mm < 0 or self.tomato_margin_mm < 0:
-            raise InputError("gripper: margins must be >= 0")
+        for name in ("stem_margin_mm", "tomato_margin_mm", "stem_width_mm", "position_error_mm",
+                     "max_penetration_mm"):
+            if getattr(self, name) < 0:
+                raise InputError(f"gripper: {name} must be >= 0, got {getattr(self, name)}")
+        if not 0 <= self.angle_step_deg <= 22.5:
+            raise InputError(f"gripper: angle_step_deg must be in [0, 22.5] (offsets up to 45 deg), "
+                             f"got {self.angle_step_deg}")
         if self.space_mm <= self.finger_width_mm:
             raise InputError(f"gripper: space_mm (L = {self.space_mm}) must exceed "
                              f"finger_width_mm ({self.finger_width_mm})")
+
+    @property
+    def min_opening_mm(self) -> float:
+        """Narrowest opening tried: the stem plus the positioning error on each side (never more
+        than ``opening_mm``)."""
+        return min(self.opening_mm, self.stem_width_mm + 2.0 * self.position_error_mm)
 
     @classmethod
     def default(cls) -> "GripperParams":

@@ -50,8 +50,16 @@ def grasp_from_batch(result: GraspBatch, i: int, px_per_mm: float) -> Grasp2D:
         "com": [float(v) for v in np.asarray(result.com[i])],
     }
     if bool(result.found[i]):
+        clear = bool(result.winner_clear[i])
         extra["s_mm"] = float(result.s[i]) / px_per_mm
         extra["com_distance_mm"] = float(result.distance[i]) / px_per_mm
+        extra["clear"] = clear
+        extra["penetration_mm"] = float(result.penetration[i])
+        extra["opening_mm"] = float(result.opening[i])
+        extra["angle_offset_deg"] = math.degrees(float(result.offset[i]))
+        if not clear:
+            extra["note"] = ("no clear candidate: the least-obstructed grasp satisfying caging (a) "
+                             "and space (b); the fingers penetrate tomatoes/pedicels by penetration_mm")
         return Grasp2D(True, np.asarray(result.xy[i], np.float64),
                        wrap_half_pi(float(result.angle[i])), "", extra)
     reason = REASONS[int(result.reason[i])]
@@ -75,7 +83,11 @@ def plan_grasp(features: TrussFeatures, gripper: GripperParams | None = None) ->
     Returns:
         :class:`Grasp2D`: ``xy`` px, ``angle`` = closing direction in the image (rad); or
         ``found=False`` with reason ``no_tomatoes``, ``no_peduncle``, ``no_junction_pair``,
-        ``no_space`` (no place L from the junctions) or ``no_clear_candidate`` (fingers blocked).
+        ``no_space`` (no place L from the junctions) or ``no_clear_candidate`` (fingers blocked
+        beyond ``gripper.max_penetration_mm``). ``extra["clear"]`` says whether the grasp satisfies
+        the clearance rule (c); when False it is the least-obstructed grasp satisfying (a) and (b),
+        with ``extra["penetration_mm"]``; ``extra["opening_mm"]`` and ``extra["angle_offset_deg"]``
+        give the finger opening and the approach-angle offset from the stem-aligned direction.
 
     Raises:
         InputError: NaN coordinates, non-positive radii or px_per_mm.

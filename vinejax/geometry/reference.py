@@ -51,6 +51,58 @@ def _segment_hits_box(p0: np.ndarray, p1: np.ndarray, lo: np.ndarray, hi: np.nda
     return True
 
 
+def _box_signed_distance(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """Signed distance of point q to the box [lo, hi]: outside > 0, inside -(depth to the
+    nearest edge)."""
+    nearest = np.clip(q, lo, hi)
+    if np.any(nearest != q):
+        return float(np.hypot(*(q - nearest)))
+    return -float(min(q[0] - lo[0], hi[0] - q[0], q[1] - lo[1], hi[1] - q[1]))
+
+
+def reference_variants(g: GripperParams) -> list[tuple[float, float]]:
+    """(opening mm, approach-angle offset rad) of the gripper variants, in order of preference:
+    openings from ``opening_mm`` down to ``min_opening_mm`` in 4 steps, each with offsets
+    0, +step, -step, +2 step, -2 step."""
+    out = []
+    for k in range(4):
+        opening = g.opening_mm - k / 3.0 * (g.opening_mm - g.min_opening_mm)
+        for m in (0, 1, -1, 2, -2):
+            out.append((opening, math.radians(m * g.angle_step_deg)))
+    return out
+
+
+def _variant_clearance(p, tangent, opening, offset, centers, radii, segments, g, ppm):
+    """(clear, penetration px) of one gripper variant at grasp point p."""
+    c, sn = math.cos(offset), math.sin(offset)
+    t = np.array([tangent[0] * c - tangent[1] * sn, tangent[0] * sn + tangent[1] * c])
+    normal = np.array([-t[1], t[0]])
+    to_local = np.stack([t, normal])                  # rows: along, across
+    half_w = 0.5 * g.finger_width_mm * ppm
+    inner = 0.5 * opening * ppm
+    outer = inner + g.finger_thickness_mm * ppm
+    m = g.stem_margin_mm * ppm
+    clear, pen = True, -math.inf
+    for side in (1.0, -1.0):
+        lo = np.array([-half_w, inner]) if side > 0 else np.array([-half_w, -outer])
+        hi = np.array([half_w, outer]) if side > 0 else np.array([half_w, -inner])
+        for cen, r in zip(centers, radii):
+            reach = effective_tomato_radius(r, g.finger_depth_mm * ppm) + g.tomato_margin_mm * ppm
+            depth = reach - _box_signed_distance(to_local @ (cen - p), lo, hi)
+            pen = max(pen, depth)
+            if depth > 0:
+                clear = False
+    # Stem segments against the region swept by the closing fingers (both fingers and the gap).
+    lo, hi = np.array([-half_w, -outer]), np.array([half_w, outer])
+    for a, b in segments:
+        la, lb = to_local @ (a - p), to_local @ (b - p)
+        if _segment_hits_box(la, lb, lo - m, hi + m):
+            clear = False
+        for q in (la, lb, 0.5 * (la + lb)):
+            pen = max(pen, m - _box_signed_distance(q, lo, hi))
+    return clear, (0.0 if clear else max(pen, 0.0))
+
+
 def reference_plan(truss: dict[str, Any], gripper: GripperParams | None = None) -> dict[str, Any]:
     """Score every candidate of one truss and pick the winner.
 
@@ -62,7 +114,8 @@ def reference_plan(truss: dict[str, Any], gripper: GripperParams | None = None) 
     Returns:
         dict with found, reason, xy (2,), angle, s, index, com, distance and the per-candidate
         arrays cand_xy (C, 2), cand_s, cand_angle, caged, spaced, clear, feasible, cand_distance,
-        cand_valid (geometry only on valid candidates).
+        cand_valid, cand_penetration (mm), cand_opening (mm), cand_offset (rad) (geometry only on
+        valid candidates); winner_clear, penetration, opening, offset for the winner.
     """
     g = gripper or GripperParams.default()
     ppm = truss["px_per_mm"]
@@ -79,7 +132,9 @@ def reference_plan(truss: dict[str, Any], gripper: GripperParams | None = None) 
     length = step * (len(poly) - 1) if has_ped else 0.0
     out = {k: np.zeros(c, bool) for k in ("caged", "spaced", "clear", "feasible", "cand_valid")}
     out.update(cand_xy=np.zeros((c, 2)), cand_s=np.zeros(c), cand_angle=np.zeros(c),
-               cand_distance=np.zeros(c))
+               cand_distance=np.zeros(c), cand_penetration=np.zeros(c), cand_opening=np.zeros(c),
+               cand_offset=np.zeros(c))
+    variants = reference_variants(g)
     # Candidates: 1 mm apart inside each window [s_j + L, s_{j+1} - L], centred, in order.
     spacing = truss["candidate_spacing_mm"] * ppm
     positions = []
@@ -113,24 +168,38 @@ def reference_plan(truss: dict[str, Any], gripper: GripperParams | None = None) 
         out["cand_distance"][i] = np.hypot(*(p - com)) if com is not None else 0.0
         caged = has_pair and bool(np.any(js < s)) and bool(np.any(js > s))
         spaced = has_pair and bool(np.min(np.abs(js - s)) >= g.space_mm * ppm)
-        clear = True
-        to_local = np.stack([tangent, normal])           # rows: along, across
-        for side in (1.0, -1.0):
-            lo = np.array([-half_w, inner]) if side > 0 else np.array([-half_w, -outer])
-            hi = np.array([half_w, outer]) if side > 0 else np.array([half_w, -inner])
-            for cen, r in zip(centers, radii):
-                q = to_local @ (cen - p)
-                nearest = np.clip(q, lo, hi)
-                reach = effective_tomato_radius(r, g.finger_depth_mm * ppm) + g.tomato_margin_mm * ppm
-                if np.hypot(*(q - nearest)) < reach:
-                    clear = False
-            m = g.stem_margin_mm * ppm
-            for a, b in segments:
-                if _segment_hits_box(to_local @ (a - p), to_local @ (b - p), lo - m, hi + m):
-                    clear = False
+        # Clearance per gripper variant: the first clear one in order of preference, else the
+        # least obstructed (first among equals).
+        scored = [_variant_clearance(p, tangent, o, a, centers, radii, segments, g, ppm) + (o, a)
+                  for o, a in variants]
+        clear_ones = [v for v in scored if v[0]]
+        best = clear_ones[0] if clear_ones else min(scored, key=lambda v: v[1])
+        clear, pen, opening, offset = best
+        angle = angle + offset
+        while angle > math.pi / 2:
+            angle -= math.pi
+        while angle <= -math.pi / 2:
+            angle += math.pi
+        out["cand_angle"][i] = angle
+        out["cand_penetration"][i], out["cand_opening"][i], out["cand_offset"][i] = pen / ppm, opening, offset
         out["caged"][i], out["spaced"][i], out["clear"][i] = caged, spaced, clear
         out["feasible"][i] = caged and spaced and clear and com is not None
-    found = bool(out["feasible"].any())
+    usable = out["caged"] & out["spaced"] & (com is not None)
+    # Lexicographic choice: a clear candidate closest to the CoM; else the least-obstructed
+    # usable one within the penetration cap (closest to the CoM among equal penetrations).
+    best = None
+    for i in range(c):
+        if out["feasible"][i] and (best is None or out["cand_distance"][i] < out["cand_distance"][best]):
+            best = i
+    clear_found = best is not None
+    if best is None and g.max_penetration_mm > 0:
+        for i in range(c):
+            if not usable[i] or out["cand_penetration"][i] > g.max_penetration_mm:
+                continue
+            key = (out["cand_penetration"][i], out["cand_distance"][i])
+            if best is None or key < (out["cand_penetration"][best], out["cand_distance"][best]):
+                best = i
+    found = best is not None
     reason = ""
     if com is None:
         reason = "no_tomatoes"
@@ -142,13 +211,12 @@ def reference_plan(truss: dict[str, Any], gripper: GripperParams | None = None) 
         reason = "no_space"
     elif not found:
         reason = "no_clear_candidate"
-    best = None
-    for i in range(c):
-        if out["feasible"][i] and (best is None or out["cand_distance"][i] < out["cand_distance"][best]):
-            best = i
-    out.update(found=found, reason=reason, com=com, index=best)
+    out.update(found=found, reason=reason, com=com, index=best, winner_clear=clear_found)
     out["xy"] = out["cand_xy"][best] if found else np.zeros(2)
     out["angle"] = float(out["cand_angle"][best]) if found else 0.0
     out["s"] = float(out["cand_s"][best]) if found else 0.0
     out["distance"] = float(out["cand_distance"][best]) if found else math.inf
+    out["penetration"] = float(out["cand_penetration"][best]) if found else 0.0
+    out["opening"] = float(out["cand_opening"][best]) if found else 0.0
+    out["offset"] = float(out["cand_offset"][best]) if found else 0.0
     return out
