@@ -49,7 +49,7 @@ OPENING_FRACTIONS = (0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0)
 #: Approach-angle offsets tried, in multiples of ``angle_step_deg``, in order of preference.
 OFFSET_STEPS = (0.0, 1.0, -1.0, 2.0, -2.0)
 #: Obstacle loops inside the per-variant body are unrolled this far (bounded compile time).
-_VARIANT_UNROLL = 8
+_VARIANT_UNROLL = 4
 #: Number of gripper variants (opening, offset) scored at every candidate position.
 N_VARIANTS = len(OPENING_FRACTIONS) * len(OFFSET_STEPS)
 
