@@ -67,11 +67,29 @@ def _pinhole_on_plane(setup, xy, height):
     return np.array([T[0, 3] - yc, T[1, 3] - xc, T[2, 3] - d])
 
 
+def _fingertip_below_tool():
+    """From the URDF: how far the finger boxes reach past the tool point along the tool x axis."""
+    import yourdfpy
+
+    from vinejax.paths import PX150_URDF
+
+    urdf = yourdfpy.URDF.load(str(PX150_URDF), build_scene_graph=False, load_meshes=False)
+    col = urdf.link_map["px150/left_finger_link"].collisions[0]
+    tip_x = col.origin[0, 3] + col.geometry.box.size[0] / 2  # fingers_link frame (finger joint at 0)
+    tool_x = urdf.joint_map["ee_gripper"].origin[0, 3]
+    return tip_x - tool_x
+
+
 def test_plan_pose_and_joint_targets(planned, planner, setup):
     res, frame, truss = planned
     assert res.ok and res.failure == "" and set(res.targets) == set(STAGES)
     h = setup.extra["peduncle_height_m"]
-    np.testing.assert_allclose(res.pose.position, _pinhole_on_plane(setup, res.grasp.xy, h), atol=1e-3)
+    # The grasp pixel's ray meets the stem plane at (x, y); the tool point sits above the stem so
+    # the fingertips end finger_depth below its underside (the clearance test's assumption).
+    g = planner.gripper
+    tip_z = h - 1e-3 * (g.stem_width_mm / 2 + g.finger_depth_mm)
+    expected = _pinhole_on_plane(setup, res.grasp.xy, h) + [0, 0, tip_z + _fingertip_below_tool() - h]
+    np.testing.assert_allclose(res.pose.position, expected, atol=1e-3)
     assert res.depth_source == "depth"
     # FK of every joint target: tool at its position, pointing straight down, fingers closing
     # along the planned closing direction (tool y axis, modulo pi: the gripper is symmetric).

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import jax
@@ -27,6 +27,10 @@ from vinejax.features import Grasp2D, TrussFeatures
 STAGES = ("pre_grasp", "grasp", "lift", "place", "pre_place")
 #: The tool of the PincherX 150 whose pose the grasp fixes (between the finger tips).
 TOOL_LINK = "px150/ee_gripper_link"
+#: How far the fingertips reach below the tool point ``ee_gripper_link`` when the tool points
+#: down: the finger boxes of px150.urdf end 40 mm below ``fingers_link``, the tool point is
+#: 27.575 mm below it, so 12.4 mm.
+FINGERTIP_BELOW_TOOL_M = 0.040 - 0.027575
 #: Padded sizes of the grasp core's batch (tomatoes N, junctions J, stem segments S) and its
 #: candidate count: one compiled shape for every ordinary truss (the core's own buckets would
 #: compile a new shape for a truss with more tomatoes or a longer stem).
@@ -70,6 +74,10 @@ class MotionParams:
         height_range_m: accepted grasp heights above the table from depth; outside, the set-up's
             nominal peduncle height is used instead (a depth hole or an outlier).
         ik_pos_tol_m / ik_rot_tol_rad: a target counts as reachable within these IK errors.
+        tool_above_stem_m: height of the tool point above the peduncle's centre line at the
+            grasp; None = derived from the gripper so that the fingertips reach exactly
+            ``finger_depth_mm`` below the stem's underside, the depth the grasp core's clearance
+            test assumes (``FINGERTIP_BELOW_TOOL_M - stem_width/2 - finger_depth`` = 7.4 mm).
     """
 
     approach_m: float = 0.06
@@ -79,6 +87,7 @@ class MotionParams:
     height_range_m: tuple[float, float] = (0.005, 0.15)
     ik_pos_tol_m: float = 0.002
     ik_rot_tol_rad: float = 0.035
+    tool_above_stem_m: float | None = None
 
 
 @dataclass
@@ -307,6 +316,7 @@ class Planner:
         except (LimitError, InputError) as e:
             timing["lift"] = (time.perf_counter() - t0) * 1e3
             return PlanResult(False, "planning", f"lift: {e}", features, grasp, timing_ms=timing)
+        pose = self._raise_to_finger_depth(pose)
         timing["lift"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         result = self._solve_targets(features, grasp, pose)
@@ -314,6 +324,20 @@ class Planner:
         result.timing_ms = timing
         result.depth_source = source
         return result
+
+    def _raise_to_finger_depth(self, pose: Any) -> Any:
+        """Shift the lifted grasp (pre-grasp and lift too) up from the stem's centre line so the
+        fingertips end ``finger_depth_mm`` below the stem's underside, as the clearance test
+        assumed. (A depth reading of a 3–6 mm stem is taken as its centre line: the D435 does
+        not resolve it better.)"""
+        g = self.gripper
+        up = self.motion.tool_above_stem_m
+        if up is None:
+            up = FINGERTIP_BELOW_TOOL_M - 1e-3 * (g.stem_width_mm / 2 + g.finger_depth_mm)
+        dz = np.array([0.0, 0.0, up])
+        pose.extra["tool_above_stem_m"] = float(up)
+        return replace(pose, position=pose.position + dz, pre_grasp=pose.pre_grasp + dz,
+                       lift=pose.lift + dz)
 
     def _solve_targets(self, features: TrussFeatures, grasp: Grasp2D, pose: Any) -> PlanResult:
         from vinejax.geometry.lift import roll_for_closing_angle
