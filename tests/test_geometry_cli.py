@@ -79,6 +79,14 @@ def test_plan_refuses_to_overwrite_and_reports_errors(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith("vinejax: error:") and "radii" in err and len(err.splitlines()) == 1
     assert main(["plan", str(tmp_path / "missing.json")]) == 2
+    # in a batch, the bad file costs one line and the good ones are still planned (exit 1)
+    capsys.readouterr()
+    out2 = tmp_path / "out2"
+    assert main(["plan", str(src / "000.json"), str(bad), "--out", str(out2)]) == 1
+    err = capsys.readouterr().err
+    assert "failed: bad.json" in err and "1 unreadable" in err
+    assert json.loads((out2 / "000.json").read_text())["grasp"]["found"] in (True, False)
+    assert not (out2 / "bad.json").exists()
 
 
 def test_plan_command_line_entry_point(tmp_path):

@@ -91,7 +91,24 @@ def run_plan(args: argparse.Namespace) -> int:
         if clash and not args.force:
             raise InputError(f"{clash[0]} exists (use --force to overwrite)")
         args.out.mkdir(parents=True, exist_ok=True)
-    features = [TrussFeatures.load(p) for p in files]
+    # A bad file costs one line; the rest of the batch is still planned.
+    features, good, errors = [], [], []
+    for src, dst in zip(files, targets):
+        try:
+            f = TrussFeatures.load(src)
+            pack_features([f])  # validates radii, coordinates, scale
+            features.append(f)
+            good.append((src, dst))
+        except InputError as e:
+            errors.append(f"{src.name}: {e}")
+    if len(errors) == len(files) == 1:
+        raise InputError(errors[0])
+    for e in errors:
+        print(f"failed: {e}", file=sys.stderr)
+    if not features:
+        raise InputError(f"none of the {len(files)} features files is usable")
+    bad = len(errors)
+    files, targets = [s for s, _ in good], [d for _, d in good]
     t0 = time.perf_counter()
     batch = pack_features(features)
     result = plan_batch(batch, gripper)
@@ -120,5 +137,6 @@ def run_plan(args: argparse.Namespace) -> int:
             if png.exists() and not args.force:
                 raise InputError(f"{png} exists (use --force to overwrite)")
             cv2.imwrite(str(png), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
-    print(f"{n_found}/{len(files)} trusses with a grasp", file=sys.stderr)
-    return 0
+    print(f"{n_found}/{len(files)} trusses with a grasp" + (f", {bad} unreadable" if bad else ""),
+          file=sys.stderr)
+    return 1 if bad else 0
