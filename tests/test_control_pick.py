@@ -97,6 +97,10 @@ def test_success_runs_the_whole_sequence(arm_emu, planner, setup, good_truss):
     grasp_q = np.asarray(rec["plan"]["joint_targets"]["grasp"])
     ticks = emu.goals(4)  # elbow goals, ticks: 2048 at zero, 4096 per turn
     assert any(abs(t - (2048 + grasp_q[2] * 4096 / (2 * np.pi))) <= 1.5 for t in ticks)
+    # the fingers opened as wide as the grasp core assumed: pads 2 (q - 19.5 mm) apart
+    opening_mm = rec["features"]["grasp"]["opening_mm"]
+    finger = next(m for m in rec["motions"] if m["step"] == "open")["finger_m"]
+    assert 2 * (finger - 0.0195) * 1e3 == pytest.approx(opening_mm, abs=1e-6)
 
 
 def test_overload_is_classified_and_recovered(arm_emu, planner, setup, good_truss):

@@ -218,6 +218,23 @@ def test_gripper_closes_and_opens_to_the_finger_limits(sim):
     assert emu.register(8, "goal_pwm") == 0
 
 
+def test_gripper_opens_to_a_commanded_width(sim):
+    # The grasp core may choose a narrower opening to clear a pedicel: open to it from closed,
+    # narrow to another from there, and stop with no PWM left on.
+    arm, emu = sim
+    arm.close_gripper()
+    f1 = arm.open_gripper(finger_m=0.0275)
+    assert f1 == pytest.approx(0.0275, abs=1e-3)
+    assert emu.register(8, "goal_pwm") == 0 and not arm.gripper_holding
+    arm.open_gripper()
+    f2 = arm.open_gripper(finger_m=0.030)
+    assert f2 == pytest.approx(0.030, abs=1e-3)
+    assert emu.register(8, "goal_pwm") == 0 and not arm.gripper_holding
+    assert arm.read_state().gripper == pytest.approx(f2, abs=1e-4)
+    lo, hi = TABLE.gripper.finger_limits_m
+    assert arm.open_gripper(finger_m=1.0) == pytest.approx(hi, abs=6e-4)  # clipped to the limit
+
+
 def test_gripper_holds_an_object_with_pwm(sim):
     arm, emu = sim
     emu.set_gripper_obstacle(0.024)

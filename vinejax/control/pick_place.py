@@ -15,6 +15,7 @@ never left limp in mid-air.
 
 from __future__ import annotations
 
+import math
 import signal
 import time
 from collections.abc import Callable
@@ -33,6 +34,20 @@ from vinejax.errors import CameraError, DriverError, InputError, LimitError, Ser
 SEQUENCE = (("pre_grasp", "move"), ("open", "open"), ("grasp", "move"), ("close", "close"),
             ("lift", "move"), ("place", "move"), ("release", "open"), ("pre_place", "move"),
             ("home", "home"))
+
+
+#: Inner fingertip distance = 2 * (finger position - FINGER_INNER_OFFSET_M): with the fingers at
+#: their open limit (0.037 m) the pads are 35 mm apart (the paper authors' open width).
+FINGER_INNER_OFFSET_M = 0.0195
+
+
+def grasp_finger_m(grasp: Any) -> float | None:
+    """Finger position (m) that opens the pads to the opening the grasp core chose
+    (``extra["opening_mm"]``), or None (fully open) when the grasp does not say."""
+    opening_mm = (getattr(grasp, "extra", None) or {}).get("opening_mm")
+    if opening_mm is None or not math.isfinite(float(opening_mm)):
+        return None
+    return FINGER_INNER_OFFSET_M + float(opening_mm) / 2000.0
 
 
 @dataclass(frozen=True)
@@ -182,7 +197,11 @@ class PickPlace:
                     step.update(reached=reached, max_err_rad=err)
                     step["ok"] = reached and err <= self.act.tol_rad
                 elif kind == "open":
-                    self.arm.open_gripper()
+                    if name == "open":  # before the grasp: only as wide as the planner assumed
+                        step["finger_m"] = grasp_finger_m(plan.grasp)
+                        self.arm.open_gripper(finger_m=step["finger_m"])
+                    else:
+                        self.arm.open_gripper()
                     self.holding = False
                     step["ok"] = True
                 elif kind == "close":

@@ -19,6 +19,7 @@ servo's maximum torque (−1..1), gripper as the finger position in m from the g
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -705,8 +706,12 @@ class PincherArm:
             bits = self._read_value(self._grip.id, ADDR_HARDWARE_ERROR, 1)
             raise self._fault(self._grip.id, self._hardware_reason(self._grip.id, bits))
 
-    def _run_gripper(self, pwm: int, timeout_s: float) -> float:
+    def _run_gripper(self, pwm: int, timeout_s: float, stop_ticks: int | None = None) -> float:
+        """Drive the gripper by PWM until ``stop_ticks`` (default: the finger limit in the
+        direction of ``pwm``), a stall, or the timeout."""
         opening = pwm > 0
+        if stop_ticks is None:
+            stop_ticks = self._grip_open_ticks if opening else self._grip_closed_ticks
         with self._lock:
             self._check_open()
             self._set_gripper_pwm(pwm)
@@ -715,8 +720,8 @@ class PincherArm:
             while True:
                 ticks = self._gripper_ticks()
                 now = time.monotonic()
-                if opening and ticks >= self._grip_open_ticks or (not opening and ticks <= self._grip_closed_ticks):
-                    self._set_gripper_pwm(0)  # the finger limit: stop pushing
+                if opening and ticks >= stop_ticks or (not opening and ticks <= stop_ticks):
+                    self._set_gripper_pwm(0)  # the target or the finger limit: stop pushing
                     self.gripper_holding = False
                     break
                 history.append((now, ticks))
@@ -737,9 +742,27 @@ class PincherArm:
             ticks = self._gripper_ticks()  # where it came to rest
             return self.table.gripper.finger_from_angle(float(self.table.ticks_to_rad(ticks)))
 
-    def open_gripper(self, timeout_s: float = 3.0) -> float:
-        """Open by PWM until the open finger limit (0.037 m); returns the finger position (m)."""
-        return self._run_gripper(self.table.gripper.pwm_open, timeout_s)
+    def open_gripper(self, timeout_s: float = 3.0, finger_m: float | None = None) -> float:
+        """Open by PWM until the open finger limit (0.037 m), or only to ``finger_m`` (m, each
+        finger's distance from the centre, clipped to the finger limits; from a wider opening
+        the fingers close to it). Returns the finger position (m)."""
+        g = self.table.gripper
+        if finger_m is None:
+            return self._run_gripper(g.pwm_open, timeout_s)
+        if not math.isfinite(finger_m):
+            raise LimitError(f"gripper opening must be finite, got {finger_m}")
+        lo, hi = (g.angle_from_finger(v) for v in g.finger_limits_m)
+        target = int(self.table.rad_to_ticks(min(max(g.angle_from_finger(finger_m), lo), hi)))
+        now = self._gripper_ticks()
+        if abs(now - target) <= 2:
+            return g.finger_from_angle(float(self.table.ticks_to_rad(now)))
+        pwm = g.pwm_open if now < target else g.pwm_close
+        pos = self._run_gripper(pwm, timeout_s, stop_ticks=target)
+        if self.gripper_holding:  # narrowed onto something: opening to a width never grips
+            with self._lock:
+                self._set_gripper_pwm(0)
+            self.gripper_holding = False
+        return pos
 
     def close_gripper(self, timeout_s: float = 3.0) -> float:
         """Close by PWM until the closed finger limit (PWM then 0) or an object stops the fingers
