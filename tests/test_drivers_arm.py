@@ -168,6 +168,7 @@ def test_too_fast_move_is_stretched_to_the_velocity_limit(sim):
     arm, emu = sim
     q = np.array([2.0, -1.8, 1.55, 0.8, 0.0])
     arm.move(q, duration_s=0.2, wait=False)
+    arm.read_state()  # a round trip: the emulator has handled the (reply-less) Sync Write before it
     limit = 131 * 0.229 * 2 * math.pi / 60
     assert emu.register(1, "profile_velocity") >= 2.0 / limit / 0.75 * 1000
 
