@@ -120,6 +120,31 @@ def test_overload_is_classified_and_recovered(arm_emu, planner, setup, good_trus
     assert second["outcome"] == "success", second["reason"]
 
 
+def test_blocked_joint_is_a_control_failure_and_recovered(arm_emu, planner, setup, good_truss):
+    # Something in the way of one joint: the pre-grasp is not reached within tolerance -> the
+    # paper's "control" failure, then reboot / open / home (home stays reachable) and a success.
+    arm, emu = arm_emu
+    frame = SimTrussCamera(setup, source=lambda k: good_truss).get_frame()
+    pre = planner.plan(frame.rgb, frame.depth_m).targets["pre_grasp"]
+    j = int(np.argmax(np.abs(pre[:4])))  # the joint that travels farthest from home (0)
+    assert abs(pre[j]) > 0.1
+    half = pre[j] / 2
+    lo, hi = (None, half) if half > 0 else (half, None)
+
+    def block(trial):
+        emu.block_joint(ARM_JOINTS[j], lo, hi) if trial == 0 else emu.block_joint(ARM_JOINTS[j])
+
+    routine = _routine(arm, planner, setup, good_truss, before_attempt=block)
+    first = routine.attempt(0)
+    assert first["outcome"] == "control", first["reason"]
+    step = next(m for m in first["motions"] if m["step"] == "pre_grasp")
+    assert not step["ok"] and step["max_err_rad"] > ACT.tol_rad
+    assert first["recovery"]["ok"] and first["recovery"]["steps"] == ["reboot", "open", "home"]
+    np.testing.assert_allclose(_angles(emu), 0.0, atol=0.03)  # recovered at home
+    second = routine.attempt(1)
+    assert second["outcome"] == "success", second["reason"]
+
+
 def test_unreachable_grasp_sends_no_goal(arm_emu, planner, setup, good_truss):
     arm, emu = arm_emu
     far = replace(setup, T_base_cam=setup.T_base_cam.copy())
