@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -11,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from vinejax.errors import InputError
+from vinejax.jsonio import read_json
 from vinejax.paths import CALIB_DIR
 
 #: The set-up file used when none is given: D435 colour intrinsics at 1280×720 and a nominal
@@ -73,14 +73,7 @@ class CameraSetup:
     @classmethod
     def load(cls, path: str | Path | None = None) -> "CameraSetup":
         p = Path(path) if path is not None else DEFAULT_SETUP
-        try:
-            d = json.loads(p.read_text())
-        except FileNotFoundError:
-            raise InputError(f"{p}: no such calibration file") from None
-        except IsADirectoryError:
-            raise InputError(f"{p}: is a folder, not a calibration file") from None
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise InputError(f"{p}: not valid JSON ({e})") from None
+        d = read_json(p, "calibration file")
         if not isinstance(d, dict):
             raise InputError(f"{p}: expected a JSON object with intrinsics and T_base_cam")
         try:

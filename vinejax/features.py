@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from vinejax.errors import InputError
+from vinejax.jsonio import read_json
 
 #: Machine-readable status values of a features record.
 STATUSES = ("ok", "no_truss", "no_tomatoes", "no_peduncle", "no_grasp", "bad_image", "several_trusses")
@@ -175,14 +176,7 @@ class TrussFeatures:
     def load(cls, path: str | Path) -> "TrussFeatures":
         """Read a features JSON file; :class:`InputError` if missing or malformed."""
         p = Path(path)
-        try:
-            d = json.loads(p.read_text())
-        except FileNotFoundError:
-            raise InputError(f"{p}: no such file") from None
-        except IsADirectoryError:
-            raise InputError(f"{p}: is a folder, not a features JSON file") from None
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise InputError(f"{p}: not valid JSON ({e})") from None
+        d = read_json(p, "features JSON file")
         try:
             return cls.from_json(d)
         except InputError as e:

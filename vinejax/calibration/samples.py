@@ -23,6 +23,7 @@ import numpy as np
 
 from vinejax.camera_model import Intrinsics
 from vinejax.errors import InputError
+from vinejax.jsonio import read_json
 
 N_JOINTS = 5
 
@@ -160,12 +161,5 @@ class CalibrationSamples:
     @classmethod
     def load(cls, path: str | Path) -> "CalibrationSamples":
         p = Path(path)
-        try:
-            d = json.loads(p.read_text())
-        except FileNotFoundError:
-            raise InputError(f"{p}: no such samples file") from None
-        except IsADirectoryError:
-            raise InputError(f"{p}: is a folder, not a samples file") from None
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise InputError(f"{p}: not valid JSON ({e}); fix or re-record the samples") from None
+        d = read_json(p, "samples file", hint="fix or re-record the samples")
         return cls.from_json(d, str(p))

@@ -17,6 +17,7 @@ import numpy as np
 
 from vinejax.errors import InputError
 from vinejax.features import TrussFeatures
+from vinejax.jsonio import read_json
 from vinejax.vision.detect import PX_PER_MM_RANGE
 
 LABELME_VERSION = "4.5.6"
@@ -121,14 +122,7 @@ def read_labelme(path: str | Path, px_per_mm: float | None = None) -> TrussFeatu
         InputError: missing or malformed file, or no scale available.
     """
     p = Path(path)
-    try:
-        d = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{p}: no such label file") from None
-    except IsADirectoryError:
-        raise InputError(f"{p}: is a folder, not a label file") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise InputError(f"{p}: not valid JSON ({e.__class__.__name__})") from None
+    d = read_json(p, "label file")
     if px_per_mm is None:
         px_per_mm = read_px_per_mm(info_path(p))
     elif not (math.isfinite(float(px_per_mm)) and float(px_per_mm) > 0):

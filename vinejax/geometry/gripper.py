@@ -14,7 +14,6 @@ where the ball is higher than the fingertip, d < sqrt(D (2R - D)) (D = depth, R 
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -23,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from vinejax.errors import InputError
+from vinejax.jsonio import read_json
 from vinejax.paths import PX150_DIR
 
 #: The PincherX 150 gripper description read by :meth:`GripperParams.default`.
@@ -104,12 +104,7 @@ class GripperParams:
     def load(cls, path: str | Path) -> "GripperParams":
         """Read the fields of :class:`GripperParams` from a JSON file (other keys ignored)."""
         p = Path(path)
-        try:
-            d = json.loads(p.read_text())
-        except FileNotFoundError:
-            raise InputError(f"{p}: no such gripper file") from None
-        except json.JSONDecodeError as e:
-            raise InputError(f"{p}: not valid JSON ({e})") from None
+        d = read_json(p, "gripper file")
         try:
             return cls(**{k: float(d[k]) for k in _FIELDS if k in d})
         except (TypeError, ValueError):
