@@ -185,6 +185,10 @@ def detect(image_rgb: np.ndarray, px_per_mm: float, *, image_name: str | None = 
     _to_original(out, crop, toms, ped)
     if _second_peduncle(ped, ppm, p):  # a hint only: a broken or forked stem looks alike
         out.extra.setdefault("notes", []).append("a long stem besides the peduncle: two trusses may touch")
+    n_far = _tomatoes_far_from_peduncle(out, p.foreign_gap_mm * ppm)
+    if n_far >= p.foreign_count:
+        warnings.append(f"{n_far} tomatoes hang more than {p.foreign_gap_mm:g} mm from the "
+                        "peduncle: two trusses touch; features of one of them")
     if len(out.radii) == 0:
         out.status, out.extra["reason"] = "no_tomatoes", "no circle passed the tomato tests"
     elif len(out.peduncle) == 0:
@@ -208,6 +212,19 @@ def _to_original(out: TrussFeatures, crop: RotatedCrop, toms: TomatoResult, ped:
     out.ends = crop.to_original(ped.ends)
     out.branches = [crop.to_original(b) for b in ped.branches]
     out.extra["tails"] = [[float(x), float(y)] for x, y in crop.to_original(ped.tails)]
+
+
+def _tomatoes_far_from_peduncle(f: TrussFeatures, gap_px: float) -> int:
+    """How many tomatoes have their rim more than ``gap_px`` from the peduncle polyline (px, any
+    frame): they cannot hang from it on a pedicel."""
+    path = np.asarray(f.peduncle, float)
+    if len(path) < 2 or len(f.radii) == 0:
+        return 0
+    a, ab = path[:-1], np.diff(path, axis=0)                                   # (K-1, 2)
+    rel = np.asarray(f.centers, float)[:, None, :] - a[None]                    # (N, K-1, 2)
+    t = np.clip((rel * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-9), 0.0, 1.0)
+    dist = np.linalg.norm(rel - t[..., None] * ab, axis=-1).min(axis=1)        # (N,)
+    return int(np.sum(dist - np.asarray(f.radii, float) > gap_px))
 
 
 def _second_peduncle(ped: PeduncleResult, ppm: float, p: VisionParams) -> bool:

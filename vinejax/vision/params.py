@@ -52,6 +52,9 @@ class VisionParams:
             calyx.
         min_pedicel_width_mm: a side branch reaching no calyx must be at least this wide.
         second_stem_mm: a stem path this long left beside the peduncle means a second truss.
+        foreign_gap_mm / foreign_count: at least ``foreign_count`` tomatoes whose rims lie more
+            than ``foreign_gap_mm`` from the peduncle hang from another stem: two trusses touch
+            (a pedicel is 10–30 mm long).
         refine_junctions: place a junction where its pedicel's centre line meets the peduncle.
     """
 
@@ -89,6 +92,8 @@ class VisionParams:
     calyx_reach: float = 0.3
     min_pedicel_width_mm: float = 3.0
     second_stem_mm: float = 60.0
+    foreign_gap_mm: float = 30.0
+    foreign_count: int = 3
     refine_junctions: bool = True
 
     @classmethod
