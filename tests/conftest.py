@@ -19,3 +19,21 @@ def real_dir():
     if d is None:
         pytest.skip("../shared/data/real is not present")
     return d
+
+
+@pytest.fixture(scope="session")
+def setup():
+    """The default camera set-up (calib/default.json)."""
+    from vinejax.camera_model import CameraSetup
+
+    return CameraSetup.load()
+
+
+@pytest.fixture(scope="session")
+def planner(setup):
+    """One warmed-up Planner on the default set-up, shared by the control tests (JIT once)."""
+    from vinejax.control.planner import Planner
+
+    p = Planner(setup=setup)
+    p.warmup()
+    return p

@@ -14,7 +14,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from vinejax.camera_model import CameraSetup
 from vinejax.cli import main
 from vinejax.control.log import OUTCOMES, PickLog, attempts, read_log, replay
 from vinejax.control.pick_place import SEQUENCE, ActParams, PickPlace, RunAborted
@@ -27,18 +26,6 @@ ARM_IDS = (1, 2, 4, 6, 7)
 ARM_JOINTS = ("waist", "shoulder", "elbow", "wrist_angle", "wrist_rotate")
 SLEEP = np.array([0.0, -1.80, 1.55, 0.8, 0.0])
 ACT = ActParams(move_s=1.0)
-
-
-@pytest.fixture(scope="module")
-def setup():
-    return CameraSetup.load()
-
-
-@pytest.fixture(scope="module")
-def planner(setup):
-    p = Planner(setup=setup)
-    p.warmup()
-    return p
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,6 @@ import jax
 import numpy as np
 import pytest
 
-from vinejax.camera_model import CameraSetup
 from vinejax.control.planner import STAGES, Planner
 from vinejax.control.sim import (
     Reach,
@@ -26,18 +25,6 @@ from vinejax.control.sim import (
 from vinejax.drivers.camera import SimTrussCamera
 from vinejax.errors import InputError
 from vinejax.features import Grasp2D, TrussFeatures
-
-
-@pytest.fixture(scope="module")
-def setup():
-    return CameraSetup.load()
-
-
-@pytest.fixture(scope="module")
-def planner(setup):
-    p = Planner(setup=setup)
-    p.warmup()
-    return p
 
 
 def _frame(setup, seed):
