@@ -41,8 +41,8 @@ def touching_pair(seed: int) -> np.ndarray | None:
 
 
 def test_touching_trusses_are_reported():
-    pairs = [img for img in (touching_pair(s) for s in range(20)) if img is not None]
-    assert len(pairs) >= 8
+    pairs = [img for img in (touching_pair(s) for s in range(60)) if img is not None]
+    assert len(pairs) >= 25
     flagged = [detect(img, PX_PER_MM).status == "several_trusses" for img in pairs]
     assert np.mean(flagged) >= 0.8, f"{sum(flagged)}/{len(flagged)} touching pairs reported"
 
