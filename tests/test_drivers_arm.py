@@ -225,11 +225,11 @@ def test_gripper_opens_to_a_commanded_width(sim):
     arm, emu = sim
     arm.close_gripper()
     f1 = arm.open_gripper(finger_m=0.0275)
-    assert f1 == pytest.approx(0.0275, abs=1e-3)
+    assert f1 == pytest.approx(0.0275, abs=4e-4)
     assert emu.register(8, "goal_pwm") == 0 and not arm.gripper_holding
     arm.open_gripper()
     f2 = arm.open_gripper(finger_m=0.030)
-    assert f2 == pytest.approx(0.030, abs=1e-3)
+    assert f2 == pytest.approx(0.030, abs=4e-4)
     assert emu.register(8, "goal_pwm") == 0 and not arm.gripper_holding
     assert arm.read_state().gripper == pytest.approx(f2, abs=1e-4)
     lo, hi = TABLE.gripper.finger_limits_m

@@ -60,6 +60,11 @@ RPM_UNIT = 0.229  # rev/min per Present Velocity unit
 #: reply window once or twice; a servo that is really gone fails all of them).
 RETRY_PAUSES_S = (0.005, 0.02, 0.05)
 MAX_PROFILE_MS = 32767
+# Opening the PWM-driven gripper to a width (open_gripper(finger_m=...)).
+_GRIPPER_LEAD_TICKS = 60  # the full-PWM pass stops 5.3° short of the width ...
+_GRIPPER_TOL_TICKS = 4  # ... and the fine passes aim within 0.35° (about 0.1 mm of finger)
+_GRIPPER_PASSES = 5
+_GRIPPER_MIN_PWM = 30  # 3.4 %: below this an XL430 barely turns the gripper linkage
 
 
 @dataclass(frozen=True)
@@ -745,7 +750,12 @@ class PincherArm:
     def open_gripper(self, timeout_s: float = 3.0, finger_m: float | None = None) -> float:
         """Open by PWM until the open finger limit (0.037 m), or only to ``finger_m`` (m, each
         finger's distance from the centre, clipped to the finger limits; from a wider opening
-        the fingers close to it). Returns the finger position (m)."""
+        the fingers close to it). Returns the finger position (m).
+
+        A width is reached in passes: full PWM to just short of it, then at a quarter of the
+        PWM, then back at half that again if a late position reading let the fingers overshoot
+        (a PWM-driven finger coasts for as long as a read takes: 1–2 mm at full PWM when the bus
+        retries)."""
         g = self.table.gripper
         if finger_m is None:
             return self._run_gripper(g.pwm_open, timeout_s)
@@ -753,16 +763,32 @@ class PincherArm:
             raise LimitError(f"gripper opening must be finite, got {finger_m}")
         lo, hi = (g.angle_from_finger(v) for v in g.finger_limits_m)
         target = int(self.table.rad_to_ticks(min(max(g.angle_from_finger(finger_m), lo), hi)))
+        lead = _GRIPPER_LEAD_TICKS  # stop the full-PWM pass this far short of the target
+        scale = 1.0
+        t_end = time.monotonic() + timeout_s
         now = self._gripper_ticks()
-        if abs(now - target) <= 2:
-            return g.finger_from_angle(float(self.table.ticks_to_rad(now)))
-        pwm = g.pwm_open if now < target else g.pwm_close
-        pos = self._run_gripper(pwm, timeout_s, stop_ticks=target)
-        if self.gripper_holding:  # narrowed onto something: opening to a width never grips
-            with self._lock:
-                self._set_gripper_pwm(0)
-            self.gripper_holding = False
-        return pos
+        for _ in range(_GRIPPER_PASSES):
+            if abs(now - target) <= _GRIPPER_TOL_TICKS:
+                break
+            opening = now < target
+            stop = target - lead if opening else target + lead
+            if lead and abs(now - target) <= lead:  # already close: go straight to the fine pass
+                lead, scale = 0, scale / 4
+                continue
+            base = g.pwm_open if opening else g.pwm_close
+            pwm = int(math.copysign(max(abs(base) * scale, _GRIPPER_MIN_PWM), base))
+            left = max(t_end - time.monotonic(), 0.2)
+            self._run_gripper(pwm, left, stop_ticks=stop)
+            now = self._gripper_ticks()
+            stalled_on_object = self.gripper_holding
+            if self.gripper_holding:  # narrowed onto something: opening to a width never grips
+                with self._lock:
+                    self._set_gripper_pwm(0)
+                self.gripper_holding = False
+            if stalled_on_object:
+                break
+            lead, scale = 0, scale / 4 if scale == 1.0 else scale / 2
+        return g.finger_from_angle(float(self.table.ticks_to_rad(now)))
 
     def close_gripper(self, timeout_s: float = 3.0) -> float:
         """Close by PWM until the closed finger limit (PWM then 0) or an object stops the fingers
