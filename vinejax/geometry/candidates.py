@@ -19,7 +19,11 @@ offsets 0, +-step, +-2 step around the stem-aligned closing direction (the finge
 stem when they close across it at a modest angle). A position is clear when one variant is; it
 takes the first clear variant in order of preference (widest opening, then smallest offset), else
 the least-obstructed one (penetration depth of the footprints into the tomato discs and stem
-segments, mm).
+segments, mm). Whether a variant is clear is decided exactly by interval tests that share one
+pass over the obstacles among all openings of an approach angle (:func:`_blocked_openings`); the
+graded penetration costs a pass per variant and is only needed to rank blocked positions.
+:mod:`vinejax.geometry.winners` finds the same winners while scoring only the few candidates
+nearest the centre of mass.
 
 Choice (lexicographic): among clear feasible candidates the one closest to the centre of mass
 (balance condition); when none is clear, the least-obstructed candidate satisfying (a) and (b)
@@ -145,29 +149,23 @@ def wrap_half_pi(a: jax.Array) -> jax.Array:
 def interp_polyline(poly: jax.Array, step: jax.Array, s: jax.Array) -> jax.Array:
     """Points at arc lengths ``s (B, C)`` on uniformly resampled polylines ``(B, K, 2)``,
     ``step (B,)`` px per sample; ``s`` is clamped to the polyline. Returns ``(B, C, 2)``."""
-    k = poly.shape[1]
+    b, k = poly.shape[0], poly.shape[1]
     t = jnp.clip(s / jnp.where(step > 0, step, 1.0)[:, None], 0.0, k - 1.0)
     i = jnp.clip(jnp.floor(t), 0, k - 2).astype(jnp.int32)
     frac = (t - i)[..., None]
-    p0 = jnp.take_along_axis(poly, i[..., None], axis=1)
-    p1 = jnp.take_along_axis(poly, i[..., None] + 1, axis=1)
+    # One gather of rows of the flattened (B * K, 2) array: XLA's CPU gather is much faster on
+    # that than take_along_axis over the middle axis.
+    flat = poly.reshape(b * k, 2)
+    row = jnp.arange(b, dtype=jnp.int32)[:, None] * k + i
+    p0, p1 = flat[row], flat[row + 1]
     return p0 + frac * (p1 - p0)
 
 
-def _segments_hit_footprints(u0, v0, u1, v1, h, vlo, vhi):
-    """Do segments (u0, v0)-(u1, v1) meet the box [-h, h] x [vlo, vhi] or its mirror
-    [-h, h] x [-vhi, -vlo]? Separating-axis test (bounding boxes overlap and the box straddles the
-    segment's line), with the line-side terms shared between the two mirrored boxes."""
-    du, dv = u1 - u0, v1 - v0
-    u_overlap = (jnp.maximum(u0, u1) >= -h) & (jnp.minimum(u0, u1) <= h)
-    v_max, v_min = jnp.maximum(v0, v1), jnp.minimum(v0, v1)
-    # f(cu, cv) = cu dv - cv du - w is the signed side of corner (cu, cv) of the segment's line.
-    w = u0 * dv - v0 * du
-    big = h * jnp.abs(dv)
-    p_, q_ = jnp.minimum(vlo * du, vhi * du), jnp.maximum(vlo * du, vhi * du)
-    hit1 = ((v_max >= vlo) & (v_min <= vhi) & (-big - q_ - w <= 0) & (big - p_ - w >= 0))
-    hit2 = ((v_max >= -vhi) & (v_min <= -vlo) & (-big + p_ - w <= 0) & (big + q_ - w >= 0))
-    return u_overlap & (hit1 | hit2)
+def distance_to(p: jax.Array, q: jax.Array) -> jax.Array:
+    """Euclidean distance between points ``p (..., 2)`` and ``q (..., 2)`` (broadcast), written
+    out per coordinate (a reduction over a minor axis of 2 is slow on XLA's CPU backend)."""
+    d = p - q
+    return jnp.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
 
 
 def _fold(step, init, xs, unroll_max: int = 64, unroll: int = 16):
@@ -226,62 +224,127 @@ def candidate_positions(batch: TrussBatch, gripper: jax.Array
     return s, valid, has_pair, needed.astype(jnp.int32)
 
 
-def evaluate_positions(batch: TrussBatch, gripper: jax.Array, s: jax.Array) -> dict[str, jax.Array]:
-    """Grasp geometry and conditions (a), (b), (c) at arc lengths ``s (B, C)`` px.
-
-    Returns a dict of ``(B, C)`` arrays: ``xy (B, C, 2)`` px, ``tangent (B, C, 2)``, ``angle``
-    (closing direction, rad), ``caged``, ``spaced``, ``clear`` (bool), ``distance`` to the centre
-    of mass (px), plus ``com (B, 2)`` and ``has_tomatoes (B,)``.
-    """
-    dt = batch.centers.dtype
-    g = jnp.asarray(gripper, dt)
-    ppm = batch.px_per_mm[:, None]                                   # (B, 1)
-    half_w = 0.5 * g[0] * ppm
-    inner = 0.5 * g[2] * ppm
-    outer = inner + g[1] * ppm
-    space = g[3] * ppm
-    m_stem, m_tom = g[4] * ppm, g[5] * ppm
-    jm, js = batch.junction_mask, batch.junction_s                   # (B, J)
-    has_pair = (jnp.sum(jm, axis=1) >= 2) & batch.peduncle_valid
-
+def stem_tangent(batch: TrussBatch, gripper: jax.Array, s: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Unit stem tangent ``(tx, ty)``, each ``(B, X)``, at arc lengths ``s (B, X)`` px: the chord
+    of the peduncle over the finger width (the gripper aligns with it)."""
+    g = jnp.asarray(gripper, batch.centers.dtype)
+    half_w = 0.5 * g[0] * batch.px_per_mm[:, None]
     step = batch.peduncle_step
     length = step * (batch.peduncle.shape[1] - 1)
-    p = interp_polyline(batch.peduncle, step, s)                      # (B, C, 2)
     ahead = interp_polyline(batch.peduncle, step, jnp.minimum(s + half_w, length[:, None]))
     behind = interp_polyline(batch.peduncle, step, jnp.maximum(s - half_w, 0.0))
     chord = ahead - behind
-    norm = jnp.sqrt(jnp.sum(chord ** 2, axis=-1))
+    norm = distance_to(ahead, behind)
     ok = norm > 0
-    tx = jnp.where(ok, chord[..., 0] / jnp.where(ok, norm, 1.0), 1.0)   # stem tangent
+    tx = jnp.where(ok, chord[..., 0] / jnp.where(ok, norm, 1.0), 1.0)
     ty = jnp.where(ok, chord[..., 1] / jnp.where(ok, norm, 1.0), 0.0)
-    nx, ny = -ty, tx                                                  # closing direction
+    return tx, ty
 
-    # Loops over junctions, tomatoes and stem segments: each step is an elementwise update of
-    # (B, C) planes, so XLA fuses the unrolled steps into one vectorised pass over the candidates
-    # instead of materialising (B, C, N) arrays and reducing a short minor axis.
-    # (a) caging and (b) space, along the stem.
+
+def caging_and_space(batch: TrussBatch, gripper: jax.Array, s: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Conditions (a) caging (a junction strictly before and after) and (b) space (at least L
+    from every junction) at arc lengths ``s (B, X)`` px; two ``(B, X)`` bool arrays."""
+    g = jnp.asarray(gripper, batch.centers.dtype)
+    space = g[3] * batch.px_per_mm[:, None]
+    jm, js = batch.junction_mask, batch.junction_s                   # (B, J)
+    has_pair = (jnp.sum(jm, axis=1) >= 2) & batch.peduncle_valid
+
+    # Loops over junctions (and, in clearance(), tomatoes and stem segments): each step is an
+    # elementwise update of (B, X) planes, so XLA fuses the unrolled steps into one vectorised
+    # pass over the candidates instead of materialising (B, X, J) arrays and reducing a short
+    # minor axis.
     def junction_step(acc, x):
         before, after, gap = acc
         sj, mj = x
         return (before | (mj & (sj < s)), after | (mj & (sj > s)),
                 jnp.where(mj, jnp.minimum(gap, jnp.abs(s - sj)), gap))
 
-    init = (jnp.zeros(s.shape, bool), jnp.zeros(s.shape, bool), jnp.full(s.shape, jnp.inf, dt))
+    init = (jnp.zeros(s.shape, bool), jnp.zeros(s.shape, bool), jnp.full(s.shape, jnp.inf, s.dtype))
     before, after, gap = _fold(junction_step, init, (js, jm))
-    caged = before & after & has_pair[:, None]
-    spaced = (gap >= space) & has_pair[:, None]
+    return before & after & has_pair[:, None], (gap >= space) & has_pair[:, None]
 
-    # (c) clearance, per gripper variant (opening k, approach-angle offset a): the finger pair is
-    # a box and its mirror in the stem frame rotated by the offset. The variants run one after
-    # the other (lax.map) over (B, C) planes: one small compiled body, fused loops inside.
-    openings, offsets = variant_table(g)
-    n_off = len(OFFSET_STEPS)
-    var_open = jnp.repeat(openings, n_off)                           # (V,) mm, opening-major
-    var_off = jnp.tile(offsets, len(OPENING_FRACTIONS))              # (V,) rad
-    px, py = p[..., 0], p[..., 1]
-    reach = effective_tomato_radius(batch.radii, g[6] * ppm, jnp) + m_tom          # (B, N)
+
+def stem_geometry(batch: TrussBatch, gripper: jax.Array, s: jax.Array) -> dict[str, jax.Array]:
+    """Grasp geometry and conditions (a), (b) at arc lengths ``s (B, C)`` px: everything but the
+    clearance, which costs most.
+
+    Returns a dict: ``xy (B, C, 2)`` px, ``tx, ty (B, C)`` the unit stem tangent, ``caged``,
+    ``spaced`` (bool), ``distance`` to the centre of mass (px), ``com (B, 2)``,
+    ``has_tomatoes (B,)``.
+    """
+    p = interp_polyline(batch.peduncle, batch.peduncle_step, s)      # (B, C, 2)
+    tx, ty = stem_tangent(batch, gripper, s)
+    caged, spaced = caging_and_space(batch, gripper, s)
+    com, has_tomatoes = center_of_mass(batch.centers, batch.radii, batch.tomato_mask)
+    return {"xy": p, "tx": tx, "ty": ty, "caged": caged, "spaced": spaced,
+            "distance": distance_to(p, com[:, None, :]),
+            "com": com, "has_tomatoes": has_tomatoes}
+
+
+def _blocked_openings(batch: TrussBatch, g: jax.Array, px, py, tax, tay, inner, outer, half_w,
+                      reach, m_stem) -> tuple[jax.Array, ...]:
+    """Which openings of one approach angle are blocked, at points ``(px, py) (B, X)`` with the
+    (rotated) stem tangent ``(tax, tay)``; ``inner``, ``outer`` ``(NO,)`` lists of ``(B, 1)`` px.
+
+    A tomato of effective radius r at local ``(u, |v|)`` blocks the finger box
+    ``[-w/2, w/2] x [in, out]`` iff it lies closer than r to it: with ``du = |u| - w/2`` and
+    ``e = sqrt(r^2 - max(du, 0)^2)``, iff ``e^2 > 0`` and ``in - e < |v| < out + e``: the
+    rotation and ``e`` are shared by every opening. A stem segment meets the swept region
+    ``[-H, H] x [-V, V]`` (H, V grown by the stem margin) iff the boxes overlap along u and
+    ``V >= v*``, ``v* = max(min(v0, v1), -max(v0, v1), (|w| - H |dv|) / |du|)`` (separating axes
+    v and the segment normal, ``w = u0 dv - v0 du``): ``v*`` is reduced over the segments once
+    and compared with every opening's V. Returns one ``(B, X)`` bool per opening.
+    """
+    nax, nay = -tay, tax
+    n_open = len(inner)
+    false = jnp.zeros(px.shape, bool)
+
+    def tomato_step(acc, x):
+        cx, cy, r, m = x                                               # (B, 1) each
+        rx, ry = cx - px, cy - py
+        u = rx * tax + ry * tay
+        v = jnp.abs(rx * nax + ry * nay)
+        du = jnp.maximum(jnp.abs(u) - half_w, 0.0)
+        e2 = r * r - du * du
+        e = jnp.sqrt(jnp.maximum(e2, 0.0))
+        near = m & (e2 > 0)
+        return tuple(acc[k] | (near & (v > inner[k] - e) & (v < outer[k] + e)) for k in range(n_open))
+
+    tomato_hit = _fold(tomato_step, (false,) * n_open,
+                       (batch.centers[..., 0], batch.centers[..., 1], reach, batch.tomato_mask),
+                       unroll_max=_VARIANT_UNROLL, unroll=_VARIANT_UNROLL)
+
+    big_h = half_w + m_stem
     seg = batch.segments
-    neg = jnp.full(s.shape, -jnp.inf, dt)
+
+    def segment_step(vmin, x):
+        x0, y0, x1, y1, m = x
+        ex0, ey0, ex1, ey1 = x0 - px, y0 - py, x1 - px, y1 - py
+        u0, v0 = ex0 * tax + ey0 * tay, ex0 * nax + ey0 * nay
+        u1, v1 = ex1 * tax + ey1 * tay, ex1 * nax + ey1 * nay
+        du, dv = u1 - u0, v1 - v0
+        u_overlap = (jnp.minimum(u0, u1) <= big_h) & (jnp.maximum(u0, u1) >= -big_h)
+        slack = jnp.abs(u0 * dv - v0 * du) - big_h * jnp.abs(dv)
+        adu = jnp.abs(du)
+        normal = jnp.where(adu > 0, slack / jnp.where(adu > 0, adu, 1.0),
+                           jnp.where(slack <= 0, -jnp.inf, jnp.inf))
+        vstar = jnp.maximum(jnp.maximum(jnp.minimum(v0, v1), -jnp.maximum(v0, v1)), normal)
+        return jnp.minimum(vmin, jnp.where(m & u_overlap, vstar, jnp.inf))
+
+    vmin = _fold(segment_step, jnp.full(px.shape, jnp.inf, px.dtype),
+                 (seg[:, :, 0, 0], seg[:, :, 0, 1], seg[:, :, 1, 0], seg[:, :, 1, 1], batch.segment_mask),
+                 unroll_max=_VARIANT_UNROLL, unroll=_VARIANT_UNROLL)
+    return tuple(tomato_hit[k] | (outer[k] + m_stem >= vmin) for k in range(n_open))
+
+
+def _penetration(batch: TrussBatch, g: jax.Array, px, py, tax, tay, inner, outer, half_w, reach,
+                 m_stem) -> jax.Array:
+    """How deep one gripper variant is obstructed at points ``(B, X)``, px (<= 0: not at all by
+    tomatoes): the deepest of the tomato discs into the finger boxes (``r - sdf``) and of the stem
+    segments' ends and midpoints into the swept region grown by the stem margin."""
+    dt = px.dtype
+    nax, nay = -tay, tax
+    neg = jnp.full(px.shape, -jnp.inf, dt)
 
     def sdf(u, v, lo, hi):
         """Signed distance of local points (u, |v|) to the box [-w/2, w/2] x [lo, hi]."""
@@ -290,69 +353,114 @@ def evaluate_positions(batch: TrussBatch, gripper: jax.Array, s: jax.Array) -> d
         out = jnp.sqrt(jnp.maximum(ax, 0.0) ** 2 + jnp.maximum(ay, 0.0) ** 2)
         return out + jnp.minimum(jnp.maximum(ax, ay), 0.0)
 
-    def variant(ov):
-        opening, off = ov
-        inner = 0.5 * opening * ppm
-        outer = inner + g[1] * ppm
+    def tomato_step(pen, x):
+        cx, cy, r, m = x
+        rx, ry = cx - px, cy - py
+        u = rx * tax + ry * tay
+        v = jnp.abs(rx * nax + ry * nay)
+        return jnp.maximum(pen, jnp.where(m, r - sdf(u, v, inner, outer), -jnp.inf))
+
+    tomato_pen = _fold(tomato_step, neg,
+                       (batch.centers[..., 0], batch.centers[..., 1], reach, batch.tomato_mask),
+                       unroll_max=_VARIANT_UNROLL, unroll=_VARIANT_UNROLL)
+    seg = batch.segments
+    zero = jnp.zeros((), dt)
+
+    def segment_step(pen, x):
+        x0, y0, x1, y1, m = x
+        ex0, ey0, ex1, ey1 = x0 - px, y0 - py, x1 - px, y1 - py
+        u0, v0 = ex0 * tax + ey0 * tay, ex0 * nax + ey0 * nay
+        u1, v1 = ex1 * tax + ey1 * tay, ex1 * nax + ey1 * nay
+        depth = m_stem - jnp.minimum(
+            jnp.minimum(sdf(u0, jnp.abs(v0), zero, outer), sdf(u1, jnp.abs(v1), zero, outer)),
+            sdf(0.5 * (u0 + u1), jnp.abs(0.5 * (v0 + v1)), zero, outer))
+        return jnp.maximum(pen, jnp.where(m, depth, -jnp.inf))
+
+    seg_pen = _fold(segment_step, neg,
+                    (seg[:, :, 0, 0], seg[:, :, 0, 1], seg[:, :, 1, 0], seg[:, :, 1, 1], batch.segment_mask),
+                    unroll_max=_VARIANT_UNROLL, unroll=_VARIANT_UNROLL)
+    return jnp.maximum(tomato_pen, seg_pen)
+
+
+def clearance(batch: TrussBatch, gripper: jax.Array, p: jax.Array, tx: jax.Array, ty: jax.Array,
+              with_penetration: bool = True) -> dict[str, jax.Array]:
+    """Condition (c) for every gripper variant at grasp points ``p (B, X, 2)`` px with unit stem
+    tangents ``tx, ty (B, X)`` (any X: all candidates, or a few chosen ones).
+
+    The clear/blocked decision is exact and cheap (:func:`_blocked_openings`, one pass over the
+    obstacles per approach angle for all openings); the graded penetration that ranks blocked
+    points for the fallback costs a pass per variant and is skipped with ``with_penetration``
+    False (static; then a blocked point reports variant 0 and penetration ``inf``).
+
+    Returns a dict of ``(B, X)`` arrays: ``clear`` (some variant is), ``variant`` (the first clear
+    one in preference order, else the least obstructed), its ``penetration`` (mm, 0 when clear),
+    ``opening`` (mm), ``offset`` (rad) and closing ``angle`` (rad, in ``(-pi/2, pi/2]``), and the
+    stem-aligned closing direction ``stem_angle``.
+    """
+    dt = batch.centers.dtype
+    g = jnp.asarray(gripper, dt)
+    ppm = batch.px_per_mm[:, None]                                   # (B, 1)
+    half_w = 0.5 * g[0] * ppm
+    m_stem, m_tom = g[4] * ppm, g[5] * ppm
+    nx, ny = -ty, tx                                                  # closing direction
+    openings, offsets = variant_table(g)
+    n_open, n_off = len(OPENING_FRACTIONS), len(OFFSET_STEPS)
+    inner = [0.5 * openings[k] * ppm for k in range(n_open)]
+    outer = [i + g[1] * ppm for i in inner]
+    px, py = p[..., 0], p[..., 1]
+    reach = effective_tomato_radius(batch.radii, g[6] * ppm, jnp) + m_tom          # (B, N)
+
+    # One approach angle at a time (lax.map: one small compiled body, fused loops inside); the
+    # finger pair is a box and its mirror in the stem frame rotated by the offset.
+    def rotated(off):
         co, so = jnp.cos(off), jnp.sin(off)
-        tax, tay = tx * co - ty * so, tx * so + ty * co               # rotated stem frame
-        nax, nay = -tay, tax
+        return tx * co - ty * so, tx * so + ty * co
 
-        def tomato_step(pen, x):
-            cx, cy, r, m = x                                           # (B, 1) each
-            rx, ry = cx - px, cy - py
-            u = rx * tax + ry * tay
-            v = jnp.abs(rx * nax + ry * nay)
-            return jnp.maximum(pen, jnp.where(m, r - sdf(u, v, inner, outer), -jnp.inf))
+    def angle_blocked(off):
+        tax, tay = rotated(off)
+        return jnp.stack(_blocked_openings(batch, g, px, py, tax, tay, inner, outer, half_w,
+                                           reach, m_stem))               # (NO, B, X)
 
-        tomato_pen = _fold(tomato_step, neg,
-                           (batch.centers[..., 0], batch.centers[..., 1], reach, batch.tomato_mask),
-                           unroll_max=_VARIANT_UNROLL, unroll=_VARIANT_UNROLL)
-
-        # Stem segments: exact hit test (separating axes) against the region the fingers sweep
-        # when they close, [-w/2, w/2] x [-outer, outer] (a pedicel between the fingers would be
-        # pinched with the peduncle), grown by the stem margin; graded penetration from the
-        # segment's ends and midpoint.
-        def segment_step(acc, x):
-            hit, pen = acc
-            x0, y0, x1, y1, m = x
-            ex0, ey0, ex1, ey1 = x0 - px, y0 - py, x1 - px, y1 - py
-            u0, v0 = ex0 * tax + ey0 * tay, ex0 * nax + ey0 * nay
-            u1, v1 = ex1 * tax + ey1 * tay, ex1 * nax + ey1 * nay
-            crosses = _segments_hit_footprints(u0, v0, u1, v1, half_w + m_stem, -outer - m_stem,
-                                               outer + m_stem)
-            zero = jnp.zeros((), dt)
-            depth = m_stem - jnp.minimum(
-                jnp.minimum(sdf(u0, jnp.abs(v0), zero, outer), sdf(u1, jnp.abs(v1), zero, outer)),
-                sdf(0.5 * (u0 + u1), jnp.abs(0.5 * (v0 + v1)), zero, outer))
-            return hit | (crosses & m), jnp.maximum(pen, jnp.where(m, depth, -jnp.inf))
-
-        seg_hit, seg_pen = _fold(segment_step, (jnp.zeros(s.shape, bool), neg),
-                                 (seg[:, :, 0, 0], seg[:, :, 0, 1], seg[:, :, 1, 0], seg[:, :, 1, 1],
-                                  batch.segment_mask), unroll_max=_VARIANT_UNROLL, unroll=_VARIANT_UNROLL)
-        ok = (tomato_pen <= 0) & ~seg_hit
-        pen = jnp.where(ok, 0.0, jnp.maximum(jnp.maximum(tomato_pen, seg_pen), 0.0)) / ppm   # mm
-        return ok, pen
-
-    variant_clear, variant_pen = jax.lax.map(variant, (var_open, var_off))          # (V, B, C)
-    vshape = (len(OPENING_FRACTIONS), n_off)
-    # Per position: the first clear variant in preference order, else the least obstructed one.
+    blocked = jax.lax.map(angle_blocked, offsets)                      # (NA, NO, B, X)
+    variant_clear = ~jnp.swapaxes(blocked, 0, 1).reshape((n_open * n_off,) + px.shape)  # (V, B, X)
     any_clear = jnp.any(variant_clear, axis=0)
-    best = jnp.where(any_clear, jnp.argmax(variant_clear, axis=0),
-                     jnp.argmin(variant_pen, axis=0)).astype(jnp.int32)           # (B, C)
-    penetration = jnp.take_along_axis(variant_pen, best[None], axis=0)[0]
-    k_open, a_off = best // vshape[1], best % vshape[1]
-    offset = offsets[a_off]
-    angle = wrap_half_pi(jnp.arctan2(ny, nx) + offset)
-    clear = any_clear
+    first_clear = jnp.argmax(variant_clear, axis=0)
+    if with_penetration:
+        var_open = jnp.repeat(openings, n_off)                         # (V,) mm, opening-major
+        var_off = jnp.tile(offsets, n_open)
 
-    com, has_tomatoes = center_of_mass(batch.centers, batch.radii, batch.tomato_mask)
-    dist = jnp.sqrt(jnp.sum((p - com[:, None, :]) ** 2, axis=-1))    # (B, C)
-    return {"xy": p, "tangent": jnp.stack([tx, ty], -1), "angle": angle,
-            "stem_angle": wrap_half_pi(jnp.arctan2(ny, nx)),
-            "caged": caged, "spaced": spaced, "clear": clear, "distance": dist,
-            "penetration": penetration, "opening": openings[k_open], "offset": offset,
-            "variant": best, "com": com, "has_tomatoes": has_tomatoes}
+        def variant_pen(ov):
+            opening, off = ov
+            tax, tay = rotated(off)
+            i = 0.5 * opening * ppm
+            return _penetration(batch, g, px, py, tax, tay, i, i + g[1] * ppm, half_w, reach, m_stem)
+
+        variant_pen = jnp.maximum(jax.lax.map(variant_pen, (var_open, var_off)), 0.0) / ppm
+        best = jnp.where(any_clear, first_clear, jnp.argmin(variant_pen, axis=0)).astype(jnp.int32)
+        penetration = jnp.where(any_clear, 0.0,
+                                jnp.take_along_axis(variant_pen, best[None], axis=0)[0])
+    else:
+        best = jnp.where(any_clear, first_clear, 0).astype(jnp.int32)
+        penetration = jnp.where(any_clear, 0.0, jnp.inf).astype(dt)
+    k_open, a_off = best // n_off, best % n_off
+    offset = offsets[a_off]
+    stem_angle = jnp.arctan2(ny, nx)
+    return {"clear": any_clear, "variant": best, "penetration": penetration,
+            "opening": openings[k_open], "offset": offset,
+            "angle": wrap_half_pi(stem_angle + offset), "stem_angle": wrap_half_pi(stem_angle)}
+
+
+def evaluate_positions(batch: TrussBatch, gripper: jax.Array, s: jax.Array) -> dict[str, jax.Array]:
+    """Grasp geometry and conditions (a), (b), (c) at arc lengths ``s (B, C)`` px.
+
+    Returns a dict of ``(B, C)`` arrays: ``xy (B, C, 2)`` px, ``tangent (B, C, 2)``, ``angle``
+    (closing direction, rad), ``caged``, ``spaced``, ``clear`` (bool), ``distance`` to the centre
+    of mass (px), the chosen variant's ``penetration``, ``opening``, ``offset`` and index
+    ``variant``, plus ``com (B, 2)`` and ``has_tomatoes (B,)``.
+    """
+    e = stem_geometry(batch, gripper, s)
+    c = clearance(batch, gripper, e["xy"], e["tx"], e["ty"])
+    return {**e, **c, "tangent": jnp.stack([e["tx"], e["ty"]], -1)}
 
 
 def score_candidates(batch: TrussBatch, gripper: jax.Array) -> GraspBatch:

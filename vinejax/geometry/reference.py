@@ -123,8 +123,6 @@ def reference_plan(truss: dict[str, Any], gripper: GripperParams | None = None) 
     poly, step, js = truss["peduncle"], truss["peduncle_step"], np.sort(truss["junction_s"])
     segments, c = truss["segments"], truss["n_candidates"]
     half_w = 0.5 * g.finger_width_mm * ppm
-    inner = 0.5 * g.opening_mm * ppm
-    outer = inner + g.finger_thickness_mm * ppm
     com = reference_com(centers, radii)
     has_ped = len(poly) >= 2 and step > 0
     has_pair = has_ped and len(js) >= 2

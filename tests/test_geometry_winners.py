@@ -1,0 +1,128 @@
+"""Winners-only planning (vinejax.geometry.winners): the same winners as the full scorer, which is
+itself checked against the NumPy reference, on every truss and for any ``n_nearest``; the rescoring
+path; reasons; no recompiles."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+from vinejax.features import TrussFeatures
+from vinejax.geometry import GripperParams, pack_features, plan_batch
+from vinejax.geometry.candidates import gripper_vector, plan_batch_jit
+from vinejax.geometry.reference import reference_plan
+from vinejax.geometry.toy import random_truss
+from vinejax.geometry.winners import WINNER_FIELDS, nearest_first, plan_winners, score_winners_jit
+
+GRIPPERS = [GripperParams.default(),
+            GripperParams.default().with_(opening_mm=20.0, finger_depth_mm=4.0),
+            GripperParams.default().with_(max_penetration_mm=0.0)]   # strict rule (c)
+
+
+def _assert_same_winners(full, fast, rows=None):
+    rows = np.arange(np.asarray(full.found).shape[0]) if rows is None else rows
+    for f in WINNER_FIELDS:
+        a, b = np.asarray(getattr(full, f))[rows], np.asarray(getattr(fast, f))[rows]
+        if a.dtype.kind == "f":
+            # float32 px at image coordinates ~1000: a few ulps (6e-5 px each) of rounding apart
+            np.testing.assert_allclose(b, a, rtol=1e-6, atol=3e-4, err_msg=f)
+        else:
+            np.testing.assert_array_equal(b, a, err_msg=f)
+
+
+@pytest.fixture(scope="module")
+def trusses():
+    return pack_features([random_truss(i) for i in range(300)])
+
+
+@pytest.mark.parametrize("gi", range(len(GRIPPERS)))
+@pytest.mark.parametrize("n_nearest", [1, 4, 16])
+def test_same_winners_as_the_full_scorer(trusses, gi, n_nearest):
+    g = GRIPPERS[gi]
+    full = plan_batch(trusses, g)
+    fast = plan_winners(trusses, g, n_nearest=n_nearest)
+    _assert_same_winners(full, fast)
+    assert np.asarray(full.found).mean() > 0.8
+    if n_nearest == 1:   # the rescoring path ran, and was needed
+        assert 0 < (~fast.resolved).sum() < 0.2 * trusses.size
+    assert all(isinstance(getattr(fast, f), np.ndarray) for f in WINNER_FIELDS)
+
+
+def test_resolved_trusses_need_no_rescoring_with_penetration(trusses):
+    # With the graded penetration, trusses whose every candidate was scored settle their
+    # least-obstructed fallback without the full scorer; what is resolved is already exact.
+    gv = gripper_vector(GRIPPERS[0])
+    full = plan_batch_jit(trusses, gv)
+    for wp in (False, True):
+        fast = score_winners_jit(trusses, gv, n_nearest=4, with_penetration=wp)
+        rows = np.flatnonzero(np.asarray(fast.resolved))
+        _assert_same_winners(full, fast, rows)
+    plain = score_winners_jit(trusses, gv, n_nearest=4, with_penetration=False)
+    graded = score_winners_jit(trusses, gv, n_nearest=4, with_penetration=True)
+    assert np.asarray(graded.resolved).sum() > np.asarray(plain.resolved).sum()
+    fallback = ~np.asarray(full.winner_clear) & np.asarray(full.found)
+    assert fallback.any() and np.all(~np.asarray(plain.resolved)[fallback])
+
+
+def test_agrees_with_the_numpy_reference():
+    feats = [random_truss(500 + i) for i in range(8)]
+    g = GRIPPERS[1]
+    with jax.enable_x64(True):
+        batch = pack_features(feats, dtype=np.float64)
+        fast = plan_winners(batch, g)
+        for i in range(batch.size):
+            ref = reference_plan(batch.truss(i), g)
+            assert bool(fast.found[i]) == ref["found"]
+            if ref["found"]:
+                assert int(fast.index[i]) == ref["index"]
+                np.testing.assert_allclose(fast.xy[i], ref["xy"], atol=1e-5)
+                assert abs(float(fast.angle[i]) - ref["angle"]) < 1e-5
+                assert abs(float(fast.opening[i]) - ref["opening"]) < 1e-5
+    assert fast.found.sum() >= 4
+
+
+def _straight(gaps_mm, tomato_offsets, ppm=2.0):
+    o, t = np.array([600.0, 360.0]), np.array([1.0, 0.0])
+    n = np.array([0.0, 1.0])
+    sj = 20.0 + np.concatenate([[0.0], np.cumsum(gaps_mm)])
+    ped = o + np.linspace(0, sj[-1] + 20.0, 50)[:, None] * ppm * t
+    centers = np.array([o + (s * t + d * n) * ppm for s, d in tomato_offsets])
+    return TrussFeatures(ppm, centers, np.full(len(centers), 25.0 * ppm), ped, o + sj[:, None] * ppm * t)
+
+
+def test_reasons_and_fallback_match():
+    ok = _straight((30.0, 30.0), [(35.0, 120.0)])
+    blocked = _straight((30.0,), [(35.0, 25.0), (35.0, -25.0)])   # no clear spot: fallback
+    tight = _straight((2 * GRIPPERS[0].space_mm - 1.0,), [(25.0, 120.0)])   # no_space
+    one = TrussFeatures(2.0, ok.centers, ok.radii, ok.peduncle, ok.junctions[:1])
+    bare = TrussFeatures(2.0, ok.centers, ok.radii)
+    batch = pack_features([ok, blocked, tight, one, bare])
+    for g in GRIPPERS:
+        full, fast = plan_batch(batch, g), plan_winners(batch, g)
+        _assert_same_winners(full, fast)
+    fast = plan_winners(batch)
+    assert fast.found.tolist() == [True, True, False, False, False]
+    assert fast.winner_clear.tolist() == [True, False, False, False, False]
+    assert fast.reason.tolist() == [0, 0, 4, 3, 2]
+    assert fast.penetration[1] > 0 and np.isfinite(fast.distance[:2]).all()
+    assert np.isinf(fast.distance[2:]).all() and not np.isnan(fast.xy).any()
+
+
+def test_nearest_first_orders_by_key_then_index():
+    key = np.array([[3.0, 1.0, np.inf, 1.0, 0.5], [np.inf] * 5], np.float32)
+    order = np.asarray(nearest_first(key, 4))
+    assert order[0].tolist() == [4, 1, 3, 0]
+    assert np.all(np.isinf(key[1, order[1]]))
+
+
+def test_no_recompile_when_tomato_count_changes():
+    g = gripper_vector(GripperParams.default())
+    sizes = {"N": 16, "J": 16, "S": 32}
+    pack = lambda fs: pack_features(fs, min_sizes=sizes, n_candidates=128)  # noqa: E731
+    score_winners_jit(pack([random_truss(0, n_tomatoes=3)] * 4), g).found.block_until_ready()
+    before = score_winners_jit._cache_size()
+    for n in (4, 7, 10):
+        score_winners_jit(pack([random_truss(n, n_tomatoes=n)] * 4), g).found.block_until_ready()
+    score_winners_jit(pack([random_truss(1)] * 4), gripper_vector(GRIPPERS[1])).found.block_until_ready()
+    assert score_winners_jit._cache_size() == before

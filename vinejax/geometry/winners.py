@@ -1,0 +1,208 @@
+"""Winners only: the same grasp as :func:`~vinejax.geometry.candidates.score_candidates`, found by
+scoring the clearance of the few candidates nearest the centre of mass instead of all of them.
+
+The choice rule is lexicographic: among candidates satisfying caging (a) and space (b), the clear
+one (c) closest to the centre of mass wins. So the winner is the *first clear candidate in order
+of distance* (ties broken by candidate index, as ``argmin`` does in the full scorer). Clearance
+over all gripper variants is where the time goes (20 variants x tomatoes x stem segments), and
+on synthetic trusses the winner is almost always one of the first few in that order (the nearest
+usable candidate is clear on 95 % of them, the winner is never past the 5th). So:
+
+1. conditions (a), (b) and the distance for every candidate (cheap: junctions only);
+2. the ``n_nearest`` usable candidates closest to the centre of mass, in order;
+3. clearance for those alone; the first clear one is the winner, exactly.
+
+A truss is *resolved* when one of them is clear, or when it has no more usable candidates than
+were scored (then the least-obstructed fallback among them is exact too). The rest (a few per
+cent) are re-scored in full by :func:`plan_winners`, so its result equals the full scorer's
+winners on every truss; only the per-candidate arrays of :class:`~.candidates.GraspBatch` are
+not produced (use :func:`~vinejax.geometry.plan_batch` for those, e.g. to draw them).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from vinejax.geometry.batch import CANDIDATE_BUCKETS, TrussBatch, bucket
+from vinejax.geometry.candidates import (caging_and_space, candidate_positions, clearance,
+                                         distance_to, gripper_vector, interp_polyline, plan_batch_jit, stem_tangent)
+from vinejax.geometry.com import center_of_mass
+from vinejax.geometry.gripper import GripperParams
+
+#: Candidates scored for clearance per truss, nearest the centre of mass first (on synthetic
+#: trusses 4 settle 99.3 % of them; the fastest in benchmarks/bench_grasp.py).
+N_NEAREST = 4
+#: Unresolved trusses are re-scored in full in batches padded to one of these sizes (then
+#: powers of two), so that their count does not recompile the full scorer every call.
+RESCORE_BUCKETS = (1, 8, 32, 128, 512, 2048, 8192)
+
+
+@dataclass(frozen=True)
+class GraspWinners:
+    """The winners of a :class:`TrussBatch` (pixels, radians, mm): the winner fields of
+    :class:`~vinejax.geometry.candidates.GraspBatch` with the same meaning.
+
+    Attributes:
+        found, reason, xy, angle, s, index, com, distance, winner_clear, penetration, opening,
+            offset, needed: as in :class:`~vinejax.geometry.candidates.GraspBatch`, ``(B, ...)``.
+        resolved: ``(B,)`` bool, settled by the nearest-first scoring alone (False: these trusses
+            need the full scorer; :func:`plan_winners` has already done it for them).
+    """
+
+    found: jax.Array
+    reason: jax.Array
+    xy: jax.Array
+    angle: jax.Array
+    s: jax.Array
+    index: jax.Array
+    com: jax.Array
+    distance: jax.Array
+    winner_clear: jax.Array
+    penetration: jax.Array
+    opening: jax.Array
+    offset: jax.Array
+    needed: jax.Array
+    resolved: jax.Array
+
+
+jax.tree_util.register_dataclass(
+    GraspWinners, data_fields=list(GraspWinners.__dataclass_fields__), meta_fields=[])
+
+#: The fields a :class:`GraspWinners` shares with :class:`GraspBatch`.
+WINNER_FIELDS = tuple(f for f in GraspWinners.__dataclass_fields__ if f != "resolved")
+
+
+def nearest_first(key: jax.Array, n: int) -> jax.Array:
+    """Indices ``(B, n)`` of the ``n`` smallest entries of ``key (B, C)`` in increasing order,
+    ties by lower index (``n`` rounds of ``argmin``: cheaper than a sort for small ``n``, and the
+    same tie-break as the full scorer's ``argmin``). Entries past the finite ones are arbitrary
+    indices whose key is ``inf``."""
+    cols = jnp.arange(key.shape[1])[None, :]
+    out = []
+    for _ in range(n):
+        i = jnp.argmin(key, axis=1)
+        out.append(i)
+        key = jnp.where(cols == i[:, None], jnp.inf, key)
+    return jnp.stack(out, axis=1).astype(jnp.int32)
+
+
+def score_winners(batch: TrussBatch, gripper: jax.Array, n_nearest: int = N_NEAREST,
+                  with_penetration: bool = False) -> GraspWinners:
+    """Winners by nearest-first clearance (pure; jit it or use :data:`score_winners_jit`).
+    Unresolved trusses (``resolved`` False) carry no winner yet: :func:`plan_winners` re-scores
+    them in full.
+
+    Args:
+        batch: B trusses, px.
+        gripper: ``(11,)`` mm/deg, from :func:`~vinejax.geometry.candidates.gripper_vector`.
+        n_nearest: static, usable candidates scored for clearance per truss.
+        with_penetration: static; also grade blocked candidates (a pass per gripper variant), so
+            that a truss with no clear candidate and at most ``n_nearest`` candidates gets its
+            least-obstructed fallback here rather than from the full scorer.
+    """
+    s, valid, has_pair, needed = candidate_positions(batch, gripper)
+    g = jnp.asarray(gripper, batch.centers.dtype)
+    cap = g[10] if g.shape[0] > 10 else jnp.zeros((), g.dtype)
+    p = interp_polyline(batch.peduncle, batch.peduncle_step, s)                 # (B, C, 2)
+    com, has_tomatoes = center_of_mass(batch.centers, batch.radii, batch.tomato_mask)
+    dist = distance_to(p, com[:, None, :])
+    # Order the candidates in the space windows (valid) by distance; (a) and (b) hold there by
+    # construction and are checked on the chosen ones only: the first clear *usable* one in this
+    # order is the winner as long as every valid candidate before it was scored.
+    n = min(n_nearest, s.shape[1])
+    order = nearest_first(jnp.where(valid & has_tomatoes[:, None], dist, jnp.inf), n)   # (B, n)
+    take = lambda a: jnp.take_along_axis(a, order, axis=1)                   # noqa: E731
+    s_n, dist_n = take(s), take(dist)
+    caged, spaced = caging_and_space(batch, g, s_n)
+    real = take(valid) & caged & spaced & has_tomatoes[:, None]
+    xy = jnp.take_along_axis(p, order[..., None], axis=1)                     # (B, n, 2)
+    c = clearance(batch, g, xy, *stem_tangent(batch, g, s_n), with_penetration=with_penetration)
+    clear = c["clear"] & real
+    pen = c["penetration"]
+    found_clear = jnp.any(clear, axis=1)
+    # Every candidate was scored (or none can win); a window candidate failing (a)/(b) by float
+    # rounding at a window end also sends the truss to the full scorer, which decides exactly.
+    complete = (jnp.sum(valid, axis=1) <= n) | ~has_tomatoes
+    odd = jnp.any(take(valid) & has_tomatoes[:, None] & ~(caged & spaced), axis=1)
+    # Fallback (no clear candidate at all): the least-obstructed within the cap, nearest among
+    # equals; exact only when complete. The order is by distance, so argmax takes the nearest.
+    obstructed = real & ~clear & (pen <= cap) & (cap > 0)
+    key = jnp.where(obstructed, pen, jnp.inf)
+    tie = obstructed & (key <= jnp.min(key, axis=1, keepdims=True))
+    j = jnp.where(found_clear, jnp.argmax(clear, axis=1), jnp.argmax(tie, axis=1))[:, None]
+    found = found_clear | (complete & jnp.any(obstructed, axis=1))
+    fallback_known = with_penetration | (cap <= 0) | ~jnp.any(real, axis=1)
+    resolved = (found_clear | (complete & fallback_known)) & ~odd
+    pick = lambda a: jnp.where(found, jnp.take_along_axis(a, j, axis=1)[:, 0], 0.0)  # noqa: E731
+    # no_space: no candidate in any window (a window holds one as soon as it is >= 0 long).
+    reason = jnp.select(
+        [~has_tomatoes, ~batch.peduncle_valid, ~has_pair, ~jnp.any(valid, axis=1), ~found],
+        [1, 2, 3, 4, 5], 0).astype(jnp.int32)
+    index = jnp.take_along_axis(order, j, axis=1)[:, 0]
+    return GraspWinners(
+        found=found, reason=reason,
+        xy=jnp.where(found[:, None], jnp.take_along_axis(xy, j[..., None], axis=1)[:, 0], 0.0),
+        angle=pick(c["angle"]), s=pick(s_n), index=jnp.where(found, index, 0).astype(jnp.int32),
+        com=com, distance=jnp.where(found, jnp.take_along_axis(dist_n, j, axis=1)[:, 0], jnp.inf),
+        winner_clear=found_clear, penetration=pick(pen), opening=pick(c["opening"]),
+        offset=pick(c["offset"]), needed=needed, resolved=resolved)
+
+
+#: Compiled :func:`score_winners` (``n_nearest`` static).
+score_winners_jit = jax.jit(score_winners, static_argnames=("n_nearest", "with_penetration"))
+
+
+def _take_rows(batch: TrussBatch, rows: np.ndarray, n_candidates: int) -> TrussBatch:
+    """Trusses ``rows`` of a batch (NumPy gathers: one copy, not a dispatch per field) with
+    ``n_candidates`` candidate slots (candidate indices do not depend on it)."""
+    sub = jax.tree.map(lambda a: np.asarray(a)[rows], batch)
+    return dataclasses.replace(sub, n_candidates=n_candidates)
+
+
+def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
+                 n_nearest: int = N_NEAREST) -> GraspWinners:
+    """The winning grasp of every truss: the winners of :func:`~vinejax.geometry.plan_batch`
+    (same rule, same numbers) without scoring the clearance of every candidate. Use it to plan
+    many trusses; use ``plan_batch`` when the scored candidate set is wanted (plots).
+
+    Compiled; no recompile for new tomato counts within a padding bucket or a new gripper. The
+    few unresolved trusses are re-scored in full in a batch padded to one of
+    :data:`RESCORE_BUCKETS` rows, so a call compiles the full scorer at most once per bucket.
+
+    Args:
+        batch: B trusses (px), from :func:`~vinejax.geometry.batch.pack_features`.
+        gripper: mm; default :meth:`GripperParams.default`.
+        n_nearest: candidates scored for clearance per truss before falling back to scoring
+            the truss in full (any value gives the same winners; it trades the two costs).
+
+    Returns:
+        :class:`GraspWinners` of NumPy arrays; ``resolved`` tells which trusses the
+        nearest-first pass settled (the others' winners come from the full scorer).
+    """
+    gv = gripper_vector(gripper or GripperParams.default())
+    result = score_winners_jit(batch, gv, n_nearest=n_nearest)
+    need = int(np.max(np.asarray(result.needed))) if batch.size else 0
+    if need > batch.n_candidates:   # packed for a larger L: sample every window, not a prefix
+        batch = dataclasses.replace(batch, n_candidates=bucket(need, CANDIDATE_BUCKETS))
+        result = score_winners_jit(batch, gv, n_nearest=n_nearest)
+    host = jax.device_get(result)
+    rows = np.flatnonzero(~host.resolved)
+    if rows.size == 0:
+        return host
+    # The unresolved trusses: the full scorer, padded to a bucket of rows (repeating a real
+    # truss) and of candidates (the most these trusses need).
+    size = bucket(rows.size, RESCORE_BUCKETS)
+    padded = np.concatenate([rows, np.full(size - rows.size, rows[0])])
+    n_cand = min(bucket(max(int(host.needed[rows].max()), 1), CANDIDATE_BUCKETS), batch.n_candidates)
+    full = jax.device_get(plan_batch_jit(_take_rows(batch, padded, n_cand), gv))
+    merged = {}
+    for f in WINNER_FIELDS:
+        a = np.array(getattr(host, f))
+        a[rows] = getattr(full, f)[:rows.size]
+        merged[f] = a
+    return GraspWinners(**merged, resolved=host.resolved)
