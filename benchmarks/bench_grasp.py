@@ -1,5 +1,8 @@
 """Grasp planning throughput: JAX (jit + vmap) against the plain NumPy reference, same run.
 
+Two JAX figures per batch size: the full scorer (every candidate scored, the whole candidate set
+returned: `plan_batch`) and the winners-only planner (`plan_winners`: the same winners, checked
+here, from the candidates nearest the centre of mass, the unresolved few re-scored in full).
 Trusses are random truss *features* (vinejax.geometry.toy: 3-10 tomatoes, pedicels, curved stem);
 1000 distinct trusses are packed once (natural padding buckets) and tiled to the batch size B. The JAX time is the median
 of several calls after compilation (compile time reported separately); the NumPy reference is
@@ -18,9 +21,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vinejax.geometry import GripperParams, pack_features
+from vinejax.geometry import GripperParams, pack_features, plan_winners
 from vinejax.geometry.candidates import gripper_vector, plan_batch_jit
 from vinejax.geometry.reference import reference_plan
+from vinejax.geometry.winners import score_winners_jit
 from vinejax.geometry.toy import random_truss
 
 
@@ -59,38 +63,61 @@ def main() -> None:
     ref_s = statistics.median(ts)
     print(f"NumPy reference: {ref_s * 1e3:.1f} ms/truss (median of {n_ref} trusses)\n")
 
-    print(f"{'B':>8} | {'compile s':>9} | {'JAX s/call':>10} | {'CPU s/call':>10} | {'JAX trusses/s':>13} | "
-          f"{'NumPy trusses/s':>15} | {'speed-up':>8}")
-    print("-" * 93)
+    print(f"{'B':>8} | {'compile s':>9} | {'full set /s':>11} | {'winners /s':>10} | {'resolved':>8} | "
+          f"{'CPU s/call':>10} | {'NumPy /s':>8} | {'speed-up':>8}")
+    print("-" * 96)
     for b in sizes:
         batch = tile(base, b)
+        reps = repeats if b < 100_000 else max(3, repeats // 2)
         t0 = time.perf_counter()
         compiled = plan_batch_jit.lower(batch, gv).compile()
         compile_s = time.perf_counter() - t0
-        compiled(batch, gv).found.block_until_ready()
-        runs, cpu = [], []
-        for _ in range(repeats if b < 100_000 else max(3, repeats // 2)):
-            t0, c0 = time.perf_counter(), time.process_time()
+        full = compiled(batch, gv)
+        full.found.block_until_ready()
+        full_runs = []
+        for _ in range(reps):
+            t0 = time.perf_counter()
             compiled(batch, gv).found.block_until_ready()
+            full_runs.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        won = plan_winners(batch, g)        # first call: compiles (and the re-scoring bucket)
+        compile_w = time.perf_counter() - t0
+        same = all(np.array_equal(np.asarray(getattr(full, f)), getattr(won, f))
+                   for f in ("found", "index", "reason", "winner_clear", "opening", "offset"))
+        if not same:
+            raise SystemExit("winners-only planner disagrees with the full scorer")
+        runs, cpu = [], []
+        for _ in range(reps):
+            t0, c0 = time.perf_counter(), time.process_time()
+            plan_winners(batch, g)
             runs.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
-        run = statistics.median(runs)
-        jax_rate, ref_rate = b / run, 1.0 / ref_s
-        print(f"{b:>8} | {compile_s:>9.2f} | {run:>10.4f} | {statistics.median(cpu):>10.4f} | {jax_rate:>13.0f} | {ref_rate:>15.1f} | "
-              f"{jax_rate / ref_rate:>7.0f}x")
-        del batch
+        full_rate, win_rate, ref_rate = b / statistics.median(full_runs), b / statistics.median(runs), 1.0 / ref_s
+        print(f"{b:>8} | {compile_s:>4.1f}/{compile_w:<4.1f} | {full_rate:>11.0f} | {win_rate:>10.0f} | "
+              f"{100 * won.resolved.mean():>7.1f}% | {statistics.median(cpu):>10.4f} | {ref_rate:>8.1f} | "
+              f"{win_rate / ref_rate:>7.0f}x")
+        del batch, full, won
 
     # Recompilation: different tomato counts in one padding bucket must reuse the compiled code.
     plan_batch_jit(tile(base, 100), gv).found.block_until_ready()
+    plan_winners(tile(base, 100), g)
+    others = [pack_features([random_truss(10_000 + k, n_tomatoes=n) for k in range(100)],
+                            min_sizes={k: sh[k] for k in ("N", "J", "S")}, n_candidates=base.n_candidates)
+              for n in (3, 5, 8, 10)]
     before = plan_batch_jit._cache_size()
-    for n in (3, 5, 8, 10):
-        other = pack_features([random_truss(10_000 + k, n_tomatoes=n) for k in range(100)],
-                              min_sizes={k: sh[k] for k in ("N", "J", "S")},
-                              n_candidates=base.n_candidates)
+    for other in others:
         plan_batch_jit(other, gv).found.block_until_ready()
-    print(f"\ncompilations for 4 further batches with 3, 5, 8, 10 tomatoes: "
-          f"{plan_batch_jit._cache_size() - before} (jit cache size {before} -> {plan_batch_jit._cache_size()})")
-    print(f"devices: {jax.devices()}; CPU s/call = process CPU time (all threads), for noisy machines")
+    full_new = plan_batch_jit._cache_size() - before
+    before = plan_batch_jit._cache_size(), score_winners_jit._cache_size()
+    for other in others:
+        plan_winners(other, g)
+    print(f"\ncompilations for 4 further batches with 3, 5, 8, 10 tomatoes: full scorer {full_new}, "
+          f"winners-only {score_winners_jit._cache_size() - before[1]} "
+          f"(+ {plan_batch_jit._cache_size() - before[0]} new re-scoring bucket shapes)")
+    print("compile s = full scorer / winners-only planner (first call, its re-scoring bucket included); "
+          "resolved = trusses settled by the nearest-first pass; winners identical to the full scorer's; "
+          "speed-up = winners-only / NumPy reference")
+    print(f"devices: {jax.devices()}; CPU s/call = process CPU time of a winners-only call (all threads)")
 
 
 if __name__ == "__main__":
