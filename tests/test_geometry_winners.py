@@ -126,3 +126,15 @@ def test_no_recompile_when_tomato_count_changes():
         score_winners_jit(pack([random_truss(n, n_tomatoes=n)] * 4), g).found.block_until_ready()
     score_winners_jit(pack([random_truss(1)] * 4), gripper_vector(GRIPPERS[1])).found.block_until_ready()
     assert score_winners_jit._cache_size() == before
+
+
+def test_large_batches_run_in_chunks_with_the_same_winners(trusses, monkeypatch):
+    import vinejax.geometry.winners as winners
+
+    full = plan_batch(trusses)
+    monkeypatch.setattr(winners, "CHUNK", 64)           # 300 trusses: 5 chunks of 64 (last padded)
+    monkeypatch.setattr(winners, "CHUNK_QUANTUM", 16)
+    monkeypatch.setattr(winners, "RESCORE_BUCKETS", (1, 8, 64))
+    fast = winners.plan_winners(trusses, n_nearest=1)   # many re-scored, in chunks too
+    assert fast.found.shape == (trusses.size,)
+    _assert_same_winners(full, fast)

@@ -37,9 +37,14 @@ from vinejax.geometry.gripper import GripperParams
 #: Candidates scored for clearance per truss, nearest the centre of mass first (on synthetic
 #: trusses 4 settle 99.3 % of them; the fastest in benchmarks/bench_grasp.py).
 N_NEAREST = 4
-#: Unresolved trusses are re-scored in full in batches padded to one of these sizes (then
-#: powers of two), so that their count does not recompile the full scorer every call.
-RESCORE_BUCKETS = (1, 8, 32, 128, 512, 2048, 8192)
+#: Larger batches are planned CHUNK trusses at a time (padded to CHUNK): the working set of a
+#: chunk stays in cache (1.5x the throughput of one 100 000-truss call on the 2-core benchmark
+#: machine) and every large batch shares one compiled shape.
+CHUNK = 4096
+#: Unresolved trusses are re-scored in full in batches padded to one of these sizes, grouped by
+#: the candidate bucket they need, so that their count does not recompile the full scorer every
+#: call.
+RESCORE_BUCKETS = (1, 8, 32, 128, 512, 1024, 2048, CHUNK)
 
 
 @dataclass(frozen=True)
@@ -157,11 +162,44 @@ def score_winners(batch: TrussBatch, gripper: jax.Array, n_nearest: int = N_NEAR
 score_winners_jit = jax.jit(score_winners, static_argnames=("n_nearest", "with_penetration"))
 
 
-def _take_rows(batch: TrussBatch, rows: np.ndarray, n_candidates: int) -> TrussBatch:
-    """Trusses ``rows`` of a batch (NumPy gathers: one copy, not a dispatch per field) with
-    ``n_candidates`` candidate slots (candidate indices do not depend on it)."""
+def _take_rows(batch: TrussBatch, rows: np.ndarray, n_candidates: int | None = None) -> TrussBatch:
+    """Trusses ``rows`` of a batch (NumPy gathers: one copy, not a dispatch per field), with
+    ``n_candidates`` candidate slots if given (candidate indices do not depend on it)."""
     sub = jax.tree.map(lambda a: np.asarray(a)[rows], batch)
-    return dataclasses.replace(sub, n_candidates=n_candidates)
+    return sub if n_candidates is None else dataclasses.replace(sub, n_candidates=n_candidates)
+
+
+def _padded_chunks(n: int, sizes: tuple[int, ...]) -> list[tuple[int, int, int]]:
+    """``(start, stop, padded size)`` of the chunks of ``n`` rows: at most CHUNK each, padded up
+    to a size in ``sizes``."""
+    return [(i, min(i + CHUNK, n), bucket(min(i + CHUNK, n) - i, sizes)) for i in range(0, n, CHUNK)]
+
+
+#: Chunk sizes are rounded up to a multiple of this (few compiled shapes, little padding).
+CHUNK_QUANTUM = 512
+
+
+def _score_chunked(batch: TrussBatch, gv: np.ndarray, n_nearest: int) -> GraspWinners:
+    """:data:`score_winners_jit` over equal chunks of at most CHUNK rows (a multiple of
+    CHUNK_QUANTUM, the last one padded by repeating a truss), dispatched asynchronously, then
+    gathered as NumPy."""
+    b = batch.size
+    if b <= CHUNK:
+        return jax.device_get(score_winners_jit(batch, gv, n_nearest=n_nearest))
+    n_chunks = -(-b // CHUNK)
+    size = -(-b // n_chunks)
+    size = min(CHUNK, -(-size // CHUNK_QUANTUM) * CHUNK_QUANTUM)
+    bounds = [(lo, min(lo + size, b)) for lo in range(0, b, size)]
+    parts = []
+    for lo, hi in bounds:
+        if hi - lo == size:   # a view, no gather
+            sub = jax.tree.map(lambda a: np.asarray(a)[lo:hi], batch)
+        else:
+            sub = _take_rows(batch, np.concatenate([np.arange(lo, hi), np.full(size - (hi - lo), lo)]))
+        parts.append(score_winners_jit(sub, gv, n_nearest=n_nearest))
+    parts = jax.device_get(parts)
+    return GraspWinners(**{f: np.concatenate([getattr(p, f)[:hi - lo] for p, (lo, hi) in zip(parts, bounds)])
+                           for f in GraspWinners.__dataclass_fields__})
 
 
 def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
@@ -170,9 +208,10 @@ def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
     (same rule, same numbers) without scoring the clearance of every candidate. Use it to plan
     many trusses; use ``plan_batch`` when the scored candidate set is wanted (plots).
 
-    Compiled; no recompile for new tomato counts within a padding bucket or a new gripper. The
-    few unresolved trusses are re-scored in full in a batch padded to one of
-    :data:`RESCORE_BUCKETS` rows, so a call compiles the full scorer at most once per bucket.
+    Compiled; no recompile for new tomato counts within a padding bucket or a new gripper.
+    Batches larger than :data:`CHUNK` run in chunks of that size. The few unresolved trusses are
+    re-scored in full in batches padded to one of :data:`RESCORE_BUCKETS` rows, so a new count
+    of them compiles the full scorer at most once per bucket.
 
     Args:
         batch: B trusses (px), from :func:`~vinejax.geometry.batch.pack_features`.
@@ -185,24 +224,25 @@ def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
         nearest-first pass settled (the others' winners come from the full scorer).
     """
     gv = gripper_vector(gripper or GripperParams.default())
-    result = score_winners_jit(batch, gv, n_nearest=n_nearest)
-    need = int(np.max(np.asarray(result.needed))) if batch.size else 0
+    host = _score_chunked(batch, gv, n_nearest)
+    need = int(np.max(host.needed)) if batch.size else 0
     if need > batch.n_candidates:   # packed for a larger L: sample every window, not a prefix
         batch = dataclasses.replace(batch, n_candidates=bucket(need, CANDIDATE_BUCKETS))
-        result = score_winners_jit(batch, gv, n_nearest=n_nearest)
-    host = jax.device_get(result)
-    rows = np.flatnonzero(~host.resolved)
-    if rows.size == 0:
+        host = _score_chunked(batch, gv, n_nearest)
+    unresolved = np.flatnonzero(~host.resolved)
+    if unresolved.size == 0:
         return host
-    # The unresolved trusses: the full scorer, padded to a bucket of rows (repeating a real
-    # truss) and of candidates (the most these trusses need).
-    size = bucket(rows.size, RESCORE_BUCKETS)
-    padded = np.concatenate([rows, np.full(size - rows.size, rows[0])])
-    n_cand = min(bucket(max(int(host.needed[rows].max()), 1), CANDIDATE_BUCKETS), batch.n_candidates)
-    full = jax.device_get(plan_batch_jit(_take_rows(batch, padded, n_cand), gv))
-    merged = {}
-    for f in WINNER_FIELDS:
-        a = np.array(getattr(host, f))
-        a[rows] = getattr(full, f)[:rows.size]
-        merged[f] = a
+    # The unresolved trusses: the full scorer, grouped by the candidate bucket they need and
+    # padded to a bucket of rows (repeating a real truss).
+    merged = {f: np.array(getattr(host, f)) for f in WINNER_FIELDS}
+    n_cand = np.array([min(bucket(max(int(k), 1), CANDIDATE_BUCKETS), batch.n_candidates)
+                       for k in host.needed[unresolved]])
+    for c in np.unique(n_cand):
+        group = unresolved[n_cand == c]
+        for lo, hi, size in _padded_chunks(group.size, RESCORE_BUCKETS):
+            rows = group[lo:hi]
+            padded = np.concatenate([rows, np.full(size - rows.size, rows[0])])
+            full = jax.device_get(plan_batch_jit(_take_rows(batch, padded, int(c)), gv))
+            for f in WINNER_FIELDS:
+                merged[f][rows] = getattr(full, f)[:rows.size]
     return GraspWinners(**merged, resolved=host.resolved)
