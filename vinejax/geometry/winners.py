@@ -41,9 +41,8 @@ N_NEAREST = 4
 #: chunk stays in cache (1.5x the throughput of one 100 000-truss call on the 2-core benchmark
 #: machine) and every large batch shares one compiled shape.
 CHUNK = 4096
-#: Unresolved trusses are re-scored in full in batches padded to one of these sizes, grouped by
-#: the candidate bucket they need, so that their count does not recompile the full scorer every
-#: call.
+#: Unresolved trusses are re-scored in full in batches padded to one of these sizes, so that
+#: their count does not recompile the full scorer every call.
 RESCORE_BUCKETS = (1, 8, 32, 128, 512, 1024, 2048, CHUNK)
 
 
@@ -232,17 +231,14 @@ def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
     unresolved = np.flatnonzero(~host.resolved)
     if unresolved.size == 0:
         return host
-    # The unresolved trusses: the full scorer, grouped by the candidate bucket they need and
-    # padded to a bucket of rows (repeating a real truss).
+    # The unresolved trusses: the full scorer, with the candidate slots the neediest of them
+    # needs, in chunks padded to a bucket of rows (repeating a real truss).
     merged = {f: np.array(getattr(host, f)) for f in WINNER_FIELDS}
-    n_cand = np.array([min(bucket(max(int(k), 1), CANDIDATE_BUCKETS), batch.n_candidates)
-                       for k in host.needed[unresolved]])
-    for c in np.unique(n_cand):
-        group = unresolved[n_cand == c]
-        for lo, hi, size in _padded_chunks(group.size, RESCORE_BUCKETS):
-            rows = group[lo:hi]
-            padded = np.concatenate([rows, np.full(size - rows.size, rows[0])])
-            full = jax.device_get(plan_batch_jit(_take_rows(batch, padded, int(c)), gv))
-            for f in WINNER_FIELDS:
-                merged[f][rows] = getattr(full, f)[:rows.size]
+    n_cand = min(bucket(max(int(host.needed[unresolved].max()), 1), CANDIDATE_BUCKETS), batch.n_candidates)
+    for lo, hi, size in _padded_chunks(unresolved.size, RESCORE_BUCKETS):
+        rows = unresolved[lo:hi]
+        padded = np.concatenate([rows, np.full(size - rows.size, rows[0])])
+        full = jax.device_get(plan_batch_jit(_take_rows(batch, padded, n_cand), gv))
+        for f in WINNER_FIELDS:
+            merged[f][rows] = getattr(full, f)[:rows.size]
     return GraspWinners(**merged, resolved=host.resolved)
