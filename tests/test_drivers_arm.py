@@ -354,6 +354,10 @@ def test_bad_goal_values(sim):
         arm.move([0.0, 0.0, 0.0])
     with pytest.raises(InputError):
         arm.move(np.zeros(5), duration_s=0.0)
+    with pytest.raises(InputError, match="joint goal must be numbers, got 'abc'"):
+        arm.move("abc")
+    with pytest.raises(LimitError, match="gripper opening must be finite"):
+        arm.open_gripper(finger_m=float("nan"))
 
 
 def test_goal_below_the_table_is_refused(sim):

@@ -179,6 +179,12 @@ def test_bad_input_names_what_is_wrong(chain, tmp_path):
         solve_ik_pose(chain, np.diag([2.0, 1.0, 1.0, 1.0]))
     with pytest.raises(InputError, match="Chain"):
         solve_ik("px150", [0.2, 0, 0.1], 0.0, 0.0)
+    with pytest.raises(InputError, match="position must be numbers, got 'abc'"):
+        solve_ik(chain, "abc", 0.0, 0.0)
+    with pytest.raises(InputError, match="pitch must be numbers"):
+        solve_ik(chain, [0.2, 0, 0.1], "steep", 0.0)
+    with pytest.raises(InputError, match="T_target must be numbers"):
+        solve_ik_pose(chain, [[1, 0], [0, 1, 2]])
     with pytest.raises(RobotModelError, match="unknown link 'px150/nope'"):
         load_robot().chain("px150/nope")
     with pytest.raises(InputError, match=r"shape \(\.\.\., 5\)"):

@@ -30,7 +30,8 @@ from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, GroupS
 from vinejax.drivers import protocol as P
 from vinejax.drivers.safety import GoalGuard
 from vinejax.drivers.servos import ServoSpec, ServoTable
-from vinejax.errors import DriverError, InputError, ServoFault
+from vinejax.errors import DriverError, InputError, LimitError, ServoFault
+from vinejax.checks import float_array
 
 log = logging.getLogger(__name__)
 
@@ -675,7 +676,7 @@ class PincherArm:
     def wait_until_reached(self, q, timeout_s: float, tol_rad: float = 0.02) -> bool:
         """Poll the state until every joint is within ``tol_rad`` of ``q``, still, and its profile
         has ended (True), or the timeout passes (False). ServoFault on a hardware error."""
-        q = np.asarray(q, dtype=np.float64)
+        q = float_array(q, "q")
         deadline = time.monotonic() + timeout_s
         reached = False
         while True:

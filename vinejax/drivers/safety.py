@@ -17,6 +17,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from vinejax.checks import float_array
 from vinejax.drivers.servos import ServoTable
 from vinejax.errors import InputError, LimitError
 
@@ -135,7 +136,7 @@ class GoalGuard:
 
     def as_goal(self, q) -> np.ndarray:
         """q as a finite float64 (5,) array; InputError otherwise."""
-        q = np.asarray(q, dtype=np.float64)
+        q = float_array(q, "joint goal")
         if q.shape != (len(self.joint_names),):
             raise InputError(f"joint goal must have shape ({len(self.joint_names)},), got {q.shape}")
         if not np.all(np.isfinite(q)):

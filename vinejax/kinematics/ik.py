@@ -32,6 +32,7 @@ from vinejax.errors import InputError
 from vinejax.kinematics import _lm
 from vinejax.kinematics.robot import Chain
 from vinejax.kinematics.seeds import detect_planar_arm, planar_arm_seeds
+from vinejax.checks import float_array
 
 #: Default residual weights: metres for position, and 0.1 m per rad for orientation (1 mrad ≈ 0.1 mm).
 DEFAULT_WEIGHTS = (1.0, 1.0, 1.0, 0.1, 0.1, 0.1)
@@ -58,7 +59,7 @@ class IKResult:
 
 def tool_rotation(yaw, pitch, roll) -> np.ndarray:
     """R = Rz(yaw)·Ry(pitch)·Rx(roll), (..., 3, 3), from angles (...,) in rad (float64 NumPy)."""
-    yaw, pitch, roll = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in (yaw, pitch, roll)))
+    yaw, pitch, roll = np.broadcast_arrays(*(float_array(a, n) for a, n in ((yaw, "yaw"), (pitch, "pitch"), (roll, "roll"))))
     cy, sy, cp, sp, cr, sr = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch), np.cos(roll), np.sin(roll)
     R = np.empty(yaw.shape + (3, 3))
     R[..., 0, 0], R[..., 0, 1], R[..., 0, 2] = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
@@ -106,7 +107,7 @@ def _rank(chain: Chain, weights, p, R, Q):
 
 def _lm_rows(chain: Chain, weights, tool_frame: bool, p, R, q0, iterations):
     """LM from q0 (M, n) toward (p, R) per row → q (M, n), cost, position and rotation errors (M,)."""
-    w = np.asarray(weights, dtype=np.float64)
+    w = float_array(weights, "weights")
     p_t, R_t = _targets(p, R, 0)
     qs, lin = _lm.levenberg_marquardt(chain, [q0[:, i] for i in range(chain.n)], p_t, R_t, weights=w,
                                       iterations=iterations, tool_frame=tool_frame)
@@ -225,7 +226,7 @@ def _check_chain(chain) -> None:
 def _seed_array(chain: Chain, q_seed, B: int, dtype):
     if q_seed is None:
         return np.zeros((B, chain.n), dtype), False
-    q = np.asarray(q_seed, dtype=np.float64)
+    q = float_array(q_seed, "q_seed")
     if q.shape == (chain.n,):
         q = np.broadcast_to(q, (B, chain.n))
     if q.shape != (B, chain.n):
@@ -257,7 +258,7 @@ def solve_ik_pose(chain: Chain, T_target, *, weights=DEFAULT_WEIGHTS, frame: str
     Returns an :class:`IKResult` (a (4, 4) input gives unbatched arrays).
     """
     _check_chain(chain)
-    T = np.asarray(T_target, dtype=np.float64)
+    T = float_array(T_target, "T_target")
     single = T.shape == (4, 4)
     T = T[None] if single else T
     if T.ndim != 3 or T.shape[1:] != (4, 4) or len(T) == 0:
@@ -266,7 +267,7 @@ def solve_ik_pose(chain: Chain, T_target, *, weights=DEFAULT_WEIGHTS, frame: str
     ortho = np.abs(np.einsum("bji,bjk->bik", T[:, :3, :3], T[:, :3, :3]) - np.eye(3)).max(axis=(1, 2))
     if np.any(ortho > 1e-5) or np.any(np.linalg.det(T[:, :3, :3]) < 0):
         raise InputError(f"T_target[{int(np.argmax(ortho > 1e-5))}] has no rotation matrix in its top-left 3×3")
-    w = np.asarray(weights, dtype=np.float64)
+    w = float_array(weights, "weights")
     if w.shape != (6,) or not np.all(np.isfinite(w)) or np.any(w < 0) or not np.any(w > 0):
         raise InputError(f"weights must be 6 finite non-negative numbers, not all zero; got {weights}")
     if frame not in ("base", "tool"):
@@ -290,7 +291,7 @@ def solve_ik(chain: Chain, position, pitch, roll, *, yaw=None, q_seed=None, pos_
     in :func:`solve_ik_pose`. Returns :class:`IKResult` (NumPy arrays).
     """
     _check_chain(chain)
-    p = np.asarray(position, dtype=np.float64)
+    p = float_array(position, "position")
     single = p.shape == (3,)
     p = p[None] if single else p
     if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
@@ -300,7 +301,7 @@ def solve_ik(chain: Chain, position, pitch, roll, *, yaw=None, q_seed=None, pos_
     for name, a in (("pitch", pitch), ("roll", roll), ("yaw", yaw)):
         if a is None:
             continue
-        a = np.asarray(a, dtype=np.float64)
+        a = float_array(a, name)
         if a.ndim > 1 or (a.ndim == 1 and len(a) != B):
             raise InputError(f"{name} must be a scalar or have shape ({B},), got {a.shape}")
         angles[name] = np.broadcast_to(a, (B,))

@@ -20,6 +20,7 @@ from vinejax.kinematics import _entries as E
 from vinejax.kinematics import _lm
 from vinejax.kinematics.ik import IKResult, _check_chain, _finite, tool_rotation
 from vinejax.kinematics.robot import Chain
+from vinejax.checks import float_array
 
 
 def _soft_cost(chain: Chain, q, p_t, R_t, rot_weight: float):
@@ -81,7 +82,7 @@ def track_ik(chain: Chain, position, pitch, roll, q0, *, yaw=None, steps_per_tar
     ``rot_tol`` of a tracking controller (use :func:`solve_ik` for exact solutions).
     """
     _check_chain(chain)
-    p = np.asarray(position, dtype=np.float64)
+    p = float_array(position, "position")
     if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
         raise InputError(f"position must have shape (T, 3), got {p.shape}")
     n_t = len(p)
@@ -89,13 +90,13 @@ def track_ik(chain: Chain, position, pitch, roll, q0, *, yaw=None, steps_per_tar
     for name, a in (("pitch", pitch), ("roll", roll), ("yaw", yaw)):
         if a is None:
             continue
-        a = np.asarray(a, dtype=np.float64)
+        a = float_array(a, name)
         if a.ndim > 1 or (a.ndim == 1 and len(a) != n_t):
             raise InputError(f"{name} must be a scalar or have shape ({n_t},), got {a.shape}")
         ang[name] = np.broadcast_to(a, (n_t,))
         _finite(name, ang[name])
     _finite("position", p)
-    q0 = np.asarray(q0, dtype=np.float64)
+    q0 = float_array(q0, "q0")
     if q0.shape != (chain.n,):
         raise InputError(f"q0 must have shape ({chain.n},), got {q0.shape}")
     _finite("q0", q0)
