@@ -108,6 +108,26 @@ def test_load_image_errors(tmp_path, truss, capfd):
         load_image(tmp_path / "tiny.png")
 
 
+def test_load_image_turns_phone_jpegs_upright_and_reads_16_bit_and_alpha(tmp_path, truss):
+    from PIL import Image, ImageOps
+
+    small = truss.image[::4, ::4].copy()          # (180, 320, 3): orientation shows in the shape
+    im = Image.fromarray(small)
+    exif = im.getexif()
+    exif[0x0112] = 6                               # EXIF Orientation: rotate 90° clockwise to view
+    im.save(tmp_path / "phone.jpg", exif=exif, quality=95)
+    upright = load_image(tmp_path / "phone.jpg")
+    reference = np.asarray(ImageOps.exif_transpose(Image.open(tmp_path / "phone.jpg")).convert("RGB"))
+    assert upright.shape == (320, 180, 3) == reference.shape
+    assert np.abs(upright.astype(int) - reference).max() <= 2   # two JPEG decoders
+    wide = (small.astype(np.uint16) * 257)[..., ::-1]             # 16-bit BGR PNG
+    cv2.imwrite(str(tmp_path / "deep.png"), wide)
+    assert np.array_equal(load_image(tmp_path / "deep.png"), small)
+    rgba = np.dstack([small[..., ::-1], np.full(small.shape[:2], 128, np.uint8)])
+    cv2.imwrite(str(tmp_path / "alpha.png"), rgba)
+    assert np.array_equal(load_image(tmp_path / "alpha.png"), small)
+
+
 def test_detect_rejects_bad_arrays(truss):
     with pytest.raises(ImageError, match="greyscale"):
         detect(np.repeat(truss.image[..., :1], 3, axis=2), truss.px_per_mm)

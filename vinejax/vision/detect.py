@@ -27,7 +27,8 @@ PX_PER_MM_RANGE = (0.2, 20.0)
 
 
 def load_image(path: str | Path) -> np.ndarray:
-    """Read an image file as RGB uint8 ``(H, W, 3)``.
+    """Read an image file as RGB uint8 ``(H, W, 3)``, turned upright by its EXIF orientation tag
+    (a phone JPEG; camera PNGs have none), 16-bit images scaled to 8 bits, alpha dropped.
 
     Raises:
         ImageError: missing or unreadable file, greyscale image, or smaller than 64 px.
@@ -42,7 +43,9 @@ def load_image(path: str | Path) -> np.ndarray:
     level = cv2.utils.logging.getLogLevel()
     cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
     try:
-        bgr = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+        # IMREAD_COLOR applies the EXIF orientation (IMREAD_UNCHANGED would not); ANYDEPTH keeps
+        # 16 bits. Greyscale files come back as R = G = B and are refused by check_image.
+        bgr = cv2.imdecode(data, cv2.IMREAD_COLOR | cv2.IMREAD_ANYDEPTH) if data.size else None
     finally:
         cv2.utils.logging.setLogLevel(level)
     if bgr is None:
