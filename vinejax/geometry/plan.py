@@ -6,6 +6,7 @@ import dataclasses
 import math
 from typing import Any
 
+import jax
 import numpy as np
 
 from vinejax.features import Grasp2D, TrussFeatures
@@ -98,7 +99,7 @@ def plan_grasp(features: TrussFeatures, gripper: GripperParams | None = None) ->
     if batch.n_candidates < SINGLE_TRUSS_SIZES["C"]:
         batch = dataclasses.replace(batch, n_candidates=SINGLE_TRUSS_SIZES["C"])
     result = plan_batch(batch, g)
-    grasp = grasp_from_batch(result, 0, float(features.px_per_mm))
+    grasp = grasp_from_batch(jax.device_get(result), 0, float(features.px_per_mm))  # one copy, then NumPy
     if grasp.found and not (np.all(np.isfinite(grasp.xy)) and math.isfinite(grasp.angle)):
         return Grasp2D(False, reason="numerical_error")  # never hand a NaN to the arm
     return grasp
