@@ -14,7 +14,7 @@ import jax
 import numpy as np
 import pytest
 
-from vinejax.control.planner import STAGES, Planner
+from vinejax.control.planner import STAGES, Planner, plan_grasp_padded
 from vinejax.control.sim import (
     Reach,
     check_grasp_on_truth,
@@ -25,6 +25,7 @@ from vinejax.control.sim import (
 from vinejax.drivers.camera import SimTrussCamera
 from vinejax.errors import InputError
 from vinejax.features import Grasp2D, TrussFeatures
+from vinejax.geometry import plan_grasp
 
 
 def _frame(setup, seed):
@@ -110,14 +111,24 @@ def test_no_recompile_after_warmup(planner, setup):
             compiles.append(event)
 
     frames = [_frame(setup, s)[0] for s in (1, 2, 4)]  # different tomato and junction counts
+    # A truss with no clear spot: the winners-only pass cannot settle it and re-scores it in
+    # full, in the shape the warm-up compiled.
+    o, ppm = np.array([600.0, 360.0]), 2.0
+    ped = o + np.linspace(0.0, 80.0, 50)[:, None] * ppm * np.array([1.0, 0.0])
+    blocked = TrussFeatures(ppm, o + np.array([[35.0, 25.0], [35.0, -25.0]]) * ppm, np.full(2, 50.0), ped,
+                            o + np.array([[20.0, 0.0], [50.0, 0.0]]) * ppm)
     jax.monitoring.register_event_duration_secs_listener(listener)
     try:
         for f in frames:
             planner.plan(f.rgb, f.depth_m)
             planner.plan(f.rgb, None)
+        fallback = plan_grasp_padded(blocked)
     finally:
         jax.monitoring.unregister_event_duration_listener(listener)
     assert compiles == []
+    full = plan_grasp(blocked)
+    assert fallback.found and fallback.extra["clear"] is False and full.extra["clear"] is False
+    np.testing.assert_allclose(fallback.xy, full.xy, atol=1e-3)
 
 
 def test_unreachable_grasp_is_a_planning_failure(planned, setup):

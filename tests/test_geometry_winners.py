@@ -13,6 +13,7 @@ from vinejax.geometry import GripperParams, pack_features, plan_batch
 from vinejax.geometry.candidates import gripper_vector, plan_batch_jit
 from vinejax.geometry.reference import reference_plan
 from vinejax.geometry.toy import random_truss
+from vinejax.errors import InputError
 from vinejax.geometry.winners import WINNER_FIELDS, nearest_first, plan_winners, score_winners_jit
 
 GRIPPERS = [GripperParams.default(),
@@ -37,15 +38,18 @@ def trusses():
 
 
 @pytest.mark.parametrize("gi", range(len(GRIPPERS)))
-@pytest.mark.parametrize("n_nearest", [1, 4, 16])
-def test_same_winners_as_the_full_scorer(trusses, gi, n_nearest):
+@pytest.mark.parametrize("schedule", [(1,), (1, 2), (8, 32), (16,)])
+def test_same_winners_as_the_full_scorer(trusses, gi, schedule):
     g = GRIPPERS[gi]
     full = plan_batch(trusses, g)
-    fast = plan_winners(trusses, g, n_nearest=n_nearest)
+    fast = plan_winners(trusses, g, schedule=schedule)
     _assert_same_winners(full, fast)
     assert np.asarray(full.found).mean() > 0.8
-    if n_nearest == 1:   # the rescoring path ran, and was needed
+    if schedule == (1,):   # the full scorer ran, and was needed
         assert 0 < (~fast.resolved).sum() < 0.2 * trusses.size
+    if schedule == (1, 2):  # the second pass settled some of what the first left
+        first = score_winners_jit(trusses, gripper_vector(g), n_nearest=1)
+        assert fast.resolved.sum() > np.asarray(first.resolved).sum()
     assert all(isinstance(getattr(fast, f), np.ndarray) for f in WINNER_FIELDS)
 
 
@@ -135,6 +139,24 @@ def test_large_batches_run_in_chunks_with_the_same_winners(trusses, monkeypatch)
     monkeypatch.setattr(winners, "CHUNK", 64)           # 300 trusses: 5 chunks of 64 (last padded)
     monkeypatch.setattr(winners, "CHUNK_QUANTUM", 16)
     monkeypatch.setattr(winners, "RESCORE_BUCKETS", (1, 8, 64))
-    fast = winners.plan_winners(trusses, n_nearest=1)   # many re-scored, in chunks too
+    fast = winners.plan_winners(trusses, schedule=(1, 2))   # many re-scored, in chunks too
     assert fast.found.shape == (trusses.size,)
     _assert_same_winners(full, fast)
+
+
+def test_bad_schedule_is_a_typed_error(trusses):
+    for bad in ((), (0,), (8, -1)):
+        with pytest.raises(InputError, match="schedule"):
+            plan_winners(trusses, schedule=bad)
+
+
+def test_rendered_synthetic_trusses_need_the_second_pass_and_get_the_same_winners():
+    from vinejax.synth import generate_truss
+
+    feats = [generate_truss(s).truth for s in range(24)]
+    batch = pack_features(feats)
+    full = plan_batch(batch)
+    first = jax.device_get(score_winners_jit(batch, gripper_vector(GripperParams.default()), n_nearest=8))
+    fast = plan_winners(batch)
+    _assert_same_winners(full, fast)
+    assert first.resolved.mean() < 0.95 and fast.resolved.mean() > first.resolved.mean()

@@ -15,7 +15,6 @@ import time
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-import jax
 import numpy as np
 
 from vinejax.camera_model import CameraSetup
@@ -39,8 +38,10 @@ GRASP_CANDIDATES = 512
 
 
 def plan_grasp_padded(features: TrussFeatures, gripper: Any = None) -> Grasp2D:
-    """``vinejax.geometry.plan_grasp`` at the fixed padded sizes :data:`GRASP_PAD` /
-    :data:`GRASP_CANDIDATES` (same rule, no recompilation between trusses).
+    """The grasp of ``vinejax.geometry.plan_grasp`` (same rule, same winner) at the fixed padded
+    sizes :data:`GRASP_PAD` / :data:`GRASP_CANDIDATES`, by the winners-only planner: no
+    recompilation between trusses once :func:`warm_grasp_core` has run, and less time than
+    scoring the whole candidate set. ``extra`` has the winner's figures, not the candidate counts.
 
     Args:
         features: the truss, pixels (status ``ok``).
@@ -49,17 +50,26 @@ def plan_grasp_padded(features: TrussFeatures, gripper: Any = None) -> Grasp2D:
     Returns:
         :class:`Grasp2D` (px; closing angle rad); ``found=False`` with the core's reason.
     """
-    from vinejax.geometry import GripperParams, pack_features, plan_batch
-    from vinejax.geometry.plan import grasp_from_batch
+    from vinejax.geometry import GripperParams, pack_features, plan_winners
+    from vinejax.geometry.plan import grasp_from_winners
 
     g = gripper if gripper is not None else GripperParams.default()
     batch = pack_features([features], min_sizes=GRASP_PAD, n_candidates=GRASP_CANDIDATES)
-    # to NumPy first: indexing device arrays eagerly would compile small ops on new paths
-    result = jax.tree_util.tree_map(np.asarray, plan_batch(batch, g))
-    grasp = grasp_from_batch(result, 0, float(features.px_per_mm))
+    won = plan_winners(batch, g, rescore_full_size=True)      # NumPy out
+    grasp = grasp_from_winners(won, 0, float(features.px_per_mm))
     if grasp.found and not (np.all(np.isfinite(grasp.xy)) and math.isfinite(grasp.angle)):
         return Grasp2D(False, reason="numerical_error")  # never hand a NaN to the arm
     return grasp
+
+
+def warm_grasp_core(features: TrussFeatures, gripper: Any = None) -> None:
+    """Compile every shape :func:`plan_grasp_padded` can run (the winners-only passes and the
+    full scorer they fall back to, at the fixed padded sizes)."""
+    from vinejax.geometry import GripperParams, pack_features
+    from vinejax.geometry.winners import warm_winners
+
+    g = gripper if gripper is not None else GripperParams.default()
+    warm_winners(pack_features([features], min_sizes=GRASP_PAD, n_candidates=GRASP_CANDIDATES), g)
 
 
 @dataclass(frozen=True)
@@ -390,6 +400,9 @@ class Planner:
         t0 = time.perf_counter()
         self.plan(rgb, depth)
         cold = (time.perf_counter() - t0) * 1e3
+        from vinejax.geometry.toy import random_truss
+
+        warm_grasp_core(random_truss(0), self.gripper)   # any truss: the padded shapes are fixed
         self._compile_ik()
         self.plan(rgb, None)
         self.warm = True
@@ -406,4 +419,4 @@ class Planner:
 
 
 __all__ = ["BRANCH_FILTERS", "attached_branches", "features_for_grasp", "GRASP_CANDIDATES", "GRASP_PAD", "MotionParams", "PlanResult", "Planner", "STAGES", "TOOL_LINK",
-           "plan_grasp_padded"]
+           "plan_grasp_padded", "warm_grasp_core"]

@@ -13,6 +13,7 @@ from vinejax.features import Grasp2D, TrussFeatures
 from vinejax.geometry.batch import CANDIDATE_BUCKETS, TrussBatch, bucket, pack_features
 from vinejax.geometry.candidates import REASONS, GraspBatch, gripper_vector, plan_batch_jit
 from vinejax.geometry.gripper import GripperParams
+from vinejax.geometry.winners import GraspWinners
 from vinejax.geometry.lift import wrap_half_pi
 
 
@@ -40,38 +41,49 @@ def plan_batch(batch: TrussBatch, gripper: GripperParams | None = None) -> Grasp
     return result
 
 
+def _winner_grasp(result: Any, i: int, px_per_mm: float, extra: dict[str, Any]) -> Grasp2D:
+    """Truss ``i``'s winner (fields shared by :class:`GraspBatch` and :class:`GraspWinners`)
+    as a :class:`Grasp2D`, adding the winner's figures to ``extra``."""
+    extra["com"] = [float(v) for v in np.asarray(result.com[i])]
+    if not bool(result.found[i]):
+        return Grasp2D(False, np.zeros(2), 0.0, REASONS[int(result.reason[i])], extra)
+    clear = bool(result.winner_clear[i])
+    extra["s_mm"] = float(result.s[i]) / px_per_mm
+    extra["com_distance_mm"] = float(result.distance[i]) / px_per_mm
+    extra["clear"] = clear
+    extra["penetration_mm"] = float(result.penetration[i])
+    extra["opening_mm"] = float(result.opening[i])
+    extra["angle_offset_deg"] = math.degrees(float(result.offset[i]))
+    if not clear:
+        extra["note"] = ("no clear candidate: the least-obstructed grasp satisfying caging (a) "
+                         "and space (b); the fingers penetrate tomatoes/pedicels by penetration_mm")
+    return Grasp2D(True, np.asarray(result.xy[i], np.float64), wrap_half_pi(float(result.angle[i])), "", extra)
+
+
 def grasp_from_batch(result: GraspBatch, i: int, px_per_mm: float) -> Grasp2D:
     """Truss ``i`` of a :class:`GraspBatch` as a :class:`Grasp2D` (NumPy), with ``extra``
     holding the arc length (mm), the distance to the centre of mass (mm), candidate counts and,
     when no clear candidate exists, the paper's (clearance-blind) choice as ``fallback``."""
-    feasible = np.asarray(result.feasible[i])
     extra: dict[str, Any] = {
         "n_candidates": int(np.asarray(result.cand_valid[i]).sum()),
-        "n_feasible": int(feasible.sum()),
-        "com": [float(v) for v in np.asarray(result.com[i])],
+        "n_feasible": int(np.asarray(result.feasible[i]).sum()),
     }
-    if bool(result.found[i]):
-        clear = bool(result.winner_clear[i])
-        extra["s_mm"] = float(result.s[i]) / px_per_mm
-        extra["com_distance_mm"] = float(result.distance[i]) / px_per_mm
-        extra["clear"] = clear
-        extra["penetration_mm"] = float(result.penetration[i])
-        extra["opening_mm"] = float(result.opening[i])
-        extra["angle_offset_deg"] = math.degrees(float(result.offset[i]))
-        if not clear:
-            extra["note"] = ("no clear candidate: the least-obstructed grasp satisfying caging (a) "
-                             "and space (b); the fingers penetrate tomatoes/pedicels by penetration_mm")
-        return Grasp2D(True, np.asarray(result.xy[i], np.float64),
-                       wrap_half_pi(float(result.angle[i])), "", extra)
-    reason = REASONS[int(result.reason[i])]
-    if reason == "no_clear_candidate":
+    grasp = _winner_grasp(result, i, px_per_mm, extra)
+    if grasp.reason == "no_clear_candidate":
         paper = np.asarray(result.caged[i]) & np.asarray(result.spaced[i])
         d = np.where(paper, np.asarray(result.cand_distance[i]), np.inf)
         j = int(np.argmin(d))
         extra["fallback"] = {"xy": [float(v) for v in np.asarray(result.cand_xy[i, j])],
                              "angle": wrap_half_pi(float(result.cand_angle[i, j])),
                              "note": "closest to the centre of mass ignoring clearance (the paper's rule)"}
-    return Grasp2D(False, np.zeros(2), 0.0, reason, extra)
+    return grasp
+
+
+def grasp_from_winners(result: GraspWinners, i: int, px_per_mm: float) -> Grasp2D:
+    """Truss ``i`` of a :class:`GraspWinners` as a :class:`Grasp2D` (NumPy): the same grasp and
+    winner figures as :func:`grasp_from_batch`, with ``n_candidates`` but without the counts and
+    the paper's choice that need every candidate scored."""
+    return _winner_grasp(result, i, px_per_mm, {"n_candidates": int(result.needed[i])})
 
 
 def plan_grasp(features: TrussFeatures, gripper: GripperParams | None = None) -> Grasp2D:

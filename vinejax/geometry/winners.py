@@ -5,18 +5,23 @@ The choice rule is lexicographic: among candidates satisfying caging (a) and spa
 one (c) closest to the centre of mass wins. So the winner is the *first clear candidate in order
 of distance* (ties broken by candidate index, as ``argmin`` does in the full scorer). Clearance
 over all gripper variants is where the time goes (20 variants x tomatoes x stem segments), and
-on synthetic trusses the winner is almost always one of the first few in that order (the nearest
-usable candidate is clear on 95 % of them, the winner is never past the 5th). So:
+the winner is usually one of the first few in that order. So:
 
 1. conditions (a), (b) and the distance for every candidate (cheap: junctions only);
-2. the ``n_nearest`` usable candidates closest to the centre of mass, in order;
+2. the ``n`` candidates closest to the centre of mass, in order;
 3. clearance for those alone; the first clear one is the winner, exactly.
 
-A truss is *resolved* when one of them is clear, or when it has no more usable candidates than
-were scored (then the least-obstructed fallback among them is exact too). The rest (a few per
-cent) are re-scored in full by :func:`plan_winners`, so its result equals the full scorer's
-winners on every truss; only the per-candidate arrays of :class:`~.candidates.GraspBatch` are
-not produced (use :func:`~vinejax.geometry.plan_batch` for those, e.g. to draw them).
+A truss is *resolved* when one of them is clear, or when it has no more candidates than were
+scored (then the least-obstructed fallback among them is exact too, when graded). How many
+nearest candidates it takes depends on the trusses: on the benchmark's feature-level trusses
+(``vinejax.geometry.toy``) the winner is almost always among the first 4; on the rendered
+synthetic trusses (``vinejax.synth``, pedicels reaching the peduncle near the centre of mass) 8
+settle about 75 % and 32 nearly all. So :func:`plan_winners` runs a *schedule*: 8 nearest on
+every truss, then 32 on the ones left, then the full scorer on any still left (and on the few
+with no clear candidate, whose least-obstructed fallback needs every candidate graded). Its
+winners equal the full scorer's on every truss; only the per-candidate arrays of
+:class:`~.candidates.GraspBatch` are not produced (use :func:`~vinejax.geometry.plan_batch` for
+those, e.g. to draw them).
 """
 
 from __future__ import annotations
@@ -28,15 +33,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vinejax.errors import InputError
 from vinejax.geometry.batch import CANDIDATE_BUCKETS, TrussBatch, bucket
 from vinejax.geometry.candidates import (caging_and_space, candidate_positions, clearance,
                                          distance_to, gripper_vector, interp_polyline, plan_batch_jit, stem_tangent)
 from vinejax.geometry.com import center_of_mass
 from vinejax.geometry.gripper import GripperParams
 
-#: Candidates scored for clearance per truss, nearest the centre of mass first (on synthetic
-#: trusses 4 settle 99.3 % of them; the fastest in benchmarks/bench_grasp.py).
-N_NEAREST = 4
+#: Candidates scored for clearance per truss in each pass of :func:`plan_winners`, nearest the
+#: centre of mass first: every truss in the first pass, the unresolved ones in the next. The
+#: passes decide clear or not only (no graded penetration: 2-3x cheaper), so a truss with no
+#: clear candidate at all goes on to the full scorer for its least-obstructed fallback.
+SCHEDULE = (8, 32)
 #: Larger batches are planned CHUNK trusses at a time (padded to CHUNK): the working set of a
 #: chunk stays in cache (1.5x the throughput of one 100 000-truss call on the 2-core benchmark
 #: machine) and every large batch shares one compiled shape.
@@ -95,7 +103,7 @@ def nearest_first(key: jax.Array, n: int) -> jax.Array:
     return jnp.stack(out, axis=1).astype(jnp.int32)
 
 
-def score_winners(batch: TrussBatch, gripper: jax.Array, n_nearest: int = N_NEAREST,
+def score_winners(batch: TrussBatch, gripper: jax.Array, n_nearest: int = SCHEDULE[0],
                   with_penetration: bool = False) -> GraspWinners:
     """Winners by nearest-first clearance (pure; jit it or use :data:`score_winners_jit`).
     Unresolved trusses (``resolved`` False) carry no winner yet: :func:`plan_winners` re-scores
@@ -201,44 +209,88 @@ def _score_chunked(batch: TrussBatch, gv: np.ndarray, n_nearest: int) -> GraspWi
                            for f in GraspWinners.__dataclass_fields__})
 
 
+def _on_rows(batch: TrussBatch, rows: np.ndarray, n_candidates: int, score) -> list[tuple[np.ndarray, object]]:
+    """``score(sub_batch)`` on trusses ``rows`` in chunks padded to a bucket of
+    :data:`RESCORE_BUCKETS` rows (repeating a real truss), with ``n_candidates`` slots; returns
+    ``(rows of the chunk, its result as NumPy, padded rows included)`` per chunk."""
+    out = []
+    for lo, hi, size in _padded_chunks(rows.size, RESCORE_BUCKETS):
+        part = rows[lo:hi]
+        padded = np.concatenate([part, np.full(size - part.size, part[0])])
+        out.append((part, score(_take_rows(batch, padded, n_candidates))))
+    return [(part, jax.device_get(res)) for part, res in out]
+
+
 def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
-                 n_nearest: int = N_NEAREST) -> GraspWinners:
+                 schedule: tuple[int, ...] = SCHEDULE, rescore_full_size: bool = False) -> GraspWinners:
     """The winning grasp of every truss: the winners of :func:`~vinejax.geometry.plan_batch`
     (same rule, same numbers) without scoring the clearance of every candidate. Use it to plan
     many trusses; use ``plan_batch`` when the scored candidate set is wanted (plots).
 
     Compiled; no recompile for new tomato counts within a padding bucket or a new gripper.
-    Batches larger than :data:`CHUNK` run in chunks of that size. The few unresolved trusses are
-    re-scored in full in batches padded to one of :data:`RESCORE_BUCKETS` rows, so a new count
-    of them compiles the full scorer at most once per bucket.
+    Batches larger than :data:`CHUNK` run in chunks of that size. The later passes and the full
+    scorer run on the unresolved trusses only, in batches padded to one of
+    :data:`RESCORE_BUCKETS` rows, so a new count of them compiles at most once per bucket.
 
     Args:
         batch: B trusses (px), from :func:`~vinejax.geometry.batch.pack_features`.
         gripper: mm; default :meth:`GripperParams.default`.
-        n_nearest: candidates scored for clearance per truss before falling back to scoring
-            the truss in full (any value gives the same winners; it trades the two costs).
+        schedule: candidates scored per truss in each nearest-first pass (any schedule gives
+            the same winners; it trades the passes' cost against the full scorer's).
+        rescore_full_size: run the later passes and the full scorer with the batch's own
+            candidate count, not the fewest that do: for a control loop, where a one-truss
+            batch then runs in the shapes :func:`warm_winners` compiles, and nothing compiles
+            later.
 
     Returns:
-        :class:`GraspWinners` of NumPy arrays; ``resolved`` tells which trusses the
-        nearest-first pass settled (the others' winners come from the full scorer).
+        :class:`GraspWinners` of NumPy arrays; ``resolved`` tells which trusses a nearest-first
+        pass settled (the others' winners come from the full scorer).
     """
+    if not schedule or any(int(n) < 1 for n in schedule):
+        raise InputError(f"schedule must be one or more positive candidate counts, got {schedule}")
     gv = gripper_vector(gripper or GripperParams.default())
-    host = _score_chunked(batch, gv, n_nearest)
+    host = _score_chunked(batch, gv, int(schedule[0]))
     need = int(np.max(host.needed)) if batch.size else 0
     if need > batch.n_candidates:   # packed for a larger L: sample every window, not a prefix
         batch = dataclasses.replace(batch, n_candidates=bucket(need, CANDIDATE_BUCKETS))
-        host = _score_chunked(batch, gv, n_nearest)
-    unresolved = np.flatnonzero(~host.resolved)
-    if unresolved.size == 0:
-        return host
-    # The unresolved trusses: the full scorer, with the candidate slots the neediest of them
-    # needs, in chunks padded to a bucket of rows (repeating a real truss).
+        host = _score_chunked(batch, gv, int(schedule[0]))
     merged = {f: np.array(getattr(host, f)) for f in WINNER_FIELDS}
-    n_cand = min(bucket(max(int(host.needed[unresolved].max()), 1), CANDIDATE_BUCKETS), batch.n_candidates)
-    for lo, hi, size in _padded_chunks(unresolved.size, RESCORE_BUCKETS):
-        rows = unresolved[lo:hi]
-        padded = np.concatenate([rows, np.full(size - rows.size, rows[0])])
-        full = jax.device_get(plan_batch_jit(_take_rows(batch, padded, n_cand), gv))
+    resolved = np.array(host.resolved)
+
+    def slots(rows: np.ndarray) -> int:   # candidate slots the neediest of these trusses needs
+        if rescore_full_size:
+            return batch.n_candidates
+        return min(bucket(max(int(merged["needed"][rows].max()), 1), CANDIDATE_BUCKETS), batch.n_candidates)
+
+    def merge(part: np.ndarray, res: object, settled: np.ndarray) -> None:
         for f in WINNER_FIELDS:
-            merged[f][rows] = getattr(full, f)[:rows.size]
-    return GraspWinners(**merged, resolved=host.resolved)
+            merged[f][part[settled]] = getattr(res, f)[:part.size][settled]
+        resolved[part[settled]] = True
+
+    for n in schedule[1:]:   # the later passes, graded, on what is left
+        rows = np.flatnonzero(~resolved)
+        if rows.size == 0:
+            break
+        score = lambda sub, n=int(n): score_winners_jit(sub, gv, n_nearest=n, with_penetration=False)  # noqa: E731
+        for part, res in _on_rows(batch, rows, slots(rows), score):
+            merge(part, res, res.resolved[:part.size])
+    rows = np.flatnonzero(~resolved)
+    if rows.size:            # the full scorer on the rest
+        for part, res in _on_rows(batch, rows, slots(rows), lambda sub: plan_batch_jit(sub, gv)):
+            for f in WINNER_FIELDS:
+                merged[f][part] = getattr(res, f)[:part.size]
+    return GraspWinners(**merged, resolved=resolved)
+
+
+def warm_winners(batch: TrussBatch, gripper: GripperParams | None = None,
+                 schedule: tuple[int, ...] = SCHEDULE) -> None:
+    """Compile every shape :func:`plan_winners` ``(batch, rescore_full_size=True)`` can run for
+    a batch of this size and padding (each pass, the full scorer), so that a control loop
+    compiles nothing later."""
+    gv = gripper_vector(gripper or GripperParams.default())
+    rows = np.arange(batch.size)
+    score_winners_jit(batch, gv, n_nearest=int(schedule[0])).found.block_until_ready()
+    for n in schedule[1:]:
+        _on_rows(batch, rows, batch.n_candidates,
+                 lambda sub, n=int(n): score_winners_jit(sub, gv, n_nearest=n, with_penetration=False))
+    _on_rows(batch, rows, batch.n_candidates, lambda sub: plan_batch_jit(sub, gv))
