@@ -31,7 +31,7 @@ from vinejax.geometry import GripperParams, pack_features, plan_winners
 from vinejax.geometry.candidates import gripper_vector, plan_batch_jit
 from vinejax.geometry.reference import reference_plan
 from vinejax.geometry.toy import random_truss
-from vinejax.geometry.winners import score_winners_jit
+from vinejax.geometry.winners import SCHEDULE, score_winners_jit
 from vinejax.synth import generate_truss
 
 
@@ -131,7 +131,7 @@ def main() -> None:
           f"(later passes / full re-scoring of the unresolved: "
           f"{plan_batch_jit._cache_size() - before[0]} new bucket shapes)")
     print("compile s = full scorer / winners-only planner (first call, later passes included); "
-          "resolved = trusses settled by a nearest-first pass (8, then 32 nearest candidates); "
+          f"resolved = trusses settled by a nearest-first pass (schedule {SCHEDULE}: nearest candidates per pass); "
           "winners identical to the full scorer's; speed-up = winners-only / NumPy reference")
     print(f"devices: {jax.devices()}; CPU s/call = process CPU time of a winners-only call (all threads)")
 

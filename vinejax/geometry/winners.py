@@ -14,11 +14,11 @@ the winner is usually one of the first few in that order. So:
 A truss is *resolved* when one of them is clear, or when it has no more candidates than were
 scored (then the least-obstructed fallback among them is exact too, when graded). How many
 nearest candidates it takes depends on the trusses: on the benchmark's feature-level trusses
-(``vinejax.geometry.toy``) the winner is almost always among the first 4; on the rendered
-synthetic trusses (``vinejax.synth``, pedicels reaching the peduncle near the centre of mass) 8
-settle about 75 % and 32 nearly all. So :func:`plan_winners` runs a *schedule*: 8 nearest on
-every truss, then 32 on the ones left, then the full scorer on any still left (and on the few
-with no clear candidate, whose least-obstructed fallback needs every candidate graded). Its
+(``vinejax.geometry.toy``) the first 4 settle 99 % of them; on the rendered synthetic trusses
+(``vinejax.synth``, pedicels reaching the peduncle near the centre of mass) 4 settle about 65 %
+and 32 nearly all. So :func:`plan_winners` runs a *schedule*: 4 nearest on every truss, then 32
+on the ones left, then the full scorer on any still left (and on the few with no clear
+candidate, whose least-obstructed fallback needs every candidate graded). Its
 winners equal the full scorer's on every truss; only the per-candidate arrays of
 :class:`~.candidates.GraspBatch` are not produced (use :func:`~vinejax.geometry.plan_batch` for
 those, e.g. to draw them).
@@ -44,7 +44,7 @@ from vinejax.geometry.gripper import GripperParams
 #: centre of mass first: every truss in the first pass, the unresolved ones in the next. The
 #: passes decide clear or not only (no graded penetration: 2-3x cheaper), so a truss with no
 #: clear candidate at all goes on to the full scorer for its least-obstructed fallback.
-SCHEDULE = (8, 32)
+SCHEDULE = (4, 32)
 #: Larger batches are planned CHUNK trusses at a time (padded to CHUNK): the working set of a
 #: chunk stays in cache (1.5x the throughput of one 100 000-truss call on the 2-core benchmark
 #: machine) and every large batch shares one compiled shape.
