@@ -113,23 +113,20 @@ def main() -> None:
     run_set("synth", synth, sizes, repeats, reference_rate(synth, g, n_ref), g)
 
     # Recompilation: different tomato counts in one padding bucket must reuse the compiled code.
-    sh = toy.shapes
-    plan_batch_jit(tile(toy, 100), gripper_vector(g)).found.block_until_ready()
-    plan_winners(tile(toy, 100), g)
+    sh, gv = toy.shapes, gripper_vector(g)
+    plan_batch_jit(tile(toy, 100), gv).found.block_until_ready()
+    score_winners_jit(tile(toy, 100), gv, n_nearest=SCHEDULE[0]).found.block_until_ready()
     others = [pack_features([random_truss(10_000 + k, n_tomatoes=n) for k in range(100)],
                             min_sizes={k: sh[k] for k in ("N", "J", "S")}, n_candidates=toy.n_candidates)
               for n in (3, 5, 8, 10)]
-    before = plan_batch_jit._cache_size()
-    for other in others:
-        plan_batch_jit(other, gripper_vector(g)).found.block_until_ready()
-    full_new = plan_batch_jit._cache_size() - before
     before = plan_batch_jit._cache_size(), score_winners_jit._cache_size()
     for other in others:
-        plan_winners(other, g)
-    print(f"\ncompilations for 4 further batches with 3, 5, 8, 10 tomatoes: full scorer {full_new}, "
-          f"winners-only first pass {score_winners_jit._cache_size() - before[1]} "
-          f"(later passes / full re-scoring of the unresolved: "
-          f"{plan_batch_jit._cache_size() - before[0]} new bucket shapes)")
+        plan_batch_jit(other, gv).found.block_until_ready()
+        score_winners_jit(other, gv, n_nearest=SCHEDULE[0]).found.block_until_ready()
+    print(f"\ncompilations for 4 further batches with 3, 5, 8, 10 tomatoes: full scorer "
+          f"{plan_batch_jit._cache_size() - before[0]}, winners-only first pass "
+          f"{score_winners_jit._cache_size() - before[1]} (its later passes run in row buckets: "
+          f"one compile per new bucket)")
     print("compile s = full scorer / winners-only planner (first call, later passes included); "
           f"resolved = trusses settled by a nearest-first pass (schedule {SCHEDULE}: nearest candidates per pass); "
           "winners identical to the full scorer's; speed-up = winners-only / NumPy reference")
