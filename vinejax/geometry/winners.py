@@ -45,12 +45,12 @@ from vinejax.geometry.gripper import GripperParams
 #: passes decide clear or not only (no graded penetration: 2-3x cheaper), so a truss with no
 #: clear candidate at all goes on to the full scorer for its least-obstructed fallback.
 SCHEDULE = (4, 32)
-#: Larger batches are planned CHUNK trusses at a time (padded to CHUNK): the working set of a
-#: chunk stays in cache (1.5x the throughput of one 100 000-truss call on the 2-core benchmark
-#: machine) and every large batch shares one compiled shape.
+#: Larger batches are planned in equal chunks of at most CHUNK trusses (a multiple of
+#: CHUNK_QUANTUM): the working set of a chunk stays in cache (1.5x the throughput of one
+#: 100 000-truss call on the 2-core benchmark machine) and large batches share few shapes.
 CHUNK = 4096
-#: Unresolved trusses are re-scored in full in batches padded to one of these sizes, so that
-#: their count does not recompile the full scorer every call.
+#: The later passes and the full scorer run on the unresolved trusses in batches padded to one
+#: of these sizes, so that their count does not recompile them every call.
 RESCORE_BUCKETS = (1, 8, 32, 128, 512, 1024, 2048, CHUNK)
 
 
@@ -62,8 +62,8 @@ class GraspWinners:
     Attributes:
         found, reason, xy, angle, s, index, com, distance, winner_clear, penetration, opening,
             offset, needed: as in :class:`~vinejax.geometry.candidates.GraspBatch`, ``(B, ...)``.
-        resolved: ``(B,)`` bool, settled by the nearest-first scoring alone (False: these trusses
-            need the full scorer; :func:`plan_winners` has already done it for them).
+        resolved: ``(B,)`` bool, settled by nearest-first scoring (False: these trusses need
+            more candidates or the full scorer; :func:`plan_winners` has already done that).
     """
 
     found: jax.Array
@@ -106,8 +106,8 @@ def nearest_first(key: jax.Array, n: int) -> jax.Array:
 def score_winners(batch: TrussBatch, gripper: jax.Array, n_nearest: int = SCHEDULE[0],
                   with_penetration: bool = False) -> GraspWinners:
     """Winners by nearest-first clearance (pure; jit it or use :data:`score_winners_jit`).
-    Unresolved trusses (``resolved`` False) carry no winner yet: :func:`plan_winners` re-scores
-    them in full.
+    Unresolved trusses (``resolved`` False) carry no winner yet: :func:`plan_winners` scores
+    them again, with more candidates or in full.
 
     Args:
         batch: B trusses, px.
