@@ -8,7 +8,6 @@ import sys
 
 import cv2
 import numpy as np
-import pytest
 
 from vinejax.cli import main
 from vinejax.features import TrussFeatures

@@ -4,7 +4,6 @@ implicit-function sensitivity against the closed form of a straight stem."""
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import jax
 import jax.numpy as jnp

@@ -50,12 +50,11 @@ def plan_grasp_padded(features: TrussFeatures, gripper: Any = None) -> Grasp2D:
     Returns:
         :class:`Grasp2D` (px; closing angle rad); ``found=False`` with the core's reason.
     """
-    from vinejax.geometry import GripperParams, pack_features, plan_winners
+    from vinejax.geometry import GripperParams, plan_winners
     from vinejax.geometry.plan import grasp_from_winners
 
     g = gripper if gripper is not None else GripperParams.default()
-    batch = pack_features([features], min_sizes=GRASP_PAD, n_candidates=GRASP_CANDIDATES)
-    won = plan_winners(batch, g, rescore_full_size=True)      # NumPy out
+    won = plan_winners(_pack_padded(features), g, rescore_full_size=True)      # NumPy out
     grasp = grasp_from_winners(won, 0, float(features.px_per_mm))
     if grasp.found and not (np.all(np.isfinite(grasp.xy)) and math.isfinite(grasp.angle)):
         return Grasp2D(False, reason="numerical_error")  # never hand a NaN to the arm
@@ -65,11 +64,17 @@ def plan_grasp_padded(features: TrussFeatures, gripper: Any = None) -> Grasp2D:
 def warm_grasp_core(features: TrussFeatures, gripper: Any = None) -> None:
     """Compile every shape :func:`plan_grasp_padded` can run (the winners-only passes and the
     full scorer they fall back to, at the fixed padded sizes)."""
-    from vinejax.geometry import GripperParams, pack_features
+    from vinejax.geometry import GripperParams
     from vinejax.geometry.winners import warm_winners
 
-    g = gripper if gripper is not None else GripperParams.default()
-    warm_winners(pack_features([features], min_sizes=GRASP_PAD, n_candidates=GRASP_CANDIDATES), g)
+    warm_winners(_pack_padded(features), gripper if gripper is not None else GripperParams.default())
+
+
+def _pack_padded(features: TrussFeatures):
+    """One truss as a ``TrussBatch`` at the fixed sizes :data:`GRASP_PAD` / :data:`GRASP_CANDIDATES`."""
+    from vinejax.geometry import pack_features
+
+    return pack_features([features], min_sizes=GRASP_PAD, n_candidates=GRASP_CANDIDATES)
 
 
 @dataclass(frozen=True)

@@ -27,11 +27,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, GroupSyncRead, GroupSyncWrite, PacketHandler, PortHandler
 
+from vinejax.checks import float_array
 from vinejax.drivers import protocol as P
 from vinejax.drivers.safety import GoalGuard
 from vinejax.drivers.servos import ServoSpec, ServoTable
 from vinejax.errors import DriverError, InputError, LimitError, ServoFault
-from vinejax.checks import float_array
 
 log = logging.getLogger(__name__)
 
@@ -764,31 +764,27 @@ class PincherArm:
             raise LimitError(f"gripper opening must be finite, got {finger_m}")
         lo, hi = (g.angle_from_finger(v) for v in g.finger_limits_m)
         target = int(self.table.rad_to_ticks(min(max(g.angle_from_finger(finger_m), lo), hi)))
-        lead = _GRIPPER_LEAD_TICKS  # stop the full-PWM pass this far short of the target
-        scale = 1.0
+        # (stop this far short of the target, share of the PWM): full PWM to just short of it,
+        # then ever slower passes onto it, either way.
+        passes = [(_GRIPPER_LEAD_TICKS, 1.0)] + [(0, 0.25 / 2 ** k) for k in range(_GRIPPER_PASSES - 1)]
         t_end = time.monotonic() + timeout_s
         now = self._gripper_ticks()
-        for _ in range(_GRIPPER_PASSES):
+        for lead, scale in passes:
             if abs(now - target) <= _GRIPPER_TOL_TICKS:
                 break
-            opening = now < target
-            stop = target - lead if opening else target + lead
-            if lead and abs(now - target) <= lead:  # already close: go straight to the fine pass
-                lead, scale = 0, scale / 4
+            if abs(now - target) <= lead:  # already close: straight to the slow passes
                 continue
+            opening = now < target
             base = g.pwm_open if opening else g.pwm_close
             pwm = int(math.copysign(max(abs(base) * scale, _GRIPPER_MIN_PWM), base))
-            left = max(t_end - time.monotonic(), 0.2)
-            self._run_gripper(pwm, left, stop_ticks=stop)
+            self._run_gripper(pwm, max(t_end - time.monotonic(), 0.2),
+                              stop_ticks=target - lead if opening else target + lead)
             now = self._gripper_ticks()
-            stalled_on_object = self.gripper_holding
             if self.gripper_holding:  # narrowed onto something: opening to a width never grips
                 with self._lock:
                     self._set_gripper_pwm(0)
                 self.gripper_holding = False
-            if stalled_on_object:
                 break
-            lead, scale = 0, scale / 4 if scale == 1.0 else scale / 2
         return g.finger_from_angle(float(self.table.ticks_to_rad(now)))
 
     def close_gripper(self, timeout_s: float = 3.0) -> float:

@@ -281,8 +281,26 @@ def stem_geometry(batch: TrussBatch, gripper: jax.Array, s: jax.Array) -> dict[s
             "com": com, "has_tomatoes": has_tomatoes}
 
 
-def _blocked_openings(batch: TrussBatch, g: jax.Array, px, py, tax, tay, inner, outer, half_w,
-                      reach, m_stem) -> tuple[jax.Array, ...]:
+def _to_frame(x, y, px, py, tax, tay):
+    """Image points ``(x, y)`` in the frame of grasp points ``(px, py)`` with the (rotated) stem
+    tangent ``(tax, tay)``: ``u`` along it, ``v`` along the closing direction ``(-tay, tax)``."""
+    ex, ey = x - px, y - py
+    return ex * tax + ey * tay, ey * tax - ex * tay
+
+
+def _tomato_columns(batch: TrussBatch, reach: jax.Array) -> tuple[jax.Array, ...]:
+    """``(x, y, effective radius, mask)``, each ``(B, N)``: what the tomato folds step over."""
+    return batch.centers[..., 0], batch.centers[..., 1], reach, batch.tomato_mask
+
+
+def _segment_columns(batch: TrussBatch) -> tuple[jax.Array, ...]:
+    """``(x0, y0, x1, y1, mask)``, each ``(B, S)``: what the stem-segment folds step over."""
+    seg = batch.segments
+    return seg[:, :, 0, 0], seg[:, :, 0, 1], seg[:, :, 1, 0], seg[:, :, 1, 1], batch.segment_mask
+
+
+def _blocked_openings(batch: TrussBatch, px, py, tax, tay, inner, outer, half_w, reach,
+                      m_stem) -> tuple[jax.Array, ...]:
     """Which openings of one approach angle are blocked, at points ``(px, py) (B, X)`` with the
     (rotated) stem tangent ``(tax, tay)``; ``inner``, ``outer`` ``(NO,)`` lists of ``(B, 1)`` px.
 
@@ -295,33 +313,28 @@ def _blocked_openings(batch: TrussBatch, g: jax.Array, px, py, tax, tay, inner, 
     v and the segment normal, ``w = u0 dv - v0 du``): ``v*`` is reduced over the segments once
     and compared with every opening's V. Returns one ``(B, X)`` bool per opening.
     """
-    nax, nay = -tay, tax
     n_open = len(inner)
     false = jnp.zeros(px.shape, bool)
 
     def tomato_step(acc, x):
         cx, cy, r, m = x                                               # (B, 1) each
-        rx, ry = cx - px, cy - py
-        u = rx * tax + ry * tay
-        v = jnp.abs(rx * nax + ry * nay)
+        u, v = _to_frame(cx, cy, px, py, tax, tay)
+        v = jnp.abs(v)
         du = jnp.maximum(jnp.abs(u) - half_w, 0.0)
         e2 = r * r - du * du
         e = jnp.sqrt(jnp.maximum(e2, 0.0))
         near = m & (e2 > 0)
         return tuple(acc[k] | (near & (v > inner[k] - e) & (v < outer[k] + e)) for k in range(n_open))
 
-    tomato_hit = _fold(tomato_step, (false,) * n_open,
-                       (batch.centers[..., 0], batch.centers[..., 1], reach, batch.tomato_mask),
+    tomato_hit = _fold(tomato_step, (false,) * n_open, _tomato_columns(batch, reach),
                        unroll_max=_VARIANT_UNROLL, unroll=_VARIANT_UNROLL)
 
     big_h = half_w + m_stem
-    seg = batch.segments
 
     def segment_step(vmin, x):
         x0, y0, x1, y1, m = x
-        ex0, ey0, ex1, ey1 = x0 - px, y0 - py, x1 - px, y1 - py
-        u0, v0 = ex0 * tax + ey0 * tay, ex0 * nax + ey0 * nay
-        u1, v1 = ex1 * tax + ey1 * tay, ex1 * nax + ey1 * nay
+        u0, v0 = _to_frame(x0, y0, px, py, tax, tay)
+        u1, v1 = _to_frame(x1, y1, px, py, tax, tay)
         du, dv = u1 - u0, v1 - v0
         u_overlap = (jnp.minimum(u0, u1) <= big_h) & (jnp.maximum(u0, u1) >= -big_h)
         slack = jnp.abs(u0 * dv - v0 * du) - big_h * jnp.abs(dv)
@@ -331,19 +344,16 @@ def _blocked_openings(batch: TrussBatch, g: jax.Array, px, py, tax, tay, inner, 
         vstar = jnp.maximum(jnp.maximum(jnp.minimum(v0, v1), -jnp.maximum(v0, v1)), normal)
         return jnp.minimum(vmin, jnp.where(m & u_overlap, vstar, jnp.inf))
 
-    vmin = _fold(segment_step, jnp.full(px.shape, jnp.inf, px.dtype),
-                 (seg[:, :, 0, 0], seg[:, :, 0, 1], seg[:, :, 1, 0], seg[:, :, 1, 1], batch.segment_mask),
+    vmin = _fold(segment_step, jnp.full(px.shape, jnp.inf, px.dtype), _segment_columns(batch),
                  unroll_max=_VARIANT_UNROLL, unroll=_VARIANT_UNROLL)
     return tuple(tomato_hit[k] | (outer[k] + m_stem >= vmin) for k in range(n_open))
 
 
-def _penetration(batch: TrussBatch, g: jax.Array, px, py, tax, tay, inner, outer, half_w, reach,
-                 m_stem) -> jax.Array:
+def _penetration(batch: TrussBatch, px, py, tax, tay, inner, outer, half_w, reach, m_stem) -> jax.Array:
     """How deep one gripper variant is obstructed at points ``(B, X)``, px (<= 0: not at all by
     tomatoes): the deepest of the tomato discs into the finger boxes (``r - sdf``) and of the stem
     segments' ends and midpoints into the swept region grown by the stem margin."""
     dt = px.dtype
-    nax, nay = -tay, tax
     neg = jnp.full(px.shape, -jnp.inf, dt)
 
     def sdf(u, v, lo, hi):
@@ -355,29 +365,23 @@ def _penetration(batch: TrussBatch, g: jax.Array, px, py, tax, tay, inner, outer
 
     def tomato_step(pen, x):
         cx, cy, r, m = x
-        rx, ry = cx - px, cy - py
-        u = rx * tax + ry * tay
-        v = jnp.abs(rx * nax + ry * nay)
-        return jnp.maximum(pen, jnp.where(m, r - sdf(u, v, inner, outer), -jnp.inf))
+        u, v = _to_frame(cx, cy, px, py, tax, tay)
+        return jnp.maximum(pen, jnp.where(m, r - sdf(u, jnp.abs(v), inner, outer), -jnp.inf))
 
-    tomato_pen = _fold(tomato_step, neg,
-                       (batch.centers[..., 0], batch.centers[..., 1], reach, batch.tomato_mask),
+    tomato_pen = _fold(tomato_step, neg, _tomato_columns(batch, reach),
                        unroll_max=_VARIANT_UNROLL, unroll=_VARIANT_UNROLL)
-    seg = batch.segments
     zero = jnp.zeros((), dt)
 
     def segment_step(pen, x):
         x0, y0, x1, y1, m = x
-        ex0, ey0, ex1, ey1 = x0 - px, y0 - py, x1 - px, y1 - py
-        u0, v0 = ex0 * tax + ey0 * tay, ex0 * nax + ey0 * nay
-        u1, v1 = ex1 * tax + ey1 * tay, ex1 * nax + ey1 * nay
+        u0, v0 = _to_frame(x0, y0, px, py, tax, tay)
+        u1, v1 = _to_frame(x1, y1, px, py, tax, tay)
         depth = m_stem - jnp.minimum(
             jnp.minimum(sdf(u0, jnp.abs(v0), zero, outer), sdf(u1, jnp.abs(v1), zero, outer)),
             sdf(0.5 * (u0 + u1), jnp.abs(0.5 * (v0 + v1)), zero, outer))
         return jnp.maximum(pen, jnp.where(m, depth, -jnp.inf))
 
-    seg_pen = _fold(segment_step, neg,
-                    (seg[:, :, 0, 0], seg[:, :, 0, 1], seg[:, :, 1, 0], seg[:, :, 1, 1], batch.segment_mask),
+    seg_pen = _fold(segment_step, neg, _segment_columns(batch),
                     unroll_max=_VARIANT_UNROLL, unroll=_VARIANT_UNROLL)
     return jnp.maximum(tomato_pen, seg_pen)
 
@@ -418,8 +422,8 @@ def clearance(batch: TrussBatch, gripper: jax.Array, p: jax.Array, tx: jax.Array
 
     def angle_blocked(off):
         tax, tay = rotated(off)
-        return jnp.stack(_blocked_openings(batch, g, px, py, tax, tay, inner, outer, half_w,
-                                           reach, m_stem))               # (NO, B, X)
+        return jnp.stack(_blocked_openings(batch, px, py, tax, tay, inner, outer, half_w, reach,
+                                           m_stem))                      # (NO, B, X)
 
     blocked = jax.lax.map(angle_blocked, offsets)                      # (NA, NO, B, X)
     variant_clear = ~jnp.swapaxes(blocked, 0, 1).reshape((n_open * n_off,) + px.shape)  # (V, B, X)
@@ -433,7 +437,7 @@ def clearance(batch: TrussBatch, gripper: jax.Array, p: jax.Array, tx: jax.Array
             opening, off = ov
             tax, tay = rotated(off)
             i = 0.5 * opening * ppm
-            return _penetration(batch, g, px, py, tax, tay, i, i + g[1] * ppm, half_w, reach, m_stem)
+            return _penetration(batch, px, py, tax, tay, i, i + g[1] * ppm, half_w, reach, m_stem)
 
         variant_pen = jnp.maximum(jax.lax.map(variant_pen, (var_open, var_off)), 0.0) / ppm
         best = jnp.where(any_clear, first_clear, jnp.argmin(variant_pen, axis=0)).astype(jnp.int32)
@@ -463,6 +467,30 @@ def evaluate_positions(batch: TrussBatch, gripper: jax.Array, s: jax.Array) -> d
     return {**e, **c, "tangent": jnp.stack([e["tx"], e["ty"]], -1)}
 
 
+def penetration_cap(gripper: jax.Array) -> jax.Array:
+    """``max_penetration_mm`` of a gripper vector (0, the strict rule, for an older 7-vector)."""
+    g = jnp.asarray(gripper)
+    return g[10] if g.shape[0] > 10 else jnp.zeros((), g.dtype)
+
+
+def least_obstructed(usable: jax.Array, clear: jax.Array, penetration: jax.Array, cap: jax.Array
+                     ) -> tuple[jax.Array, jax.Array]:
+    """The fallback's candidates, each ``(B, X)`` bool: ``obstructed`` (usable, not clear,
+    penetration within the cap; none when the cap is 0) and ``tie`` (those of them with the
+    least penetration of their truss)."""
+    obstructed = usable & ~clear & (penetration <= cap) & (cap > 0)
+    key = jnp.where(obstructed, penetration, jnp.inf)
+    return obstructed, obstructed & (key <= jnp.min(key, axis=1, keepdims=True))
+
+
+def reason_code(batch: TrussBatch, has_tomatoes: jax.Array, has_pair: jax.Array, any_spot: jax.Array,
+                found: jax.Array) -> jax.Array:
+    """``(B,)`` int32 index into :data:`REASONS` (0 when found); ``any_spot``: some candidate
+    satisfies (a) and (b)."""
+    return jnp.select([~has_tomatoes, ~batch.peduncle_valid, ~has_pair, ~any_spot, ~found],
+                      [1, 2, 3, 4, 5], 0).astype(jnp.int32)
+
+
 def score_candidates(batch: TrussBatch, gripper: jax.Array) -> GraspBatch:
     """Score the candidates of every truss and pick the winners (pure; jit it or use
     :data:`plan_batch_jit`).
@@ -473,8 +501,7 @@ def score_candidates(batch: TrussBatch, gripper: jax.Array) -> GraspBatch:
     """
     s, valid, has_pair, needed = candidate_positions(batch, gripper)
     e = evaluate_positions(batch, gripper, s)
-    g = jnp.asarray(gripper, batch.centers.dtype)
-    cap = g[10] if g.shape[0] > 10 else jnp.zeros((), g.dtype)
+    cap = penetration_cap(jnp.asarray(gripper, batch.centers.dtype))
     caged, spaced, clear, dist = (e["caged"] & valid, e["spaced"] & valid, e["clear"] & valid,
                                   e["distance"])
     usable = caged & spaced & e["has_tomatoes"][:, None]
@@ -482,20 +509,16 @@ def score_candidates(batch: TrussBatch, gripper: jax.Array) -> GraspBatch:
     pen = e["penetration"]
     # Lexicographic: clear candidates first (closest to the CoM), else the least-obstructed one
     # within the cap (closest to the CoM among equal penetrations).
-    obstructed = usable & ~clear & (pen <= cap) & (cap > 0)
+    obstructed, tie = least_obstructed(usable, clear, pen, cap)
     found_clear = jnp.any(feasible, axis=1)
     idx_clear = jnp.argmin(jnp.where(feasible, dist, jnp.inf), axis=1)
-    key = jnp.where(obstructed, pen, jnp.inf)
-    tie = obstructed & (key <= jnp.min(key, axis=1, keepdims=True))
     idx_obst = jnp.argmin(jnp.where(tie, dist, jnp.inf), axis=1)
     idx = jnp.where(found_clear, idx_clear, idx_obst).astype(jnp.int32)
     found = found_clear | jnp.any(obstructed, axis=1)
     pick = lambda a: jnp.take_along_axis(a, idx[:, None], axis=1)[:, 0]  # noqa: E731
     p = e["xy"]
     xy = jnp.where(found[:, None], jnp.take_along_axis(p, idx[:, None, None], axis=1)[:, 0], 0.0)
-    reason = jnp.select(
-        [~e["has_tomatoes"], ~batch.peduncle_valid, ~has_pair, ~jnp.any(caged & spaced, axis=1), ~found],
-        [1, 2, 3, 4, 5], 0).astype(jnp.int32)
+    reason = reason_code(batch, e["has_tomatoes"], has_pair, jnp.any(caged & spaced, axis=1), found)
     return GraspBatch(
         found=found, reason=reason, xy=xy, angle=jnp.where(found, pick(e["angle"]), 0.0),
         s=jnp.where(found, pick(s), 0.0), index=idx, com=e["com"],

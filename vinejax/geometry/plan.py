@@ -13,8 +13,8 @@ from vinejax.features import Grasp2D, TrussFeatures
 from vinejax.geometry.batch import CANDIDATE_BUCKETS, TrussBatch, bucket, pack_features
 from vinejax.geometry.candidates import REASONS, GraspBatch, gripper_vector, plan_batch_jit
 from vinejax.geometry.gripper import GripperParams
-from vinejax.geometry.winners import GraspWinners
 from vinejax.geometry.lift import wrap_half_pi
+from vinejax.geometry.winners import GraspWinners
 
 
 #: Minimum padded sizes :func:`plan_grasp` uses for a single truss.

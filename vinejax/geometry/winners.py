@@ -35,8 +35,9 @@ import numpy as np
 
 from vinejax.errors import InputError
 from vinejax.geometry.batch import CANDIDATE_BUCKETS, TrussBatch, bucket
-from vinejax.geometry.candidates import (caging_and_space, candidate_positions, clearance,
-                                         distance_to, gripper_vector, interp_polyline, plan_batch_jit, stem_tangent)
+from vinejax.geometry.candidates import (caging_and_space, candidate_positions, clearance, distance_to,
+                                         gripper_vector, interp_polyline, least_obstructed,
+                                         penetration_cap, plan_batch_jit, reason_code, stem_tangent)
 from vinejax.geometry.com import center_of_mass
 from vinejax.geometry.gripper import GripperParams
 
@@ -119,7 +120,7 @@ def score_winners(batch: TrussBatch, gripper: jax.Array, n_nearest: int = SCHEDU
     """
     s, valid, has_pair, needed = candidate_positions(batch, gripper)
     g = jnp.asarray(gripper, batch.centers.dtype)
-    cap = g[10] if g.shape[0] > 10 else jnp.zeros((), g.dtype)
+    cap = penetration_cap(g)
     p = interp_polyline(batch.peduncle, batch.peduncle_step, s)                 # (B, C, 2)
     com, has_tomatoes = center_of_mass(batch.centers, batch.radii, batch.tomato_mask)
     dist = distance_to(p, com[:, None, :])
@@ -143,18 +144,14 @@ def score_winners(batch: TrussBatch, gripper: jax.Array, n_nearest: int = SCHEDU
     odd = jnp.any(take(valid) & has_tomatoes[:, None] & ~(caged & spaced), axis=1)
     # Fallback (no clear candidate at all): the least-obstructed within the cap, nearest among
     # equals; exact only when complete. The order is by distance, so argmax takes the nearest.
-    obstructed = real & ~clear & (pen <= cap) & (cap > 0)
-    key = jnp.where(obstructed, pen, jnp.inf)
-    tie = obstructed & (key <= jnp.min(key, axis=1, keepdims=True))
+    obstructed, tie = least_obstructed(real, clear, pen, cap)
     j = jnp.where(found_clear, jnp.argmax(clear, axis=1), jnp.argmax(tie, axis=1))[:, None]
     found = found_clear | (complete & jnp.any(obstructed, axis=1))
     fallback_known = with_penetration | (cap <= 0) | ~jnp.any(real, axis=1)
     resolved = (found_clear | (complete & fallback_known)) & ~odd
     pick = lambda a: jnp.where(found, jnp.take_along_axis(a, j, axis=1)[:, 0], 0.0)  # noqa: E731
     # no_space: no candidate in any window (a window holds one as soon as it is >= 0 long).
-    reason = jnp.select(
-        [~has_tomatoes, ~batch.peduncle_valid, ~has_pair, ~jnp.any(valid, axis=1), ~found],
-        [1, 2, 3, 4, 5], 0).astype(jnp.int32)
+    reason = reason_code(batch, has_tomatoes, has_pair, jnp.any(valid, axis=1), found)
     index = jnp.take_along_axis(order, j, axis=1)[:, 0]
     return GraspWinners(
         found=found, reason=reason,
@@ -262,24 +259,26 @@ def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
             return batch.n_candidates
         return min(bucket(max(int(merged["needed"][rows].max()), 1), CANDIDATE_BUCKETS), batch.n_candidates)
 
-    def merge(part: np.ndarray, res: object, settled: np.ndarray) -> None:
-        for f in WINNER_FIELDS:
-            merged[f][part[settled]] = getattr(res, f)[:part.size][settled]
-        resolved[part[settled]] = True
-
-    for n in schedule[1:]:   # the later passes, graded, on what is left
+    *passes, full = _later_scorers(gv, schedule)
+    for score in passes + [full]:   # on what is left, until the full scorer settles the rest
         rows = np.flatnonzero(~resolved)
         if rows.size == 0:
             break
-        score = lambda sub, n=int(n): score_winners_jit(sub, gv, n_nearest=n, with_penetration=False)  # noqa: E731
         for part, res in _on_rows(batch, rows, slots(rows), score):
-            merge(part, res, res.resolved[:part.size])
-    rows = np.flatnonzero(~resolved)
-    if rows.size:            # the full scorer on the rest
-        for part, res in _on_rows(batch, rows, slots(rows), lambda sub: plan_batch_jit(sub, gv)):
+            settled = res.resolved[:part.size] if score is not full else np.ones(part.size, bool)
             for f in WINNER_FIELDS:
-                merged[f][part] = getattr(res, f)[:part.size]
+                merged[f][part[settled]] = getattr(res, f)[:part.size][settled]
+            if score is not full:
+                resolved[part[settled]] = True
     return GraspWinners(**merged, resolved=resolved)
+
+
+def _later_scorers(gv: np.ndarray, schedule: tuple[int, ...]) -> list:
+    """What :func:`plan_winners` runs, in order, on the trusses the first pass leaves: the later
+    nearest-first passes, then the full scorer (one sub-batch in, its result out)."""
+    passes = [lambda sub, n=int(n): score_winners_jit(sub, gv, n_nearest=n, with_penetration=False)
+              for n in schedule[1:]]
+    return passes + [lambda sub: plan_batch_jit(sub, gv)]
 
 
 def warm_winners(batch: TrussBatch, gripper: GripperParams | None = None,
@@ -288,9 +287,6 @@ def warm_winners(batch: TrussBatch, gripper: GripperParams | None = None,
     a batch of this size and padding (each pass, the full scorer), so that a control loop
     compiles nothing later."""
     gv = gripper_vector(gripper or GripperParams.default())
-    rows = np.arange(batch.size)
     score_winners_jit(batch, gv, n_nearest=int(schedule[0])).found.block_until_ready()
-    for n in schedule[1:]:
-        _on_rows(batch, rows, batch.n_candidates,
-                 lambda sub, n=int(n): score_winners_jit(sub, gv, n_nearest=n, with_penetration=False))
-    _on_rows(batch, rows, batch.n_candidates, lambda sub: plan_batch_jit(sub, gv))
+    for score in _later_scorers(gv, schedule):
+        _on_rows(batch, np.arange(batch.size), batch.n_candidates, score)

@@ -149,7 +149,6 @@ def merge_close_junctions(G: nx.MultiGraph, max_len_px: float, protect: set[int]
 def trailing_angle(pieces: list[np.ndarray], length_px: float) -> float:
     """Direction (radians) of travel at the end of a path given as consecutive polylines: the
     chord from the point ``length_px`` back along the path to its last point."""
-    last = pieces[-1][-1]
     acc = []
     total = 0.0
     for q in reversed(pieces):
