@@ -322,7 +322,9 @@ def test_slow_bus(sim):
     emu.set_bus_delay(0.2)  # far outside it
     with pytest.raises(ServoFault) as e:
         arm.read_state()
-    assert e.value.servo_id == 1 and "no status packet" in e.value.reason
+    # Which servo is named first is timing: a late reply to the failed Sync Read can still land
+    # as one servo's answer during the single-read retries (same ID, same length, same data).
+    assert e.value.servo_id in TABLE.ids and "no status packet" in e.value.reason
     emu.clear_faults()
     time.sleep(0.5)  # let the emulator drain the late requests
     assert arm.read_state().position == pytest.approx(TABLE.poses["sleep"], abs=TICK)
