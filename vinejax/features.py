@@ -19,7 +19,8 @@ from vinejax.errors import InputError
 from vinejax.jsonio import read_json
 
 #: Machine-readable status values of a features record.
-STATUSES = ("ok", "no_truss", "no_tomatoes", "no_peduncle", "no_grasp", "bad_image", "several_trusses")
+STATUSES = ("ok", "no_truss", "no_tomatoes", "no_peduncle", "no_grasp", "bad_image", "several_trusses",
+            "too_complex")
 
 
 @dataclass
@@ -79,6 +80,9 @@ class TrussFeatures:
         grasp: the chosen grasp, once planned.
         timing_ms: per-step wall time in milliseconds.
         extra: other JSON keys, kept untouched on a round trip.
+        truncated: ``(N,)`` bool, tomatoes cut by the image border (empty = none known).
+        trusses: every truss in view, each a full record with its own status (empty when the
+            record describes a single truss); the top-level fields describe the one to pick first.
     """
 
     px_per_mm: float
@@ -94,6 +98,8 @@ class TrussFeatures:
     grasp: Grasp2D | None = None
     timing_ms: dict[str, float] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
+    truncated: np.ndarray = field(default_factory=lambda: np.zeros((0,), bool))
+    trusses: list["TrussFeatures"] = field(default_factory=list)
 
     @property
     def com(self) -> np.ndarray | None:
@@ -111,8 +117,8 @@ class TrussFeatures:
             "px_per_mm": float(self.px_per_mm),
             "status": self.status,
             "tomatoes": [
-                {"center": [float(c[0]), float(c[1])], "radius": float(r)}
-                for c, r in zip(self.centers, self.radii)
+                {"center": [float(c[0]), float(c[1])], "radius": float(r), "truncated": cut}
+                for c, r, cut in zip(self.centers, self.radii, self._truncated_list())
             ],
             "com": None if com is None else [float(com[0]), float(com[1])],
             "peduncle": {
@@ -126,9 +132,15 @@ class TrussFeatures:
         }
         if self.image_size is not None:
             out["image_size"] = [int(self.image_size[0]), int(self.image_size[1])]
+        if self.trusses:
+            out["trusses"] = [t.to_json() for t in self.trusses]
         for k, v in self.extra.items():
             out.setdefault(k, v)
         return out
+
+    def _truncated_list(self) -> list[bool]:
+        cut = np.asarray(self.truncated, bool).reshape(-1)
+        return [bool(v) for v in cut] if len(cut) == len(self.radii) else [False] * len(self.radii)
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> "TrussFeatures":
@@ -150,7 +162,17 @@ class TrussFeatures:
         ped = d.get("peduncle") or {}
         grasp = d.get("grasp")
         known = {"image", "px_per_mm", "status", "tomatoes", "com", "peduncle", "grasp",
-                 "timing_ms", "image_size"}
+                 "timing_ms", "image_size", "trusses"}
+        trusses = d.get("trusses") or []
+        if not isinstance(trusses, list):
+            raise InputError("features JSON: 'trusses' must be a list of truss records")
+        sub = []
+        for i, t in enumerate(trusses):
+            try:
+                sub.append(cls.from_json({k: v for k, v in t.items() if k != "trusses"}
+                                         if isinstance(t, dict) else t))
+            except InputError as e:
+                raise InputError(f"trusses[{i}]: {e}") from None
         size = d.get("image_size")
         return cls(
             px_per_mm=ppm,
@@ -166,6 +188,9 @@ class TrussFeatures:
             grasp=None if grasp is None else Grasp2D.from_json(grasp),
             timing_ms={k: float(v) for k, v in (d.get("timing_ms") or {}).items()},
             extra={k: v for k, v in d.items() if k not in known},
+            truncated=np.array([bool(t.get("truncated", False)) if isinstance(t, dict) else False
+                                for t in toms], bool),
+            trusses=sub,
         )
 
     def save(self, path: str | Path) -> None:
@@ -181,6 +206,43 @@ class TrussFeatures:
             return cls.from_json(d)
         except InputError as e:
             raise InputError(f"{p}: {e}") from None
+
+
+def choose_truss(trusses: list[TrussFeatures]) -> tuple[int, str]:
+    """Which truss of an image to pick first: ``(index, why)``.
+
+    Order: a detected truss (``ok``) before one whose features are incomplete; a planned grasp
+    that is clear of every tomato and pedicel before a blocked one, and a blocked one before none
+    (when grasps are planned); then the truss nearest the image centre, where the camera sees it
+    least obliquely and the arm reaches it most comfortably. Raises :class:`InputError` on an
+    empty list.
+    """
+    if not trusses:
+        raise InputError("no trusses to choose from")
+
+    def rank(t: TrussFeatures) -> tuple[int, int, float]:
+        g = t.grasp
+        grasp_rank = 2 if g is None or not g.found else (0 if g.extra.get("clear", True) else 1)
+        com = t.com
+        if com is None or t.image_size is None:
+            dist = float("inf")
+        else:
+            dist = float(np.hypot(com[0] - 0.5 * t.image_size[0], com[1] - 0.5 * t.image_size[1]))
+        return (0 if t.status == "ok" else 1, grasp_rank, dist)
+
+    ranks = [rank(t) for t in trusses]
+    best = min(range(len(trusses)), key=lambda i: ranks[i])
+    if len(trusses) == 1:
+        return best, "the only truss in view"
+    s, g, _ = ranks[best]
+    why = ("detected completely" if s == 0 else "no truss was detected completely")
+    if any(r[1] < 2 for r in ranks):
+        why += ", " + ("clear grasp" if g == 0 else "grasp blocked on every truss" if g == 1
+                       else "no grasp on any truss")
+    tied = [i for i, r in enumerate(ranks) if r[:2] == ranks[best][:2]]
+    if len(tied) > 1:
+        why += f", nearest the image centre of {len(tied)}"
+    return best, why
 
 
 def _list2(a: np.ndarray) -> list[list[float]]:

@@ -1,9 +1,12 @@
-"""One RGB image → :class:`~vinejax.features.TrussFeatures` (segment, crop, tomatoes, peduncle)."""
+"""One RGB image → :class:`~vinejax.features.TrussFeatures` of every truss in view (scale, colour
+classes, truss blobs, and per blob: rotated crop, tomatoes, peduncle)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -11,12 +14,14 @@ import cv2
 import numpy as np
 
 from vinejax.errors import ImageError, InputError
-from vinejax.features import Grasp2D, TrussFeatures
+from vinejax.features import Grasp2D, TrussFeatures, choose_truss
 from vinejax.vision.crop import (
     RotatedCrop, components, disk, drop_small, fill_small_holes, open_close, rotated_crop,
 )
+from vinejax.vision.colour import ColourModel, fit_colour_model
 from vinejax.vision.params import VisionParams
 from vinejax.vision.peduncle import PeduncleResult, find_peduncle
+from vinejax.vision.scale import scale_from_tomatoes
 from vinejax.vision.segment import Segmentation, astar_threshold, hue_threshold, truss_mask
 from vinejax.vision.tomatoes import TomatoResult, detect_tomatoes
 
@@ -108,7 +113,7 @@ class _Timer:
 
 
 def segment_crop(crop_rgb: np.ndarray, thr, ppm: float, p: VisionParams) -> Segmentation:
-    """Masks of a cropped RGB image (uint8 {0, 255}, crop frame)."""
+    """Masks of a cropped RGB image by the hue / a* k-means baseline (uint8 {0, 255}, crop frame)."""
     hsv = cv2.cvtColor(crop_rgb, cv2.COLOR_RGB2HSV_FULL)
     truss = open_close(truss_mask(hsv, thr, p.min_saturation), p.open_mm * ppm, p.close_mm * ppm)
     labels, areas = components(truss)
@@ -124,69 +129,254 @@ def segment_crop(crop_rgb: np.ndarray, thr, ppm: float, p: VisionParams) -> Segm
     return Segmentation(truss, tomato, stem, a_thr)
 
 
-def detect(image_rgb: np.ndarray, px_per_mm: float, *, image_name: str | None = None,
-           params: VisionParams | dict | None = None, debug: dict | None = None) -> TrussFeatures:
-    """Detect the truss in one image.
+def segment_crop_colour(crop_rgb: np.ndarray, model: ColourModel, region: np.ndarray, ppm: float,
+                        p: VisionParams) -> Segmentation:
+    """Masks of a cropped RGB image by the colour classes, restricted to ``region`` (the truss's
+    own blob, so a neighbour reaching into the rotated rectangle is left out); crop frame."""
+    tomato_raw, stem_raw = model.masks(crop_rgb)
+    tomato_raw = cv2.bitwise_and(tomato_raw, region)
+    stem_raw = cv2.bitwise_and(stem_raw, region)
+    truss = open_close(cv2.bitwise_or(tomato_raw, stem_raw), p.open_mm * ppm, p.close_mm * ppm)
+    tomato = open_close(cv2.bitwise_and(tomato_raw, truss), p.tomato_open_mm * ppm, p.close_mm * ppm)
+    # Dark or blurred stem pixels (a thin pedicel in shade) lack a trusted hue: inside the
+    # closed truss, whatever is not tomato-red is stem.
+    stem = cv2.bitwise_and(cv2.bitwise_and(truss, region), cv2.bitwise_not(tomato_raw))
+    stem = drop_small(open_close(stem, 0.5 * ppm, 0.7 * ppm), p.stem_min_area_mm2 * ppm**2)
+    stem = fill_small_holes(stem, 0.5 * p.stem_min_area_mm2 * ppm**2)
+    return Segmentation(truss, tomato, stem, model.a_threshold)
+
+
+@dataclass
+class _Blob:
+    """One truss-coloured blob of the working image: its pixels and the region it owns."""
+
+    mask: np.ndarray        # uint8 {0, 255}, truss pixels of this blob (working frame)
+    region: np.ndarray      # uint8 {0, 255}, the blob grown by half the blob gap
+    area: int
+
+
+def _colour_blobs(work: np.ndarray, ppm: float, p: VisionParams) -> tuple[list[_Blob], ColourModel]:
+    """Truss blobs of the working image by the colour classes, largest first (at most
+    ``max_trusses``); a blob needs at least one small tomato's worth of tomato pixels."""
+    model = fit_colour_model(work)
+    tomato, stem = model.masks(work)
+    truss = open_close(cv2.bitwise_or(tomato, stem), p.open_mm * ppm, p.close_mm * ppm)
+    grown = cv2.dilate(truss, disk(0.5 * p.blob_gap_mm * ppm))
+    labels, _ = components(grown)
+    n = int(labels.max())
+    areas = np.bincount(labels[truss > 0], minlength=n + 1)[1:]
+    tom_areas = np.bincount(labels[(tomato > 0) & (truss > 0)], minlength=n + 1)[1:]
+    min_area = p.min_truss_area_mm2 * ppm**2
+    min_tomato = 0.5 * np.pi * (p.radius_min_mm * ppm) ** 2
+    keep = [i for i in np.argsort(-areas) if areas[i] >= min_area and tom_areas[i] >= min_tomato]
+    blobs = []
+    for i in keep[:p.max_trusses]:
+        region = np.where(labels == i + 1, 255, 0).astype(np.uint8)
+        blobs.append(_Blob(cv2.bitwise_and(truss, region), region, int(areas[i])))
+    return blobs, model
+
+
+def _hue_blobs(work: np.ndarray, ppm: float, p: VisionParams, warnings: list[str]):
+    """The baseline's truss blob: the largest non-belt hue blob (one per image)."""
+    hsv = cv2.cvtColor(work, cv2.COLOR_RGB2HSV_FULL)
+    thr = hue_threshold(hsv, p.min_saturation)
+    min_area = p.min_truss_area_mm2 * ppm**2
+    if np.rad2deg(thr.gap) < p.min_hue_gap_deg:
+        return [], thr
+    coarse = open_close(truss_mask(hsv, thr, p.min_saturation), p.open_mm * ppm, p.close_mm * ppm)
+    # Parts closer than blob_gap_mm belong together (a tomato whose pedicel is hidden).
+    labels, _ = components(cv2.dilate(coarse, disk(0.5 * p.blob_gap_mm * ppm)))
+    areas = np.bincount(labels[coarse > 0], minlength=labels.max() + 1)[1:]
+    if not len(areas) or areas.max() < min_area:
+        return [], thr
+    order = np.argsort(-areas)
+    if len(areas) > 1 and areas[order[1]] >= max(min_area, 0.3 * areas[order[0]]):
+        warnings.append("several trusses in view; features of the largest")
+    blob = np.where(labels == 1 + order[0], coarse, 0).astype(np.uint8)
+    return [_Blob(blob, np.full_like(blob, 255), int(areas[order[0]]))], thr
+
+
+def detect(image_rgb: np.ndarray, px_per_mm: float | None = None, *, image_name: str | None = None,
+           params: VisionParams | dict | None = None, debug: dict | None = None,
+           scale_source: str = "given") -> TrussFeatures:
+    """Detect every truss in one image.
 
     Args:
         image_rgb: RGB uint8 ``(H, W, 3)``.
-        px_per_mm: image scale at the truss, px/mm.
+        px_per_mm: image scale at the truss, px/mm; None: estimated from the tomatoes' size
+            (``params.tomato_diameter_mm``), ``scale_source`` then ``tomato_prior``.
         image_name: stored in the result (``features.image``).
         params: :class:`VisionParams` or a dict of overrides.
-        debug: if a dict is given, it receives the intermediate results (crop, masks, candidates).
+        debug: if a dict is given, it receives the intermediate results of the chosen truss
+            (crop, masks, candidates) and ``blobs``.
+        scale_source: where a given ``px_per_mm`` came from (``given``, ``camera``, ``depth``),
+            reported as ``extra["scale_source"]``.
     Returns:
-        :class:`TrussFeatures` in original-image pixels, ``status`` one of ``ok``, ``no_truss``,
-        ``no_tomatoes``, ``no_peduncle``, ``several_trusses`` (separate trusses in view:
-        features of the largest one, ``extra["warnings"]`` says so), with
-        ``timing_ms`` per step (``segment``, ``tomatoes``, ``peduncle``). ``grasp`` is not planned.
+        :class:`TrussFeatures` in original-image pixels. ``trusses`` holds one record per truss
+        found (tomatoes in a blob of their own), each with its own ``status``; the top-level
+        fields describe the one to pick first (:func:`vinejax.features.choose_truss`, reason in
+        ``extra["chosen"]``). ``status`` is one of ``ok``, ``no_truss``, ``no_tomatoes``,
+        ``no_peduncle``, ``several_trusses`` (two trusses touch and could not be separated:
+        features of one, ``extra["warnings"]`` says so) or ``too_complex`` (a work cap was hit:
+        a frame of clutter or noise); ``timing_ms`` per step (``segment``, ``tomatoes``,
+        ``peduncle``). ``grasp`` is not planned.
     Raises:
         ImageError: not an RGB uint8 image, greyscale, or smaller than 64 px.
         InputError: px_per_mm not a plausible number; unknown parameter.
     """
     p = params if isinstance(params, VisionParams) else VisionParams.from_dict(params)
+    if p.segmentation not in ("colour", "hue_kmeans"):
+        raise InputError(f"segmentation must be 'colour' or 'hue_kmeans', got {p.segmentation!r}")
     check_image(image_rgb)
-    ppm = check_px_per_mm(px_per_mm, image_rgb.shape, p)
-    h, w = image_rgb.shape[:2]
-    out = TrussFeatures(px_per_mm=ppm, image=image_name, image_size=(w, h),
-                        grasp=Grasp2D(False, reason="not planned"))
-    timer = _Timer()
-    warnings: list[str] = []
+    if px_per_mm is not None:
+        ppm = check_px_per_mm(px_per_mm, image_rgb.shape, p)
+        return _detect_at(image_rgb, ppm, p, image_name, debug, scale_source, [])
+    # No scale: a first guess from the tomato segment, then the median radius of the fruit found
+    # against the prior diameter, until the scale settles (at most three passes).
+    t0 = time.perf_counter()
+    ppm = initial_scale(image_rgb, p)
+    for _ in range(3):
+        warning = (f"no scale given: {ppm:.3g} px/mm estimated from the tomatoes' size, assuming "
+                   f"{p.tomato_diameter_mm:g} mm fruit (give px_per_mm, the camera set-up, or "
+                   f"the tomato diameter)")
+        out = _detect_at(image_rgb, ppm, p, image_name, debug, "tomato_prior", [warning])
+        radii = np.concatenate([np.asarray(t.radii)[~np.asarray(t.truncated, bool)]
+                                if len(t.truncated) == len(t.radii) else np.asarray(t.radii)
+                                for t in (out.trusses or [out])])
+        if len(radii) == 0:
+            break
+        new = _clip_scale(float(np.median(radii)) / (0.5 * p.tomato_diameter_mm), image_rgb.shape, p)
+        if abs(new / ppm - 1.0) < 0.08:
+            break
+        ppm = new
+    out.timing_ms["scale"] = 1e3 * (time.perf_counter() - t0) - sum(out.timing_ms.values())
+    return out
 
-    # 1. Truss blob on the full image (hue only), then a rotated crop around it.
-    hsv = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2HSV_FULL)
-    thr = hue_threshold(hsv, p.min_saturation)
-    min_area = p.min_truss_area_mm2 * ppm**2
-    blob = None
-    if np.rad2deg(thr.gap) >= p.min_hue_gap_deg:
-        coarse = open_close(truss_mask(hsv, thr, p.min_saturation), p.open_mm * ppm, p.close_mm * ppm)
-        # Parts closer than blob_gap_mm belong together (a tomato whose pedicel is hidden).
-        labels, _ = components(cv2.dilate(coarse, disk(0.5 * p.blob_gap_mm * ppm)))
-        areas = np.bincount(labels[coarse > 0], minlength=labels.max() + 1)[1:]
-        if len(areas) and areas.max() >= min_area:
-            order = np.argsort(-areas)
-            blob = np.where(labels == 1 + order[0], coarse, 0).astype(np.uint8)
-            if len(areas) > 1 and areas[order[1]] >= max(min_area, 0.3 * areas[order[0]]):
-                warnings.append("several trusses in view; features of the largest")
-    if blob is None:
-        timer.lap("segment")
+
+def _clip_scale(ppm: float, shape: tuple[int, ...], p: VisionParams) -> float:
+    lo, hi = PX_PER_MM_RANGE
+    return float(min(np.clip(ppm, lo, hi), min(shape[:2]) / (2 * p.radius_min_mm)))
+
+
+def initial_scale(image_rgb: np.ndarray, p: VisionParams) -> float:
+    """A first scale guess for an image without one (see :mod:`vinejax.vision.scale`); an image
+    without fruit gets a scale at which a typical fruit spans 1/8 of the short side."""
+    est = scale_from_tomatoes(image_rgb, p.tomato_diameter_mm)
+    if est is None:
+        est = min(image_rgb.shape[:2]) / (8 * p.tomato_diameter_mm)
+    return _clip_scale(est, image_rgb.shape, p)
+
+
+def _detect_at(image_rgb: np.ndarray, ppm: float, p: VisionParams, image_name: str | None,
+               debug: dict | None, scale_source: str, warnings: list[str]) -> TrussFeatures:
+    """:func:`detect` at a known scale (``ppm`` checked)."""
+    timer = _Timer()
+    h, w = image_rgb.shape[:2]
+
+    def record() -> TrussFeatures:
+        t = TrussFeatures(px_per_mm=ppm, image=image_name, image_size=(w, h),
+                          grasp=Grasp2D(False, reason="not planned"))
+        t.extra["scale_source"] = scale_source
+        return t
+
+    # Work at a resolution fixed by the scale (phone photos are shrunk), report in original px.
+    f = min(1.0, p.work_px_per_mm / ppm)
+    if f < 0.95:
+        work = cv2.resize(image_rgb, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
+        f = work.shape[1] / w
+    else:
+        f, work = 1.0, image_rgb
+    wppm = ppm * f
+    if p.segmentation == "colour":
+        blobs, model = _colour_blobs(work, wppm, p)
+    else:
+        blobs, model = _hue_blobs(work, wppm, p, warnings)
+    timer.lap("segment")
+    if not blobs:
+        out = record()
         out.status, out.timing_ms = "no_truss", timer.ms
-        out.extra["reason"] = "no truss-coloured blob large enough against the belt"
+        out.extra["reason"] = "no truss-coloured blob with tomato colour large enough"
+        if warnings:
+            out.extra["warnings"] = warnings
         return out
-    crop = rotated_crop(blob, p.crop_margin_mm * ppm)
-    crop_rgb = crop.warp(image_rgb)
-    seg = segment_crop(crop_rgb, thr, ppm, p)
+
+    trusses, debugs = [], []
+    for blob in blobs:
+        t, dbg = _detect_blob(work, f, blob, model, ppm, wppm, p, timer, record())
+        trusses.append(t)
+        debugs.append(dbg)
+    with_fruit = [i for i, t in enumerate(trusses) if len(t.radii)]
+    idx = with_fruit or [0]
+    trusses, debugs = [trusses[i] for i in idx], [debugs[i] for i in idx]
+    best, why = choose_truss(trusses)
+    out = _copy_truss(trusses[best])
+    if len(trusses) > 1:
+        out.trusses = trusses
+        out.extra["chosen"] = {"index": best, "why": why}
+    if warnings:
+        out.extra["warnings"] = warnings + out.extra.get("warnings", [])
+        for t in trusses:
+            t.extra["warnings"] = warnings + t.extra.get("warnings", [])
+    out.timing_ms = timer.ms
+    if debug is not None:
+        debug.update(debugs[best])
+        debug.update(blobs=blobs, model=model, work_scale=f, hue=model)
+    return out
+
+
+def _copy_truss(t: TrussFeatures) -> TrussFeatures:
+    """A shallow copy of one truss's record for the top level (its own extra dict)."""
+    c = dataclasses.replace(t)
+    c.extra = dict(t.extra)
+    return c
+
+
+def _detect_blob(work: np.ndarray, f: float, blob: _Blob, model, ppm: float, wppm: float,
+                 p: VisionParams, timer: _Timer, out: TrussFeatures) -> tuple[TrussFeatures, dict]:
+    """Tomatoes and peduncle of one blob of the working image, into ``out`` (original px)."""
+    hw, ww = work.shape[:2]
+    ys, xs = np.nonzero(blob.mask)
+    at_border = xs.min() <= 1 or ys.min() <= 1 or xs.max() >= ww - 2 or ys.max() >= hw - 2
+    # A fruit cut by the border has its centre near (or beyond) the border: leave room for it.
+    margin = p.crop_margin_mm * wppm + (0.8 * p.radius_max_mm * wppm if at_border else 0.0)
+    crop = rotated_crop(blob.mask, margin)
+    crop_rgb = crop.warp(work)
+    valid = crop.warp(np.full(work.shape[:2], 255, np.uint8), nearest=True)
+    if isinstance(model, ColourModel):
+        region = crop.warp(blob.region, nearest=True)
+        seg = segment_crop_colour(crop_rgb, model, region, wppm, p)
+        channel = model.redness(crop_rgb)
+    else:
+        seg = segment_crop(crop_rgb, model, wppm, p)
+        channel = np.ascontiguousarray(crop_rgb[..., 0])
     timer.lap("segment")
 
-    # 2. Tomatoes on the red channel (bright tomatoes, dark belt and stem, dark shadows between).
-    toms = detect_tomatoes(np.ascontiguousarray(crop_rgb[..., 0]), seg.tomato, ppm, p)
+    # 1. Tomatoes: bright in the channel against the background, the stem and their shadows.
+    toms = detect_tomatoes(channel, seg.tomato, wppm, p, valid if at_border else None)
     timer.lap("tomatoes")
 
-    # 3. Peduncle on the stem skeleton.
-    ped = find_peduncle(seg.stem, toms.centers, toms.radii, ppm, p)
+    # 2. Peduncle on the stem skeleton, within the work caps.
+    to_orig = RotatedCrop(crop.M * np.array([f, f, 1.0]), crop.size, crop.angle)
+    warnings: list[str] = []
+    stem_px = int(np.count_nonzero(seg.stem))
+    if stem_px > p.max_stem_area_mm2 * wppm**2:
+        ped = PeduncleResult(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)))
+        out.status = "too_complex"
+        out.extra["reason"] = (f"stem segment of {stem_px / wppm**2:.0f} mm² exceeds the cap of "
+                               f"{p.max_stem_area_mm2:g} mm² (clutter or noise, not a truss)")
+    else:
+        ped = find_peduncle(seg.stem, toms.centers, toms.radii, wppm, p)
+        if ped.too_complex:
+            out.status = "too_complex"
+            out.extra["reason"] = (f"stem skeleton has more than {p.max_skeleton_vertices} "
+                                   "vertices (clutter or noise, not a truss)")
     timer.lap("peduncle")
 
-    _to_original(out, crop, toms, ped)
-    if _second_peduncle(ped, ppm, p):  # a hint only: a broken or forked stem looks alike
+    _to_original(out, to_orig, toms, ped)
+    out.truncated = np.asarray(toms.truncated, bool)
+    if out.status == "too_complex":
+        return out, dict(crop=crop, crop_rgb=crop_rgb, seg=seg, tomatoes=toms, peduncle=ped)
+    if _second_peduncle(ped, wppm, p):  # a hint only: a broken or forked stem looks alike
         out.extra.setdefault("notes", []).append("a long stem besides the peduncle: two trusses may touch")
     n_far = _tomatoes_far_from_peduncle(out, p.foreign_gap_mm * ppm)
     if n_far >= p.foreign_count:
@@ -200,10 +390,7 @@ def detect(image_rgb: np.ndarray, px_per_mm: float, *, image_name: str | None = 
         out.status = "several_trusses"
     if warnings:
         out.extra["warnings"] = warnings
-    out.timing_ms = timer.ms
-    if debug is not None:
-        debug.update(crop=crop, crop_rgb=crop_rgb, seg=seg, tomatoes=toms, peduncle=ped, hue=thr)
-    return out
+    return out, dict(crop=crop, crop_rgb=crop_rgb, seg=seg, tomatoes=toms, peduncle=ped)
 
 
 def _to_original(out: TrussFeatures, crop: RotatedCrop, toms: TomatoResult, ped: PeduncleResult) -> None:

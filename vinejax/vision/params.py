@@ -16,16 +16,24 @@ from vinejax.errors import InputError
 class VisionParams:
     """Settings of :func:`vinejax.vision.detect`.
 
+    Scale and resolution:
+        work_px_per_mm: images finer than this are shrunk to it before detection (speed on
+            phone photos; results are reported in original pixels).
+        tomato_diameter_mm: typical tomato diameter, for the scale estimate when none is given.
     Segmentation:
-        min_saturation: pixels less saturated than this (0..255) have no reliable hue and are
-            counted as background (white highlights, black shadows).
-        min_hue_gap_deg: the truss hue cluster must lie at least this far from the belt's.
+        segmentation: ``"colour"`` (tomato and stem colour classes, any background; see
+            :mod:`vinejax.vision.colour`) or ``"hue_kmeans"`` (three hue clusters: belt, tomato,
+            stem; the lab belt only, kept as a baseline).
+        min_saturation: (``hue_kmeans``) pixels less saturated than this (0..255) have no
+            reliable hue and are counted as background (white highlights, black shadows).
+        min_hue_gap_deg: (``hue_kmeans``) the truss hue cluster must lie this far from the belt's.
         min_truss_area_mm2: smallest blob accepted as a truss.
         close_mm / open_mm: closing and opening of the truss mask (fills highlights, drops specks).
         tomato_open_mm: opening of the tomato mask (removes thin red slivers).
         stem_min_area_mm2: stem fragments smaller than this are dropped.
         crop_margin_mm: margin kept around the truss's rotated rectangle.
         blob_gap_mm: truss parts closer than this are one truss.
+        max_trusses: at most this many truss blobs (largest first) are analysed.
     Tomatoes:
         radius_min_mm / radius_max_mm: tomato radius range.
         min_dist_factor: minimum centre distance as a multiple of ``radius_min``.
@@ -39,6 +47,8 @@ class VisionParams:
         score_radius_power: candidates are ranked by ``rim support * r ** power``.
         refine: refit each chosen circle to its own inward-facing edge pixels.
         hough_px_per_mm: image scale at which candidates are found and chosen (speed).
+        min_seen: least fraction of a circle inside the photo (tomatoes cut by the border).
+        max_candidates: at most this many Hough candidates per truss are scored.
     Peduncle:
         prune_tail_mm: junction-tail edges shorter than this are removed (paper: 10 mm).
         merge_junction_mm: junctions joined by an edge shorter than this become one.
@@ -56,8 +66,16 @@ class VisionParams:
             than ``foreign_gap_mm`` from the peduncle hang from another stem: two trusses touch
             (a pedicel is 10–30 mm long).
         refine_junctions: place a junction where its pedicel's centre line meets the peduncle.
+    Work caps (a frame of noise must not stall a control loop; exceeding one gives the status
+    ``too_complex``):
+        max_stem_area_mm2: stem pixels of one truss.
+        max_skeleton_vertices: branch-graph vertices of one truss's stem.
     """
 
+    work_px_per_mm: float = 2.0
+    tomato_diameter_mm: float = 60.0
+
+    segmentation: str = "colour"
     min_saturation: int = 45
     min_hue_gap_deg: float = 40.0
     min_truss_area_mm2: float = 600.0
@@ -67,6 +85,7 @@ class VisionParams:
     stem_min_area_mm2: float = 15.0
     crop_margin_mm: float = 5.0
     blob_gap_mm: float = 6.0
+    max_trusses: int = 12
 
     radius_min_mm: float = 15.0
     radius_max_mm: float = 50.0
@@ -82,6 +101,8 @@ class VisionParams:
     score_radius_power: float = 0.5
     refine: bool = True
     hough_px_per_mm: float = 1.3
+    min_seen: float = 0.4
+    max_candidates: int = 400
 
     prune_tail_mm: float = 10.0
     merge_junction_mm: float = 8.0
@@ -95,6 +116,9 @@ class VisionParams:
     foreign_gap_mm: float = 30.0
     foreign_count: int = 3
     refine_junctions: bool = True
+
+    max_stem_area_mm2: float = 40_000.0
+    max_skeleton_vertices: int = 600
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> "VisionParams":

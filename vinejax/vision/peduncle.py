@@ -56,6 +56,8 @@ class PeduncleResult:
         candidates: ``[(xy, width_mm, tomato)]`` per side branch at a path vertex (diagnostics).
         second_length: longest bent-limited path left once the peduncle's vertices are removed,
             px (long when a second truss touches this one).
+        too_complex: the skeleton had more than ``max_skeleton_vertices`` vertices; nothing
+            else was searched.
     """
 
     path: np.ndarray
@@ -66,6 +68,7 @@ class PeduncleResult:
     graph: nx.MultiGraph | None = None
     candidates: list = field(default_factory=list)
     second_length: float = 0.0
+    too_complex: bool = False
 
 
 def chord_angle(pts: np.ndarray, length_px: float) -> float:
@@ -235,6 +238,9 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
     """
     stem_u8 = (np.asarray(stem) > 0).astype(np.uint8)
     G = skeleton_graph(skeletonize(stem_u8 > 0))
+    if G.number_of_nodes() > p.max_skeleton_vertices:
+        empty = np.zeros((0, 2))
+        return PeduncleResult(empty, empty, empty, graph=G, too_complex=True)
     centers = np.asarray(centers, float).reshape(-1, 2)
     radii = np.asarray(radii, float).reshape(-1)
     calyxes = set()

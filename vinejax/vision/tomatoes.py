@@ -10,7 +10,7 @@ a circle bridging two touching tomatoes covers little that is new and is dropped
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -28,11 +28,13 @@ class TomatoResult:
         centers: ``(N, 2)`` px.
         radii: ``(N,)`` px.
         candidates: ``(C, 3)`` all Hough candidates ``(x, y, r)`` before the choice.
+        truncated: ``(N,)`` bool, the circle runs beyond the photo's border.
     """
 
     centers: np.ndarray
     radii: np.ndarray
     candidates: np.ndarray
+    truncated: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
 
 
 def hough_candidates(grey: np.ndarray, px_per_mm: float, p: VisionParams) -> np.ndarray:
@@ -55,10 +57,12 @@ def hough_candidates(grey: np.ndarray, px_per_mm: float, p: VisionParams) -> np.
     return np.vstack(found)
 
 
-def disk_fraction(mask: np.ndarray, circles: np.ndarray, stride: int = 2) -> np.ndarray:
+def disk_fraction(mask: np.ndarray, circles: np.ndarray, stride: int = 2,
+                  valid: np.ndarray | None = None) -> np.ndarray:
     """``(C,)`` fraction of each circle's disk (sampled on a ``stride`` grid) on ``mask`` != 0.
 
-    Pixels outside the image count as off the mask.
+    Pixels outside the array count as off the mask. With ``valid`` (H, W) given, only the disk's
+    part on ``valid`` != 0 counts (a fruit cut by the photo's border is judged on what is seen).
     """
     H, W = mask.shape
     out = np.zeros(len(circles))
@@ -69,25 +73,41 @@ def disk_fraction(mask: np.ndarray, circles: np.ndarray, stride: int = 2) -> np.
         inside = (gx - x) ** 2 + (gy - y) ** 2 <= r * r
         n = inside.sum()
         ok = inside & (gx >= 0) & (gx < W) & (gy >= 0) & (gy < H)
+        if valid is not None:
+            seen = np.zeros_like(ok)
+            seen[ok] = valid[gy[ok], gx[ok]] > 0
+            ok, n = seen, seen.sum()
         out[i] = (mask[gy[ok], gx[ok]] > 0).sum() / max(n, 1)
     return out
 
 
+def seen_fraction(valid: np.ndarray, circles: np.ndarray) -> np.ndarray:
+    """``(C,)`` fraction of each circle's disk that lies on ``valid`` != 0 (inside the photo)."""
+    return disk_fraction(valid, circles, stride=2)
+
+
 def rim_support(edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray], circles: np.ndarray,
-                tol_px: float) -> np.ndarray:
+                tol_px: float, valid: np.ndarray | None = None) -> np.ndarray:
     """``(C,)`` fraction of each circle's rim that lies on a tomato's own edge.
 
     A rim sample counts when an edge pixel (``edge_dist`` = distance transform of the edge-free
     pixels, float32 (H, W)) is within ``tol_px`` and the image gradient ``grad = (gx, gy)`` there
     points inwards, within 45 deg of the radius: a tomato is brighter than the belt, the stem and
     the shadow around it. A circle bridging touching tomatoes crosses their inside, where edges
-    (if any) run every which way, and scores low.
+    (if any) run every which way, and scores low. With ``valid`` (H, W) given, rim samples off it
+    (beyond the photo's border) are left out of the fraction.
     """
     H, W = edge_dist.shape
     gx, gy = grad
     t = np.linspace(0, 2 * np.pi, _RIM_SAMPLES, endpoint=False)
     ux, uy = np.cos(t)[None], np.sin(t)[None]
     ok = np.zeros((len(circles), _RIM_SAMPLES), bool)
+    if valid is not None:
+        xi = np.round(circles[:, :1] + circles[:, 2:3] * ux).astype(int)
+        yi = np.round(circles[:, 1:2] + circles[:, 2:3] * uy).astype(int)
+        inside = (xi >= 0) & (xi < W) & (yi >= 0) & (yi < H)
+        seen = np.zeros_like(inside)
+        seen[inside] = valid[yi[inside], xi[inside]] > 0
     for dr in (-tol_px, 0.0, tol_px):
         rr = circles[:, 2:3] + dr
         xi = np.clip(np.round(circles[:, :1] + rr * ux).astype(int), 0, W - 1)
@@ -95,11 +115,13 @@ def rim_support(edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray], circ
         g1, g2 = gx[yi, xi], gy[yi, xi]
         inward = -(g1 * ux + g2 * uy) >= 0.7 * np.hypot(g1, g2)
         ok |= (edge_dist[yi, xi] <= tol_px) & inward
-    return ok.mean(1)
+    if valid is None:
+        return ok.mean(1)
+    return (ok & seen).sum(1) / np.maximum(seen.sum(1), 1)
 
 
 def best_radius(candidates: np.ndarray, edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray],
-                px_per_mm: float, p: VisionParams) -> np.ndarray:
+                px_per_mm: float, p: VisionParams, valid: np.ndarray | None = None) -> np.ndarray:
     """``(C, 3)``: each candidate centre with the radius (within the bounds) whose rim has the
     most inward-facing edge support. The Hough transform finds centres well but sometimes pairs
     a right centre with a wrong radius; both versions then compete in :func:`choose_circles`."""
@@ -109,20 +131,25 @@ def best_radius(candidates: np.ndarray, edge_dist: np.ndarray, grad: tuple[np.nd
     C, R = len(candidates), len(radii)
     trial = np.repeat(candidates[:, None, :2], R, axis=1).reshape(-1, 2)
     trial = np.c_[trial, np.tile(radii, C)]
-    support = rim_support(edge_dist, grad, trial, 1.0 * px_per_mm).reshape(C, R)
+    support = rim_support(edge_dist, grad, trial, 1.0 * px_per_mm, valid).reshape(C, R)
     best = radii[np.argmax(support * radii[None] ** p.score_radius_power, axis=1)]
     return np.c_[candidates[:, :2], best]
 
 
 def choose_circles(candidates: np.ndarray, tomato: np.ndarray, edge_dist: np.ndarray,
-                   grad: tuple[np.ndarray, np.ndarray], px_per_mm: float, p: VisionParams) -> np.ndarray:
-    """Indices of the accepted candidates (see module docstring)."""
+                   grad: tuple[np.ndarray, np.ndarray], px_per_mm: float, p: VisionParams,
+                   valid: np.ndarray | None = None) -> np.ndarray:
+    """Indices of the accepted candidates (see module docstring). With ``valid`` (the crop's
+    pixels inside the photo), a circle is judged on its part inside the photo, which must be at
+    least ``min_seen`` of it."""
     if len(candidates) == 0:
         return np.zeros(0, int)
-    on_mask = disk_fraction(tomato, candidates)
-    support = rim_support(edge_dist, grad, candidates, 1.0 * px_per_mm)
-    score = support * candidates[:, 2] ** p.score_radius_power
-    order = [i for i in np.argsort(-score) if on_mask[i] >= p.min_overlap and support[i] >= p.min_rim_support]
+    on_mask = disk_fraction(tomato, candidates, valid=valid)
+    support = rim_support(edge_dist, grad, candidates, 1.0 * px_per_mm, valid)
+    seen = np.ones(len(candidates)) if valid is None else seen_fraction(valid, candidates)
+    score = support * candidates[:, 2] ** p.score_radius_power * np.sqrt(seen)
+    order = [i for i in np.argsort(-score) if on_mask[i] >= p.min_overlap
+             and support[i] >= p.min_rim_support and seen[i] >= p.min_seen]
     covered = np.zeros_like(tomato)
     chosen: list[int] = []
     for i in order:
@@ -131,7 +158,7 @@ def choose_circles(candidates: np.ndarray, tomato: np.ndarray, edge_dist: np.nda
                for j in chosen):
             continue
         new = cv2.bitwise_and(tomato, cv2.bitwise_not(covered))
-        if disk_fraction(new, candidates[i:i + 1])[0] < p.min_overlap:
+        if disk_fraction(new, candidates[i:i + 1], valid=valid)[0] < p.min_overlap:
             continue
         chosen.append(int(i))
         cv2.circle(covered, (int(round(x)), int(round(y))), int(round(r)), 255, -1)
@@ -175,14 +202,16 @@ def refine_circles(circles: np.ndarray, edge_xy: np.ndarray, edge_dir: np.ndarra
 
 
 def detect_tomatoes(channel: np.ndarray, tomato: np.ndarray, px_per_mm: float,
-                    p: VisionParams) -> TomatoResult:
+                    p: VisionParams, valid: np.ndarray | None = None) -> TomatoResult:
     """Tomatoes of one crop.
 
     Args:
-        channel: uint8 (H, W) grey image in which tomatoes are bright or dark against their
+        channel: uint8 (H, W) grey image in which tomatoes are bright against their
             surroundings (not a mask).
         tomato: uint8 (H, W) tomato segment {0, 255}.
         px_per_mm: image scale.
+        valid: uint8 (H, W), non-zero where the crop lies inside the photo (None: everywhere).
+            Circles are judged on their part inside; ``truncated`` marks those cut by the border.
     """
     blurred = cv2.GaussianBlur(channel, (0, 0), p.blur_mm * px_per_mm)
     # Candidates and their choice at a working scale of about hough_px_per_mm (the Hough
@@ -191,15 +220,21 @@ def detect_tomatoes(channel: np.ndarray, tomato: np.ndarray, px_per_mm: float,
     if f < 0.95:
         small = cv2.resize(blurred, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
         small_mask = cv2.resize(tomato, (small.shape[1], small.shape[0]), interpolation=cv2.INTER_NEAREST)
+        small_valid = None if valid is None else cv2.resize(valid, (small.shape[1], small.shape[0]),
+                                                            interpolation=cv2.INTER_NEAREST)
     else:
-        f, small, small_mask = 1.0, blurred, tomato
+        f, small, small_mask, small_valid = 1.0, blurred, tomato, valid
+    if small_valid is not None:  # rim samples on the photo's border line see the black margin
+        small_valid = cv2.erode(small_valid, np.ones((5, 5), np.uint8))
     ppm_small = px_per_mm * f
     cand = hough_candidates(small, ppm_small, p)
     edges = cv2.Canny(small, p.canny_high / 2, p.canny_high)
     edge_dist = cv2.distanceTransform(cv2.bitwise_not(edges), cv2.DIST_L2, 3)
     grad = (cv2.Sobel(small, cv2.CV_32F, 1, 0), cv2.Sobel(small, cv2.CV_32F, 0, 1))
-    cand = np.vstack([cand, best_radius(cand, edge_dist, grad, ppm_small, p)])
-    idx = choose_circles(cand, small_mask, edge_dist, grad, ppm_small, p)
+    if len(cand) > p.max_candidates:  # bounded work on a frame full of edges (noise)
+        cand = cand[:p.max_candidates]
+    cand = np.vstack([cand, best_radius(cand, edge_dist, grad, ppm_small, p, small_valid)])
+    idx = choose_circles(cand, small_mask, edge_dist, grad, ppm_small, p, small_valid)
     chosen = cand[idx] / f if len(idx) else np.zeros((0, 3))
     if len(chosen) and p.refine:
         edges = cv2.Canny(blurred, p.canny_high / 2, p.canny_high)
@@ -207,5 +242,12 @@ def detect_tomatoes(channel: np.ndarray, tomato: np.ndarray, px_per_mm: float,
         g = np.stack([cv2.Sobel(blurred, cv2.CV_32F, 1, 0)[ys, xs],
                       cv2.Sobel(blurred, cv2.CV_32F, 0, 1)[ys, xs]], 1)
         g /= np.maximum(np.linalg.norm(g, axis=1), 1e-9)[:, None]
+        if valid is not None:  # the black margin beyond the photo's border has edges too
+            keep = cv2.erode(valid, np.ones((5, 5), np.uint8))[ys, xs] > 0
+            xs, ys, g = xs[keep], ys[keep], g[keep]
         chosen = refine_circles(chosen, np.stack([xs, ys], 1).astype(float), g)
-    return TomatoResult(chosen[:, :2].copy(), chosen[:, 2].copy(), cand / f)
+    if valid is None or len(chosen) == 0:
+        cut = np.zeros(len(chosen), bool)
+    else:
+        cut = seen_fraction(valid, chosen) < 0.97
+    return TomatoResult(chosen[:, :2].copy(), chosen[:, 2].copy(), cand / f, cut)

@@ -1,0 +1,196 @@
+"""Per-pixel colour model: tomato (red to orange) and stem (green to olive-brown) by what they are.
+
+1. White balance: when a large share of the image is nearly grey (paper, a bench in white light),
+   its median colour is taken as the illuminant and every channel is scaled so that it becomes
+   grey (a von Kries correction, as one ``(256,)`` look-up table per channel). A coloured
+   background (a blue belt or crate) gives no grey reference and the image is left as it is.
+2. Hue and saturation (HSV) are ratios of the channels, so they do not change with the amount of
+   light: uneven light, vignetting and shadows move V, not H or S. A pixel has a colour only when
+   it is saturated and bright enough for its hue to be trusted (dark noise has random hue).
+3. Truss colours by hue: from magenta-red through red, orange and olive-yellow to green; blue,
+   cyan and violet are never truss. Among them, tomato and stem differ in the red-green opponent
+   a* of L*a*b* (red and orange fruit: strongly positive; green, olive and brown stem, and the
+   olive-brown rim where a sepal lies on a fruit: near zero or negative). The boundary is placed
+   per image between the two a* modes of the truss pixels (k-means), bounded to a band that
+   keeps orange fruit tomato and brown stem stem.
+4. Background mode: if the image's dominant colour itself lies in the tomato or stem range (a
+   wooden bench, brown cardboard), the pixels within its spread in (hue, saturation) are
+   background.
+
+The classes are one ``(256, 256)`` (hue, saturation) table applied with ``cv2.calcBackProject``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from vinejax.vision.segment import kmeans2_threshold
+
+#: OpenCV's ``*2HSV_FULL`` hue units per degree.
+_HUE_UNIT = 256.0 / 360.0
+
+BACKGROUND, TOMATO, STEM = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class ColourModel:
+    """The colour classes of one image.
+
+    Attributes:
+        gains: ``(3,)`` RGB white-balance gains (ones when the background is not grey).
+        a_threshold: a* (uint8 units, 128 = neutral) between stem (below) and tomato.
+        table: ``(256, 256)`` 1 for (hue, saturation) pairs of truss colours, HSV_FULL units.
+        min_tomato_saturation: least HSV saturation (0..255) of a tomato pixel.
+        min_value: darkest V (0..255) whose hue is trusted.
+        min_chroma: least ``max - min`` of the RGB channels (0..255) for a coloured pixel.
+        background_mode: ``(hue_deg, saturation)`` of a truss-coloured background excluded, or None.
+    """
+
+    gains: np.ndarray
+    a_threshold: float
+    table: np.ndarray
+    min_value: int
+    min_chroma: int
+    min_tomato_saturation: int
+    background_mode: tuple[float, float] | None = None
+
+    def balance(self, rgb: np.ndarray) -> np.ndarray:
+        """White-balanced copy of an RGB uint8 image ``(H, W, 3)``."""
+        if np.allclose(self.gains, 1.0):
+            return rgb
+        luts = [np.clip(np.arange(256) * g, 0, 255).astype(np.uint8) for g in self.gains]
+        return cv2.merge([cv2.LUT(c, lut) for c, lut in zip(cv2.split(rgb), luts)])
+
+    def classify(self, rgb: np.ndarray) -> np.ndarray:
+        """Class per pixel ``(H, W)`` uint8: 0 background, 1 tomato, 2 stem."""
+        bal = self.balance(rgb)
+        hsv = cv2.cvtColor(bal, cv2.COLOR_RGB2HSV_FULL)
+        truss = cv2.calcBackProject([hsv], [0, 1], self.table, [0, 256, 0, 256], 255)
+        # chroma = S * V / 255: both a bright-enough and a saturated-enough pixel.
+        ok = cv2.bitwise_and(cv2.threshold(hsv[..., 2], self.min_value - 1, 255, cv2.THRESH_BINARY)[1],
+                             cv2.threshold(cv2.multiply(hsv[..., 1], hsv[..., 2], scale=1 / 255.0),
+                                           self.min_chroma - 1, 255, cv2.THRESH_BINARY)[1])
+        truss = cv2.bitwise_and(truss, ok)
+        a = cv2.cvtColor(bal, cv2.COLOR_RGB2Lab)[..., 1]
+        red = cv2.bitwise_and(cv2.threshold(a, self.a_threshold, 255, cv2.THRESH_BINARY)[1],
+                              cv2.threshold(hsv[..., 1], self.min_tomato_saturation - 1, 255,
+                                            cv2.THRESH_BINARY)[1])
+        cls = np.full(truss.shape, STEM, np.uint8)
+        cls[red > 0] = TOMATO
+        return cv2.bitwise_and(cls, cls, mask=truss)
+
+    def masks(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(tomato, stem)`` uint8 {0, 255} masks ``(H, W)``."""
+        cls = self.classify(rgb)
+        return (np.where(cls == TOMATO, 255, 0).astype(np.uint8),
+                np.where(cls == STEM, 255, 0).astype(np.uint8))
+
+    def redness(self, rgb: np.ndarray) -> np.ndarray:
+        """``R - max(G, B)`` of the balanced image, uint8 ``(H, W)``: tomatoes are bright in it
+        on any background (paper, belt, crate, wood), and the shadow lines between touching
+        tomatoes are dark."""
+        b = self.balance(rgb)
+        return cv2.subtract(b[..., 0], cv2.max(b[..., 1], b[..., 2]))
+
+
+def white_balance_gains(rgb_small: np.ndarray, max_saturation: int = 50, min_share: float = 0.2,
+                        max_gain: float = 1.6) -> np.ndarray:
+    """``(3,)`` gains that make the nearly grey part of the image grey, or ones when less than
+    ``min_share`` of the (bright enough) pixels is nearly grey."""
+    hsv = cv2.cvtColor(rgb_small, cv2.COLOR_RGB2HSV_FULL).reshape(-1, 3)
+    px = rgb_small.reshape(-1, 3)
+    lit = hsv[:, 2] >= 40
+    grey = lit & (hsv[:, 1] <= max_saturation)
+    if grey.sum() < min_share * max(lit.sum(), 1):
+        return np.ones(3)
+    med = np.median(px[grey].astype(float), axis=0)
+    if med.min() < 1.0:
+        return np.ones(3)
+    gains = med.mean() / med
+    return np.clip(gains, 1.0 / max_gain, max_gain)
+
+
+def _hue_deg(h_units: np.ndarray) -> np.ndarray:
+    return np.asarray(h_units, float) / _HUE_UNIT
+
+
+def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (-30.0, 45.0),
+                     stem_hue_deg: float = 150.0, a_range: tuple[float, float] = (138.0, 158.0),
+                     min_tomato_saturation: int = 80, min_stem_saturation: int = 55,
+                     min_value: int = 35, min_chroma: int = 22,
+                     background_share: float = 0.2) -> ColourModel:
+    """Fit the colour model of one RGB uint8 image ``(H, W, 3)`` (see module docstring).
+
+    Args:
+        tomato_hue_deg: the truss hues start at the first (degrees, negative = below 360:
+            magenta-red); the second is unused.
+        stem_hue_deg: the truss hues end here (green; cyan and blue are background).
+        a_range: the per-image a* boundary between stem and tomato stays in this band.
+        min_tomato_saturation / min_stem_saturation: least HSV saturation (0..255) of each class.
+        min_value / min_chroma: see :class:`ColourModel`.
+        background_share: a truss-coloured colour mode covering at least this share of the image
+            is background.
+    """
+    step = max(1, int(round(max(rgb.shape[:2]) / 320)))
+    small = np.ascontiguousarray(rgb[::step, ::step])
+    gains = white_balance_gains(small)
+    luts = [np.clip(np.arange(256) * g, 0, 255).astype(np.uint8) for g in gains]
+    bal = cv2.merge([cv2.LUT(c, lut) for c, lut in zip(cv2.split(small), luts)])
+    hsv = cv2.cvtColor(bal, cv2.COLOR_RGB2HSV_FULL).reshape(-1, 3).astype(int)
+    coloured = (hsv[:, 2] >= min_value) & (hsv[:, 1] * hsv[:, 2] >= 255 * min_chroma)
+    hue = _hue_deg(hsv[:, 0])
+    signed = np.where(hue > 180.0, hue - 360.0, hue)  # red wraps: -30..0..45
+
+    # Background mode inside the truss colours (wood, cardboard, a green board).
+    bg_mode = None
+    warm = coloured & (signed >= tomato_hue_deg[0]) & (signed < stem_hue_deg)
+    hist = cv2.calcHist([hsv[:, :2].astype(np.uint8).reshape(-1, 1, 2)], [0, 1], None,
+                        [64, 32], [0, 256, 0, 256])
+    hist = cv2.GaussianBlur(hist, (5, 5), 0)
+    hi, si = np.unravel_index(int(np.argmax(hist)), hist.shape)
+    mode_h, mode_s = (hi + 0.5) * 4.0, (si + 0.5) * 8.0
+    near = coloured & (np.abs(((hsv[:, 0] - mode_h + 128) % 256) - 128) <= 12) & (np.abs(hsv[:, 1] - mode_s) <= 40)
+    mode_signed = float(np.where(_hue_deg(mode_h) > 180, _hue_deg(mode_h) - 360, _hue_deg(mode_h)))
+    # A background surrounds the truss: it holds most of the image border (a close-up of
+    # tightly packed tomatoes can fill a large share of the image, but not of its border).
+    border = np.zeros(small.shape[:2], bool)
+    border[:2], border[-2:], border[:, :2], border[:, -2:] = True, True, True, True
+    on_border = near.reshape(small.shape[:2])[border].mean()
+    if (near.mean() >= background_share and on_border >= 0.5
+            and tomato_hue_deg[0] <= mode_signed < stem_hue_deg):
+        dh = float(np.clip(2.5 * np.std(((hsv[near, 0] - mode_h + 128) % 256) - 128), 6, 20))
+        ds = float(np.clip(2.5 * np.std(hsv[near, 1]), 20, 60))
+        bg_mode = (mode_signed, mode_s, dh, ds)
+
+    table = np.zeros((256, 256), np.float32)
+    h_deg = _hue_deg(np.arange(256) + 0.5)
+    h_signed = np.where(h_deg > 180.0, h_deg - 360.0, h_deg)
+    sat = np.arange(256)
+    truss_h = (h_signed >= tomato_hue_deg[0]) & (h_signed < stem_hue_deg)
+    table[np.ix_(truss_h, sat >= min_stem_saturation)] = 1
+    if bg_mode is not None:
+        mh, ms, dh, ds = bg_mode
+        hh = np.abs(((np.arange(256) - mh * _HUE_UNIT + 128) % 256) - 128) <= dh
+        table[np.ix_(hh, np.abs(sat - ms) <= ds)] = 0
+
+    # Tomato / stem boundary in a*: two-means of the truss pixels' a*, bounded.
+    truss_px = warm & (hsv[:, 1] >= min_stem_saturation)
+    if bg_mode is not None:
+        truss_px &= ~_in_mode(hsv, bg_mode)
+    a = cv2.cvtColor(bal, cv2.COLOR_RGB2Lab)[..., 1].reshape(-1)[truss_px]
+    if len(a) > 50:
+        hist = np.bincount(a, minlength=256).astype(float)
+        a_thr = kmeans2_threshold(hist, np.arange(256.0))[2]
+    else:
+        a_thr = 0.5 * sum(a_range)
+    a_thr = float(np.clip(a_thr, *a_range))
+    return ColourModel(gains, a_thr, table, min_value, min_chroma, min_tomato_saturation,
+                       None if bg_mode is None else (bg_mode[0], bg_mode[1]))
+
+
+def _in_mode(hsv: np.ndarray, mode) -> np.ndarray:
+    mh, ms, dh, ds = mode
+    return (np.abs(((hsv[:, 0] - mh * _HUE_UNIT + 128) % 256) - 128) <= dh) & (np.abs(hsv[:, 1] - ms) <= ds)
