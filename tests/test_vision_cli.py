@@ -44,9 +44,14 @@ def test_batch_keeps_going_and_reports(batch, tmp_path, capsys):
     cap = capsys.readouterr()
     assert rc == 1  # some images failed
     assert "broken.png: not a readable image" in cap.err
-    assert "noinfo.png: no px_per_mm" in cap.err
+    # No scale anywhere: estimated from the tomatoes' size, with a warning, never silently.
+    assert "noinfo.png: warning: no scale given" in cap.err
     assert "Traceback" not in cap.err
-    assert "images: 4, ok: 2, failures: 2" in cap.out
+    assert "images: 4, ok: 3, failures: 1" in cap.out
+    noinfo = json.loads((out / "noinfo.json").read_text())
+    assert noinfo["scale_source"] == "tomato_prior"
+    assert any(w.startswith("no scale given") for w in noinfo["warnings"])
+    assert json.loads((out / "a.json").read_text())["scale_source"] == "given"
     assert "ms/image" in cap.out
     for stem in ("a", "b"):
         f = TrussFeatures.load(out / f"{stem}.json")
@@ -70,6 +75,17 @@ def test_refuses_to_overwrite_without_force(batch, tmp_path, capsys):
     assert (out / "a.json").read_text() == before
     assert main(["detect", str(img), "--out", str(out), "--force", "--px-per-mm", "1.5"]) == 0
     assert TrussFeatures.load(out / "a.json").px_per_mm == pytest.approx(1.5)
+
+
+def test_scale_from_camera_flags(batch, tmp_path, capsys, truss):
+    out = tmp_path / "o"
+    fx, dist = 900.0, 900.0 / truss.px_per_mm
+    assert main(["detect", str(batch / "noinfo.png"), "--out", str(out), "--fx", str(fx),
+                 "--camera-distance-mm", str(dist)]) == 0
+    d = json.loads((out / "noinfo.json").read_text())
+    assert d["scale_source"] == "camera" and d["px_per_mm"] == pytest.approx(truss.px_per_mm)
+    assert main(["detect", str(batch / "noinfo.png"), "--out", str(tmp_path / "p"), "--fx", "900"]) == 2
+    assert "go together" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("ppm", ["0", "-1", "nan", "1e6"])
@@ -159,7 +175,7 @@ def _paste(src, dx: int, canvas):
     return m
 
 
-def test_two_trusses_are_flagged():
+def test_two_trusses_are_both_detected():
     a, b = generate_truss(10001, px_per_mm=1.5), generate_truss(10003, px_per_mm=1.5)
     ma = a.stem_mask | a.tomato_mask
     mb = b.stem_mask | b.tomato_mask
@@ -170,9 +186,18 @@ def test_two_trusses_are_flagged():
         dx = int(np.nonzero(ma)[1].min() - 15 - np.nonzero(mb)[1].max())
     _paste(b, dx, canvas)
     f = detect(canvas, 1.5)
-    assert f.status == "several_trusses"
-    assert any("several trusses" in w for w in f.extra["warnings"])
-    assert len(f.radii) >= 3  # the features of one truss are still there
+    # Both trusses are reported, each with its own tomatoes; the top level is one of them.
+    assert f.status == "ok" and len(f.trusses) == 2
+    truths = [a.truth.centers, b.truth.centers + [dx, 0]]
+    for t in f.trusses:
+        assert t.status == "ok"
+        d = [np.linalg.norm(t.centers[:, None] - c[None], axis=2).min(1).max() for c in truths]
+        k = int(np.argmin(d))
+        assert d[k] < 5.0 and len(t.radii) == len(truths[k])  # every tomato of one truss, no other
+    idx = f.extra["chosen"]["index"]
+    assert np.allclose(f.centers, f.trusses[idx].centers) and f.extra["chosen"]["why"]
+    back = TrussFeatures.from_json(json.loads(json.dumps(f.to_json())))
+    assert len(back.trusses) == 2 and np.allclose(back.trusses[idx].centers, f.centers)
 
 
 def test_force_never_replaces_a_label_beside_the_inputs(tmp_path, truss, capsys):

@@ -7,8 +7,10 @@ are converted to mm with ``px_per_mm`` only when reported to people. The JSON fo
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -243,6 +245,34 @@ def choose_truss(trusses: list[TrussFeatures]) -> tuple[int, str]:
     if len(tied) > 1:
         why += f", nearest the image centre of {len(tied)}"
     return best, why
+
+
+def with_chosen_truss(record: TrussFeatures) -> TrussFeatures:
+    """``record`` with its top-level fields set to the truss :func:`choose_truss` picks among
+    ``record.trusses`` (as planned so far), and ``extra["chosen"] = {"index", "why"}``; a
+    single-truss record is returned as it is."""
+    if not record.trusses:
+        return record
+    best, why = choose_truss(record.trusses)
+    t = record.trusses[best]
+    out = dataclasses.replace(t, extra=dict(t.extra), timing_ms=dict(record.timing_ms),
+                              trusses=record.trusses)
+    out.extra["chosen"] = {"index": best, "why": why}
+    return out
+
+
+def choose_planned(record: TrussFeatures, plan: Callable[[TrussFeatures], Grasp2D]) -> TrussFeatures:
+    """Plan the grasp of every detected truss of a multi-truss record with ``plan`` (features →
+    :class:`Grasp2D`; a truss without one gets status ``no_grasp``) and return
+    :func:`with_chosen_truss` of it. A single-truss record is returned as it is."""
+    if not record.trusses:
+        return record
+    for t in record.trusses:
+        if t.status == "ok":
+            t.grasp = plan(t)
+            if not t.grasp.found:
+                t.status = "no_grasp"
+    return with_chosen_truss(record)
 
 
 def _list2(a: np.ndarray) -> list[list[float]]:

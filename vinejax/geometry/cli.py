@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from vinejax.errors import InputError
-from vinejax.features import TrussFeatures
+from vinejax.features import TrussFeatures, with_chosen_truss
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -45,6 +45,15 @@ def _collect(inputs: list[str]) -> list[Path]:
     if not files:
         raise InputError("no features JSON files found")
     return files
+
+
+def _units(f: TrussFeatures) -> list[TrussFeatures]:
+    """The truss records of a features file to plan: every detected truss of a multi-truss file
+    (``trusses``), else the file itself."""
+    if f.trusses:
+        ok = [t for t in f.trusses if t.status == "ok"]
+        return ok
+    return [f]
 
 
 def _is_features(p: Path) -> bool:
@@ -96,7 +105,7 @@ def run_plan(args: argparse.Namespace) -> int:
     for src, dst in zip(files, targets):
         try:
             f = TrussFeatures.load(src)
-            pack_features([f])  # validates radii, coordinates, scale
+            pack_features(_units(f) or [f])  # validates radii, coordinates, scale
             features.append(f)
             good.append((src, dst))
         except InputError as e:
@@ -109,30 +118,55 @@ def run_plan(args: argparse.Namespace) -> int:
         raise InputError(f"none of the {len(files)} features files is usable")
     bad = len(errors)
     files, targets = [s for s, _ in good], [d for _, d in good]
+    # Every truss of a multi-truss file is planned (one batch for all), then the one to pick
+    # first is chosen (vinejax.features.choose_truss) and becomes the file's top level.
+    units = [_units(f) for f in features]
+    flat = [u for us in units for u in us]
     t0 = time.perf_counter()
-    batch = pack_features(features)
+    if not flat:  # multi-truss files without a detected truss: plan their top level as before
+        flat = [features[0]]
+    batch = pack_features(flat)
     result = plan_batch(batch, gripper)
     result.found.block_until_ready()
     ms = (time.perf_counter() - t0) * 1e3 / len(files)
     n_found = 0
-    for i, (f, src, dst) in enumerate(zip(features, files, targets)):
-        grasp = grasp_from_batch(result, i, float(f.px_per_mm))
-        f.grasp = grasp
+    index = {id(u): k for k, u in enumerate(flat)}
+    for j, (f, us) in enumerate(zip(features, units)):
+        for u in us:
+            u.grasp = grasp_from_batch(result, index[id(u)], float(u.px_per_mm))
+            if f.trusses and not u.grasp.found:
+                u.status = "no_grasp"
+        if f.trusses:
+            features[j] = with_chosen_truss(f)
+    for f, src, dst in zip(features, files, targets):
+        i = index.get(id(f))
+        if i is None and f.trusses:  # a multi-truss file: the chosen truss's own record
+            i = index.get(id(f.trusses[f.extra["chosen"]["index"]]))
+        grasp = f.grasp if f.grasp is not None else grasp_from_batch(result, i, float(f.px_per_mm))
         f.timing_ms["grasp"] = ms
         if grasp.found:
             n_found += 1
             line = f"{src.name}: grasp at ({grasp.xy[0]:.1f}, {grasp.xy[1]:.1f}) px, closing angle {grasp.angle:.3f} rad"
         else:
             line = f"{src.name}: no grasp ({grasp.reason})"
+        if f.trusses:
+            line += f" [truss {f.extra['chosen']['index']} of {len(f.trusses)}: {f.extra['chosen']['why']}]"
         print(line)
         if dst is not None:
             f.save(dst)
         if args.plot:
             from vinejax.geometry.plot import draw_grasp
             import cv2
-            feas = np.asarray(result.feasible[i])
-            cands = (np.asarray(result.cand_xy[i])[feas], np.asarray(result.cand_angle[i])[feas])
-            img = draw_grasp(_find_image(f, src, args.images), f, grasp, candidates=cands, gripper=gripper)
+            img = _find_image(f, src, args.images)
+            for t in f.trusses:  # the other trusses and their grasps first, the chosen one on top
+                if t.grasp is not None and t.grasp.found and index.get(id(t)) != i:
+                    img = draw_grasp(img, t, t.grasp, gripper=gripper)
+            if i is not None:
+                feas = np.asarray(result.feasible[i])
+                cands = (np.asarray(result.cand_xy[i])[feas], np.asarray(result.cand_angle[i])[feas])
+            else:
+                cands = None
+            img = draw_grasp(img, f, grasp, candidates=cands, gripper=gripper)
             png = args.out / f"{src.stem}_grasp.png"
             if png.exists() and not args.force:
                 raise InputError(f"{png} exists (use --force to overwrite)")

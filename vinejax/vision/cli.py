@@ -21,11 +21,18 @@ def register(sub: argparse._SubParsersAction) -> None:
         "detect",
         help="detect tomatoes, centre of mass, peduncle and junctions in truss images",
         description="Detect truss features in images (files or folders) and write one features "
-                    "JSON per image. px_per_mm comes from --px-per-mm or from <id>_info.json "
-                    "beside each image.",
+                    "JSON per image, with every truss in view under 'trusses'. The scale comes "
+                    "from --px-per-mm, else <id>_info.json beside each image, else the camera "
+                    "(--fx and --camera-distance-mm), else the tomatoes' size "
+                    "(--tomato-diameter-mm, with a warning).",
     )
     p.add_argument("inputs", nargs="+", metavar="IMAGE_OR_DIR")
     p.add_argument("--px-per-mm", type=float, default=None, help="image scale (else <id>_info.json)")
+    p.add_argument("--fx", type=float, default=None, help="camera focal length, px (with --camera-distance-mm)")
+    p.add_argument("--camera-distance-mm", type=float, default=None,
+                   help="camera-to-truss distance, mm (with --fx): scale = fx / distance")
+    p.add_argument("--tomato-diameter-mm", type=float, default=None,
+                   help="typical tomato diameter for the scale estimate when no scale is known (default 60)")
     p.add_argument("--out", type=Path, default=Path("detections"), help="output folder (default ./detections)")
     p.add_argument("--plot", action="store_true", help="also write <id>_features.png")
     p.add_argument("--plan", action="store_true", help="plan the grasp too (vinejax.geometry.plan_grasp)")
@@ -52,20 +59,22 @@ def collect_images(inputs: list[str]) -> list[Path]:
     return unique
 
 
-def px_per_mm_for(image: Path, flag: float | None) -> float:
-    """Image scale from the flag, else from ``<id>_info.json`` beside the image."""
+def px_per_mm_for(image: Path, flag: float | None, camera: float | None = None) -> tuple[float | None, str]:
+    """``(px_per_mm, scale_source)``: the flag (``given``), else ``<id>_info.json`` beside the
+    image (``given``), else the camera scale (``camera``), else ``(None, "tomato_prior")``: the
+    detector estimates it from the tomatoes' size."""
     if flag is not None:
-        return flag
+        return flag, "given"
     info = image.with_name(image.stem + "_info.json")
     if not info.is_file():
-        raise InputError(f"{image}: no px_per_mm (give --px-per-mm or put {info.name} beside it)")
+        return (camera, "camera") if camera is not None else (None, "tomato_prior")
     try:
         value = float(json.loads(info.read_text())["px_per_mm"])
     except (json.JSONDecodeError, KeyError, TypeError, ValueError, UnicodeDecodeError):
         raise InputError(f"{info}: needs {{\"px_per_mm\": <number>}}") from None
     if not math.isfinite(value):
         raise InputError(f"{info}: px_per_mm is not finite")
-    return value
+    return value, "given"
 
 
 def run_detect(args: argparse.Namespace) -> int:
@@ -74,8 +83,22 @@ def run_detect(args: argparse.Namespace) -> int:
     from vinejax.vision.detect import check_px_per_mm, detect, load_image
     from vinejax.vision.params import VisionParams
 
+    from vinejax.vision.scale import scale_from_camera
+
     if args.px_per_mm is not None:
         check_px_per_mm(args.px_per_mm, (10**6, 10**6), VisionParams())
+    camera = None
+    if (args.fx is None) != (args.camera_distance_mm is None):
+        raise InputError("--fx and --camera-distance-mm go together")
+    if args.fx is not None:
+        camera = scale_from_camera(args.fx, args.camera_distance_mm)
+        check_px_per_mm(camera, (10**6, 10**6), VisionParams())
+    params = {}
+    if args.tomato_diameter_mm is not None:
+        d = args.tomato_diameter_mm
+        if not (math.isfinite(d) and 20.0 <= d <= 120.0):
+            raise InputError(f"--tomato-diameter-mm {d:g} is outside 20–120 mm")
+        params["tomato_diameter_mm"] = d
     images = collect_images(args.inputs)
     if not images:
         raise InputError("no images found in " + ", ".join(args.inputs))
@@ -102,16 +125,21 @@ def run_detect(args: argparse.Namespace) -> int:
             from vinejax.geometry import plan_grasp as plan
         except ImportError as e:
             raise InputError(f"--plan needs vinejax.geometry.plan_grasp ({e})") from None
+    from vinejax.features import choose_planned
 
     n_ok, failures, total_ms = 0, [], 0.0
     bar = tqdm(images, unit="img", disable=len(images) < 3 or not sys.stderr.isatty(), file=sys.stderr)
     for path, target in zip(bar, targets):
         try:
             rgb = load_image(path)
-            ppm = px_per_mm_for(path, args.px_per_mm)
+            ppm, source = px_per_mm_for(path, args.px_per_mm, camera)
             t0 = time.perf_counter()
-            feats = detect(rgb, ppm, image_name=path.name)
-            if plan is not None and feats.status == "ok":
+            feats = detect(rgb, ppm, image_name=path.name, params=params, scale_source=source)
+            if plan is not None and feats.trusses:
+                t1 = time.perf_counter()
+                feats = choose_planned(feats, plan)
+                feats.timing_ms["grasp"] = 1e3 * (time.perf_counter() - t1)
+            elif plan is not None and feats.status == "ok":
                 t1 = time.perf_counter()
                 feats.grasp = plan(feats)
                 feats.timing_ms["grasp"] = 1e3 * (time.perf_counter() - t1)
@@ -122,12 +150,20 @@ def run_detect(args: argparse.Namespace) -> int:
             if args.plot:
                 from vinejax.vision.plot import draw_features
 
-                img = draw_features(rgb, feats)
+                img = rgb
+                for t in feats.trusses or [feats]:
+                    img = draw_features(img, t)
                 cv2.imwrite(str(out_dir / f"{path.stem}_features.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
         except VinejaxError as e:
             failures.append(path)
             tqdm.write(f"vinejax detect: {e}", file=sys.stderr)
             continue
+        for w in feats.extra.get("warnings", []):
+            if w.startswith("no scale given"):
+                tqdm.write(f"vinejax detect: {path.name}: warning: {w}", file=sys.stderr)
+        if len(feats.trusses) > 1:
+            tqdm.write(f"vinejax detect: {path.name}: {len(feats.trusses)} trusses; first to pick: "
+                       f"#{feats.extra['chosen']['index']} ({feats.extra['chosen']['why']})", file=sys.stderr)
         if feats.status == "ok":
             n_ok += 1
         else:

@@ -3,7 +3,6 @@ classes, truss blobs, and per blob: rotated crop, tomatoes, peduncle)."""
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -14,11 +13,11 @@ import cv2
 import numpy as np
 
 from vinejax.errors import ImageError, InputError
-from vinejax.features import Grasp2D, TrussFeatures, choose_truss
+from vinejax.features import Grasp2D, TrussFeatures, with_chosen_truss
 from vinejax.vision.crop import (
     RotatedCrop, components, disk, drop_small, fill_small_holes, open_close, rotated_crop,
 )
-from vinejax.vision.colour import ColourModel, fit_colour_model
+from vinejax.vision.colour import STEM, TOMATO, ColourModel, fit_colour_model
 from vinejax.vision.params import VisionParams
 from vinejax.vision.peduncle import PeduncleResult, find_peduncle
 from vinejax.vision.scale import scale_from_tomatoes
@@ -129,13 +128,13 @@ def segment_crop(crop_rgb: np.ndarray, thr, ppm: float, p: VisionParams) -> Segm
     return Segmentation(truss, tomato, stem, a_thr)
 
 
-def segment_crop_colour(crop_rgb: np.ndarray, model: ColourModel, region: np.ndarray, ppm: float,
+def segment_crop_colour(crop_cls: np.ndarray, region: np.ndarray, a_threshold: float, ppm: float,
                         p: VisionParams) -> Segmentation:
-    """Masks of a cropped RGB image by the colour classes, restricted to ``region`` (the truss's
-    own blob, so a neighbour reaching into the rotated rectangle is left out); crop frame."""
-    tomato_raw, stem_raw = model.masks(crop_rgb)
-    tomato_raw = cv2.bitwise_and(tomato_raw, region)
-    stem_raw = cv2.bitwise_and(stem_raw, region)
+    """Masks of a crop from its colour classes ``crop_cls`` (uint8, :mod:`vinejax.vision.colour`),
+    restricted to ``region`` (the truss's own blob, so a neighbour reaching into the rotated
+    rectangle is left out); crop frame."""
+    tomato_raw = cv2.bitwise_and(np.where(crop_cls == TOMATO, 255, 0).astype(np.uint8), region)
+    stem_raw = cv2.bitwise_and(np.where(crop_cls == STEM, 255, 0).astype(np.uint8), region)
     truss = open_close(cv2.bitwise_or(tomato_raw, stem_raw), p.open_mm * ppm, p.close_mm * ppm)
     tomato = open_close(cv2.bitwise_and(tomato_raw, truss), p.tomato_open_mm * ppm, p.close_mm * ppm)
     # Dark or blurred stem pixels (a thin pedicel in shade) lack a trusted hue: inside the
@@ -143,23 +142,36 @@ def segment_crop_colour(crop_rgb: np.ndarray, model: ColourModel, region: np.nda
     stem = cv2.bitwise_and(cv2.bitwise_and(truss, region), cv2.bitwise_not(tomato_raw))
     stem = drop_small(open_close(stem, 0.5 * ppm, 0.7 * ppm), p.stem_min_area_mm2 * ppm**2)
     stem = fill_small_holes(stem, 0.5 * p.stem_min_area_mm2 * ppm**2)
-    return Segmentation(truss, tomato, stem, model.a_threshold)
+    return Segmentation(truss, tomato, stem, a_threshold)
 
 
 @dataclass
 class _Blob:
-    """One truss-coloured blob of the working image: its pixels and the region it owns."""
+    """One truss-coloured blob of the working image (all masks uint8 {0, 255}, working frame).
 
-    mask: np.ndarray        # uint8 {0, 255}, truss pixels of this blob (working frame)
-    region: np.ndarray      # uint8 {0, 255}, the blob grown by half the blob gap
+    ``mask``: its truss pixels; ``region``: the blob grown by half the blob gap (tomato pixels
+    come from here); ``owner``: the part whose stem and tomato centres belong to this truss
+    (the region itself, or its share when touching trusses were separated); ``stem``: the stem
+    class inside the region; ``split``: made by :func:`_split_by_stems`.
+    """
+
+    mask: np.ndarray
+    region: np.ndarray
+    owner: np.ndarray
+    stem: np.ndarray
     area: int
+    split: bool = False
 
 
-def _colour_blobs(work: np.ndarray, ppm: float, p: VisionParams) -> tuple[list[_Blob], ColourModel]:
+def _colour_blobs(work: np.ndarray, ppm: float,
+                  p: VisionParams) -> tuple[list[_Blob], ColourModel, np.ndarray, np.ndarray]:
     """Truss blobs of the working image by the colour classes, largest first (at most
-    ``max_trusses``); a blob needs at least one small tomato's worth of tomato pixels."""
+    ``max_trusses``; a blob needs at least one small tomato's worth of tomato pixels), the
+    model, and the working image's class map and redness (both uint8 ``(H, W)``)."""
     model = fit_colour_model(work)
-    tomato, stem = model.masks(work)
+    cls = model.classify(work)
+    tomato = np.where(cls == TOMATO, 255, 0).astype(np.uint8)
+    stem = np.where(cls == STEM, 255, 0).astype(np.uint8)
     truss = open_close(cv2.bitwise_or(tomato, stem), p.open_mm * ppm, p.close_mm * ppm)
     grown = cv2.dilate(truss, disk(0.5 * p.blob_gap_mm * ppm))
     labels, _ = components(grown)
@@ -172,8 +184,39 @@ def _colour_blobs(work: np.ndarray, ppm: float, p: VisionParams) -> tuple[list[_
     blobs = []
     for i in keep[:p.max_trusses]:
         region = np.where(labels == i + 1, 255, 0).astype(np.uint8)
-        blobs.append(_Blob(cv2.bitwise_and(truss, region), region, int(areas[i])))
-    return blobs, model
+        blobs.append(_Blob(cv2.bitwise_and(truss, region), region, region,
+                           cv2.bitwise_and(stem, region), int(areas[i])))
+    return blobs, model, cls, model.redness(work)
+
+
+def _split_by_stems(blob: _Blob, ppm: float, p: VisionParams) -> list[_Blob]:
+    """Touching trusses of one blob, separated by their stems: every stem component of at least
+    ``min_peduncle_area_mm2`` and ``second_stem_mm`` long (a peduncle with its pedicels and
+    calyxes) seeds one truss, and each pixel of the blob belongs to the nearest seed. Empty when
+    fewer than two seeds (the stems touch, or there is one truss)."""
+    x, y, w, h = cv2.boundingRect(blob.region)
+    box = (slice(y, y + h), slice(x, x + w))
+    stem = open_close(blob.stem[box], 0.5 * ppm, 0.7 * ppm)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(stem, connectivity=8)
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    extent = np.hypot(stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT])
+    big = np.flatnonzero((areas >= p.min_peduncle_area_mm2 * ppm**2) & (extent >= p.second_stem_mm * ppm))
+    if len(big) < 2:
+        return []
+    seeds = np.isin(labels, big + 1)
+    # Nearest seed of every pixel: distance transform of the non-seed pixels, labelled by the
+    # connected component of seed pixels it is nearest to.
+    _, nearest = cv2.distanceTransformWithLabels(np.where(seeds, 0, 255).astype(np.uint8),
+                                                 cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_CCOMP)
+    out = []
+    for i in big:
+        k = int(np.bincount(nearest[labels == i + 1]).argmax())
+        owner = np.zeros_like(blob.region)
+        owner[box] = cv2.bitwise_and(blob.region[box], np.where(nearest == k, 255, 0).astype(np.uint8))
+        mask = cv2.bitwise_and(blob.mask, owner)
+        out.append(_Blob(mask, blob.region, owner, cv2.bitwise_and(blob.stem, owner),
+                         int(np.count_nonzero(mask)), split=True))
+    return out
 
 
 def _hue_blobs(work: np.ndarray, ppm: float, p: VisionParams, warnings: list[str]):
@@ -193,7 +236,8 @@ def _hue_blobs(work: np.ndarray, ppm: float, p: VisionParams, warnings: list[str
     if len(areas) > 1 and areas[order[1]] >= max(min_area, 0.3 * areas[order[0]]):
         warnings.append("several trusses in view; features of the largest")
     blob = np.where(labels == 1 + order[0], coarse, 0).astype(np.uint8)
-    return [_Blob(blob, np.full_like(blob, 255), int(areas[order[0]]))], thr
+    everywhere = np.full_like(blob, 255)
+    return [_Blob(blob, everywhere, everywhere, np.zeros_like(blob), int(areas[order[0]]))], thr
 
 
 def detect(image_rgb: np.ndarray, px_per_mm: float | None = None, *, image_name: str | None = None,
@@ -287,8 +331,9 @@ def _detect_at(image_rgb: np.ndarray, ppm: float, p: VisionParams, image_name: s
     else:
         f, work = 1.0, image_rgb
     wppm = ppm * f
+    planes = None
     if p.segmentation == "colour":
-        blobs, model = _colour_blobs(work, wppm, p)
+        blobs, model, *planes = _colour_blobs(work, wppm, p)
     else:
         blobs, model = _hue_blobs(work, wppm, p, warnings)
     timer.lap("segment")
@@ -302,21 +347,31 @@ def _detect_at(image_rgb: np.ndarray, ppm: float, p: VisionParams, image_name: s
 
     trusses, debugs = [], []
     for blob in blobs:
-        t, dbg = _detect_blob(work, f, blob, model, ppm, wppm, p, timer, record())
+        # Touching trusses with stems of their own are separated first; if that does not give
+        # two trusses with fruit and a peduncle, the blob is taken whole.
+        parts = _split_by_stems(blob, wppm, p) if planes else []
+        if parts:
+            res = [_detect_blob(work, planes, f, b, model, ppm, wppm, p, timer, record()) for b in parts]
+            if sum(len(r.radii) > 0 and len(r.peduncle) > 0 for r, _ in res) >= 2:
+                for r, d in res:
+                    r.extra.setdefault("notes", []).append("separated from a touching truss by its stem")
+                    trusses.append(r)
+                    debugs.append(d)
+                continue
+        t, dbg = _detect_blob(work, planes, f, blob, model, ppm, wppm, p, timer, record())
         trusses.append(t)
         debugs.append(dbg)
     with_fruit = [i for i, t in enumerate(trusses) if len(t.radii)]
     idx = with_fruit or [0]
     trusses, debugs = [trusses[i] for i in idx], [debugs[i] for i in idx]
-    best, why = choose_truss(trusses)
-    out = _copy_truss(trusses[best])
-    if len(trusses) > 1:
-        out.trusses = trusses
-        out.extra["chosen"] = {"index": best, "why": why}
     if warnings:
-        out.extra["warnings"] = warnings + out.extra.get("warnings", [])
         for t in trusses:
             t.extra["warnings"] = warnings + t.extra.get("warnings", [])
+    if len(trusses) > 1:
+        out = with_chosen_truss(TrussFeatures(px_per_mm=ppm, trusses=trusses))
+        best = out.extra["chosen"]["index"]
+    else:
+        out, best = trusses[0], 0
     out.timing_ms = timer.ms
     if debug is not None:
         debug.update(debugs[best])
@@ -324,35 +379,38 @@ def _detect_at(image_rgb: np.ndarray, ppm: float, p: VisionParams, image_name: s
     return out
 
 
-def _copy_truss(t: TrussFeatures) -> TrussFeatures:
-    """A shallow copy of one truss's record for the top level (its own extra dict)."""
-    c = dataclasses.replace(t)
-    c.extra = dict(t.extra)
-    return c
-
-
-def _detect_blob(work: np.ndarray, f: float, blob: _Blob, model, ppm: float, wppm: float,
-                 p: VisionParams, timer: _Timer, out: TrussFeatures) -> tuple[TrussFeatures, dict]:
-    """Tomatoes and peduncle of one blob of the working image, into ``out`` (original px)."""
+def _detect_blob(work: np.ndarray, planes: list | None, f: float, blob: _Blob, model, ppm: float,
+                 wppm: float, p: VisionParams, timer: _Timer,
+                 out: TrussFeatures) -> tuple[TrussFeatures, dict]:
+    """Tomatoes and peduncle of one blob of the working image, into ``out`` (original px).
+    ``planes``: the working image's colour classes and redness (None for the baseline)."""
     hw, ww = work.shape[:2]
     ys, xs = np.nonzero(blob.mask)
     at_border = xs.min() <= 1 or ys.min() <= 1 or xs.max() >= ww - 2 or ys.max() >= hw - 2
     # A fruit cut by the border has its centre near (or beyond) the border: leave room for it.
-    margin = p.crop_margin_mm * wppm + (0.8 * p.radius_max_mm * wppm if at_border else 0.0)
+    margin = p.crop_margin_mm * wppm + (0.8 * p.radius_max_mm * wppm if at_border or blob.split else 0.0)
     crop = rotated_crop(blob.mask, margin)
-    crop_rgb = crop.warp(work)
-    valid = crop.warp(np.full(work.shape[:2], 255, np.uint8), nearest=True)
-    if isinstance(model, ColourModel):
+    crop_rgb = None
+    valid = crop.warp(np.full(work.shape[:2], 255, np.uint8), nearest=True) if at_border else None
+    if planes:
         region = crop.warp(blob.region, nearest=True)
-        seg = segment_crop_colour(crop_rgb, model, region, wppm, p)
-        channel = model.redness(crop_rgb)
+        seg = segment_crop_colour(crop.warp(planes[0], nearest=True), region, model.a_threshold, wppm, p)
+        if blob.split:  # the stem of this truss only; tomatoes from the whole blob
+            seg.stem = cv2.bitwise_and(seg.stem, crop.warp(blob.owner, nearest=True))
+        channel = crop.warp(planes[1])
     else:
+        crop_rgb = crop.warp(work)
         seg = segment_crop(crop_rgb, model, wppm, p)
         channel = np.ascontiguousarray(crop_rgb[..., 0])
     timer.lap("segment")
 
     # 1. Tomatoes: bright in the channel against the background, the stem and their shadows.
-    toms = detect_tomatoes(channel, seg.tomato, wppm, p, valid if at_border else None)
+    toms = detect_tomatoes(channel, seg.tomato, wppm, p, valid)
+    if blob.split and len(toms.radii):  # circles centred in a neighbour's share are its own
+        owner = crop.warp(blob.owner, nearest=True)
+        xy = np.clip(np.round(toms.centers).astype(int), 0, [owner.shape[1] - 1, owner.shape[0] - 1])
+        mine = owner[xy[:, 1], xy[:, 0]] > 0
+        toms = TomatoResult(toms.centers[mine], toms.radii[mine], toms.candidates, toms.truncated[mine])
     timer.lap("tomatoes")
 
     # 2. Peduncle on the stem skeleton, within the work caps.

@@ -34,6 +34,8 @@ class VisionParams:
         crop_margin_mm: margin kept around the truss's rotated rectangle.
         blob_gap_mm: truss parts closer than this are one truss.
         max_trusses: at most this many truss blobs (largest first) are analysed.
+        min_peduncle_area_mm2: a stem component this large (a peduncle with its pedicels) can
+            seed a truss of its own when touching trusses are separated.
     Tomatoes:
         radius_min_mm / radius_max_mm: tomato radius range.
         min_dist_factor: minimum centre distance as a multiple of ``radius_min``.
@@ -86,6 +88,7 @@ class VisionParams:
     crop_margin_mm: float = 5.0
     blob_gap_mm: float = 6.0
     max_trusses: int = 12
+    min_peduncle_area_mm2: float = 400.0
 
     radius_min_mm: float = 15.0
     radius_max_mm: float = 50.0

@@ -73,9 +73,9 @@ class PeduncleResult:
 
 def chord_angle(pts: np.ndarray, length_px: float) -> float:
     """Direction (radians) from ``pts[0]`` to the polyline point ``length_px`` further along."""
-    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    i = int(np.searchsorted(cum, length_px))
+    d = pts[1:] - pts[:-1]
+    cum = np.cumsum(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]))
+    i = int(np.searchsorted(cum, length_px)) + 1  # cum[i - 1] is the length up to pts[i]
     target = pts[min(i, len(pts) - 1)]
     d = target - pts[0]
     return float(np.arctan2(d[1], d[0]))
