@@ -1,4 +1,5 @@
-"""Two trusses that touch each other: reported as ``several_trusses``, single trusses are not."""
+"""Two trusses that touch each other: separated by their stems into two trusses, each with its
+own tomatoes, or reported as ``several_trusses``; single trusses are neither."""
 
 from __future__ import annotations
 
@@ -12,10 +13,10 @@ from vinejax.vision import detect
 PX_PER_MM = 1.7
 
 
-def touching_pair(seed: int) -> np.ndarray | None:
+def touching_pair(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """Paste a second synthetic truss (its stem and tomato pixels) next to the first, moved
-    along a random direction until the two touch (≤ 1 % of its pixels overlap); None when it
-    would leave the frame."""
+    along a random direction until the two touch (≤ 1 % of its pixels overlap): ``(image,
+    tomato centres of the first, of the second)``; None when it would leave the frame."""
     a = generate_truss(seed, px_per_mm=PX_PER_MM)
     b = generate_truss(seed + 50_000, px_per_mm=PX_PER_MM)
     ma, mb = a.stem_mask | a.tomato_mask, b.stem_mask | b.tomato_mask
@@ -36,15 +37,31 @@ def touching_pair(seed: int) -> np.ndarray | None:
             mask = cv2.warpAffine(mb.astype(np.uint8), M, (w, h)) > 0
             img = a.image.copy()
             img[mask] = moved[mask]
-            return img
+            return img, a.truth.centers, b.truth.centers + [sx, sy]
     return None
 
 
-def test_touching_trusses_are_reported():
-    pairs = [img for img in (touching_pair(s) for s in range(60)) if img is not None]
+def _own_tomatoes(t, truths, tol_px: float = 8.0) -> bool:
+    """Every tomato of truss record ``t`` lies on one source truss's tomatoes."""
+    near = [np.linalg.norm(t.centers[:, None] - c[None], axis=2).min(1) < tol_px for c in truths]
+    return len(t.radii) > 0 and any(n.all() for n in near)
+
+
+def test_touching_trusses_are_separated_or_reported():
+    pairs = [p for p in (touching_pair(s) for s in range(60)) if p is not None]
     assert len(pairs) >= 25
-    flagged = [detect(img, PX_PER_MM).status == "several_trusses" for img in pairs]
-    assert np.mean(flagged) >= 0.8, f"{sum(flagged)}/{len(flagged)} touching pairs reported"
+    separated, flagged, wrong = 0, 0, 0
+    for img, ca, cb in pairs:
+        f = detect(img, PX_PER_MM)
+        if len(f.trusses) == 2 and all(_own_tomatoes(t, (ca, cb)) for t in f.trusses):
+            separated += 1
+        elif f.status == "several_trusses":
+            flagged += 1
+        elif f.status == "ok" and not _own_tomatoes(f, (ca, cb)):
+            wrong += 1  # one truss confidently reported with the other's tomatoes
+    n = len(pairs)
+    assert (separated + flagged) / n >= 0.8, f"{separated} separated, {flagged} flagged of {n}"
+    assert wrong <= 0.1 * n, f"{wrong}/{n} pairs reported as one truss with both trusses' tomatoes"
 
 
 @pytest.mark.parametrize("seed", range(200, 215))

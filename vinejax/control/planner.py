@@ -20,7 +20,7 @@ import numpy as np
 from vinejax.camera_model import CameraSetup
 from vinejax.drivers.camera import nominal_px_per_mm
 from vinejax.errors import InputError, LimitError
-from vinejax.features import Grasp2D, TrussFeatures
+from vinejax.features import Grasp2D, TrussFeatures, choose_planned
 
 #: The motion targets a plan gives joint angles for, in the order they are executed.
 STAGES = ("pre_grasp", "grasp", "lift", "place", "pre_place")
@@ -306,6 +306,7 @@ class Planner:
         from vinejax.geometry.lift import lift_grasp
 
         timing: dict[str, float] = {}
+        features = choose_planned(features, lambda t: plan_grasp_padded(features_for_grasp(t, self.branch_filter), self.gripper))
         if features.status != "ok":
             return PlanResult(False, "vision", f"vision: {features.status}", features, timing_ms=timing)
         t0 = time.perf_counter()

@@ -155,8 +155,9 @@ def run_plan(args: argparse.Namespace) -> int:
         if dst is not None:
             f.save(dst)
         if args.plot:
-            from vinejax.geometry.plot import draw_grasp
             import cv2
+
+            from vinejax.geometry.plot import draw_grasp
             img = _find_image(f, src, args.images)
             for t in f.trusses:  # the other trusses and their grasps first, the chosen one on top
                 if t.grasp is not None and t.grasp.found and index.get(id(t)) != i:

@@ -82,7 +82,6 @@ def run_detect(args: argparse.Namespace) -> int:
 
     from vinejax.vision.detect import check_px_per_mm, detect, load_image
     from vinejax.vision.params import VisionParams
-
     from vinejax.vision.scale import scale_from_camera
 
     if args.px_per_mm is not None:

@@ -119,7 +119,9 @@ def _hue_deg(h_units: np.ndarray) -> np.ndarray:
 
 def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (-30.0, 45.0),
                      stem_hue_deg: float = 150.0, a_range: tuple[float, float] = (138.0, 158.0),
-                     min_tomato_saturation: int = 80, min_stem_saturation: int = 55,
+                     min_a_gap: float = 15.0,
+                     min_tomato_saturation: int = 110, min_stem_saturation: int = 55,
+                     olive_hue_deg: float = 40.0,
                      min_value: int = 35, min_chroma: int = 22,
                      background_share: float = 0.2) -> ColourModel:
     """Fit the colour model of one RGB uint8 image ``(H, W, 3)`` (see module docstring).
@@ -129,7 +131,12 @@ def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (
             magenta-red); the second is unused.
         stem_hue_deg: the truss hues end here (green; cyan and blue are background).
         a_range: the per-image a* boundary between stem and tomato stays in this band.
-        min_tomato_saturation / min_stem_saturation: least HSV saturation (0..255) of each class.
+        min_a_gap: the two a* modes must be this far apart to place the boundary between them;
+            otherwise it is the middle of ``a_range``.
+        min_tomato_saturation: least HSV saturation (0..255) of a tomato pixel, and of any truss
+            pixel with a hue below ``olive_hue_deg``: red and orange fruit and brown stem are
+            saturated, skin and wood of the same hues are not.
+        min_stem_saturation: least saturation of an olive-to-green stem pixel.
         min_value / min_chroma: see :class:`ColourModel`.
         background_share: a truss-coloured colour mode covering at least this share of the image
             is background.
@@ -171,6 +178,7 @@ def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (
     sat = np.arange(256)
     truss_h = (h_signed >= tomato_hue_deg[0]) & (h_signed < stem_hue_deg)
     table[np.ix_(truss_h, sat >= min_stem_saturation)] = 1
+    table[np.ix_(truss_h & (h_signed < olive_hue_deg), sat < min_tomato_saturation)] = 0
     if bg_mode is not None:
         mh, ms, dh, ds = bg_mode
         hh = np.abs(((np.arange(256) - mh * _HUE_UNIT + 128) % 256) - 128) <= dh
@@ -181,11 +189,14 @@ def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (
     if bg_mode is not None:
         truss_px &= ~_in_mode(hsv, bg_mode)
     a = cv2.cvtColor(bal, cv2.COLOR_RGB2Lab)[..., 1].reshape(-1)[truss_px]
+    a_thr = 0.5 * sum(a_range)
     if len(a) > 50:
         hist = np.bincount(a, minlength=256).astype(float)
-        a_thr = kmeans2_threshold(hist, np.arange(256.0))[2]
-    else:
-        a_thr = 0.5 * sum(a_range)
+        lo, hi, t = kmeans2_threshold(hist, np.arange(256.0))
+        # Fruit and stem are two modes far apart; one colour split at its median (skin, a
+        # board, loose fruit) keeps the fixed boundary.
+        if hi - lo >= min_a_gap:
+            a_thr = t
     a_thr = float(np.clip(a_thr, *a_range))
     return ColourModel(gains, a_thr, table, min_value, min_chroma, min_tomato_saturation,
                        None if bg_mode is None else (bg_mode[0], bg_mode[1]))

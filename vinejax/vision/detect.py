@@ -14,14 +14,25 @@ import numpy as np
 
 from vinejax.errors import ImageError, InputError
 from vinejax.features import Grasp2D, TrussFeatures, with_chosen_truss
-from vinejax.vision.crop import (
-    RotatedCrop, components, disk, drop_small, fill_small_holes, open_close, rotated_crop,
-)
 from vinejax.vision.colour import STEM, TOMATO, ColourModel, fit_colour_model
+from vinejax.vision.crop import (
+    RotatedCrop,
+    components,
+    disk,
+    drop_small,
+    fill_small_holes,
+    open_close,
+    rotated_crop,
+)
 from vinejax.vision.params import VisionParams
 from vinejax.vision.peduncle import PeduncleResult, find_peduncle
 from vinejax.vision.scale import scale_from_tomatoes
-from vinejax.vision.segment import Segmentation, astar_threshold, hue_threshold, truss_mask
+from vinejax.vision.segment import (
+    Segmentation,
+    astar_threshold,
+    hue_threshold,
+    truss_mask,
+)
 from vinejax.vision.tomatoes import TomatoResult, detect_tomatoes
 
 #: Smallest image side accepted, px.
@@ -172,7 +183,15 @@ def _colour_blobs(work: np.ndarray, ppm: float,
     cls = model.classify(work)
     tomato = np.where(cls == TOMATO, 255, 0).astype(np.uint8)
     stem = np.where(cls == STEM, 255, 0).astype(np.uint8)
-    truss = open_close(cv2.bitwise_or(tomato, stem), p.open_mm * ppm, p.close_mm * ppm)
+    raw = cv2.bitwise_or(tomato, stem)
+    n_raw = int(np.count_nonzero(raw))
+    if n_raw > p.max_speckle_share * raw.size:
+        # Truss colour in a large share of the image that an opening removes: speckle (sensor
+        # noise, clutter), not fruit and stems, which are solid.
+        solid = int(np.count_nonzero(cv2.morphologyEx(raw, cv2.MORPH_OPEN, disk(p.open_mm * ppm))))
+        if solid < 0.5 * n_raw:
+            return [], model, cls, None
+    truss = open_close(raw, p.open_mm * ppm, p.close_mm * ppm)
     grown = cv2.dilate(truss, disk(0.5 * p.blob_gap_mm * ppm))
     labels, _ = components(grown)
     n = int(labels.max())
@@ -197,7 +216,7 @@ def _split_by_stems(blob: _Blob, ppm: float, p: VisionParams) -> list[_Blob]:
     x, y, w, h = cv2.boundingRect(blob.region)
     box = (slice(y, y + h), slice(x, x + w))
     stem = open_close(blob.stem[box], 0.5 * ppm, 0.7 * ppm)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(stem, connectivity=8)
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(stem, connectivity=8)
     areas = stats[1:, cv2.CC_STAT_AREA]
     extent = np.hypot(stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT])
     big = np.flatnonzero((areas >= p.min_peduncle_area_mm2 * ppm**2) & (extent >= p.second_stem_mm * ppm))
@@ -340,7 +359,8 @@ def _detect_at(image_rgb: np.ndarray, ppm: float, p: VisionParams, image_name: s
     if not blobs:
         out = record()
         out.status, out.timing_ms = "no_truss", timer.ms
-        out.extra["reason"] = "no truss-coloured blob with tomato colour large enough"
+        out.extra["reason"] = ("truss colours only as speckle (noise or clutter)" if planes and planes[1] is None
+                               else "no truss-coloured blob with tomato colour large enough")
         if warnings:
             out.extra["warnings"] = warnings
         return out
@@ -352,7 +372,9 @@ def _detect_at(image_rgb: np.ndarray, ppm: float, p: VisionParams, image_name: s
         parts = _split_by_stems(blob, wppm, p) if planes else []
         if parts:
             res = [_detect_blob(work, planes, f, b, model, ppm, wppm, p, timer, record()) for b in parts]
-            if sum(len(r.radii) > 0 and len(r.peduncle) > 0 for r, _ in res) >= 2:
+            # A vine truss has several fruit: a part with fewer is a piece of one truss whose
+            # peduncle a fruit hides, not a truss of its own.
+            if all(len(r.radii) >= p.min_split_tomatoes and len(r.peduncle) > 0 for r, _ in res):
                 for r, d in res:
                     r.extra.setdefault("notes", []).append("separated from a touching truss by its stem")
                     trusses.append(r)
@@ -433,7 +455,7 @@ def _detect_blob(work: np.ndarray, planes: list | None, f: float, blob: _Blob, m
     _to_original(out, to_orig, toms, ped)
     out.truncated = np.asarray(toms.truncated, bool)
     if out.status == "too_complex":
-        return out, dict(crop=crop, crop_rgb=crop_rgb, seg=seg, tomatoes=toms, peduncle=ped)
+        return out, {"crop": crop, "crop_rgb": crop_rgb, "seg": seg, "tomatoes": toms, "peduncle": ped}
     if _second_peduncle(ped, wppm, p):  # a hint only: a broken or forked stem looks alike
         out.extra.setdefault("notes", []).append("a long stem besides the peduncle: two trusses may touch")
     n_far = _tomatoes_far_from_peduncle(out, p.foreign_gap_mm * ppm)
@@ -443,12 +465,14 @@ def _detect_blob(work: np.ndarray, planes: list | None, f: float, blob: _Blob, m
     if len(out.radii) == 0:
         out.status, out.extra["reason"] = "no_tomatoes", "no circle passed the tomato tests"
     elif len(out.peduncle) == 0:
-        out.status, out.extra["reason"] = "no_peduncle", "no stem path found"
+        out.status = "no_peduncle"
+        out.extra["reason"] = ("no stem path found" if ped.width_px <= p.max_stem_width_mm * wppm else
+                               f"the longest stem-coloured path is {ped.width_px / wppm:.0f} mm wide: not a stem")
     elif warnings:
         out.status = "several_trusses"
     if warnings:
         out.extra["warnings"] = warnings
-    return out, dict(crop=crop, crop_rgb=crop_rgb, seg=seg, tomatoes=toms, peduncle=ped)
+    return out, {"crop": crop, "crop_rgb": crop_rgb, "seg": seg, "tomatoes": toms, "peduncle": ped}
 
 
 def _to_original(out: TrussFeatures, crop: RotatedCrop, toms: TomatoResult, ped: PeduncleResult) -> None:

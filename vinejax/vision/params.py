@@ -34,8 +34,12 @@ class VisionParams:
         crop_margin_mm: margin kept around the truss's rotated rectangle.
         blob_gap_mm: truss parts closer than this are one truss.
         max_trusses: at most this many truss blobs (largest first) are analysed.
+        max_speckle_share: when more of the image than this is truss-coloured and an opening
+            removes most of it, the frame is speckle (noise), ``no_truss``.
         min_peduncle_area_mm2: a stem component this large (a peduncle with its pedicels) can
             seed a truss of its own when touching trusses are separated.
+        min_split_tomatoes: a separation is kept only if every truss it gives has this many
+            tomatoes and a peduncle.
     Tomatoes:
         radius_min_mm / radius_max_mm: tomato radius range.
         min_dist_factor: minimum centre distance as a multiple of ``radius_min``.
@@ -68,6 +72,7 @@ class VisionParams:
             than ``foreign_gap_mm`` from the peduncle hang from another stem: two trusses touch
             (a pedicel is 10–30 mm long).
         refine_junctions: place a junction where its pedicel's centre line meets the peduncle.
+        max_stem_width_mm: a "peduncle" wider than this is not a stem (a hand, a board).
     Work caps (a frame of noise must not stall a control loop; exceeding one gives the status
     ``too_complex``):
         max_stem_area_mm2: stem pixels of one truss.
@@ -88,7 +93,9 @@ class VisionParams:
     crop_margin_mm: float = 5.0
     blob_gap_mm: float = 6.0
     max_trusses: int = 12
+    max_speckle_share: float = 0.05
     min_peduncle_area_mm2: float = 400.0
+    min_split_tomatoes: int = 3
 
     radius_min_mm: float = 15.0
     radius_max_mm: float = 50.0
@@ -119,6 +126,7 @@ class VisionParams:
     foreign_gap_mm: float = 30.0
     foreign_count: int = 3
     refine_junctions: bool = True
+    max_stem_width_mm: float = 14.0
 
     max_stem_area_mm2: float = 40_000.0
     max_skeleton_vertices: int = 600

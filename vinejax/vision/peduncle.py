@@ -58,6 +58,8 @@ class PeduncleResult:
             px (long when a second truss touches this one).
         too_complex: the skeleton had more than ``max_skeleton_vertices`` vertices; nothing
             else was searched.
+        width_px: median stem width along the path, px; a path wider than
+            ``max_stem_width_mm`` is no stem and is not returned.
     """
 
     path: np.ndarray
@@ -69,6 +71,7 @@ class PeduncleResult:
     candidates: list = field(default_factory=list)
     second_length: float = 0.0
     too_complex: bool = False
+    width_px: float = 0.0
 
 
 def chord_angle(pts: np.ndarray, length_px: float) -> float:
@@ -265,6 +268,11 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
     path = extend_ends(path, stem_u8, p.tangent_mm * px_per_mm, 15.0 * px_per_mm)
     on_path = {k for _, _, k in edges}
     dist = cv2.distanceTransform(stem_u8, cv2.DIST_L2, 3)
+    q = np.clip(np.round(path).astype(int), 0, [stem_u8.shape[1] - 1, stem_u8.shape[0] - 1])
+    width = 2.0 * float(np.median(dist[q[:, 1], q[:, 0]]))
+    if width > p.max_stem_width_mm * px_per_mm:  # a hand or a board, not a stem
+        empty = np.zeros((0, 2))
+        return PeduncleResult(empty, empty, empty, graph=G, width_px=width)
     junctions, cand = select_junctions(G, edges, path, centers, radii, dist, px_per_mm, p)
     # A second truss touching this one leaves another long stem once the peduncle is removed.
     rest = G.copy()
@@ -273,7 +281,7 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
     second_len = sum(rest.edges[u, v, k]["weight"] for u, v, k in second)
     branches = [d["pts"] for _, _, k, d in G.edges(keys=True, data=True) if k not in on_path]
     return PeduncleResult(path, junctions, np.array([path[0], path[-1]]), branches + set_aside, tails, G,
-                          cand, second_len)
+                          cand, second_len, width_px=width)
 
 
 def clear_of_path(branches: list[np.ndarray], path: np.ndarray, stem: np.ndarray,
