@@ -59,6 +59,8 @@ class VisionParams:
         prune_tail_mm: junction-tail edges shorter than this are removed (paper: 10 mm).
         merge_junction_mm: junctions joined by an edge shorter than this become one.
         max_bend_deg: largest direction change along the peduncle (paper: 45 deg).
+        max_turn_deg: largest net turn along the peduncle (sum of signed bends at its vertices):
+            a peduncle may curve but does not double back.
         tangent_mm: length over which edge and path directions are measured.
         calyx_factor: a vertex closer than this times r to a tomato centre with two or more
             tails on that tomato is a calyx; its tails are sepals.
@@ -73,6 +75,8 @@ class VisionParams:
             (a pedicel is 10–30 mm long).
         refine_junctions: place a junction where its pedicel's centre line meets the peduncle.
         max_stem_width_mm: a "peduncle" wider than this is not a stem (a hand, a board).
+        thin_edge_power: stem-graph edges thinner than the thick ones count for less in the
+            peduncle search, by their width ratio to this power (0: by length only).
     Work caps (a frame of noise must not stall a control loop; exceeding one gives the status
     ``too_complex``):
         max_stem_area_mm2: stem pixels of one truss.
@@ -117,6 +121,7 @@ class VisionParams:
     prune_tail_mm: float = 10.0
     merge_junction_mm: float = 8.0
     max_bend_deg: float = 45.0
+    max_turn_deg: float = 100.0
     tangent_mm: float = 12.0
     calyx_factor: float = 0.8
     calyx_core: float = 0.15
@@ -127,6 +132,7 @@ class VisionParams:
     foreign_count: int = 3
     refine_junctions: bool = True
     max_stem_width_mm: float = 14.0
+    thin_edge_power: float = 1.0
 
     max_stem_area_mm2: float = 40_000.0
     max_skeleton_vertices: int = 600

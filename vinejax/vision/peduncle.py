@@ -167,10 +167,12 @@ def trailing_angle(pieces: list[np.ndarray], length_px: float) -> float:
 
 
 def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
-                         terminals: set[int]) -> list[tuple[int, int, int]]:
-    """Longest path of ``G`` with every bend < ``max_bend`` (radians), as oriented edges
+                         terminals: set[int], max_turn: float = np.inf) -> list[tuple[int, int, int]]:
+    """Longest path of ``G`` with every bend < ``max_bend`` (radians) and a net turn (the sum of
+    its signed bends) within ``±max_turn``, so it never doubles back, as oriented edges
     ``[(u, v, key), ...]``. Vertices are used at most once; ``terminals`` may end a path but
-    not be passed through. Depth-first search from every vertex over the branch graph.
+    not be passed through. Depth-first search from every vertex over the branch graph. A path's
+    length is the sum of its edges' ``score`` (their ``weight``, px, where none is set).
 
     The bend at a vertex compares the chord over the last ``tangent_px`` of the path with the
     chord over the next ``tangent_px`` ahead. When the next edge is shorter than that (a
@@ -187,9 +189,12 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
             pts_from[(k, a)] = q
             departure[(k, a)] = chord_angle(q, tangent_px)
             arrival[(k, a)] = chord_angle(q[::-1], tangent_px) + np.pi
+    # The turn inside an edge: from its departure to its arrival direction (signed).
+    inner = {key: float(np.mod(arrival[key] - departure[key] + np.pi, 2.0 * np.pi) - np.pi)
+             for key in departure}
 
     def dfs(n: int, visited: set[int], path: list, pieces: list, length: float,
-            pending: tuple[np.ndarray, float | None] | None) -> None:
+            pending: tuple[np.ndarray, float | None] | None, turn: float = 0.0) -> None:
         nonlocal best, expansions
         expansions += 1
         if pending is None and length > best[0]:
@@ -212,15 +217,18 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
                 ahead, heading = np.vstack([pending[0], q[1:]]), pending[1]
                 ahead_len = float(np.linalg.norm(np.diff(ahead, axis=0), axis=1).sum())
                 out_dir = chord_angle(ahead, tangent_px) if ahead_len >= tangent_px else None
-            nxt = None
+            nxt, new_turn = None, turn
             if ahead_len < tangent_px:
                 nxt = (ahead, heading)
-            elif heading is not None and circular_distance(out_dir, heading) >= max_bend:
-                continue
+            else:
+                bend = 0.0 if heading is None else float(np.mod(out_dir - heading + np.pi, 2.0 * np.pi) - np.pi)
+                new_turn = turn + bend + (inner[(k, n)] if d["weight"] >= tangent_px else 0.0)
+                if abs(bend) >= max_bend or abs(new_turn) > max_turn:
+                    continue
             visited.add(w)
             path.append((n, w, k))
             pieces.append(q)
-            dfs(w, visited, path, pieces, length + d["weight"], nxt)
+            dfs(w, visited, path, pieces, length + d.get("score", d["weight"]), nxt, new_turn)
             pieces.pop()
             path.pop()
             visited.discard(w)
@@ -228,6 +236,30 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
     for s in G.nodes:
         dfs(s, {s}, [], [], 0.0, None)
     return best[1]
+
+
+def score_by_width(G: nx.MultiGraph, dist: np.ndarray, power: float) -> None:
+    """Set each edge's ``score``: its length times ``(width / w_ref) ** power``, capped at its
+    length, where width is twice the median distance-transform value ``dist`` along it and
+    ``w_ref`` the length-weighted 75th percentile of the edges' widths. The peduncle is the
+    thickest stem; on a truss whose sepals and pedicels form a dense net, a long path through
+    thin ones then no longer outscores it (``power`` 0: plain lengths)."""
+    if power <= 0 or G.number_of_edges() == 0:
+        return
+    H, W = dist.shape
+    keys, widths, lengths = [], [], []
+    for u, v, k, d in G.edges(keys=True, data=True):
+        q = np.clip(np.round(d["pts"]).astype(int), 0, [W - 1, H - 1])
+        keys.append((u, v, k))
+        widths.append(2.0 * float(np.median(dist[q[:, 1], q[:, 0]])))
+        lengths.append(d["weight"])
+    widths, lengths = np.asarray(widths), np.asarray(lengths)
+    order = np.argsort(widths)
+    cum = np.cumsum(lengths[order]) / max(lengths.sum(), 1e-9)
+    w_ref = max(float(widths[order][min(np.searchsorted(cum, 0.75), len(order) - 1)]), 1e-9)
+    factor = np.minimum(1.0, widths / w_ref) ** power
+    for (u, v, k), f, ln in zip(keys, factor, lengths):
+        G.edges[u, v, k]["score"] = float(ln * f)
 
 
 def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_per_mm: float,
@@ -258,7 +290,10 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
     prune_spurs(G, p.prune_tail_mm * px_per_mm, keep=calyxes)
     merge_close_junctions(G, p.merge_junction_mm * px_per_mm, protect=calyxes)
     calyxes &= set(G.nodes)
-    edges = longest_bounded_path(G, np.deg2rad(p.max_bend_deg), p.tangent_mm * px_per_mm, calyxes)
+    dist = cv2.distanceTransform(stem_u8, cv2.DIST_L2, 3)
+    score_by_width(G, dist, p.thin_edge_power)
+    edges = longest_bounded_path(G, np.deg2rad(p.max_bend_deg), p.tangent_mm * px_per_mm, calyxes,
+                                 np.deg2rad(p.max_turn_deg))
     tails = np.array([G.nodes[n]["xy"] for n in G.nodes if G.degree(n) == 1]).reshape(-1, 2)
     if not edges:
         branches = [d["pts"] for _, _, d in G.edges(data=True)] + set_aside
@@ -267,7 +302,6 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
     path = np.vstack([pieces[0]] + [q[1:] for q in pieces[1:]])
     path = extend_ends(path, stem_u8, p.tangent_mm * px_per_mm, 15.0 * px_per_mm)
     on_path = {k for _, _, k in edges}
-    dist = cv2.distanceTransform(stem_u8, cv2.DIST_L2, 3)
     q = np.clip(np.round(path).astype(int), 0, [stem_u8.shape[1] - 1, stem_u8.shape[0] - 1])
     width = 2.0 * float(np.median(dist[q[:, 1], q[:, 0]]))
     if width > p.max_stem_width_mm * px_per_mm:  # a hand or a board, not a stem
@@ -277,7 +311,8 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
     # A second truss touching this one leaves another long stem once the peduncle is removed.
     rest = G.copy()
     rest.remove_nodes_from({edges[0][0]} | {v for _, v, _ in edges})
-    second = longest_bounded_path(rest, np.deg2rad(p.max_bend_deg), p.tangent_mm * px_per_mm, calyxes)
+    second = longest_bounded_path(rest, np.deg2rad(p.max_bend_deg), p.tangent_mm * px_per_mm, calyxes,
+                                  np.deg2rad(p.max_turn_deg))
     second_len = sum(rest.edges[u, v, k]["weight"] for u, v, k in second)
     branches = [d["pts"] for _, _, k, d in G.edges(keys=True, data=True) if k not in on_path]
     return PeduncleResult(path, junctions, np.array([path[0], path[-1]]), branches + set_aside, tails, G,
