@@ -178,8 +178,19 @@ def _clamp_branch_direction(direction: float, tangent: float) -> float:
     return tangent + side * mag
 
 
-def random_layout(rng: np.random.Generator, n_tomatoes: int) -> TrussLayout:
-    """Draw a random truss with ``n_tomatoes`` tomatoes (local frame, mm)."""
+#: Centre distance of neighbours as a fraction of ``r_i + r_j``: loose trusses touch or nearly
+#: touch; tight clusters are pressed together so that one fruit hides part of the next.
+GAP_LOOSE = (0.96, 1.03)
+GAP_TIGHT = (0.80, 0.92)
+
+
+def random_layout(rng: np.random.Generator, n_tomatoes: int, tight: bool = False) -> TrussLayout:
+    """Draw a random truss with ``n_tomatoes`` tomatoes (local frame, mm).
+
+    ``tight``: a cluster pressed together (junctions closer, fruit nearer the stem and
+    overlapping their neighbours in view); the same number of draws, so a seed keeps its stem.
+    """
+    pack = 0.75 if tight else 1.0
     n = int(n_tomatoes)
     r_mean = rng.uniform(22.0, 34.0)
     radii = np.clip(r_mean * rng.uniform(0.86, 1.12, n), *RADIUS_MM)
@@ -202,7 +213,7 @@ def random_layout(rng: np.random.Generator, n_tomatoes: int) -> TrussLayout:
     s_junction = [s_free]
     for g_prev, g_next in zip(groups[:-1], groups[1:]):
         r_pair = radii[g_prev].mean() + radii[g_next].mean()
-        s_junction.append(s_junction[-1] + rng.uniform(0.4, 0.65) * r_pair)
+        s_junction.append(s_junction[-1] + rng.uniform(0.4, 0.65) * r_pair * pack)
     s_junction = np.array(s_junction)
     s_tail = (rng.uniform(1.0, 1.3) * radii[-1] if terminal else rng.uniform(8.0, 30.0))
     length = s_junction[-1] + s_tail
@@ -220,14 +231,14 @@ def random_layout(rng: np.random.Generator, n_tomatoes: int) -> TrussLayout:
         nrm = np.array([-t[1], t[0]])
         for m, ti in enumerate(g):
             sd = side if m == 0 else -side
-            lateral = rng.uniform(0.6, 1.0) * radii[ti]
+            lateral = rng.uniform(0.6, 1.0) * radii[ti] * (0.85 if tight else 1.0)
             forward = rng.uniform(-0.25, 0.45) * radii[ti]
             anchors[ti] = p + sd * lateral * nrm + forward * t
         side = -side if len(g) == 1 or rng.random() < 0.5 else side
     if terminal:
         p, t = at(length)
         anchors[-1] = p
-    gap = rng.uniform(0.96, 1.03, (n, n))
+    gap = rng.uniform(*(GAP_TIGHT if tight else GAP_LOOSE), (n, n))
     clearance = rng.uniform(0.5, 0.6, n) * radii
     if terminal:
         clearance[-1] = 0.0

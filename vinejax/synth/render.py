@@ -1,10 +1,12 @@
-"""Render a truss layout (already in pixels) as a top-down camera image of a blue belt.
+"""Render truss layouts (already in pixels) as a top-down camera image.
 
-Layers, back to front: belt (two-tone sheet with an occasional seam), soft and contact shadows
+Layers, back to front: the surface (:mod:`vinejax.synth.surfaces`: the lab's blue belt, paper,
+a crate floor, a bench), soft and contact shadows
 of the truss, tomatoes (Lambertian sphere shading, rim darkening, specular highlights, slightly
 elliptical outlines), the stem's own shadow, the stem (peduncle, pedicels, calyx sepals; stem
 always lies above the tomatoes, as a truss resting on a belt does), then the camera: uneven
-illumination and vignetting, Gaussian blur, sensor noise and a JPEG round trip.
+illumination and vignetting (and, for the non-lab lights, gradients, falloff, under-exposure and
+white-balance shifts), Gaussian blur, sensor noise and a JPEG round trip.
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ import cv2
 import numpy as np
 
 from vinejax.synth.layout import Calyx, TrussLayout
+from vinejax.synth.surfaces import smooth_field as _smooth_field
+from vinejax.synth.surfaces import surface
 
 _SHIFT = 4                      # OpenCV drawing sub-pixel bits
 _ONE = float(1 << _SHIFT)
@@ -27,6 +31,42 @@ class Rendered:
     image: np.ndarray
     stem_mask: np.ndarray
     tomato_mask: np.ndarray
+
+
+#: Light kinds :func:`render` knows: ``even`` is the lab's diffuse light; ``uneven`` adds a gain
+#: gradient of up to ±30 % across the image, stronger vignetting and an oblique light with longer
+#: shadows; ``corner`` lets the light fall off toward one corner; ``dim`` under-exposes (more
+#: noise). Every kind but ``even`` also shifts the white balance.
+LIGHTS = ("even", "uneven", "corner", "dim")
+#: Colour palettes: ``lab`` (red tomatoes, green stems, as in the lab set) or ``varied`` (red to
+#: under-ripe orange tomatoes, green to olive-brown stems).
+PALETTES = ("lab", "varied")
+
+
+@dataclass
+class Look:
+    """How a scene looks beyond the truss geometry.
+
+    Attributes:
+        background: a kind of :data:`vinejax.synth.surfaces.BACKGROUNDS`.
+        light: one of :data:`LIGHTS`.
+        palette: one of :data:`PALETTES`.
+        px_per_mm: image scale, px/mm (texture sizes of the background).
+        walls: crate walls as ``(side, depth_px)``, side 0..3 = left, right, top, bottom.
+        rng: draws everything the lab look (belt, even, lab) does not use, so that the lab look
+            stays the same image for the same seed; None for the lab look.
+    """
+
+    background: str = "belt"
+    light: str = "even"
+    palette: str = "lab"
+    px_per_mm: float = 1.7
+    walls: tuple[tuple[int, float], ...] = ()
+    rng: np.random.Generator | None = None
+
+    @property
+    def is_lab(self) -> bool:
+        return self.background == "belt" and self.light == "even" and self.palette == "lab"
 
 
 def _fixed(p: np.ndarray) -> np.ndarray:
@@ -72,30 +112,6 @@ def _shift(a: np.ndarray, dx: float, dy: float) -> np.ndarray:
                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 
-def _smooth_field(rng: np.random.Generator, w: int, h: int, amp: float, cells=(3, 5)) -> np.ndarray:
-    """A low-frequency random field ``1 + amp * noise``, float32 (h, w)."""
-    grid = rng.uniform(-1.0, 1.0, cells).astype(np.float32)
-    return 1.0 + amp * cv2.resize(grid, (w, h), interpolation=cv2.INTER_CUBIC)
-
-
-def _belt(rng: np.random.Generator, w: int, h: int) -> np.ndarray:
-    """Blue belt, float32 RGB (h, w, 3) in 0..255: uneven, sometimes two sheets with a seam."""
-    g = rng.uniform(118, 150)
-    colour = np.array([rng.uniform(0, 12), g, g * rng.uniform(1.25, 1.45)], np.float32)
-    img = np.empty((h, w, 3), np.float32)
-    img[:] = colour
-    img *= _smooth_field(rng, w, h, rng.uniform(0.02, 0.06), (4, 7))[..., None]
-    if rng.random() < 0.5:
-        x = np.arange(w, dtype=np.float32)[None, :]
-        y = np.arange(h, dtype=np.float32)[:, None]
-        x_seam = rng.uniform(0.2, 0.8) * w + rng.uniform(-0.03, 0.03) * (y - h / 2)
-        d = x - x_seam
-        two_tone = np.where(d > 0, rng.uniform(0.96, 1.04), 1.0).astype(np.float32)
-        line = 1.0 - rng.uniform(0.04, 0.12) * np.exp(-0.5 * (d / 0.8) ** 2)
-        img *= (two_tone * line)[..., None]
-    return img
-
-
 def _tomato(img: np.ndarray, cover: np.ndarray, centre: np.ndarray, semi: np.ndarray, tilt: float,
             base: np.ndarray, light: np.ndarray, highlights: list[tuple[np.ndarray, float, float]]) -> None:
     """Composite one shaded tomato into ``img`` (in place) and record its coverage in ``cover``."""
@@ -136,7 +152,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def _draw_truss(img: np.ndarray, lay: TrussLayout, rng: np.random.Generator
+def _draw_truss(img: np.ndarray, lay: TrussLayout, rng: np.random.Generator, look: Look
                 ) -> tuple[np.ndarray, np.ndarray]:
     """Draw shadows, tomatoes and stem of ``lay`` (px, frame of ``img``) into ``img`` in place.
 
@@ -147,6 +163,9 @@ def _draw_truss(img: np.ndarray, lay: TrussLayout, rng: np.random.Generator
 
     # Light mostly from above, a little off-axis; the same for every tomato of the image.
     light = _unit(np.array([rng.normal(0, 0.3), rng.normal(0, 0.3), 1.0]))
+    xr = look.rng
+    if look.light != "even" and xr is not None:  # a window or lamp to one side: longer shadows
+        light = _unit(np.array([*(light[:2] * xr.uniform(1.5, 3.0)), 1.0]))
     highlights = []
     for k in range(int(rng.integers(2, 5))):  # one broad reflection, a few sharp glints
         d = _unit(np.array([*(light[:2] + rng.normal(0, 0.3, 2)), 1.0]))
@@ -169,9 +188,16 @@ def _draw_truss(img: np.ndarray, lay: TrussLayout, rng: np.random.Generator
     img *= ((1.0 - rng.uniform(0.2, 0.45) * soft) * (1.0 - rng.uniform(0.25, 0.5) * contact))[..., None]
 
     # Tomatoes, in random stacking order.
+    ripeness = None
+    if look.palette == "varied" and xr is not None:
+        ripeness = 0.0 if xr.random() < 0.45 else float(xr.uniform(0.1, 0.9))
     cover = np.zeros((h, w), np.float32)
     for i in rng.permutation(len(lay.radii)):
         base = np.array([rng.uniform(140, 190), rng.uniform(26, 52), rng.uniform(14, 30)], np.float32)
+        if ripeness is not None:  # toward orange: under-ripe fruit, or a redder/yellower variety
+            orange = np.array([xr.uniform(200, 232), xr.uniform(92, 140), xr.uniform(20, 45)], np.float32)
+            m = float(np.clip(ripeness + xr.normal(0, 0.12), 0.0, 1.0))
+            base = (1 - m) * base + m * orange
         _tomato(img, cover, lay.centers[i], lay.semi_axes[i], float(lay.tilt[i]), base, light,
                 highlights)
 
@@ -196,6 +222,12 @@ def _draw_truss(img: np.ndarray, lay: TrussLayout, rng: np.random.Generator
 
     red = rng.uniform(42, 70)
     green = np.array([red, red + rng.uniform(18, 38), red * rng.uniform(0.55, 0.85)], np.float32)
+    if look.palette == "varied" and xr is not None:  # green to olive-brown (older, drier stems)
+        r_olive = xr.uniform(88, 122)
+        olive = np.array([r_olive, r_olive * xr.uniform(0.82, 0.98), r_olive * xr.uniform(0.42, 0.6)],
+                         np.float32)
+        m = 0.0 if xr.random() < 0.4 else xr.uniform(0.2, 1.0)
+        green = (1 - m) * green + m * olive
     sepal = green * np.array([rng.uniform(1.05, 1.3), rng.uniform(1.1, 1.35), rng.uniform(0.8, 1.1)],
                              np.float32)
     binary = (a_stem > 0.5).astype(np.uint8)
@@ -208,35 +240,93 @@ def _draw_truss(img: np.ndarray, lay: TrussLayout, rng: np.random.Generator
     return a_stem, cover
 
 
-def render(lay: TrussLayout, width: int, height: int, rng: np.random.Generator) -> Rendered:
-    """Draw ``lay`` (lengths in px, image frame) into a ``width`` × ``height`` RGB image."""
-    w, h = int(width), int(height)
-    img = _belt(rng, w, h)
+def render(layouts: TrussLayout | list[TrussLayout], width: int, height: int, rng: np.random.Generator,
+           look: Look | None = None) -> Rendered:
+    """Draw the trusses ``layouts`` (lengths in px, image frame) on ``look``'s background.
 
-    # The truss and its shadows are drawn in a window around it (the rest is belt): cheaper.
-    pad = 1.6 * float(np.max(lay.radii)) + 12.0
-    pts = lay.all_points()
-    x0, y0 = (max(int(np.floor(v - pad)), 0) for v in pts.min(0))
-    x1, y1 = int(min(np.ceil(pts[:, 0].max() + pad), w)), int(min(np.ceil(pts[:, 1].max() + pad), h))
-    a_stem_roi, cover_roi = _draw_truss(img[y0:y1, x0:x1], lay.transformed(1.0, 0.0, (-x0, -y0)), rng)
+    Trusses may reach past the image border (they are cut there). Returns a width × height RGB
+    image with the union of the trusses' class masks.
+    """
+    look = look or Look()
+    lays = [layouts] if isinstance(layouts, TrussLayout) else list(layouts)
+    w, h = int(width), int(height)
+    img = _background(look, rng, w, h)
     a_stem = np.zeros((h, w), np.float32)
     cover = np.zeros((h, w), np.float32)
-    a_stem[y0:y1, x0:x1] = a_stem_roi
-    cover[y0:y1, x0:x1] = cover_roi
+    for lay in lays:
+        # Each truss and its shadows are drawn in a window around it (the rest is background).
+        pad = 1.6 * float(np.max(lay.radii)) + 12.0
+        pts = lay.all_points()
+        x0, y0 = (min(max(int(np.floor(v - pad)), 0), lim) for v, lim in zip(pts.min(0), (w, h)))
+        x1 = int(max(min(np.ceil(pts[:, 0].max() + pad), w), x0))
+        y1 = int(max(min(np.ceil(pts[:, 1].max() + pad), h), y0))
+        if x1 - x0 < 2 or y1 - y0 < 2:
+            continue
+        a_roi, c_roi = _draw_truss(img[y0:y1, x0:x1], lay.transformed(1.0, 0.0, (-x0, -y0)), rng, look)
+        # A later truss covers an earlier one where they overlap.
+        cover[y0:y1, x0:x1] = np.maximum(cover[y0:y1, x0:x1] * (1 - a_roi), c_roi)
+        a_stem[y0:y1, x0:x1] = np.maximum(a_stem[y0:y1, x0:x1] * (1 - c_roi), a_roi)
 
     stem_mask = a_stem > 0.5
     tomato_mask = (cover > 0.5) & ~stem_mask
-    return Rendered(_camera(img, rng), stem_mask, tomato_mask)
+    return Rendered(_camera(img, rng, look), stem_mask, tomato_mask)
+
+
+def _background(look: Look, rng: np.random.Generator, w: int, h: int) -> np.ndarray:
+    """The surface under the truss; the lab belt draws from ``rng``, the others from ``look.rng``."""
+    if look.background == "belt" or look.rng is None:
+        return surface("belt", rng, w, h, look.px_per_mm)
+    return surface(look.background, look.rng, w, h, look.px_per_mm, walls=look.walls)
+
+
+def render_empty(width: int, height: int, rng: np.random.Generator, look: Look | None = None) -> np.ndarray:
+    """The background alone through the same camera model: RGB uint8 (height, width, 3)."""
+    look = look or Look()
+    return _camera(_background(look, rng, int(width), int(height)), rng, look)
 
 
 def render_belt(width: int, height: int, rng: np.random.Generator) -> np.ndarray:
     """An empty belt through the same camera model: RGB uint8 (height, width, 3)."""
-    return _camera(_belt(rng, int(width), int(height)), rng)
+    return render_empty(width, height, rng)
 
 
-def _camera(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Uneven light and vignetting, optics blur, sensor noise, JPEG: float RGB → uint8 RGB."""
+def _light_gain(look: Look, w: int, h: int) -> np.ndarray:
+    """Extra illumination of the non-even lights, float32 (h, w): gradients, falloff, exposure."""
+    xr = look.rng
+    xx = (np.arange(w, dtype=np.float32)[None, :] - w / 2) / (max(w, h) / 2)
+    yy = (np.arange(h, dtype=np.float32)[:, None] - h / 2) / (max(w, h) / 2)
+    if look.light == "uneven":
+        ang = xr.uniform(0, 2 * np.pi)
+        amp = xr.uniform(0.1, 0.3)              # ±amp from the image centre to its far edge
+        ramp = (xx * np.cos(ang) + yy * np.sin(ang)) / max(abs(np.cos(ang)) * w, abs(np.sin(ang)) * h) * max(w, h)
+        gain = 1.0 + amp * np.clip(ramp, -1, 1)
+        cx, cy = xr.uniform(-0.3, 0.3, 2)
+        gain = gain * (1.0 - xr.uniform(0.1, 0.3) * ((xx - cx) ** 2 + (yy - cy) ** 2))
+    elif look.light == "corner":
+        corner = np.array([xr.choice([-1.0, 1.0]) * w, xr.choice([-1.0, 1.0]) * h]) / max(w, h)
+        d = np.hypot(xx - corner[0], yy - corner[1]) / np.hypot(*(2 * corner))
+        gain = 1.0 + xr.uniform(0.15, 0.3) - 2 * xr.uniform(0.15, 0.3) * np.clip(d, 0, 1) ** 1.5
+    elif look.light == "dim":
+        gain = np.full((h, w), xr.uniform(0.5, 0.75), np.float32) * _smooth_field(xr, w, h, 0.08)
+    else:
+        raise ValueError(f"unknown light {look.light!r}; expected one of {', '.join(LIGHTS)}")
+    return gain.astype(np.float32)
+
+
+def _camera(img: np.ndarray, rng: np.random.Generator, look: Look | None = None) -> np.ndarray:
+    """Uneven light and vignetting, optics blur, sensor noise, JPEG: float RGB → uint8 RGB.
+
+    The lab look draws only from ``rng``; other lights add their gain and a white-balance shift,
+    and draw blur, noise and JPEG quality from wider ranges (phones sharpen and compress more).
+    """
     h, w = img.shape[:2]
+    look = look or Look()
+    xr = look.rng
+    if look.light != "even" and xr is not None:
+        img *= _light_gain(look, w, h)[..., None]
+        warm, tint = xr.normal(0, 0.05), xr.normal(0, 0.015)    # warm lamp .. cool daylight
+        wb = np.exp(np.array([warm, tint, -warm])).astype(np.float32)
+        img *= (wb / wb.mean())[None, None, :]
     xx = np.arange(w, dtype=np.float32)[None, :]
     yy = np.arange(h, dtype=np.float32)[:, None]
     cx, cy = w * rng.uniform(0.4, 0.6), h * rng.uniform(0.4, 0.6)
@@ -244,8 +334,19 @@ def _camera(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     img *= (vignette * _smooth_field(rng, w, h, rng.uniform(0.02, 0.06)))[..., None]
     img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.4, 0.9))
     noise_sigma = np.float32(rng.uniform(1.0, 3.5))
+    if look.light == "dim" and xr is not None:
+        noise_sigma *= np.float32(xr.uniform(1.5, 2.5))
+    if xr is not None and not look.is_lab and xr.random() < 0.3:  # a little more defocus or motion
+        img = cv2.GaussianBlur(img, (0, 0), xr.uniform(0.6, 1.6))
     img += rng.standard_normal(img.shape, dtype=np.float32) * noise_sigma
     rgb = np.clip(img + 0.5, 0, 255).astype(np.uint8)
     _, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
-                           [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(72, 96))])
+                           [cv2.IMWRITE_JPEG_QUALITY, _jpeg_quality(rng, look)])
     return cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+
+def _jpeg_quality(rng: np.random.Generator, look: Look) -> int:
+    q = int(rng.integers(72, 96))
+    if look.rng is not None and not look.is_lab:
+        q = int(np.clip(q - look.rng.integers(0, 25), 50, 95))
+    return q

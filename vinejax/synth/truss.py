@@ -12,7 +12,8 @@ from vinejax.errors import InputError
 from vinejax.evaluate.labels import features_to_labelme
 from vinejax.features import TrussFeatures
 from vinejax.synth.layout import TrussLayout, random_layout
-from vinejax.synth.render import render, render_belt
+from vinejax.synth.render import LIGHTS, PALETTES, Look, render, render_belt
+from vinejax.synth.surfaces import BACKGROUNDS, crate_walls
 
 #: Image scale range drawn when ``px_per_mm`` is not given, px/mm.
 PX_PER_MM_RANGE = (1.3, 2.2)
@@ -59,24 +60,51 @@ class SynthTruss:
 MAX_SIDE_PX = 8192  # largest image side generate_truss renders, px
 
 
-def _place(layout: TrussLayout, rng: np.random.Generator, ppm: float, width: int, height: int
-           ) -> TrussLayout | None:
-    """Scale, rotate and shift the layout into the frame; None if no tried rotation fits."""
+def free_box(width: int, height: int, walls: tuple[tuple[int, float], ...] = ()) -> np.ndarray:
+    """``(x0, y0, x1, y1)`` px where a truss may lie: the frame less MARGIN_PX and crate walls."""
+    box = np.array([MARGIN_PX, MARGIN_PX, width - MARGIN_PX, height - MARGIN_PX], float)
+    for side, depth in walls:
+        if side < 2:
+            box[0 if side == 0 else 2] += depth if side == 0 else -depth
+        else:
+            box[1 if side == 2 else 3] += depth if side == 2 else -depth
+    return box
+
+
+def _place(layout: TrussLayout, rng: np.random.Generator, ppm: float, width: int, height: int,
+           box: np.ndarray | None = None) -> TrussLayout | None:
+    """Scale, rotate and shift the layout into ``box`` (default :func:`free_box`); None if no
+    tried rotation fits."""
+    box = free_box(width, height) if box is None else box
     for _ in range(24):
         angle = rng.uniform(-math.pi, math.pi)
         px = layout.transformed(ppm, angle)
         pts = px.all_points()
         lo, hi = pts.min(0), pts.max(0)
-        room = np.array([width, height]) - 2 * MARGIN_PX - (hi - lo)
+        room = (box[2:] - box[:2]) - (hi - lo)
         if np.all(room >= 0):
-            shift = MARGIN_PX - lo + rng.uniform(0.0, 1.0, 2) * room
+            shift = box[:2] - lo + rng.uniform(0.0, 1.0, 2) * room
             return layout.transformed(ppm, angle, shift)
     return None
 
 
+def check_look(background: str, light: str, palette: str) -> None:
+    """:class:`InputError` unless the three are known kinds."""
+    for what, value, known in (("background", background, BACKGROUNDS), ("light", light, LIGHTS),
+                               ("palette", palette, PALETTES)):
+        if value not in known:
+            raise InputError(f"unknown {what} {value!r}; expected one of {', '.join(known)}")
+
+
+def look_rng(seed: int) -> np.random.Generator:
+    """The stream for everything the lab look does not draw (background, light, palette)."""
+    return np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 20262]))
+
+
 def generate_truss(seed: int, *, width: int = 1280, height: int = 720, px_per_mm: float | None = None,
-                   n_tomatoes: int | None = None) -> SynthTruss:
-    """Render a random truss, deterministic per ``seed``.
+                   n_tomatoes: int | None = None, background: str = "belt", light: str = "even",
+                   palette: str = "lab", tight: bool = False) -> SynthTruss:
+    """Render a random truss, fully in the frame, deterministic per ``seed``.
 
     Args:
         seed: any int; the same seed gives the same image and truth.
@@ -86,6 +114,11 @@ def generate_truss(seed: int, *, width: int = 1280, height: int = 720, px_per_mm
             A truss that does not fit the frame at a random scale gets a smaller scale (so small
             images can have px_per_mm below the range); at a requested scale it is shrunk (in mm)
             until it fits, so large counts at large scales can give radii below ``RADIUS_MM``.
+        background: a kind of :data:`~vinejax.synth.surfaces.BACKGROUNDS` (default the lab belt).
+        light: one of :data:`~vinejax.synth.render.LIGHTS` (default ``even``, the lab's).
+        palette: ``lab`` (red fruit, green stems) or ``varied`` (red to orange, green to olive).
+        tight: a cluster of tomatoes pressed together (see :func:`random_layout`).
+            The defaults give the same image as before these options existed, seed for seed.
 
     Returns:
         :class:`SynthTruss` with the image and its ground truth in original-frame pixels.
@@ -109,14 +142,22 @@ def generate_truss(seed: int, *, width: int = 1280, height: int = 720, px_per_mm
         raise InputError(f"px_per_mm must be within 0.3..10, got {px_per_mm}")
     if n_tomatoes is not None and not (1 <= int(n_tomatoes) <= 16):
         raise InputError(f"n_tomatoes must be within 1..16, got {n_tomatoes}")
+    check_look(background, light, palette)
     rng = np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 20260]))
+    look = Look(background, light, palette)
+    if not look.is_lab:
+        look.rng = look_rng(seed)
+        if background == "crate":
+            look.walls = crate_walls(look.rng, 1.0)  # depth in mm here; px once the scale is known
     ppm = float(px_per_mm) if px_per_mm is not None else float(rng.uniform(*PX_PER_MM_RANGE))
     n = int(n_tomatoes) if n_tomatoes is not None else int(rng.integers(N_TOMATOES_RANGE[0],
                                                                         N_TOMATOES_RANGE[1] + 1))
-    layout = random_layout(rng, n)
+    layout = random_layout(rng, n, tight=bool(tight))
+    walls_mm = look.walls
     placed = None
     for _ in range(12):  # a long truss at a large scale does not fit the frame:
-        placed = _place(layout, rng, ppm, int(width), int(height))
+        look.walls = tuple((side, d * ppm) for side, d in walls_mm)
+        placed = _place(layout, rng, ppm, int(width), int(height), free_box(int(width), int(height), look.walls))
         if placed is not None:
             break
         if px_per_mm is None:  # random scale: move the camera up, the tomatoes keep real sizes (mm)
@@ -126,7 +167,8 @@ def generate_truss(seed: int, *, width: int = 1280, height: int = 720, px_per_mm
     if placed is None:
         raise InputError(f"a truss of {n} tomatoes does not fit {width}x{height} px at {ppm:.2f} px/mm")
 
-    out = render(placed, int(width), int(height), rng)
+    look.px_per_mm = ppm
+    out = render(placed, int(width), int(height), rng, look)
     truth = TrussFeatures(
         px_per_mm=ppm,
         centers=placed.centers.copy(),
