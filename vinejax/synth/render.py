@@ -301,11 +301,13 @@ def _light_gain(look: Look, w: int, h: int) -> np.ndarray:
         ramp = (xx * np.cos(ang) + yy * np.sin(ang)) / max(abs(np.cos(ang)) * w, abs(np.sin(ang)) * h) * max(w, h)
         gain = 1.0 + amp * np.clip(ramp, -1, 1)
         cx, cy = xr.uniform(-0.3, 0.3, 2)
-        gain = gain * (1.0 - xr.uniform(0.1, 0.3) * ((xx - cx) ** 2 + (yy - cy) ** 2))
+        r2 = (xx - cx) ** 2 + (yy - cy) ** 2
+        gain = gain * (1.0 - xr.uniform(0.05, 0.2) * r2 / r2.max())   # vignetting, on top of the ramp
     elif look.light == "corner":
         corner = np.array([xr.choice([-1.0, 1.0]) * w, xr.choice([-1.0, 1.0]) * h]) / max(w, h)
         d = np.hypot(xx - corner[0], yy - corner[1]) / np.hypot(*(2 * corner))
-        gain = 1.0 + xr.uniform(0.15, 0.3) - 2 * xr.uniform(0.15, 0.3) * np.clip(d, 0, 1) ** 1.5
+        amp = xr.uniform(0.15, 0.3)              # +amp at the lit corner .. -amp at the far one
+        gain = 1.0 + amp - 2 * amp * np.clip(d, 0, 1) ** 1.5
     elif look.light == "dim":
         gain = np.full((h, w), xr.uniform(0.5, 0.75), np.float32) * _smooth_field(xr, w, h, 0.08)
     else:
