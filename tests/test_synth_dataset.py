@@ -61,3 +61,48 @@ def test_cli_synth_bad_input_one_line_error(tmp_path, capsys, make_bad):
     rc = main(["synth", "--n", n, "--out", str(out), "--no-progress"])
     err = capsys.readouterr().err.strip()
     assert rc != 0 and err.startswith("vinejax: error:") and len(err.splitlines()) == 1
+
+
+def test_write_dataset_scenes_match_generate_scene(tmp_path):
+    from vinejax.synth import generate_scene
+
+    paths = write_dataset(tmp_path, 2, seed0=70, progress=False, width=640, height=480,
+                          background="crate", light="uneven", palette="varied", n_trusses=2)
+    for p, seed in zip(paths, (70, 71)):
+        sc = generate_scene(seed, width=640, height=480, background="crate", light="uneven",
+                            palette="varied", n_trusses=2)
+        assert np.array_equal(cv2.imread(str(p))[..., ::-1], sc.image)
+        info = json.loads(p.with_name(p.stem + "_info.json").read_text())
+        assert info["px_per_mm"] == sc.px_per_mm and info["background"] == "crate" and info["n_trusses"] == 2
+        label = json.loads(p.with_suffix(".json").read_text())
+        groups = {s["group_id"] for s in label["shapes"]}
+        assert groups == {0, 1}
+        f = read_labelme(p.with_suffix(".json"))           # all trusses read as one image's truth
+        assert len(f.radii) == sum(len(t.radii) for t in sc.trusses)
+
+
+def test_mixed_kinds_vary_per_image(tmp_path):
+    write_dataset(tmp_path, 12, seed0=0, progress=False, width=320, height=240,
+                  background="mixed", light="mixed", n_trusses=0)
+    infos = [json.loads(p.read_text()) for p in sorted(tmp_path.glob("*_info.json"))]
+    assert len({i["background"] for i in infos}) >= 3 and len({i["light"] for i in infos}) >= 2
+    for p in sorted(tmp_path.glob("0000??.json")):
+        assert json.loads(p.read_text())["shapes"] == []
+
+
+def test_cli_synth_scene_options(tmp_path, capsys):
+    rc = main(["synth", "--n", "1", "--seed", "3", "--out", str(tmp_path), "--no-progress", "--width", "640",
+               "--height", "480", "--background", "white_paper", "--light", "corner", "--trusses", "2",
+               "--touching", "--palette", "varied"])
+    assert rc == 0
+    info = json.loads((tmp_path / "000003_info.json").read_text())
+    assert info["background"] == "white_paper" and info["touching"] is True and info["n_trusses"] == 2
+
+
+@pytest.mark.parametrize("extra", [["--trusses", "7"], ["--touching"], ["--trusses", "0", "--border"],
+                                   ["--px-per-mm", "-2"]])
+def test_cli_synth_bad_scene_options_one_line_error(tmp_path, capsys, extra):
+    rc = main(["synth", "--n", "1", "--out", str(tmp_path / "o"), "--no-progress", *extra])
+    err = capsys.readouterr().err.strip()
+    assert rc != 0 and err.startswith("vinejax: error:") and len(err.splitlines()) == 1
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
