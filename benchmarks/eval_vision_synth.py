@@ -287,7 +287,7 @@ def run_varied(args, overrides: dict, lab_summary, lab_ms) -> None:
         status: dict[str, int] = {}
         for i in range(n_empty):
             seed = VARIED_SEED0 + 5_000 + 10_000 * kk + i
-            w, h = SIZES[(i + kk) % len(SIZES)] if i % 5 == 4 else (1280, 720)
+            w, h = (1536, 2048) if i % 10 == 9 else (1280, 720)
             scene = generate_scene(seed, width=w, height=h, background=kind, light=LIGHTS[i % len(LIGHTS)],
                                    n_trusses=0)
             pred = safe_detect(scene.image, scene.px_per_mm, f"empty-{kind}{i}", overrides)

@@ -185,7 +185,12 @@ def _draw_truss(img: np.ndarray, lay: TrussLayout, rng: np.random.Generator, loo
     off = -light[:2] / max(light[2], 1e-3) * rng.uniform(0.15, 0.35) * r_mean
     soft = _blur(_shift(silf, off[0], off[1]), rng.uniform(0.2, 0.35) * r_mean, down=4)
     contact = _blur(silf, 0.04 * r_mean + 1.0)
-    img *= ((1.0 - rng.uniform(0.2, 0.45) * soft) * (1.0 - rng.uniform(0.25, 0.5) * contact))[..., None]
+    shadow = (1.0 - rng.uniform(0.2, 0.45) * soft) * (1.0 - rng.uniform(0.25, 0.5) * contact)
+    if xr is None:
+        img *= shadow[..., None]
+    else:  # in the shade only the sky's or the room's cooler light is left: shadows turn bluish
+        tint = np.array([1.0, xr.uniform(0.94, 1.0), xr.uniform(0.75, 0.92)], np.float32)
+        img *= 1.0 - (1.0 - shadow)[..., None] * tint
 
     # Tomatoes, in random stacking order.
     ripeness = None

@@ -154,7 +154,7 @@ def crate(rng: np.random.Generator, w: int, h: int, ppm: float,
 
 def bench(rng: np.random.Generator, w: int, h: int, ppm: float) -> np.ndarray:
     """Wooden bench: planks with gaps, grain along them, a few knots; pine to walnut browns."""
-    base = np.array(rng.choice([[196, 150, 102], [172, 122, 80], [150, 102, 66], [118, 80, 54]]),
+    base = np.array(rng.choice([[196, 150, 102], [172, 122, 80], [150, 104, 70], [120, 86, 62]]),
                     np.float32) * rng.uniform(0.92, 1.08, 3).astype(np.float32)
     angle = rng.choice([0.0, np.pi / 2]) + rng.normal(0, 0.03)
     x = np.arange(w, dtype=np.float32)[None, :]
