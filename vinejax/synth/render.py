@@ -173,6 +173,9 @@ def _draw_truss(img: np.ndarray, lay: TrussLayout, rng: np.random.Generator, loo
             highlights.append((d, rng.uniform(0.12, 0.35), rng.uniform(0.01, 0.03)))
         else:
             highlights.append((d, rng.uniform(0.25, 0.7), rng.uniform(0.002, 0.008)))
+    if xr is not None:  # glossier fruit under a lamp or a phone's flash-like light
+        gloss = xr.uniform(1.0, 1.8)
+        highlights = [(d, strength * gloss, width) for d, strength, width in highlights]
 
     # Truss silhouette first, for the shadows it casts on the belt.
     sil = np.zeros((h, w), np.uint8)
@@ -190,7 +193,8 @@ def _draw_truss(img: np.ndarray, lay: TrussLayout, rng: np.random.Generator, loo
         img *= shadow[..., None]
     else:  # in the shade only the sky's or the room's cooler light is left: shadows turn bluish
         tint = np.array([1.0, xr.uniform(0.94, 1.0), xr.uniform(0.75, 0.92)], np.float32)
-        img *= 1.0 - (1.0 - shadow)[..., None] * tint
+        dark = np.clip((1.0 - shadow) * xr.uniform(1.0, 1.4), 0.0, 0.85)
+        img *= 1.0 - dark[..., None] * tint
 
     # Tomatoes, in random stacking order.
     ripeness = None
@@ -208,13 +212,14 @@ def _draw_truss(img: np.ndarray, lay: TrussLayout, rng: np.random.Generator, loo
 
     # Stem: peduncle and pedicels, then the calyx stars.
     tube = np.zeros((h, w), np.uint8)
-    _draw_tube(tube, lay.peduncle, lay.peduncle_width)
+    thick = 1.0 if xr is None else xr.uniform(1.0, 1.4)   # thicker stems of other varieties
+    _draw_tube(tube, lay.peduncle, lay.peduncle_width * thick)
     for line, pw in zip(lay.pedicels, lay.pedicel_width):
         u = np.linspace(0.0, 1.0, len(line))
         knuckle = rng.uniform(0.35, 0.6)   # the pedicel's joint (abscission zone): a slight swelling
         taper = pw * (1.0 + (rng.uniform(0.8, 1.1) - 1.0) * u
                       + rng.uniform(0.15, 0.35) * np.exp(-0.5 * ((u - knuckle) / 0.05) ** 2))
-        _draw_tube(tube, line, taper)
+        _draw_tube(tube, line, taper * thick)
     star = np.zeros((h, w), np.uint8)
     for cal in lay.calyces:
         _draw_calyx(star, cal)
