@@ -1,0 +1,106 @@
+"""Polylines in the plane: arc length, resampling, points at arc lengths, projection of points.
+
+A polyline is a ``(K, 2)`` float array of vertices in order; points are ``(P, 2)`` (a single
+``(2,)`` point is accepted as ``P = 1``). Lengths come out in the units of the coordinates
+(pixels for image features, mm or m elsewhere). Every function takes the polyline first and the
+points second. NumPy, float64; the JAX twin used inside the grasp core is
+``vinejax.geometry.candidates.interp_polyline``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vinejax.errors import InputError
+
+
+def _as_poly(poly: np.ndarray) -> np.ndarray:
+    return np.asarray(poly, np.float64).reshape(-1, 2)
+
+
+def cumulative_length(poly: np.ndarray) -> np.ndarray:
+    """Arc length at each vertex of ``poly (K, 2)``: ``(K,)``, starting at 0 (empty for K = 0)."""
+    p = _as_poly(poly)
+    if len(p) == 0:
+        return np.zeros(0)
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+
+
+def length(poly: np.ndarray) -> float:
+    """Total length of ``poly (K, 2)`` (0 for fewer than two vertices)."""
+    p = _as_poly(poly)
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+
+
+def point_at(poly: np.ndarray, s: np.ndarray | float) -> np.ndarray:
+    """Points at arc lengths ``s`` (any shape ``S``) along ``poly (K, 2)``, K ≥ 1: ``S + (2,)``.
+
+    ``s`` is clamped to ``[0, length(poly)]``; zero-length segments are skipped.
+    """
+    p = _as_poly(poly)
+    cum = cumulative_length(p)
+    keep = np.concatenate([[True], np.diff(cum) > 0])  # np.interp needs increasing abscissae
+    cum, p = cum[keep], p[keep]
+    s = np.asarray(s, np.float64)
+    return np.stack([np.interp(s, cum, p[:, 0]), np.interp(s, cum, p[:, 1])], axis=-1)
+
+
+def resample(poly: np.ndarray, k: int) -> np.ndarray | None:
+    """``poly (M, 2)`` resampled to ``k`` points uniformly spaced in arc length, ``(k, 2)``,
+    ends kept; None when it has fewer than two distinct points."""
+    total = length(poly)
+    if not total > 0:
+        return None
+    return point_at(poly, np.linspace(0.0, total, k))
+
+
+@dataclass(frozen=True)
+class Projection:
+    """The closest point of a polyline ``(K, 2)`` to each of ``P`` points.
+
+    Attributes:
+        distance: ``(P,)`` distance from each point to the polyline.
+        s: ``(P,)`` arc length of the closest point (foot) from the first vertex.
+        t: ``(P,)`` polyline parameter of the foot in ``[0, K-1]``: segment index + fraction.
+        foot: ``(P, 2)`` the closest points.
+        tangent: ``(P, 2)`` unit direction of the segment holding the foot (zeros on a
+            zero-length segment).
+    """
+
+    distance: np.ndarray
+    s: np.ndarray
+    t: np.ndarray
+    foot: np.ndarray
+    tangent: np.ndarray
+
+
+def project(poly: np.ndarray, points: np.ndarray) -> Projection:
+    """Project ``points (P, 2)`` (or one ``(2,)``) onto ``poly (K, 2)``, K ≥ 1.
+
+    Ties between segments go to the earlier segment. A single-vertex polyline projects everything
+    onto that vertex.
+    """
+    p = _as_poly(poly)
+    if len(p) == 0:
+        raise InputError("cannot project onto an empty polyline")
+    if len(p) == 1:
+        p = np.concatenate([p, p])
+    pts = _as_poly(points)
+    a, d = p[:-1], np.diff(p, axis=0)                                     # (K-1, 2)
+    seg_len = np.linalg.norm(d, axis=1)                                   # (K-1,)
+    rel = pts[:, None, :] - a[None]                                       # (P, K-1, 2)
+    frac = np.clip((rel * d[None]).sum(-1) / np.maximum(seg_len ** 2, 1e-300)[None], 0.0, 1.0)
+    dist = np.linalg.norm(rel - frac[..., None] * d[None], axis=-1)       # (P, K-1)
+    i = np.argmin(dist, axis=1)
+    rows = np.arange(len(pts))
+    f = frac[rows, i]
+    tangent = np.where(seg_len[i, None] > 0, d[i] / np.where(seg_len > 0, seg_len, 1.0)[i, None], 0.0)
+    return Projection(distance=dist[rows, i], s=cumulative_length(p)[i] + f * seg_len[i], t=i + f,
+                      foot=a[i] + f[:, None] * d[i], tangent=tangent)
+
+
+def distance(poly: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Distance ``(P,)`` from each of ``points (P, 2)`` to ``poly (K, 2)``, K ≥ 1."""
+    return project(poly, points).distance
