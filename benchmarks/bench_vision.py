@@ -114,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     if real is not None:
         import json
 
-        from vinejax.evaluate.labels import read_labelme
+        from vinejax.labelme import read_labelme
 
         ppm = json.loads((real / "003_info.json").read_text())["px_per_mm"]
         items.append(("real 003", load_image(real / "003.png"), ppm,

@@ -149,7 +149,7 @@ def test_no_predictions_gives_nan_fdr_not_crash():
 
 
 def test_real_label_against_itself_and_shifted(real_dir):
-    from vinejax.evaluate.labels import read_labelme
+    from vinejax.labelme import read_labelme
 
     truth = read_labelme(real_dir / "003.json")
     e = evaluate_image(truth, truth)

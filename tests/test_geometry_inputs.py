@@ -12,7 +12,7 @@ from hypothesis import given, settings, strategies as st
 from vinejax.errors import InputError
 from vinejax.features import TrussFeatures
 from vinejax.geometry import GripperParams, pack_features, pack_json, plan_grasp, unpack_features
-from vinejax.geometry.batch import bucket, resample_polyline
+from vinejax.geometry.batch import bucket
 from vinejax.geometry.toy import random_truss
 
 
@@ -97,10 +97,3 @@ def test_pack_round_trip_and_buckets():
         np.testing.assert_allclose(b.junctions, f.junctions, atol=0.05 * f.px_per_mm)
         assert len(b.peduncle) == 64
     assert pack_features(feats[0]).size == 1
-
-
-def test_resample_polyline_is_uniform():
-    p = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]])
-    q = resample_polyline(p, 5)
-    np.testing.assert_allclose(q, [[0, 0], [5, 0], [10, 0], [10, 5], [10, 10]])
-    assert resample_polyline(p[:1], 5) is None and resample_polyline(np.zeros((3, 2)), 5) is None

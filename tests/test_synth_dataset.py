@@ -10,7 +10,7 @@ import pytest
 
 from vinejax.cli import main
 from vinejax.errors import InputError
-from vinejax.evaluate.labels import read_labelme
+from vinejax.labelme import read_labelme
 from vinejax.synth import generate_truss, write_dataset
 
 

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from vinejax.errors import InputError
-from vinejax.evaluate.labels import arc_position, labelme_to_features
+from vinejax import polyline
+from vinejax.labelme import labelme_to_features
 from vinejax.synth import generate_truss
 from vinejax.synth.layout import RADIUS_MM
 from vinejax.synth.truss import MARGIN_PX, N_TOMATOES_RANGE, PX_PER_MM_RANGE
@@ -91,7 +92,7 @@ def test_stem_truth_is_consistent(truss):
     ped = t.peduncle
     # Junctions are vertices of the peduncle polyline, ordered along it; ends are its end points.
     assert _segment_distance(t.junctions, ped).max() < 1e-9
-    s = arc_position(ped, t.junctions)
+    s = polyline.project(ped, t.junctions).s
     assert np.all(np.diff(s) > 10 * t.px_per_mm)        # distinct junctions, > 10 mm apart
     assert np.array_equal(t.ends, ped[[0, -1]])
     # Junction count close to the tomato count (some junctions carry two tomatoes; a terminal
@@ -197,7 +198,7 @@ def test_invariants_over_many_seeds(seed):
     assert pts.min() >= MARGIN_PX - 1e-6 and pts[:, 0].max() <= 1280 - MARGIN_PX + 1e-6
     assert pts[:, 1].max() <= 720 - MARGIN_PX + 1e-6
     assert _segment_distance(t.junctions, t.peduncle).max() < 1e-9
-    assert np.all(np.diff(arc_position(t.peduncle, t.junctions)) > 0)
+    assert np.all(np.diff(polyline.project(t.peduncle, t.junctions).s) > 0)
     # Tomatoes touch or overlap only slightly (they are spheres lying on a belt).
     d = np.linalg.norm(t.centers[:, None] - t.centers[None], axis=-1)
     rsum = t.radii[:, None] + t.radii[None]

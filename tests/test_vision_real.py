@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 
-from vinejax.evaluate.labels import read_labelme
+from vinejax.labelme import read_labelme
 from vinejax.evaluate.metrics import evaluate_image
 from vinejax.vision import detect, load_image
 

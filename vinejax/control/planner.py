@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from vinejax import polyline
 from vinejax.camera_model import CameraSetup
 from vinejax.drivers.camera import nominal_px_per_mm
 from vinejax.errors import InputError, LimitError
@@ -177,16 +178,9 @@ def attached_branches(features: TrussFeatures, tol_mm: float = 3.0) -> list[np.n
     ped = np.asarray(features.peduncle, float)
     if len(ped) < 2:
         return []
-    a, d = ped[:-1], np.diff(ped, axis=0)
-    L2 = np.maximum((d * d).sum(1), 1e-12)
-
-    def dist(p: np.ndarray) -> float:
-        t = np.clip(((p - a) * d).sum(1) / L2, 0.0, 1.0)
-        return float(np.min(np.linalg.norm(a + t[:, None] * d - p, axis=1)))
-
     tol = tol_mm * float(features.px_per_mm)
     return [b for b in features.branches
-            if len(b) and min(dist(np.asarray(b[0], float)), dist(np.asarray(b[-1], float))) <= tol]
+            if len(b) and polyline.distance(ped, np.asarray(b, float)[[0, -1]]).min() <= tol]
 
 
 def features_for_grasp(features: TrussFeatures, branch_filter: str = "all") -> TrussFeatures:

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from vinejax import polyline
 from vinejax.camera_model import CameraSetup
 from vinejax.drivers.camera import Frame, SimTrussCamera, nominal_px_per_mm, plane_depth_at
 from vinejax.errors import InputError
@@ -54,11 +55,6 @@ class Reach:
     min_x_m: float = 0.08
 
 
-def _arc(poly: np.ndarray) -> np.ndarray:
-    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
-    return np.concatenate([[0.0], np.cumsum(seg)])
-
-
 def project_on_polyline(poly: np.ndarray, p: np.ndarray) -> tuple[float, float, np.ndarray]:
     """Nearest point of a polyline to ``p``.
 
@@ -69,15 +65,8 @@ def project_on_polyline(poly: np.ndarray, p: np.ndarray) -> tuple[float, float, 
     Returns:
         ``(distance px, arc length px at the foot, unit tangent (2,) there)``.
     """
-    a, b = poly[:-1], poly[1:]
-    d = b - a
-    L2 = np.maximum((d * d).sum(1), 1e-12)
-    t = np.clip(((p - a) * d).sum(1) / L2, 0.0, 1.0)
-    foot = a + t[:, None] * d
-    dist = np.linalg.norm(foot - p, axis=1)
-    i = int(np.argmin(dist))
-    s = _arc(poly)[i] + t[i] * math.sqrt(L2[i])
-    return float(dist[i]), float(s), d[i] / math.sqrt(L2[i])
+    pr = polyline.project(poly, p)
+    return float(pr.distance[0]), float(pr.s[0]), pr.tangent[0]
 
 
 @dataclass
@@ -189,10 +178,9 @@ def place_in_reach(truss: Any, setup: CameraSetup, rng: np.random.Generator, rea
     if len(poly) < 2 or com is None:
         return None
     _, s_star, _ = project_on_polyline(poly, com if anchor is None else np.asarray(anchor, float))
-    arc = _arc(poly)
     span = reach.stem_span_mm * truss.px_per_mm
-    near = poly[np.abs(arc - s_star) <= span]
-    anchor = np.array([np.interp(s_star, arc, poly[:, 0]), np.interp(s_star, arc, poly[:, 1])])
+    near = poly[np.abs(polyline.cumulative_length(poly) - s_star) <= span]
+    anchor = polyline.point_at(poly, s_star)
     # pixels -> base: sample target points in the reach ring, map them to pixels (camera looks down)
     T_cam_base = np.linalg.inv(setup.T_base_cam)
     for _ in range(tries):

@@ -1,8 +1,7 @@
 """The paper's detection metrics against LabelMe labels (tables, box plot, ``vinejax evaluate``)."""
 
-from vinejax.evaluate.labels import read_labelme, write_labelme
 from vinejax.evaluate.metrics import (JUNCTION_THRESHOLD_MM, TOMATO_THRESHOLD_MM, ImageEvaluation,
                                       Matching, Summary, evaluate_image, match_points, summarize)
 
-__all__ = ["read_labelme", "write_labelme", "match_points", "evaluate_image", "summarize", "Matching",
+__all__ = ["match_points", "evaluate_image", "summarize", "Matching",
            "ImageEvaluation", "Summary", "TOMATO_THRESHOLD_MM", "JUNCTION_THRESHOLD_MM"]

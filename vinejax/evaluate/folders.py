@@ -5,10 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 from vinejax.errors import InputError
-from vinejax.evaluate.labels import read_labelme
 from vinejax.evaluate.metrics import (JUNCTION_THRESHOLD_MM, TOMATO_THRESHOLD_MM, Summary,
                                       summarize)
 from vinejax.features import TrussFeatures
+from vinejax.labelme import read_labelme
 
 
 def _json_ids(folder: Path) -> dict[str, Path]:

@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vinejax import polyline
 from vinejax.errors import InputError
 from vinejax.features import TrussFeatures
 
@@ -120,44 +121,7 @@ jax.tree_util.register_dataclass(
 )
 
 
-# ----------------------------------------------------------------------------- polyline helpers
-
-def resample_polyline(points: np.ndarray, k: int) -> np.ndarray | None:
-    """Resample a polyline ``(M, 2)`` to ``k`` points uniformly spaced in arc length.
-
-    Returns ``(k, 2)`` float64, or None when it has fewer than two distinct points.
-    """
-    p = np.asarray(points, np.float64).reshape(-1, 2)
-    if len(p) < 2:
-        return None
-    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    total = cum[-1]
-    if not total > 0:
-        return None
-    keep = np.concatenate([[True], seg > 0])  # np.interp needs increasing abscissae
-    cum, p = cum[keep], p[keep]
-    target = np.linspace(0.0, total, k)
-    return np.stack([np.interp(target, cum, p[:, 0]), np.interp(target, cum, p[:, 1])], axis=1)
-
-
-def project_onto_polyline(points: np.ndarray, poly: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Closest points of ``points (P, 2)`` on ``poly (K, 2)``.
-
-    Returns ``(t, dist)``: the polyline parameter ``t`` in ``[0, K-1]`` (segment index + fraction)
-    and the distance, both ``(P,)``.
-    """
-    pts = np.asarray(points, np.float64).reshape(-1, 2)
-    a, b = poly[:-1], poly[1:]
-    d = b - a
-    dd = np.maximum((d ** 2).sum(-1), 1e-12)
-    rel = pts[:, None, :] - a[None]
-    frac = np.clip((rel * d[None]).sum(-1) / dd[None], 0.0, 1.0)
-    dist = np.linalg.norm(rel - frac[..., None] * d[None], axis=-1)
-    i = np.argmin(dist, axis=1)
-    rows = np.arange(len(pts))
-    return i + frac[rows, i], dist[rows, i]
-
+# ----------------------------------------------------------------------------- branches
 
 def branch_to_segments(branch: np.ndarray, px_per_mm: float) -> np.ndarray:
     """Cut a stem-branch polyline ``(M, 2)`` into at most :data:`MAX_SEGMENTS_PER_BRANCH`
@@ -166,14 +130,14 @@ def branch_to_segments(branch: np.ndarray, px_per_mm: float) -> np.ndarray:
     p = np.asarray(branch, np.float64).reshape(-1, 2)
     if len(p) == 0:
         return np.zeros((0, 2, 2))
-    length = np.linalg.norm(np.diff(p, axis=0), axis=1).sum() if len(p) > 1 else 0.0
+    length = polyline.length(p)
     if length <= 0:
         return np.stack([p[0], p[0]])[None]
     n = int(np.clip(math.ceil(length / (BRANCH_SEGMENT_MM * px_per_mm)), 1, MAX_SEGMENTS_PER_BRANCH))
     if len(p) - 1 <= n:
         q = p
     else:
-        q = resample_polyline(p, n + 1)
+        q = polyline.resample(p, n + 1)
     return np.stack([q[:-1], q[1:]], axis=1)
 
 
@@ -211,14 +175,14 @@ def _pack_one(f: TrussFeatures, k: int, label: str) -> _Packed:
         raise InputError(f"{label}: tomato radii must be positive, got min {radii.min():.3g}")
     ped = _finite(np.asarray(f.peduncle, np.float64).reshape(-1, 2), f"{label}: peduncle")
     junctions = _finite(np.asarray(f.junctions, np.float64).reshape(-1, 2), f"{label}: junctions")
-    poly = resample_polyline(ped, k)
+    poly = polyline.resample(ped, k)
     step, js = 0.0, np.zeros((0,))
     if poly is not None:
-        step = float(np.linalg.norm(np.diff(poly, axis=0), axis=1).sum() / (k - 1))
+        step = polyline.length(poly) / (k - 1)
         if step <= 0:
             poly = None
     if poly is not None and len(junctions):
-        t, _ = project_onto_polyline(junctions, poly)
+        t = polyline.project(poly, junctions).t
         js = np.sort(t * step)
     segs = [branch_to_segments(_finite(np.asarray(b, np.float64), f"{label}: branches"), ppm)
             for b in f.branches]

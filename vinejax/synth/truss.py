@@ -9,8 +9,8 @@ from typing import Any
 import numpy as np
 
 from vinejax.errors import InputError
-from vinejax.evaluate.labels import features_to_labelme
 from vinejax.features import TrussFeatures
+from vinejax.labelme import features_to_labelme
 from vinejax.synth.layout import TrussLayout, random_layout
 from vinejax.synth.render import render, render_belt
 

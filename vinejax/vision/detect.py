@@ -10,6 +10,8 @@ from typing import Any
 import cv2
 import numpy as np
 
+from vinejax import polyline
+from vinejax.checks import PX_PER_MM_RANGE
 from vinejax.errors import ImageError, InputError
 from vinejax.features import Grasp2D, TrussFeatures
 from vinejax.vision.crop import (
@@ -22,8 +24,6 @@ from vinejax.vision.tomatoes import TomatoResult, detect_tomatoes
 
 #: Smallest image side accepted, px.
 MIN_SIDE_PX = 64
-#: Accepted image scale range, px per mm (a 1280×720 camera 0.1–5 m above a belt, roughly).
-PX_PER_MM_RANGE = (0.2, 20.0)
 
 
 def load_image(path: str | Path) -> np.ndarray:
@@ -223,10 +223,7 @@ def _tomatoes_far_from_peduncle(f: TrussFeatures, gap_px: float) -> int:
     path = np.asarray(f.peduncle, float)
     if len(path) < 2 or len(f.radii) == 0:
         return 0
-    a, ab = path[:-1], np.diff(path, axis=0)                                   # (K-1, 2)
-    rel = np.asarray(f.centers, float)[:, None, :] - a[None]                    # (N, K-1, 2)
-    t = np.clip((rel * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-9), 0.0, 1.0)
-    dist = np.linalg.norm(rel - t[..., None] * ab, axis=-1).min(axis=1)        # (N,)
+    dist = polyline.distance(path, f.centers)                                  # (N,)
     return int(np.sum(dist - np.asarray(f.radii, float) > gap_px))
 
 
@@ -235,5 +232,5 @@ def _second_peduncle(ped: PeduncleResult, ppm: float, p: VisionParams) -> bool:
     stem of a second truss touching this one (pedicels are shorter)."""
     if len(ped.path) == 0:
         return False
-    main = float(np.linalg.norm(np.diff(ped.path, axis=0), axis=1).sum())
+    main = polyline.length(ped.path)
     return ped.second_length >= max(p.second_stem_mm * ppm, 0.5 * main)

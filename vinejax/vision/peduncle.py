@@ -29,6 +29,7 @@ import networkx as nx
 import numpy as np
 from skimage.morphology import skeletonize
 
+from vinejax import polyline
 from vinejax.vision.params import VisionParams
 from vinejax.vision.segment import circular_distance
 from vinejax.vision.skeleton_graph import (
@@ -70,8 +71,7 @@ class PeduncleResult:
 
 def chord_angle(pts: np.ndarray, length_px: float) -> float:
     """Direction (radians) from ``pts[0]`` to the polyline point ``length_px`` further along."""
-    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    cum = polyline.cumulative_length(pts)
     i = int(np.searchsorted(cum, length_px))
     target = pts[min(i, len(pts) - 1)]
     d = target - pts[0]
@@ -153,7 +153,7 @@ def trailing_angle(pieces: list[np.ndarray], length_px: float) -> float:
     total = 0.0
     for q in reversed(pieces):
         acc.append(q[::-1])
-        total += float(np.linalg.norm(np.diff(q, axis=0), axis=1).sum())
+        total += polyline.length(q)
         if total >= length_px:
             break
     back = np.vstack([acc[0]] + [q[1:] for q in acc[1:]])
@@ -204,7 +204,7 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
                 out_dir = departure[(k, n)] if ahead_len >= tangent_px else None
             else:
                 ahead, heading = np.vstack([pending[0], q[1:]]), pending[1]
-                ahead_len = float(np.linalg.norm(np.diff(ahead, axis=0), axis=1).sum())
+                ahead_len = polyline.length(ahead)
                 out_dir = chord_angle(ahead, tangent_px) if ahead_len >= tangent_px else None
             nxt = None
             if ahead_len < tangent_px:
@@ -292,7 +292,7 @@ def clear_of_path(branches: list[np.ndarray], path: np.ndarray, stem: np.ndarray
         edges = np.flatnonzero(np.diff(np.r_[0, keep.astype(int), 0]))
         for s, e in zip(edges[::2], edges[1::2]):
             piece = b[s:e]
-            if len(piece) >= 2 and np.linalg.norm(np.diff(piece, axis=0), axis=1).sum() >= 2.0 * px_per_mm:
+            if polyline.length(piece) >= 2.0 * px_per_mm:
                 out.append(piece)
     return out
 
@@ -409,8 +409,7 @@ def branch_meets_path(vertex: np.ndarray, branch: np.ndarray, path: np.ndarray, 
     H, W = dist.shape
     x0, y0 = np.clip(np.round(vertex).astype(int), 0, [W - 1, H - 1])
     half = float(dist[y0, x0])
-    seg = np.linalg.norm(np.diff(branch, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
+    s = polyline.cumulative_length(branch)
     sel = (s >= half + 2.0 * px_per_mm) & (s <= half + 10.0 * px_per_mm)
     if sel.sum() < 3:
         return vertex
@@ -442,8 +441,7 @@ def branch_width(pts: np.ndarray, dist: np.ndarray, px_per_mm: float) -> float:
     H, W = dist.shape
     x0, y0 = np.clip(np.round(pts[0]).astype(int), 0, [W - 1, H - 1])
     start = float(dist[y0, x0]) + 1.0 * px_per_mm
-    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
+    s = polyline.cumulative_length(pts)
     sel = (s >= start) & (s <= start + 4.0 * px_per_mm)
     if not sel.any():
         sel = s >= 0.5 * s[-1]

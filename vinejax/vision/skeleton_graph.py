@@ -17,6 +17,8 @@ import cv2
 import networkx as nx
 import numpy as np
 
+from vinejax import polyline
+
 _OFFSETS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
 
 
@@ -26,7 +28,7 @@ def polyline_length(pts: np.ndarray, step: int = 4) -> float:
     if len(pts) < 2:
         return 0.0
     idx = np.unique(np.r_[np.arange(0, len(pts), step), len(pts) - 1])
-    return float(np.linalg.norm(np.diff(pts[idx], axis=0), axis=1).sum())
+    return polyline.length(pts[idx])
 
 
 def _neighbour_count(skel: np.ndarray) -> np.ndarray:

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from vinejax.errors import InputError
-from vinejax.evaluate.labels import (arc_position, features_to_labelme, read_labelme, read_px_per_mm,
-                                     write_labelme)
 from vinejax.features import TrussFeatures
+from vinejax.labelme import (features_to_labelme, group_ids, labelme_to_features, read_labelme,
+                             read_labelme_trusses, read_px_per_mm, write_labelme)
 
 
 def test_real_003_label(real_dir):
@@ -56,8 +56,6 @@ def test_paper_style_label_without_stem():
 
 
 def read_labelme_dict(d):
-    from vinejax.evaluate.labels import labelme_to_features
-
     return labelme_to_features(d, 2.0)
 
 
@@ -70,10 +68,33 @@ def test_junctions_sorted_along_peduncle():
     assert np.allclose(g.junctions, f.junctions)
 
 
-def test_arc_position_closed_form():
-    poly = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]])
-    s = arc_position(poly, np.array([[5.0, 1.0], [12.0, 4.0], [-3.0, 0.0]]))
-    assert np.allclose(s, [5.0, 14.0, 0.0])
+def test_several_trusses_by_group_id(tmp_path):
+    f = _features()
+    g = TrussFeatures(px_per_mm=1.5, centers=f.centers[:1] + 200.0, radii=f.radii[:1],
+                      peduncle=f.peduncle + 200.0, junctions=f.junctions[:1] + 200.0, ends=f.ends + 200.0,
+                      branches=[], image_size=(640, 480))
+    write_labelme(tmp_path / "two.json", [f, g])
+    d = json.loads((tmp_path / "two.json").read_text())
+    assert {s["group_id"] for s in d["shapes"]} == {0, 1} and group_ids(d) == [0, 1]
+    first, second = read_labelme_trusses(tmp_path / "two.json", px_per_mm=1.5)
+    for name in ("centers", "radii", "peduncle", "junctions", "ends"):
+        assert np.allclose(getattr(first, name), getattr(f, name)), name
+        assert np.allclose(getattr(second, name), getattr(g, name)), name
+    assert len(first.branches) == 2 and second.branches == []
+    # read as one truss, the file holds everything
+    assert len(read_labelme(tmp_path / "two.json", px_per_mm=1.5).centers) == 3
+    # a file without group ids is one truss
+    write_labelme(tmp_path / "one.json", f)
+    (only,) = read_labelme_trusses(tmp_path / "one.json", px_per_mm=1.5)
+    assert np.allclose(only.centers, f.centers)
+
+
+@pytest.mark.parametrize("groups,match", [((0, None), "no group_id"), ((0, "a"), "group_id must be")])
+def test_bad_group_ids(groups, match):
+    d = features_to_labelme(_features(), "g.png", group_id=groups[0])
+    d["shapes"][-1]["group_id"] = groups[1]
+    with pytest.raises(InputError, match=match):
+        group_ids(d)
 
 
 @pytest.mark.parametrize("content,match", [

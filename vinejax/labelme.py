@@ -1,9 +1,11 @@
-"""LabelMe labels as in the paper's data set: read them into, and write them from, TrussFeatures.
+"""LabelMe label files ↔ :class:`~vinejax.features.TrussFeatures`.
 
 A label file holds ``shapes``: ``tomato`` circles (``points`` = [centre, a point on the rim]),
-``junction`` points and ``end`` points. Files written here may also hold a ``peduncle`` linestrip
-and ``pedicel`` linestrips (ignored by other tools; read back into ``peduncle`` / ``branches``).
-The image scale comes from ``<id>_info.json`` (``{"px_per_mm": ...}``) beside the label.
+``junction`` and ``end`` points, and optionally a ``peduncle`` linestrip and ``pedicel``
+linestrips (read into ``peduncle`` / ``branches``). Shapes with the same ``group_id`` belong to
+one truss when an image holds several (:func:`labelme_to_trusses`); a file without group ids is
+one truss. The image scale comes from ``<id>_info.json`` (``{"px_per_mm": ...}``) beside the label.
+All coordinates are pixels of the original image.
 """
 
 from __future__ import annotations
@@ -15,10 +17,11 @@ from typing import Any
 
 import numpy as np
 
+from vinejax import polyline
+from vinejax.checks import PX_PER_MM_RANGE
 from vinejax.errors import InputError
 from vinejax.features import TrussFeatures
 from vinejax.jsonio import read_json
-from vinejax.vision.detect import PX_PER_MM_RANGE
 
 LABELME_VERSION = "4.5.6"
 
@@ -59,19 +62,45 @@ def _points(shape: dict[str, Any], where: str) -> np.ndarray:
     return pts
 
 
-def labelme_to_features(d: dict[str, Any], px_per_mm: float, *, source: str = "label") -> TrussFeatures:
+def _shapes(d: Any, source: str) -> list[dict[str, Any]]:
+    if not isinstance(d, dict) or not isinstance(d.get("shapes"), list):
+        raise InputError(f"{source}: not a LabelMe file (no 'shapes' list)")
+    for k, shape in enumerate(d["shapes"]):
+        if not isinstance(shape, dict):
+            raise InputError(f"{source}: shapes[{k}] is not an object")
+        g = shape.get("group_id")
+        if g is not None and (isinstance(g, bool) or not isinstance(g, int)):
+            raise InputError(f"{source}: shapes[{k}]: group_id must be an integer or null, got {g!r}")
+    return d["shapes"]
+
+
+def group_ids(d: dict[str, Any], *, source: str = "label") -> list[int]:
+    """The distinct ``group_id`` values of a parsed LabelMe dict, sorted (empty: one truss).
+
+    Raises:
+        InputError: some shapes have a group id and others do not (which truss would they be?).
+    """
+    shapes = _shapes(d, source)
+    ids = [s.get("group_id") for s in shapes]
+    if any(g is None for g in ids) and any(g is not None for g in ids):
+        k = ids.index(None)
+        raise InputError(f"{source}: shapes[{k}] has no group_id while other shapes have one")
+    return sorted({g for g in ids if g is not None})
+
+
+def labelme_to_features(d: dict[str, Any], px_per_mm: float, *, source: str = "label",
+                        group_id: int | None = None) -> TrussFeatures:
     """Convert a parsed LabelMe dict to :class:`TrussFeatures` (px, original frame).
 
     Tomatoes: centre and radius = distance centre–rim point; junctions and ends in file order,
     junctions then sorted along the peduncle when one is given. Unknown labels are ignored.
+    ``group_id``: read only the shapes of that truss (default: every shape).
     """
-    if not isinstance(d, dict) or not isinstance(d.get("shapes"), list):
-        raise InputError(f"{source}: not a LabelMe file (no 'shapes' list)")
     centers, radii, junctions, ends, branches = [], [], [], [], []
     peduncle = np.zeros((0, 2))
-    for k, shape in enumerate(d["shapes"]):
-        if not isinstance(shape, dict):
-            raise InputError(f"{source}: shapes[{k}] is not an object")
+    for k, shape in enumerate(_shapes(d, source)):
+        if group_id is not None and shape.get("group_id") != group_id:
+            continue
         label = str(shape.get("label", "")).strip().lower()
         kind = shape.get("shape_type", "polygon")
         where = f"{source}: shapes[{k}] ({label})"
@@ -95,7 +124,7 @@ def labelme_to_features(d: dict[str, Any], px_per_mm: float, *, source: str = "l
             branches.append(_points(shape, where))
     junctions_a = np.asarray(junctions, float).reshape(-1, 2)
     if len(peduncle) >= 2 and len(junctions_a):
-        junctions_a = junctions_a[np.argsort(arc_position(peduncle, junctions_a), kind="stable")]
+        junctions_a = junctions_a[np.argsort(polyline.project(peduncle, junctions_a).s, kind="stable")]
     w, h = d.get("imageWidth"), d.get("imageHeight")
     size = (int(w), int(h)) if isinstance(w, (int, float)) and isinstance(h, (int, float)) else None
     return TrussFeatures(
@@ -111,6 +140,14 @@ def labelme_to_features(d: dict[str, Any], px_per_mm: float, *, source: str = "l
     )
 
 
+def _scale(label_path: Path, px_per_mm: float | None) -> float:
+    if px_per_mm is None:
+        return read_px_per_mm(info_path(label_path))
+    if not (math.isfinite(float(px_per_mm)) and float(px_per_mm) > 0):
+        raise InputError(f"px_per_mm must be a positive number, got {px_per_mm}")
+    return float(px_per_mm)
+
+
 def read_labelme(path: str | Path, px_per_mm: float | None = None) -> TrussFeatures:
     """Read a LabelMe label file into :class:`TrussFeatures`.
 
@@ -123,40 +160,36 @@ def read_labelme(path: str | Path, px_per_mm: float | None = None) -> TrussFeatu
     """
     p = Path(path)
     d = read_json(p, "label file")
-    if px_per_mm is None:
-        px_per_mm = read_px_per_mm(info_path(p))
-    elif not (math.isfinite(float(px_per_mm)) and float(px_per_mm) > 0):
-        raise InputError(f"px_per_mm must be a positive number, got {px_per_mm}")
-    return labelme_to_features(d, float(px_per_mm), source=str(p))
+    return labelme_to_features(d, _scale(p, px_per_mm), source=str(p))
 
 
-def arc_position(polyline: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Arc length (px) along ``polyline`` (K, 2) of the closest point to each of ``points`` (J, 2)."""
-    poly = np.asarray(polyline, float)
-    pts = np.asarray(points, float).reshape(-1, 2)
-    a, b = poly[:-1], poly[1:]
-    seg = b - a
-    seg_len = np.hypot(seg[:, 0], seg[:, 1])
-    cum = np.concatenate([[0.0], np.cumsum(seg_len)])
-    t = np.einsum("jsk,sk->js", pts[:, None, :] - a[None], seg) / np.maximum(seg_len**2, 1e-12)
-    t = np.clip(t, 0.0, 1.0)
-    proj = a[None] + t[..., None] * seg[None]
-    dist = np.hypot(*(pts[:, None, :] - proj).transpose(2, 0, 1))
-    k = np.argmin(dist, axis=1)
-    return cum[k] + t[np.arange(len(pts)), k] * seg_len[k]
+def labelme_to_trusses(d: dict[str, Any], px_per_mm: float, *, source: str = "label") -> list[TrussFeatures]:
+    """One :class:`TrussFeatures` per ``group_id`` (sorted), or one for a file without group ids."""
+    ids = group_ids(d, source=source)
+    if not ids:
+        return [labelme_to_features(d, px_per_mm, source=source)]
+    return [labelme_to_features(d, px_per_mm, source=source, group_id=g) for g in ids]
+
+
+def read_labelme_trusses(path: str | Path, px_per_mm: float | None = None) -> list[TrussFeatures]:
+    """Read every truss of a LabelMe file (see :func:`labelme_to_trusses`); arguments as
+    :func:`read_labelme`."""
+    p = Path(path)
+    d = read_json(p, "label file")
+    return labelme_to_trusses(d, _scale(p, px_per_mm), source=str(p))
 
 
 def features_to_labelme(f: TrussFeatures, image_path: str, *, with_stem: bool = True,
-                        rim_angle: float = -math.pi / 4, flags: dict[str, bool] | None = None
-                        ) -> dict[str, Any]:
+                        rim_angle: float = -math.pi / 4, flags: dict[str, bool] | None = None,
+                        group_id: int | None = None) -> dict[str, Any]:
     """LabelMe dict of ``f``: tomato circles, junction and end points (+ stem linestrips).
 
     The rim point of each circle lies at ``rim_angle`` (rad, image frame) from its centre;
-    ``flags`` become LabelMe's image-level flags.
+    ``flags`` become LabelMe's image-level flags; every shape gets ``group_id``.
     """
     def shape(label: str, kind: str, pts: np.ndarray) -> dict[str, Any]:
         return {"label": label, "points": [[float(x), float(y)] for x, y in np.reshape(pts, (-1, 2))],
-                "group_id": None, "shape_type": kind, "flags": {}}
+                "group_id": group_id, "shape_type": kind, "flags": {}}
 
     rim = np.array([math.cos(rim_angle), math.sin(rim_angle)])
     shapes = [shape("tomato", "circle", np.stack([c, c + r * rim]))
@@ -172,7 +205,21 @@ def features_to_labelme(f: TrussFeatures, image_path: str, *, with_stem: bool = 
             "imageData": None, "imageHeight": h, "imageWidth": w}
 
 
-def write_labelme(path: str | Path, f: TrussFeatures, image_path: str | None = None) -> None:
-    """Write ``f`` as a LabelMe file (``image_path`` defaults to ``<id>.png``)."""
+def trusses_to_labelme(trusses: list[TrussFeatures], image_path: str, **kwargs: Any) -> dict[str, Any]:
+    """LabelMe dict of several trusses in one image, truss ``i`` as ``group_id = i``; keyword
+    arguments as :func:`features_to_labelme` (the image size is the first truss's)."""
+    if not trusses:
+        raise InputError("no trusses to write")
+    d = features_to_labelme(trusses[0], image_path, group_id=0, **kwargs)
+    for i, f in enumerate(trusses[1:], start=1):
+        d["shapes"] += features_to_labelme(f, image_path, group_id=i, **kwargs)["shapes"]
+    return d
+
+
+def write_labelme(path: str | Path, f: TrussFeatures | list[TrussFeatures], image_path: str | None = None) -> None:
+    """Write ``f`` (one truss, or a list written with group ids) as a LabelMe file
+    (``image_path`` defaults to ``<id>.png``)."""
     p = Path(path)
-    p.write_text(json.dumps(features_to_labelme(f, image_path or p.stem + ".png"), indent=1))
+    image_path = image_path or p.stem + ".png"
+    d = trusses_to_labelme(f, image_path) if isinstance(f, list) else features_to_labelme(f, image_path)
+    p.write_text(json.dumps(d, indent=1))
