@@ -20,7 +20,11 @@ from typing import Any
 import cv2
 import numpy as np
 
+from vinejax.camera_model import CameraSetup
+from vinejax.control.planner import Planner, features_for_grasp, grasp_candidates
+from vinejax.control.sim import default_scene
 from vinejax.errors import InputError
+from vinejax.vision.plot import draw_features
 
 #: Files the demo writes into its output folder.
 OUTPUTS = ("demo.png", "features.json", "plan.json")
@@ -73,10 +77,6 @@ def run(seed: int | None = None, setup_path: str | Path | None = None) -> DemoRe
     """Plan the built-in truss (or the one of ``seed``): a cold call, then a warm one (reported)."""
     import time
 
-    from vinejax.camera_model import CameraSetup
-    from vinejax.control.planner import Planner
-    from vinejax.control.sim import default_scene
-
     setup = CameraSetup.load(setup_path)
     frame, truss = default_scene(setup, seed)
     planner = Planner(setup=setup)
@@ -95,9 +95,6 @@ def annotate(rgb: np.ndarray, plan: Any, planner: Any) -> np.ndarray:
     Returns:
         RGB uint8 ``(H + strip, W, 3)``.
     """
-    from vinejax.control.planner import features_for_grasp, grasp_candidates
-    from vinejax.vision.plot import draw_features
-
     feats = plan.features
     img = np.ascontiguousarray(rgb, np.uint8)
     if feats is not None:

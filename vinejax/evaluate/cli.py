@@ -7,7 +7,9 @@ import json
 from pathlib import Path
 
 from vinejax.errors import InputError
+from vinejax.evaluate.folders import evaluate_folders
 from vinejax.evaluate.metrics import JUNCTION_THRESHOLD_MM, TOMATO_THRESHOLD_MM
+from vinejax.evaluate.report import format_table, save_boxplot, summary_json
 
 #: Files written into ``--out``.
 OUTPUT_FILES = ("evaluation.json", "report.txt", "errors_boxplot.png")
@@ -30,9 +32,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_evaluate(args: argparse.Namespace) -> int:
-    from vinejax.evaluate.folders import evaluate_folders
-    from vinejax.evaluate.report import format_table, save_boxplot, summary_json
-
     for name in ("tomato_mm", "junction_mm"):
         v = getattr(args, name)
         if not v > 0:

@@ -23,6 +23,7 @@ import numpy as np
 from vinejax import polyline
 from vinejax.errors import InputError
 from vinejax.features import TrussFeatures
+from vinejax.geometry.gripper import GripperParams
 
 #: Padding sizes for tomatoes, junctions, stem segments and grasp candidates; beyond the last
 #: bucket the next power of two is used.
@@ -234,7 +235,6 @@ def pack_features(features: Sequence[TrussFeatures] | TrussFeatures, *, k: int =
     s = bucket(max(mins["S"], *[len(p.segments) for p in packed]), SEGMENT_BUCKETS)
     if n_candidates is None:
         if space_mm is None:
-            from vinejax.geometry.gripper import GripperParams
             space_mm = GripperParams.default().space_mm
         need = max(window_candidates(p.junction_s, p.px_per_mm, space_mm, candidate_spacing_mm)
                    for p in packed)

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from vinejax.errors import InputError
+from vinejax.kinematics import load_robot, solve_ik
 
 DEFAULT_LINK = "px150/ee_gripper_link"
 TARGET_COLUMNS = ("x", "y", "z", "pitch", "roll")
@@ -63,8 +64,6 @@ def _enable_compile_cache() -> None:
 
 
 def _chain(args):
-    from vinejax.kinematics import load_robot
-
     return load_robot(args.robot).chain(args.link)
 
 
@@ -79,7 +78,6 @@ def run_ik(args) -> int:
     elif args.out is None:
         raise InputError("--targets needs --out FILE.csv")
     _enable_compile_cache()
-    from vinejax.kinematics import solve_ik
 
     chain = _chain(args)
     if args.targets is None:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import time
 
+from vinejax.synth.dataset import write_dataset
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("synth", help="generate synthetic truss images with ground-truth labels",
@@ -21,8 +23,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_synth(args: argparse.Namespace) -> int:
-    from vinejax.synth.dataset import write_dataset
-
     t0 = time.perf_counter()
     paths = write_dataset(args.out, args.n, args.seed, progress=not args.no_progress,
                           force=args.force, width=args.width, height=args.height)
