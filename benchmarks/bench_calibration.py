@@ -4,8 +4,8 @@ For each configuration (corner noise σ, number of poses, outlier share; encoder
 0.088° throughout) and each trial seed, one synthetic data set (perturbed ``calib/default.json``
 geometry, diverse visible poses, FK from the URDF) is solved by
 ``cv2.calibrateHandEye`` (Tsai, Park, Horaud, Andreff, Daniilidis; per-sample IPPE_SQUARE PnP,
-eye-to-hand inversions), ``cv2.calibrateRobotWorldHandEye`` (Shah, Li) and ``vinejax.calibration.calibrate`` (also without
-its per-sample joint terms, as an ablation).
+eye-to-hand inversions), ``cv2.calibrateRobotWorldHandEye`` (Shah, Li) and
+``vinejax.calibration.calibrate`` (also without its per-sample joint terms, as an ablation).
 The table gives the median T_base_cam error (translation mm / rotation deg) over the trials.
 
     python benchmarks/bench_calibration.py [--quick] [--trials N]

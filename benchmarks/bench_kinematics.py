@@ -23,8 +23,8 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
-import torch  # noqa: E402
 import pytorch_kinematics as pk  # noqa: E402
+import torch  # noqa: E402
 
 from vinejax import paths  # noqa: E402
 from vinejax.kinematics import load_robot, solve_ik, tool_rotation  # noqa: E402

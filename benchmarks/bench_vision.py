@@ -149,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     from vinejax.evaluate.metrics import match_points
 
     rows: dict[str, list] = {"vinejax (blurred red + choice + refit)": []}
-    for name, img, ppm, centers in items[:3] + (items[-1:] if real is not None else []):
+    for _, img, ppm, centers in items[:3] + (items[-1:] if real is not None else []):
         f = time_detect(img, ppm, 1)[2]
         m = match_points(f.centers / ppm, centers / ppm, 15.0)
         rows["vinejax (blurred red + choice + refit)"].append((f.timing_ms["tomatoes"], m.tp, m.fp, len(centers)))

@@ -14,7 +14,7 @@ from vinejax.cli import main
 from vinejax.drivers import protocol as P
 from vinejax.drivers.arm import PincherArm, scan
 from vinejax.drivers.emulator import ServoChainEmulator
-from vinejax.drivers.safety import closed_form_points, check_points
+from vinejax.drivers.safety import check_points, closed_form_points
 from vinejax.drivers.servos import ServoTable
 from vinejax.drivers.sim import start_sim_arm
 from vinejax.errors import DriverError, InputError, LimitError, ServoFault

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from vinejax.cli import main
-from vinejax.labelme import read_labelme
 from vinejax.evaluate.metrics import summarize
 from vinejax.evaluate.report import format_table, save_boxplot, summary_json
 from vinejax.features import Grasp2D, TrussFeatures
+from vinejax.labelme import read_labelme
 from vinejax.synth import write_dataset
 
 

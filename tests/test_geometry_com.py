@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-import numpy as np
 import jax.numpy as jnp
-from hypothesis import given, settings, strategies as st
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from vinejax.geometry.com import center_of_mass
 from vinejax.geometry.reference import reference_com

@@ -6,15 +6,13 @@ PincherX 150's closed form at home and sleep, and jax.jacfwd for the analytic Ja
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
-import torch
-
 import jax
 import jax.numpy as jnp
+import numpy as np
+import pytest
 import pytorch_kinematics as pk
+import torch
 import yourdfpy
-
 
 from vinejax import paths
 from vinejax.kinematics import load_robot, robot_from_urdf_string

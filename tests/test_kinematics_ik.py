@@ -115,7 +115,8 @@ def test_unreachable_is_a_failure_with_nearest_solution(chain):
     reach_up = 0.06566 + 0.03891 + np.hypot(0.05, 0.15) + 0.15 + 0.158575
     assert res.pos_err_m[1] == pytest.approx(0.6 - reach_up, abs=2e-3)
     # the reported error is the real one
-    pos, _ = _pose_errors(chain, res.q, p, tool_rotation(np.arctan2(p[:, 1], p[:, 0]), [0.0, -np.pi / 2, np.pi / 2], 0.0))
+    rot = tool_rotation(np.arctan2(p[:, 1], p[:, 0]), [0.0, -np.pi / 2, np.pi / 2], 0.0)
+    pos, _ = _pose_errors(chain, res.q, p, rot)
     np.testing.assert_allclose(res.pos_err_m, pos, atol=1e-5)
 
 
@@ -201,11 +202,11 @@ def test_bad_input_names_what_is_wrong(chain, tmp_path):
 
 
 def test_no_recompilation_for_the_same_batch_size(chain):
-    from vinejax.kinematics.ik import _solver, DEFAULT_WEIGHTS
+    from vinejax.kinematics.ik import DEFAULT_WEIGHTS, _solver
     rng = np.random.default_rng(16)
     solver = _solver(chain, DEFAULT_WEIGHTS, False, (3, 40), 8)
     sizes = []
-    for k in range(3):
+    for _ in range(3):
         q = rng.uniform(chain.lower, chain.upper, size=(64, 5))
         T = _fk64(chain, q)
         p = T[:, :3, 3].copy()

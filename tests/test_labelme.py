@@ -9,8 +9,15 @@ import pytest
 
 from vinejax.errors import InputError
 from vinejax.features import TrussFeatures
-from vinejax.labelme import (features_to_labelme, group_ids, labelme_to_features, read_labelme,
-                             read_labelme_trusses, read_px_per_mm, write_labelme)
+from vinejax.labelme import (
+    features_to_labelme,
+    group_ids,
+    labelme_to_features,
+    read_labelme,
+    read_labelme_trusses,
+    read_px_per_mm,
+    write_labelme,
+)
 
 
 def test_real_003_label(real_dir):

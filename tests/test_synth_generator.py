@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from vinejax.errors import InputError
 from vinejax import polyline
+from vinejax.errors import InputError
 from vinejax.labelme import labelme_to_features
 from vinejax.synth import generate_truss
 from vinejax.synth.layout import RADIUS_MM

@@ -6,8 +6,8 @@ import json
 
 import numpy as np
 
-from vinejax.labelme import read_labelme
 from vinejax.evaluate.metrics import evaluate_image
+from vinejax.labelme import read_labelme
 from vinejax.vision import detect, load_image
 
 

@@ -150,20 +150,21 @@ def summary(res: DemoResult) -> str:
     if plan.pose is not None:
         p = plan.pose.position
         lines.append(f"grasp pose (base frame): ({p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f}) m, closing angle "
-                     f"{math.degrees(plan.pose.closing_angle):+.1f} deg, wrist roll {math.degrees(plan.roll):+.1f} deg, "
-                     f"height from {plan.depth_source}")
+                     f"{math.degrees(plan.pose.closing_angle):+.1f} deg, "
+                     f"wrist roll {math.degrees(plan.roll):+.1f} deg, height from {plan.depth_source}")
     if plan.targets:
         names = ("waist", "shoulder", "elbow", "wrist_angle", "wrist_rotate")
         lines.append("joint targets     " + " ".join(f"{n:>12}" for n in names) + "   IK pos / rot error")
         for stage, q in plan.targets.items():
-            lines.append(f"  {stage:<9} rad " + " ".join(f"{v:>+12.4f}" for v in q)
-                         + f"   {plan.ik_pos_err_m[stage] * 1e3:.3f} mm / {math.degrees(plan.ik_rot_err_rad[stage]):.3f} deg")
+            err = f"{plan.ik_pos_err_m[stage] * 1e3:.3f} mm / {math.degrees(plan.ik_rot_err_rad[stage]):.3f} deg"
+            lines.append(f"  {stage:<9} rad " + " ".join(f"{v:>+12.4f}" for v in q) + f"   {err}")
             lines.append(f"  {'':<9} deg " + " ".join(f"{math.degrees(v):>+12.2f}" for v in q))
     if not plan.ok:
         lines.append(f"NO PLAN ({plan.failure}): {plan.reason}")
     t = plan.timing_ms
     stages = " + ".join(f"{k} {t[k]:.1f}" for k in ("detect", "grasp", "lift", "ik") if k in t)
-    lines.append(f"time (warm): {stages} = {t.get('total', float('nan')):.1f} ms; first (cold) call {res.cold_ms:.0f} ms")
+    lines.append(f"time (warm): {stages} = {t.get('total', float('nan')):.1f} ms; "
+                 f"first (cold) call {res.cold_ms:.0f} ms")
     return "\n".join(lines)
 
 

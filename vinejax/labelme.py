@@ -54,7 +54,7 @@ def read_px_per_mm(path: str | Path) -> float:
 
 def _points(shape: dict[str, Any], where: str) -> np.ndarray:
     try:
-        pts = np.asarray(shape["points"], float).reshape(-1, 2)
+        pts = np.asarray(shape["points"], np.float64).reshape(-1, 2)
     except (KeyError, TypeError, ValueError):
         raise InputError(f"{where}: 'points' must be a list of [x, y]") from None
     if not np.all(np.isfinite(pts)):
@@ -96,7 +96,11 @@ def labelme_to_features(d: dict[str, Any], px_per_mm: float, *, source: str = "l
     junctions then sorted along the peduncle when one is given. Unknown labels are ignored.
     ``group_id``: read only the shapes of that truss (default: every shape).
     """
-    centers, radii, junctions, ends, branches = [], [], [], [], []
+    centers: list[np.ndarray] = []
+    radii: list[float] = []
+    junctions: list[np.ndarray] = []
+    ends: list[np.ndarray] = []
+    branches: list[np.ndarray] = []
     peduncle = np.zeros((0, 2))
     for k, shape in enumerate(_shapes(d, source)):
         if group_id is not None and shape.get("group_id") != group_id:
@@ -122,18 +126,18 @@ def labelme_to_features(d: dict[str, Any], px_per_mm: float, *, source: str = "l
             peduncle = _points(shape, where)
         elif label == "pedicel":
             branches.append(_points(shape, where))
-    junctions_a = np.asarray(junctions, float).reshape(-1, 2)
+    junctions_a = np.asarray(junctions, np.float64).reshape(-1, 2)
     if len(peduncle) >= 2 and len(junctions_a):
         junctions_a = junctions_a[np.argsort(polyline.project(peduncle, junctions_a).s, kind="stable")]
     w, h = d.get("imageWidth"), d.get("imageHeight")
     size = (int(w), int(h)) if isinstance(w, (int, float)) and isinstance(h, (int, float)) else None
     return TrussFeatures(
         px_per_mm=float(px_per_mm),
-        centers=np.asarray(centers, float).reshape(-1, 2),
-        radii=np.asarray(radii, float),
+        centers=np.asarray(centers, np.float64).reshape(-1, 2),
+        radii=np.asarray(radii, np.float64),
         peduncle=peduncle,
         junctions=junctions_a,
-        ends=np.asarray(ends, float).reshape(-1, 2),
+        ends=np.asarray(ends, np.float64).reshape(-1, 2),
         branches=branches,
         image=d.get("imagePath"),
         image_size=size,

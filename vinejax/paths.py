@@ -1,25 +1,40 @@
-"""Where vinejax finds its data files (robot description, calibration, the shared real data)."""
+"""Where vinejax finds its data files: the robot description, the camera set-ups, the shared real data.
+
+``robots/`` and ``calib/`` live at the top of the source checkout and are also installed inside
+the package (``vinejax/_robots``, ``vinejax/_calib``) by ``pip install .``; the installed copy is
+used when present, the checkout's otherwise (``pip install -e .``, or running from the checkout).
+"""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-#: Root of the source checkout (vinejax is installed editable from it).
-REPO_ROOT = Path(__file__).resolve().parent.parent
+_PACKAGE_DIR = Path(__file__).resolve().parent
+
+#: Root of the source checkout this module sits in (not meaningful for an installed wheel).
+REPO_ROOT = _PACKAGE_DIR.parent
+
+
+def data_dir(name: str) -> Path:
+    """The folder ``name`` (``"robots"`` or ``"calib"``): ``vinejax/_<name>`` when installed,
+    else ``<checkout>/<name>``."""
+    installed = _PACKAGE_DIR / f"_{name}"
+    return installed if installed.is_dir() else REPO_ROOT / name
+
 
 #: The PincherX 150 description folder: URDF, gripper and servo tables.
-PX150_DIR = REPO_ROOT / "robots" / "pincherx150"
+PX150_DIR = data_dir("robots") / "pincherx150"
 PX150_URDF = PX150_DIR / "px150.urdf"
 
 #: Camera intrinsics and camera-to-base results, one file per set-up.
-CALIB_DIR = REPO_ROOT / "calib"
+CALIB_DIR = data_dir("calib")
 
 
 def shared_real_data_dir() -> Path | None:
-    """The folder holding the paper authors' real labelled image (003.png), or None if absent.
+    """The folder holding the real labelled images (003.png, ...), or None if absent.
 
-    Looked up as ``$VINEJAX_SHARED/data/real`` or ``<repo>/../shared/data/real``.
+    Looked up as ``$VINEJAX_SHARED/data/real`` or ``<checkout>/../shared/data/real``.
     """
     env = os.environ.get("VINEJAX_SHARED")
     candidates = [Path(env) / "data" / "real"] if env else []

@@ -7,9 +7,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from vinejax.camera_model import Intrinsics
 from vinejax.calibration.lie import make_transform
 from vinejax.calibration.samples import MarkerSpec
+from vinejax.camera_model import Intrinsics
 from vinejax.errors import ImageError, InputError
 
 

@@ -10,8 +10,9 @@ poses where the marker was not found are kept with ``corners: null``.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 

@@ -10,8 +10,8 @@ Everything goes through the real dynamixel-sdk and the emulator's bytes; nothing
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Iterator
 
 from vinejax.drivers.arm import PincherArm
 from vinejax.drivers.emulator import ServoChainEmulator

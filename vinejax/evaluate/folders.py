@@ -5,8 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from vinejax.errors import InputError
-from vinejax.evaluate.metrics import (JUNCTION_THRESHOLD_MM, TOMATO_THRESHOLD_MM, Summary,
-                                      summarize)
+from vinejax.evaluate.metrics import JUNCTION_THRESHOLD_MM, TOMATO_THRESHOLD_MM, Summary, summarize
 from vinejax.features import TrussFeatures
 from vinejax.labelme import read_labelme
 

@@ -17,11 +17,12 @@ ERROR_TITLES = {"center": "tomato centre", "radius": "tomato radius", "com": "ce
 
 #: The paper's published results on its 84 labelled lab images (de Haan et al., Sec. Results),
 #: printed beside ours for reference: (TPR, FDR) and (mean, std) in mm.
-PAPER = {
+PAPER: dict[str, tuple[float, float]] = {
     "tomatoes": (0.997, 0.0), "junctions": (0.86, 0.34),
     "center": (3.58, 2.63), "radius": (2.43, 2.21), "com": (5.02, 3.26), "junction": (2.09, 1.78),
-    "grasp_found": 0.96,
 }
+#: The paper's share of images with a grasp.
+PAPER_GRASP_FOUND = 0.96
 
 
 def _pct(v: float) -> str:
@@ -62,7 +63,7 @@ def format_table(s: Summary) -> str:
             lines.append(f"{ERROR_TITLES[key]:18s}{'-':>16s}{'-':>9s}{'-':>8s}{0:7d}{paper}")
     found = sum(e.grasp_found for e in s.images)
     lines += ["", f"grasp found: {found}/{n} images ({_pct(s.grasp_found_share).strip()}; "
-                  f"paper {_pct(PAPER['grasp_found']).strip()})",
+                  f"paper {_pct(PAPER_GRASP_FOUND).strip()})",
               "(paper: 84 labelled images of its lab set-up; errors of matched features only)"]
     if s.missing:
         shown = ", ".join(s.missing[:10]) + (" ..." if len(s.missing) > 10 else "")

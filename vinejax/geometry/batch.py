@@ -13,8 +13,9 @@ Everything is in pixels of the original image; ``px_per_mm`` converts the grippe
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -240,10 +241,10 @@ def pack_features(features: Sequence[TrussFeatures] | TrussFeatures, *, k: int =
                    for p in packed)
         n_candidates = bucket(need, CANDIDATE_BUCKETS)
     b = len(packed)
-    centers = np.zeros((b, n, 2)); radii = np.zeros((b, n)); tmask = np.zeros((b, n), bool)
-    ped = np.zeros((b, k, 2)); step = np.zeros(b); pvalid = np.zeros(b, bool)
-    js = np.zeros((b, j)); jmask = np.zeros((b, j), bool)
-    segs = np.zeros((b, s, 2, 2)); smask = np.zeros((b, s), bool)
+    centers, radii, tmask = np.zeros((b, n, 2)), np.zeros((b, n)), np.zeros((b, n), bool)
+    ped, step, pvalid = np.zeros((b, k, 2)), np.zeros(b), np.zeros(b, bool)
+    js, jmask = np.zeros((b, j)), np.zeros((b, j), bool)
+    segs, smask = np.zeros((b, s, 2, 2)), np.zeros((b, s), bool)
     ppm = np.zeros(b)
     for i, p in enumerate(packed):
         m = len(p.radii)

@@ -121,15 +121,17 @@ def run_plan(args: argparse.Namespace) -> int:
         f.timing_ms["grasp"] = ms
         if grasp.found:
             n_found += 1
-            line = f"{src.name}: grasp at ({grasp.xy[0]:.1f}, {grasp.xy[1]:.1f}) px, closing angle {grasp.angle:.3f} rad"
+            line = (f"{src.name}: grasp at ({grasp.xy[0]:.1f}, {grasp.xy[1]:.1f}) px, "
+                    f"closing angle {grasp.angle:.3f} rad")
         else:
             line = f"{src.name}: no grasp ({grasp.reason})"
         print(line)
         if dst is not None:
             f.save(dst)
         if args.plot:
-            from vinejax.geometry.plot import draw_grasp
             import cv2
+
+            from vinejax.geometry.plot import draw_grasp
             feas = np.asarray(result.feasible[i])
             cands = (np.asarray(result.cand_xy[i])[feas], np.asarray(result.cand_angle[i])[feas])
             img = draw_grasp(_find_image(f, src, args.images), f, grasp, candidates=cands, gripper=gripper)

@@ -16,7 +16,6 @@ from vinejax.geometry.gripper import GripperParams
 from vinejax.geometry.lift import wrap_half_pi
 from vinejax.geometry.winners import GraspWinners
 
-
 #: Minimum padded sizes :func:`plan_grasp` uses for a single truss.
 SINGLE_TRUSS_SIZES = {"N": 16, "J": 16, "S": 32, "C": 128}
 

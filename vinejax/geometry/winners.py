@@ -35,9 +35,19 @@ import numpy as np
 
 from vinejax.errors import InputError
 from vinejax.geometry.batch import CANDIDATE_BUCKETS, TrussBatch, bucket
-from vinejax.geometry.candidates import (caging_and_space, candidate_positions, clearance, distance_to,
-                                         gripper_vector, interp_polyline, least_obstructed,
-                                         penetration_cap, plan_batch_jit, reason_code, stem_tangent)
+from vinejax.geometry.candidates import (
+    caging_and_space,
+    candidate_positions,
+    clearance,
+    distance_to,
+    gripper_vector,
+    interp_polyline,
+    least_obstructed,
+    penetration_cap,
+    plan_batch_jit,
+    reason_code,
+    stem_tangent,
+)
 from vinejax.geometry.com import center_of_mass
 from vinejax.geometry.gripper import GripperParams
 

@@ -12,13 +12,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Union
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-Entry = Union[float, jax.Array]
+Entry = float | jax.Array
 
 #: Constants this close to 0 or ±1 are snapped to them (rpy round-off like 6e-17); far below 1e-9 m.
 _SNAP = 1e-15

@@ -28,11 +28,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vinejax.checks import float_array
 from vinejax.errors import InputError
 from vinejax.kinematics import _lm
 from vinejax.kinematics.robot import Chain
 from vinejax.kinematics.seeds import detect_planar_arm, planar_arm_seeds
-from vinejax.checks import float_array
 
 #: Default residual weights: metres for position, and 0.1 m per rad for orientation (1 mrad ≈ 0.1 mm).
 DEFAULT_WEIGHTS = (1.0, 1.0, 1.0, 0.1, 0.1, 0.1)
@@ -59,7 +59,8 @@ class IKResult:
 
 def tool_rotation(yaw, pitch, roll) -> np.ndarray:
     """R = Rz(yaw)·Ry(pitch)·Rx(roll), (..., 3, 3), from angles (...,) in rad (float64 NumPy)."""
-    yaw, pitch, roll = np.broadcast_arrays(*(float_array(a, n) for a, n in ((yaw, "yaw"), (pitch, "pitch"), (roll, "roll"))))
+    yaw, pitch, roll = np.broadcast_arrays(
+        *(float_array(a, n) for a, n in ((yaw, "yaw"), (pitch, "pitch"), (roll, "roll"))))
     cy, sy, cp, sp, cr, sr = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch), np.cos(roll), np.sin(roll)
     R = np.empty(yaw.shape + (3, 3))
     R[..., 0, 0], R[..., 0, 1], R[..., 0, 2] = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr

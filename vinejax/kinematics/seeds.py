@@ -53,7 +53,7 @@ def detect_planar_arm(chain: Chain) -> PlanarArm | None:
         return None
     want = [2, 1, 1, 1, 0]  # axis index: z, y, y, y, x
     sign = []
-    for (T, a), k in zip(frames, want):
+    for (_, a), k in zip(frames, want):
         if abs(abs(a[k]) - 1.0) > _TOL:
             return None
         sign.append(float(np.sign(a[k])))

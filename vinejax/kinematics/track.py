@@ -15,12 +15,12 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from vinejax.checks import float_array
 from vinejax.errors import InputError
 from vinejax.kinematics import _entries as E
 from vinejax.kinematics import _lm
 from vinejax.kinematics.ik import IKResult, _check_chain, _finite, tool_rotation
 from vinejax.kinematics.robot import Chain
-from vinejax.checks import float_array
 
 
 def _soft_cost(chain: Chain, q, p_t, R_t, rot_weight: float):

@@ -15,7 +15,13 @@ from vinejax.checks import PX_PER_MM_RANGE
 from vinejax.errors import ImageError, InputError
 from vinejax.features import Grasp2D, TrussFeatures
 from vinejax.vision.crop import (
-    RotatedCrop, components, disk, drop_small, fill_small_holes, open_close, rotated_crop,
+    RotatedCrop,
+    components,
+    disk,
+    drop_small,
+    fill_small_holes,
+    open_close,
+    rotated_crop,
 )
 from vinejax.vision.params import VisionParams
 from vinejax.vision.peduncle import PeduncleResult, find_peduncle

@@ -117,7 +117,7 @@ def _add_edge(G: nx.MultiGraph, u: int, v: int, path: list[tuple[int, int]]) -> 
 
 def _attach_node_positions(G: nx.MultiGraph) -> nx.MultiGraph:
     """Replace each edge's first/last pixel by its vertex's mean position (clusters → one point)."""
-    for u, v, k, d in G.edges(keys=True, data=True):
+    for *_, d in G.edges(keys=True, data=True):
         a, b = d["ends"]
         pts = d["pts"].copy()
         pts[0], pts[-1] = G.nodes[a]["xy"], G.nodes[b]["xy"]
@@ -167,7 +167,7 @@ def merge_vertices(G: nx.MultiGraph, u: int, v: int, key) -> None:
             pts[-1] = xy
         G.add_edge(u, other, key=next(_edge_ids), pts=pts, ends=(u, other), weight=polyline_length(pts))
     G.remove_node(v)
-    for _, w, k, d in G.edges(u, keys=True, data=True):  # keep u's own edges starting at xy
+    for _, _w, _k, d in G.edges(u, keys=True, data=True):  # keep u's own edges starting at xy
         pts = d["pts"].copy()
         if d["ends"][0] == u:
             pts[0] = xy
