@@ -114,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     if real is not None:
         import json
 
-        from vinejax.evaluate.labels import read_labelme
+        from vinejax.labelme import read_labelme
 
         ppm = json.loads((real / "003_info.json").read_text())["px_per_mm"]
         items.append(("real 003", load_image(real / "003.png"), ppm,
@@ -149,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     from vinejax.evaluate.metrics import match_points
 
     rows: dict[str, list] = {"vinejax (blurred red + choice + refit)": []}
-    for name, img, ppm, centers in items[:3] + (items[-1:] if real is not None else []):
+    for _, img, ppm, centers in items[:3] + (items[-1:] if real is not None else []):
         f = time_detect(img, ppm, 1)[2]
         m = match_points(f.centers / ppm, centers / ppm, 15.0)
         rows["vinejax (blurred red + choice + refit)"].append((f.timing_ms["tomatoes"], m.tp, m.fp, len(centers)))

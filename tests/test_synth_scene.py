@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from vinejax.errors import InputError
-from vinejax.evaluate.labels import labelme_to_features
+from vinejax.labelme import labelme_to_features, labelme_to_trusses
 from vinejax.synth import BACKGROUNDS, LIGHTS, generate_belt, generate_scene, generate_truss
 from vinejax.synth.layout import GAP_TIGHT
 from vinejax.synth.render import Look, _light_gain
@@ -176,8 +176,11 @@ def test_several_trusses_apart_and_grouped(seed):
     _truss_consistent(s)
     d = s.labelme("m.png")
     assert sorted({sh["group_id"] for sh in d["shapes"]}) == [0, 1, 2]
+    back_all = labelme_to_trusses(d, s.px_per_mm)
+    assert len(back_all) == 3
     for k, t in enumerate(s.trusses):
-        back = labelme_to_features({"shapes": [sh for sh in d["shapes"] if sh["group_id"] == k]}, s.px_per_mm)
+        back = labelme_to_features(d, s.px_per_mm, group_id=k)
+        assert np.allclose(back_all[k].centers, t.centers)
         assert np.allclose(back.centers, t.centers) and np.allclose(back.junctions, t.junctions)
         assert np.allclose(back.peduncle, t.peduncle)
     merged = s.truth

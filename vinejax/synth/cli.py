@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 
+from vinejax.synth.dataset import write_dataset
 from vinejax.synth.render import LIGHTS, PALETTES
 from vinejax.synth.surfaces import BACKGROUNDS
 
@@ -35,8 +36,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_synth(args: argparse.Namespace) -> int:
-    from vinejax.synth.dataset import write_dataset
-
     scene = {k: v for k, v in (("background", args.background), ("light", args.light),
                                ("palette", args.palette), ("n_trusses", args.trusses),
                                ("px_per_mm", args.px_per_mm)) if v is not None}

@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 
 from vinejax.errors import InputError
-from vinejax.evaluate.labels import features_to_labelme
 from vinejax.features import TrussFeatures
+from vinejax.labelme import features_to_labelme, trusses_to_labelme
 from vinejax.synth.layout import TrussLayout, random_layout
 from vinejax.synth.render import Look, render, render_empty
 from vinejax.synth.surfaces import crate_walls
@@ -90,18 +90,15 @@ class SynthScene:
         shape flag ``truncated``. An empty scene has no shapes."""
         path = image_path or f"{self.seed:06d}.png"
         h, w = self.image.shape[:2]
-        base = features_to_labelme(TrussFeatures(px_per_mm=self.px_per_mm, image_size=(w, h)), path,
-                                   flags=dict(self.flags))
-        for k, (t, cut) in enumerate(zip(self.trusses, self.truncated)):
-            shapes = features_to_labelme(t, path)["shapes"]
-            n_tom = 0
-            for s in shapes:
-                s["group_id"] = k
-                if s["label"] == "tomato":
-                    s["flags"] = {"truncated": bool(cut[n_tom])}
-                    n_tom += 1
-            base["shapes"] += shapes
-        return base
+        if not self.trusses:
+            return features_to_labelme(TrussFeatures(px_per_mm=self.px_per_mm, image_size=(w, h)), path,
+                                       flags=dict(self.flags))
+        d = trusses_to_labelme(self.trusses, path, flags=dict(self.flags))
+        cut = iter(np.concatenate(self.truncated))   # tomato shapes come in truss order
+        for s in d["shapes"]:
+            if s["label"] == "tomato":
+                s["flags"] = {"truncated": bool(next(cut))}
+        return d
 
     def info(self) -> dict[str, Any]:
         """The ``<id>_info.json`` content: scale, seed and how the scene was made."""
