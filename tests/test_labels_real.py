@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vinejax.evaluate.labels import labelme_to_features, read_px_per_mm
+from vinejax.labelme import labelme_to_features, read_px_per_mm
 from vinejax.features import TrussFeatures
 
 LABELS = Path(__file__).parent / "data" / "labels"
