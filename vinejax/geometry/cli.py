@@ -146,7 +146,8 @@ def run_plan(args: argparse.Namespace) -> int:
         f.timing_ms["grasp"] = ms
         if grasp.found:
             n_found += 1
-            line = f"{src.name}: grasp at ({grasp.xy[0]:.1f}, {grasp.xy[1]:.1f}) px, closing angle {grasp.angle:.3f} rad"
+            line = (f"{src.name}: grasp at ({grasp.xy[0]:.1f}, {grasp.xy[1]:.1f}) px, "
+                    f"closing angle {grasp.angle:.3f} rad")
         else:
             line = f"{src.name}: no grasp ({grasp.reason})"
         if f.trusses:

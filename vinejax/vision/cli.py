@@ -12,6 +12,7 @@ from pathlib import Path
 import cv2
 
 from vinejax.errors import InputError, VinejaxError
+from vinejax.features import choose_planned
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
 
@@ -124,7 +125,6 @@ def run_detect(args: argparse.Namespace) -> int:
             from vinejax.geometry import plan_grasp as plan
         except ImportError as e:
             raise InputError(f"--plan needs vinejax.geometry.plan_grasp ({e})") from None
-    from vinejax.features import choose_planned
 
     n_ok, failures, total_ms = 0, [], 0.0
     bar = tqdm(images, unit="img", disable=len(images) < 3 or not sys.stderr.isatty(), file=sys.stderr)

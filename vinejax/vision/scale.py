@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from vinejax.errors import InputError
+from vinejax.vision.colour import fit_colour_model
 
 
 def scale_from_camera(fx_px: float, distance_mm: float) -> float:
@@ -63,8 +64,6 @@ def tomato_radius_px(tomato_mask: np.ndarray, stem_mask: np.ndarray) -> float | 
 def scale_from_tomatoes(rgb: np.ndarray, diameter_mm: float, long_side_px: int = 480) -> float | None:
     """px/mm of an RGB uint8 image ``(H, W, 3)`` from its tomatoes' size, assuming a typical
     diameter of ``diameter_mm``; None when no tomato-coloured region is found."""
-    from vinejax.vision.colour import fit_colour_model
-
     h, w = rgb.shape[:2]
     s = min(1.0, long_side_px / max(h, w))
     small = cv2.resize(rgb, None, fx=s, fy=s, interpolation=cv2.INTER_AREA) if s < 1.0 else rgb
