@@ -106,7 +106,7 @@ def detected_trusses(pred) -> list:
     items = getattr(pred, "trusses", None)
     if items is None:
         items = pred.extra.get("trusses") if isinstance(getattr(pred, "extra", None), dict) else None
-    if items is None:
+    if not items:  # None, or an empty list: a single-truss record
         return [pred] if len(pred.radii) else []
     out = []
     for t in items:

@@ -42,6 +42,10 @@ class ColourModel:
     Attributes:
         gains: ``(3,)`` RGB white-balance gains (ones when the background is not grey).
         a_threshold: a* (uint8 units, 128 = neutral) between stem (below) and tomato.
+        rg_threshold: red-green chromaticity ``128 + 127 (R - G) / (R + G + B)`` between stem
+            (below) and tomato: a pixel above either boundary is tomato. a* keeps orange fruit
+            tomato; the chromaticity, which does not fall with the light, keeps the dark shaded
+            side of a red fruit tomato.
         table: ``(256, 256)`` 1 for (hue, saturation) pairs of truss colours, HSV_FULL units.
         min_tomato_saturation: least HSV saturation (0..255) of a tomato pixel.
         min_value: darkest V (0..255) whose hue is trusted.
@@ -51,6 +55,7 @@ class ColourModel:
 
     gains: np.ndarray
     a_threshold: float
+    rg_threshold: float
     table: np.ndarray
     min_value: int
     min_chroma: int
@@ -75,9 +80,10 @@ class ColourModel:
                                            self.min_chroma - 1, 255, cv2.THRESH_BINARY)[1])
         truss = cv2.bitwise_and(truss, ok)
         a = cv2.cvtColor(bal, cv2.COLOR_RGB2Lab)[..., 1]
-        red = cv2.bitwise_and(cv2.threshold(a, self.a_threshold, 255, cv2.THRESH_BINARY)[1],
-                              cv2.threshold(hsv[..., 1], self.min_tomato_saturation - 1, 255,
-                                            cv2.THRESH_BINARY)[1])
+        red = cv2.bitwise_or(cv2.threshold(a, self.a_threshold, 255, cv2.THRESH_BINARY)[1],
+                             cv2.threshold(rg_chromaticity(bal), self.rg_threshold, 255, cv2.THRESH_BINARY)[1])
+        red = cv2.bitwise_and(red, cv2.threshold(hsv[..., 1], self.min_tomato_saturation - 1, 255,
+                                                 cv2.THRESH_BINARY)[1])
         cls = np.full(truss.shape, STEM, np.uint8)
         cls[red > 0] = TOMATO
         return cv2.bitwise_and(cls, cls, mask=truss)
@@ -94,6 +100,22 @@ class ColourModel:
         tomatoes are dark."""
         b = self.balance(rgb)
         return cv2.subtract(b[..., 0], cv2.max(b[..., 1], b[..., 2]))
+
+
+def rg_chromaticity(rgb: np.ndarray) -> np.ndarray:
+    """``128 + 127 (R - G) / (R + G + B)`` of an RGB uint8 image, uint8 ``(H, W)``."""
+    f = rgb.astype(np.float32)
+    s = f[..., 0] + f[..., 1] + f[..., 2] + 1.0
+    return np.clip(128.0 + 127.0 * (f[..., 0] - f[..., 1]) / s, 0, 255).astype(np.uint8)
+
+
+def _two_means(values: np.ndarray, bounds: tuple[float, float], min_gap: float) -> float:
+    """The two-means boundary of uint8 ``values`` clipped to ``bounds``; the middle of the
+    bounds when the two means lie less than ``min_gap`` apart (one colour) or too few values."""
+    if len(values) <= 50:
+        return 0.5 * sum(bounds)
+    lo, hi, t = kmeans2_threshold(np.bincount(values, minlength=256).astype(float), np.arange(256.0))
+    return float(np.clip(t, *bounds)) if hi - lo >= min_gap else 0.5 * sum(bounds)
 
 
 def white_balance_gains(rgb_small: np.ndarray, max_saturation: int = 50, min_share: float = 0.2,
@@ -119,7 +141,7 @@ def _hue_deg(h_units: np.ndarray) -> np.ndarray:
 
 def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (-30.0, 45.0),
                      stem_hue_deg: float = 150.0, a_range: tuple[float, float] = (138.0, 158.0),
-                     min_a_gap: float = 15.0,
+                     rg_range: tuple[float, float] = (160.0, 180.0), min_a_gap: float = 15.0,
                      min_tomato_saturation: int = 110, min_stem_saturation: int = 55,
                      olive_hue_deg: float = 40.0,
                      min_value: int = 35, min_chroma: int = 22,
@@ -131,8 +153,9 @@ def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (
             magenta-red); the second is unused.
         stem_hue_deg: the truss hues end here (green; cyan and blue are background).
         a_range: the per-image a* boundary between stem and tomato stays in this band.
-        min_a_gap: the two a* modes must be this far apart to place the boundary between them;
-            otherwise it is the middle of ``a_range``.
+        rg_range: the same for the red-green chromaticity (see :class:`ColourModel`).
+        min_a_gap: the two modes must be this far apart to place the boundary between them;
+            otherwise it is the middle of the band.
         min_tomato_saturation: least HSV saturation (0..255) of a tomato pixel, and of any truss
             pixel with a hue below ``olive_hue_deg``: red and orange fruit and brown stem are
             saturated, skin and wood of the same hues are not.
@@ -188,17 +211,12 @@ def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (
     truss_px = warm & (hsv[:, 1] >= min_stem_saturation)
     if bg_mode is not None:
         truss_px &= ~_in_mode(hsv, bg_mode)
+    # Fruit and stem are two modes far apart; one colour split at its median (skin, a board,
+    # loose fruit) keeps the fixed boundary.
     a = cv2.cvtColor(bal, cv2.COLOR_RGB2Lab)[..., 1].reshape(-1)[truss_px]
-    a_thr = 0.5 * sum(a_range)
-    if len(a) > 50:
-        hist = np.bincount(a, minlength=256).astype(float)
-        lo, hi, t = kmeans2_threshold(hist, np.arange(256.0))
-        # Fruit and stem are two modes far apart; one colour split at its median (skin, a
-        # board, loose fruit) keeps the fixed boundary.
-        if hi - lo >= min_a_gap:
-            a_thr = t
-    a_thr = float(np.clip(a_thr, *a_range))
-    return ColourModel(gains, a_thr, table, min_value, min_chroma, min_tomato_saturation,
+    a_thr = _two_means(a, a_range, min_a_gap)
+    rg_thr = _two_means(rg_chromaticity(bal).reshape(-1)[truss_px], rg_range, min_a_gap)
+    return ColourModel(gains, a_thr, rg_thr, table, min_value, min_chroma, min_tomato_saturation,
                        None if bg_mode is None else (bg_mode[0], bg_mode[1]))
 
 

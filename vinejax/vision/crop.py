@@ -69,12 +69,14 @@ class RotatedCrop:
         p = np.asarray(pts, float).reshape(-1, 2)
         return p @ Mi[:, :2].T + Mi[:, 2]
 
-    def warp(self, image: np.ndarray, nearest: bool = False) -> np.ndarray:
+    def warp(self, image: np.ndarray, nearest: bool = False, mirror: bool = False) -> np.ndarray:
         """The crop of ``image`` (any channel count). Pixels outside the image are black (no
-        hue, so background), never copies of a truss cut by the image border."""
+        hue, so background), never copies of a truss cut by the image border; with ``mirror``,
+        the image mirrored at its border (for a grey image in which a fruit cut by the border
+        should keep a round outline, not end on a straight edge)."""
         flags = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
-        return cv2.warpAffine(image, self.M, self.size, flags=flags, borderMode=cv2.BORDER_CONSTANT,
-                              borderValue=0)
+        mode = cv2.BORDER_REFLECT if mirror else cv2.BORDER_CONSTANT
+        return cv2.warpAffine(image, self.M, self.size, flags=flags, borderMode=mode, borderValue=0)
 
 
 def rotated_crop(blob: np.ndarray, margin_px: float) -> RotatedCrop:

@@ -419,7 +419,9 @@ def _detect_blob(work: np.ndarray, planes: list | None, f: float, blob: _Blob, m
         seg = segment_crop_colour(crop.warp(planes[0], nearest=True), region, model.a_threshold, wppm, p)
         if blob.split:  # the stem of this truss only; tomatoes from the whole blob
             seg.stem = cv2.bitwise_and(seg.stem, crop.warp(blob.owner, nearest=True))
-        channel = crop.warp(planes[1])
+        # The photo's border must not look like a fruit's rim to the circle search; mirrored,
+        # a fruit cut by it keeps a round outline.
+        channel = crop.warp(planes[1], mirror=at_border)
     else:
         crop_rgb = crop.warp(work)
         seg = segment_crop(crop_rgb, model, wppm, p)

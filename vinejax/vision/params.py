@@ -75,6 +75,8 @@ class VisionParams:
             (a pedicel is 10–30 mm long).
         refine_junctions: place a junction where its pedicel's centre line meets the peduncle.
         max_stem_width_mm: a "peduncle" wider than this is not a stem (a hand, a board).
+        straightness_power: the peduncle search ranks paths by length times (chord / arc
+            length) to this power (0: by length only).
         thin_edge_power: stem-graph edges thinner than the thick ones count for less in the
             peduncle search, by their width ratio to this power (0: by length only).
     Work caps (a frame of noise must not stall a control loop; exceeding one gives the status
@@ -133,6 +135,7 @@ class VisionParams:
     refine_junctions: bool = True
     max_stem_width_mm: float = 14.0
     thin_edge_power: float = 1.0
+    straightness_power: float = 1.0
 
     max_stem_area_mm2: float = 40_000.0
     max_skeleton_vertices: int = 600

@@ -167,12 +167,15 @@ def trailing_angle(pieces: list[np.ndarray], length_px: float) -> float:
 
 
 def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
-                         terminals: set[int], max_turn: float = np.inf) -> list[tuple[int, int, int]]:
+                         terminals: set[int], max_turn: float = np.inf,
+                         straightness_power: float = 0.0) -> list[tuple[int, int, int]]:
     """Longest path of ``G`` with every bend < ``max_bend`` (radians) and a net turn (the sum of
     its signed bends) within ``±max_turn``, so it never doubles back, as oriented edges
     ``[(u, v, key), ...]``. Vertices are used at most once; ``terminals`` may end a path but
     not be passed through. Depth-first search from every vertex over the branch graph. A path's
-    length is the sum of its edges' ``score`` (their ``weight``, px, where none is set).
+    length is the sum of its edges' ``score`` (their ``weight``, px, where none is set), times
+    ``(chord / arc length) ** straightness_power`` (a zigzag through a dense net of pedicels is
+    long but not the peduncle).
 
     The bend at a vertex compares the chord over the last ``tangent_px`` of the path with the
     chord over the next ``tangent_px`` ahead. When the next edge is shorter than that (a
@@ -194,11 +197,16 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
              for key in departure}
 
     def dfs(n: int, visited: set[int], path: list, pieces: list, length: float,
-            pending: tuple[np.ndarray, float | None] | None, turn: float = 0.0) -> None:
+            pending: tuple[np.ndarray, float | None] | None, turn: float = 0.0, arc: float = 0.0) -> None:
         nonlocal best, expansions
         expansions += 1
-        if pending is None and length > best[0]:
-            best = (length, list(path))
+        if pending is None and path:
+            value = length
+            if straightness_power > 0 and arc > 0:
+                chord = float(np.linalg.norm(G.nodes[n]["xy"] - G.nodes[path[0][0]]["xy"]))
+                value *= min(1.0, chord / arc) ** straightness_power
+            if value > best[0]:
+                best = (value, list(path))
         if expansions > _MAX_EXPANSIONS or (path and n in terminals):
             return
         heading_here = None
@@ -228,7 +236,8 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
             visited.add(w)
             path.append((n, w, k))
             pieces.append(q)
-            dfs(w, visited, path, pieces, length + d.get("score", d["weight"]), nxt, new_turn)
+            dfs(w, visited, path, pieces, length + d.get("score", d["weight"]), nxt, new_turn,
+                arc + d["weight"])
             pieces.pop()
             path.pop()
             visited.discard(w)
@@ -293,7 +302,7 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
     dist = cv2.distanceTransform(stem_u8, cv2.DIST_L2, 3)
     score_by_width(G, dist, p.thin_edge_power)
     edges = longest_bounded_path(G, np.deg2rad(p.max_bend_deg), p.tangent_mm * px_per_mm, calyxes,
-                                 np.deg2rad(p.max_turn_deg))
+                                 np.deg2rad(p.max_turn_deg), p.straightness_power)
     tails = np.array([G.nodes[n]["xy"] for n in G.nodes if G.degree(n) == 1]).reshape(-1, 2)
     if not edges:
         branches = [d["pts"] for _, _, d in G.edges(data=True)] + set_aside
@@ -312,7 +321,7 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
     rest = G.copy()
     rest.remove_nodes_from({edges[0][0]} | {v for _, v, _ in edges})
     second = longest_bounded_path(rest, np.deg2rad(p.max_bend_deg), p.tangent_mm * px_per_mm, calyxes,
-                                  np.deg2rad(p.max_turn_deg))
+                                  np.deg2rad(p.max_turn_deg), p.straightness_power)
     second_len = sum(rest.edges[u, v, k]["weight"] for u, v, k in second)
     branches = [d["pts"] for _, _, k, d in G.edges(keys=True, data=True) if k not in on_path]
     return PeduncleResult(path, junctions, np.array([path[0], path[-1]]), branches + set_aside, tails, G,
