@@ -1,13 +1,16 @@
-"""Time ``vinejax.vision.detect`` per 1280×720 image on one CPU core, with baselines.
+"""Time ``vinejax.vision.detect`` on one CPU core, with baselines in the same run.
 
     python benchmarks/bench_vision.py [--quick] [--n 20] [--repeats 3]
 
 Pins itself to one core (``sched_setaffinity``; or run under ``taskset -c 0``), sets OpenCV and
-BLAS to one thread, and times detect() on synthetic trusses and on the real 003.png (median and
-spread over images, each the median of ``--repeats`` runs) with the per-step breakdown. Baselines
-measured in the same run, for the tomato step on the same crops: scikit-image's circle Hough
-(``hough_circle`` + ``hough_circle_peaks``) and the paper-style ``cv2.HoughCircles`` on the binary
-tomato mask; the paper's whole pipeline took 1.88 ± 0.83 s per image (quoted, their machine).
+BLAS to one thread, and times detect() (median and spread over images, each the median of
+``--repeats`` runs) with the colour method and the hue k-means baseline side by side, on:
+synthetic lab-belt trusses and the real 003.png (1280×720); phone-sized 1536×2048 images (the
+real blue_0.png with its labels' scale and with none, synthetic crate scenes); and garbage
+frames (noise, a hand, black, white; the time to a clear failure status). Also, for the tomato
+step on the same crops: scikit-image's circle Hough and the paper-style ``cv2.HoughCircles`` on
+the binary tomato mask; the paper's whole pipeline took 1.88 ± 0.83 s per image (quoted, their
+machine).
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_
 import argparse  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
@@ -34,13 +38,13 @@ def one_core() -> str:
         return "affinity not settable (use taskset -c 0)"
 
 
-def time_detect(image, ppm, repeats):
+def time_detect(image, ppm, repeats, params=None):
     from vinejax.vision import detect
 
     runs, cpu, steps = [], [], []
     for _ in range(repeats):
         c0, t0 = time.thread_time(), time.perf_counter()
-        f = detect(image, ppm)
+        f = detect(image, ppm, params=params)
         runs.append(1e3 * (time.perf_counter() - t0))
         cpu.append(1e3 * (time.thread_time() - c0))
         steps.append(f.timing_ms)
@@ -96,6 +100,25 @@ def tomato_baselines(image, ppm, truth_centers):
     return out
 
 
+def garbage_frames() -> dict[str, np.ndarray]:
+    """1280×720 frames that hold no truss: sensor noise, a rendered hand (skin on a blue belt),
+    a black and an over-exposed white frame."""
+    rng = np.random.default_rng(0)
+    h, w = 720, 1280
+    hand = np.full((h, w, 3), (40, 120, 190), np.uint8)
+    m = np.zeros((h, w), np.uint8)
+    cv2.ellipse(m, (w // 2, h // 2 + 80), (150, 190), 0, 0, 360, 255, -1)
+    for ang, length in [(-60, 220), (-25, 300), (0, 330), (25, 310), (55, 250)]:
+        a = np.deg2rad(ang - 90)
+        b = (int(w // 2 + 120 * np.cos(a)), int(h // 2 + 80 + 150 * np.sin(a)))
+        cv2.line(m, b, (int(b[0] + length * np.cos(a)), int(b[1] + length * np.sin(a))), 255, 70)
+    hand[m > 0] = (224, 172, 140)
+    return {"noise": rng.integers(0, 256, (h, w, 3), dtype=np.uint8),
+            "hand": cv2.GaussianBlur(hand, (0, 0), 1.5),
+            "black": rng.integers(0, 6, (h, w, 3), dtype=np.uint8),
+            "white": (250 + rng.integers(0, 6, (h, w, 3))).clip(0, 255).astype(np.uint8)}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="5 synthetic images, 2 repeats")
@@ -121,28 +144,50 @@ def main(argv: list[str] | None = None) -> int:
                       read_labelme(real / "003.json", ppm).centers))
     detect(items[0][1], items[0][2])  # warm-up (imports, first-call allocations)
 
-    totals, cpus, steps = {"synth": [], "real": []}, {"synth": [], "real": []}, {}
-    for name, img, ppm, _ in items:
-        ms, st, _, cpu = time_detect(img, ppm, repeats)
-        key = "real" if name.startswith("real") else "synth"
-        totals[key].append(ms)
-        cpus[key].append(cpu)
-        for k, v in st.items():
-            steps.setdefault(k, []).append(v)
+    import json
 
-    print(f"vinejax.vision.detect, 1280×720 images, one CPU core ({where}), "
-          f"median of {repeats} runs per image")
+    sets: list[tuple[str, list]] = [("synthetic lab 1280×720", items[:n])]
+    if real is not None:
+        sets.append(("real 003.png", items[n:]))
+        blue = load_image(real / "blue_0.png")
+        labels = Path(__file__).resolve().parents[1] / "tests" / "data" / "labels"
+        ppm_blue = json.loads((labels / "blue_0_info.json").read_text())["px_per_mm"]
+        sets.append(("real blue_0 1536×2048", [("blue_0", blue, ppm_blue, None)]))
+        sets.append(("  same, no scale given", [("blue_0", blue, None, None)]))
+    from vinejax.synth import generate_scene
+
+    phone = [generate_scene(s, width=1536, height=2048, background="crate", palette="varied", n_trusses=2)
+             for s in range(max(2, n // 4))]
+    sets.append(("synthetic crate 1536×2048", [("phone", p.image, p.px_per_mm, None) for p in phone]))
+    garbage = garbage_frames()
+    sets.append(("garbage 1280×720", [(k, v, 1.7, None) for k, v in garbage.items()]))
+
+    print(f"vinejax.vision.detect, one CPU core ({where}), median of {repeats} runs per image; "
+          "colour = this method, hue_kmeans = the previous one (baseline), same run")
     print("wall = elapsed time; cpu = this thread's CPU time (what a quiet core would take)")
-    print(f"{'set':<16}{'images':>7}{'wall median':>12}{'p10–p90':>11}{'cpu median':>12}"
-          f"{'paper':>8}{'speed-up (wall)':>17}")
-    for key, label in (("synth", "synthetic"), ("real", "real 003.png")):
-        v, c = np.array(totals[key]), np.array(cpus[key])
-        if len(v):
-            print(f"{label:<16}{len(v):>7}{np.median(v):>10.1f}ms"
+    print(f"{'set':<27}{'method':<11}{'images':>7}{'wall median':>12}{'p10–p90':>11}{'cpu median':>12}"
+          f"  statuses")
+    steps: dict[str, list] = {}
+    for label, group in sets:
+        for method in ("colour", "hue_kmeans"):
+            if method == "hue_kmeans" and any(ppm is None for _, _, ppm, _ in group):
+                continue  # the baseline needs a scale
+            v, c, status = [], [], {}
+            for _, img, ppm, _ in group:
+                ms, st, f, cpu = time_detect(img, ppm, repeats, {"segmentation": method})
+                v.append(ms)
+                c.append(cpu)
+                status[f.status] = status.get(f.status, 0) + 1
+                if method == "colour" and label.startswith("synthetic lab"):
+                    for k, x in st.items():
+                        steps.setdefault(k, []).append(x)
+            v, c = np.array(v), np.array(c)
+            print(f"{label:<27}{method:<11}{len(v):>7}{np.median(v):>10.1f}ms"
                   f"{f'{np.percentile(v, 10):.0f}–{np.percentile(v, 90):.0f}':>11}{np.median(c):>10.1f}ms"
-                  f"{'1880ms':>8}{1880 / np.median(v):>16.0f}×")
-    print("per step (median ms over all images): "
+                  f"  {status}", flush=True)
+    print("per step, synthetic lab, colour (median ms): "
           + ", ".join(f"{k} {np.median(v):.1f}" for k, v in steps.items()))
+    print("paper: 1880 ms per 1280×720 image (their machine)")
 
     print("\ntomato step on detect's crop and mask: ours vs baselines (same run; TP/FP at 15 mm)")
     print(f"{'method':<38}{'median ms':>10}{'TP / FP / truth':>18}")

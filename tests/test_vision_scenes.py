@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
+from vinejax.errors import InputError
 from vinejax.features import Grasp2D, TrussFeatures, choose_truss
 from vinejax.synth import generate_scene
 from vinejax.vision import detect
@@ -149,5 +150,5 @@ def test_choose_truss_rule():
     i, why = choose_truss([_record("ok", near, blocked), _record("ok", far, clear)])
     assert i == 1 and "clear grasp" in why
     assert choose_truss([_record("ok", near, Grasp2D(False)), _record("ok", far, blocked)])[0] == 1
-    with pytest.raises(Exception):
+    with pytest.raises(InputError):
         choose_truss([])

@@ -366,23 +366,22 @@ def _detect_at(image_rgb: np.ndarray, ppm: float, p: VisionParams, image_name: s
         return out
 
     trusses, debugs = [], []
+    typical = float(np.median([b.area for b in blobs]))
     for blob in blobs:
-        # Touching trusses with stems of their own are separated first; if that does not give
-        # two trusses with fruit and a peduncle, the blob is taken whole.
-        parts = _split_by_stems(blob, wppm, p) if planes else []
-        if parts:
-            res = [_detect_blob(work, planes, f, b, model, ppm, wppm, p, timer, record()) for b in parts]
-            # A vine truss has several fruit: a part with fewer is a piece of one truss whose
-            # peduncle a fruit hides, not a truss of its own.
-            if all(len(r.radii) >= p.min_split_tomatoes and len(r.peduncle) > 0 for r, _ in res):
-                for r, d in res:
-                    r.extra.setdefault("notes", []).append("separated from a touching truss by its stem")
-                    trusses.append(r)
-                    debugs.append(d)
-                continue
-        t, dbg = _detect_blob(work, planes, f, blob, model, ppm, wppm, p, timer, record())
-        trusses.append(t)
-        debugs.append(dbg)
+        # Touching trusses are separated by their own stems where those do not touch: at once
+        # for a blob much larger than the image's typical one, else when the blob's own result
+        # says two trusses touch (tomatoes far from the peduncle, or a second long stem).
+        big = len(blobs) >= 3 and blob.area >= 1.6 * typical
+        parts = _split_by_stems(blob, wppm, p) if planes and big else []
+        res = _detect_parts(parts, work, planes, f, model, ppm, wppm, p, timer, record)
+        if res is None:
+            t, dbg = _detect_blob(work, planes, f, blob, model, ppm, wppm, p, timer, record())
+            touching = t.status == "several_trusses" or bool(t.extra.get("notes"))
+            parts = _split_by_stems(blob, wppm, p) if touching and planes and not parts else []
+            res = _detect_parts(parts, work, planes, f, model, ppm, wppm, p, timer, record) or [(t, dbg)]
+        for r, d in res:
+            trusses.append(r)
+            debugs.append(d)
     with_fruit = [i for i, t in enumerate(trusses) if len(t.radii)]
     idx = with_fruit or [0]
     trusses, debugs = [trusses[i] for i in idx], [debugs[i] for i in idx]
@@ -399,6 +398,21 @@ def _detect_at(image_rgb: np.ndarray, ppm: float, p: VisionParams, image_name: s
         debug.update(debugs[best])
         debug.update(blobs=blobs, model=model, work_scale=f, hue=model)
     return out
+
+
+def _detect_parts(parts: list[_Blob], work, planes, f, model, ppm, wppm, p, timer, record):
+    """Results of the parts of a separated blob, or None when there are none or a part is no
+    truss of its own: a vine truss has several fruit, so a part with fewer than
+    ``min_split_tomatoes`` (or without a peduncle) is a piece of one truss whose peduncle a
+    fruit hides."""
+    if not parts:
+        return None
+    res = [_detect_blob(work, planes, f, b, model, ppm, wppm, p, timer, record()) for b in parts]
+    if not all(len(r.radii) >= p.min_split_tomatoes and len(r.peduncle) > 0 for r, _ in res):
+        return None
+    for r, _ in res:
+        r.extra.setdefault("notes", []).append("separated from a touching truss by its stem")
+    return res
 
 
 def _detect_blob(work: np.ndarray, planes: list | None, f: float, blob: _Blob, model, ppm: float,

@@ -31,7 +31,6 @@ from skimage.morphology import skeletonize
 
 from vinejax import polyline
 from vinejax.vision.params import VisionParams
-from vinejax.vision.segment import circular_distance
 from vinejax.vision.skeleton_graph import (
     dissolve_degree2,
     edge_pts_from,
@@ -318,10 +317,17 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
         return PeduncleResult(empty, empty, empty, graph=G, width_px=width)
     junctions, cand = select_junctions(G, edges, path, centers, radii, dist, px_per_mm, p)
     # A second truss touching this one leaves another long stem once the peduncle is removed.
+    # Only parts of the rest with enough stem in them can hold such a path: the search runs
+    # on those alone (the same answer, without searching the many short pieces).
     rest = G.copy()
     rest.remove_nodes_from({edges[0][0]} | {v for _, v, _ in edges})
+    keep = set()
+    for comp in nx.connected_components(rest):
+        if rest.subgraph(comp).size(weight="weight") >= p.second_stem_mm * px_per_mm:
+            keep |= comp
+    rest = rest.subgraph(keep).copy()
     second = longest_bounded_path(rest, np.deg2rad(p.max_bend_deg), p.tangent_mm * px_per_mm, calyxes,
-                                  np.deg2rad(p.max_turn_deg), p.straightness_power)
+                                  np.deg2rad(p.max_turn_deg), p.straightness_power) if keep else []
     second_len = sum(rest.edges[u, v, k]["weight"] for u, v, k in second)
     branches = [d["pts"] for _, _, k, d in G.edges(keys=True, data=True) if k not in on_path]
     return PeduncleResult(path, junctions, np.array([path[0], path[-1]]), branches + set_aside, tails, G,
