@@ -1,9 +1,10 @@
 """Per-pixel colour model: tomato (red to orange) and stem (green to olive-brown) by what they are.
 
-1. White balance: when a large share of the image is nearly grey (paper, a bench in white light),
-   its median colour is taken as the illuminant and every channel is scaled so that it becomes
-   grey (a von Kries correction, as one ``(256,)`` look-up table per channel). A coloured
-   background (a blue belt or crate) gives no grey reference and the image is left as it is.
+1. Exposure and white balance: an under-exposed image is brightened until its brightest pixels
+   are normally exposed; when a large share of the image is nearly grey (paper, a bench in white
+   light), its median colour is taken as the illuminant and every channel is scaled so that it
+   becomes grey (a von Kries correction). Both are one ``(256,)`` look-up table per channel. A
+   coloured background (a blue belt or crate) gives no grey reference and keeps its colour.
 2. Hue and saturation (HSV) are ratios of the channels, so they do not change with the amount of
    light: uneven light, vignetting and shadows move V, not H or S. A pixel has a colour only when
    it is saturated and bright enough for its hue to be trusted (dark noise has random hue).
@@ -118,6 +119,15 @@ def _two_means(values: np.ndarray, bounds: tuple[float, float], min_gap: float) 
     return float(np.clip(t, *bounds)) if hi - lo >= min_gap else 0.5 * sum(bounds)
 
 
+def exposure_gain(rgb_small: np.ndarray, dim: float = 160.0, target: float = 220.0,
+                  max_gain: float = 3.0) -> float:
+    """Gain that brings the 99th percentile of an under-exposed image's brightest channel (below
+    ``dim``) to ``target``, else 1: in a dim photo every colour difference shrinks with the
+    light, and the class boundaries are set for a normally exposed one."""
+    top = float(np.percentile(rgb_small.max(axis=2), 99))
+    return 1.0 if top >= dim else float(np.clip(target / max(top, 1.0), 1.0, max_gain))
+
+
 def white_balance_gains(rgb_small: np.ndarray, max_saturation: int = 50, min_share: float = 0.2,
                         max_gain: float = 1.6) -> np.ndarray:
     """``(3,)`` gains that make the nearly grey part of the image grey, or ones when less than
@@ -166,7 +176,7 @@ def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (
     """
     step = max(1, int(round(max(rgb.shape[:2]) / 320)))
     small = np.ascontiguousarray(rgb[::step, ::step])
-    gains = white_balance_gains(small)
+    gains = white_balance_gains(small) * exposure_gain(small)
     luts = [np.clip(np.arange(256) * g, 0, 255).astype(np.uint8) for g in gains]
     bal = cv2.merge([cv2.LUT(c, lut) for c, lut in zip(cv2.split(small), luts)])
     hsv = cv2.cvtColor(bal, cv2.COLOR_RGB2HSV_FULL).reshape(-1, 3).astype(int)
