@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from jax_compiles import assert_no_recompile
 
 from vinejax.calibration.fk import marker_link_fk
 from vinejax.calibration.handeye import all_closed_form
@@ -203,13 +204,9 @@ def test_no_nan_for_garbage_corners(fk, trials):
 
 
 def test_fewer_samples_or_rejections_do_not_recompile(fk, trials):
-    from vinejax.calibration.solve import _compiled
-
     samples = trials[1][0]
     calibrate(samples, fk)
-    step = _compiled(fk, "cauchy")[0]
-    size = step._cache_size()
     sub = CalibrationSamples(samples.intrinsics, samples.marker, samples.joints[:11], samples.corners[:11])
-    calibrate(sub, fk)
-    calibrate(sub, fk, SolveOptions(estimate_joint_offsets=True))
-    assert step._cache_size() == size
+    with assert_no_recompile("fewer samples"):
+        calibrate(sub, fk)
+        calibrate(sub, fk, SolveOptions(estimate_joint_offsets=True))

@@ -10,9 +10,9 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
-import jax
 import numpy as np
 import pytest
+from jax_compiles import assert_no_recompile
 
 from vinejax.control.planner import STAGES, Planner, plan_grasp_padded
 from vinejax.control.sim import (
@@ -104,12 +104,6 @@ def test_depth_and_nominal_height_agree(planned, planner):
 
 
 def test_no_recompile_after_warmup(planner, setup):
-    compiles = []
-
-    def listener(event, duration, **kw):
-        if event.endswith("backend_compile_duration"):
-            compiles.append(event)
-
     frames = [_frame(setup, s)[0] for s in (1, 2, 4)]  # different tomato and junction counts
     # A truss with no clear spot: the winners-only pass cannot settle it and re-scores it in
     # full, in the shape the warm-up compiled.
@@ -117,15 +111,11 @@ def test_no_recompile_after_warmup(planner, setup):
     ped = o + np.linspace(0.0, 80.0, 50)[:, None] * ppm * np.array([1.0, 0.0])
     blocked = TrussFeatures(ppm, o + np.array([[35.0, 25.0], [35.0, -25.0]]) * ppm, np.full(2, 50.0), ped,
                             o + np.array([[20.0, 0.0], [50.0, 0.0]]) * ppm)
-    jax.monitoring.register_event_duration_secs_listener(listener)
-    try:
+    with assert_no_recompile("the warm-up"):
         for f in frames:
             planner.plan(f.rgb, f.depth_m)
             planner.plan(f.rgb, None)
         fallback = plan_grasp_padded(blocked)
-    finally:
-        jax.monitoring.unregister_event_duration_listener(listener)
-    assert compiles == []
     full = plan_grasp(blocked)
     assert fallback.found and fallback.extra["clear"] is False and full.extra["clear"] is False
     np.testing.assert_allclose(fallback.xy, full.xy, atol=1e-3)

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from jax_compiles import assert_no_recompile
 
 from vinejax.features import TrussFeatures
 from vinejax.geometry import GripperParams, pack_features, plan_batch, plan_grasp
@@ -252,12 +253,11 @@ def test_candidates_cover_every_space_window_1mm_apart_and_batch_independent():
 def test_no_recompile_when_tomato_count_changes():
     g = gripper_vector(GripperParams.default())
     plan_batch_jit(_pack([random_truss(0, n_tomatoes=3)] * 2), g).found.block_until_ready()
-    before = plan_batch_jit._cache_size()
-    for n in (4, 7, 10):
-        plan_batch_jit(_pack([random_truss(n, n_tomatoes=n)] * 2), g).found.block_until_ready()
-    # a different gripper is data, not a new shape
-    plan_batch_jit(_pack([random_truss(1)] * 2), gripper_vector(GRIPPERS[2])).found.block_until_ready()
-    assert plan_batch_jit._cache_size() == before
+    with assert_no_recompile("a new tomato count or gripper"):
+        for n in (4, 7, 10):
+            plan_batch_jit(_pack([random_truss(n, n_tomatoes=n)] * 2), g).found.block_until_ready()
+        # a different gripper is data, not a new shape
+        plan_batch_jit(_pack([random_truss(1)] * 2), gripper_vector(GRIPPERS[2])).found.block_until_ready()
 
 
 def test_large_padding_uses_the_scanned_loops_with_identical_results():

@@ -7,6 +7,7 @@ from __future__ import annotations
 import jax
 import numpy as np
 import pytest
+from jax_compiles import assert_no_recompile
 
 from vinejax.errors import InputError
 from vinejax.features import TrussFeatures
@@ -125,11 +126,10 @@ def test_no_recompile_when_tomato_count_changes():
     sizes = {"N": 16, "J": 16, "S": 32}
     pack = lambda fs: pack_features(fs, min_sizes=sizes, n_candidates=128)  # noqa: E731
     score_winners_jit(pack([random_truss(0, n_tomatoes=3)] * 4), g).found.block_until_ready()
-    before = score_winners_jit._cache_size()
-    for n in (4, 7, 10):
-        score_winners_jit(pack([random_truss(n, n_tomatoes=n)] * 4), g).found.block_until_ready()
-    score_winners_jit(pack([random_truss(1)] * 4), gripper_vector(GRIPPERS[1])).found.block_until_ready()
-    assert score_winners_jit._cache_size() == before
+    with assert_no_recompile("a new tomato count or gripper"):
+        for n in (4, 7, 10):
+            score_winners_jit(pack([random_truss(n, n_tomatoes=n)] * 4), g).found.block_until_ready()
+        score_winners_jit(pack([random_truss(1)] * 4), gripper_vector(GRIPPERS[1])).found.block_until_ready()
 
 
 def test_large_batches_run_in_chunks_with_the_same_winners(trusses, monkeypatch):

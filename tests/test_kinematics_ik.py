@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from jax_compiles import assert_no_recompile, count_compiles
 
 from vinejax.errors import InputError, RobotModelError
 from vinejax.kinematics import load_robot, robot_from_urdf_string
@@ -202,19 +203,17 @@ def test_bad_input_names_what_is_wrong(chain, tmp_path):
 
 
 def test_no_recompilation_for_the_same_batch_size(chain):
-    from vinejax.kinematics.ik import DEFAULT_WEIGHTS, _solver
     rng = np.random.default_rng(16)
-    solver = _solver(chain, DEFAULT_WEIGHTS, False, (3, 40), 8)
-    sizes = []
-    for _ in range(3):
+    for k in range(3):
         q = rng.uniform(chain.lower, chain.upper, size=(64, 5))
         T = _fk64(chain, q)
         p = T[:, :3, 3].copy()
         p[:5] = [2.0, 0.0, 0.0]  # a few unreachable ones exercise the retry pass too
-        solve_ik(chain, p, q[:, 1] + q[:, 2] + q[:, 3], q[:, 4], yaw=q[:, 0])
-        sizes.append((solver.pass1._cache_size(), solver.seeds._cache_size(), solver.lm._cache_size()))
-    assert sizes[0] == sizes[1] == sizes[2]
-    n_fk = chain._fk._cache_size()
-    chain.fk(rng.uniform(size=(7, 5)))
-    chain.fk(rng.uniform(size=(7, 5)))
-    assert chain._fk._cache_size() == n_fk + 1
+        with count_compiles() as seen:
+            solve_ik(chain, p, q[:, 1] + q[:, 2] + q[:, 3], q[:, 4], yaw=q[:, 0])
+        assert k == 0 or not seen, f"solve_ik recompiled for new targets of the same shape ({len(seen)})"
+    with count_compiles() as seen:
+        chain.fk(rng.uniform(size=(7, 5)))
+    assert len(seen) >= 1  # a new batch shape compiles FK once ...
+    with assert_no_recompile("the same batch shape"):
+        chain.fk(rng.uniform(size=(7, 5)))  # ... and only once
