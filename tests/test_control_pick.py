@@ -30,14 +30,14 @@ ACT = ActParams(move_s=1.0)
 
 @pytest.fixture(scope="module")
 def good_truss(planner, setup):
-    """A sim truss the pipeline plans and that passes the truth check (first of seeds 0..)."""
-    for seed in range(30):
-        truss = truss_in_reach(seed, setup)
-        frame = SimTrussCamera(setup, source=lambda k: truss).get_frame()
-        res = planner.plan(frame.rgb, frame.depth_m)
-        if res.ok and check_grasp_on_truth(res.grasp, truss.truth).ok:
-            return truss
-    pytest.fail("no synthetic truss among seeds 0..29 was planned correctly")
+    """Sim truss 0: the pipeline plans it and the grasp passes the truth check (both asserted)."""
+    truss = truss_in_reach(0, setup)
+    frame = SimTrussCamera(setup, source=lambda k: truss).get_frame()
+    res = planner.plan(frame.rgb, frame.depth_m)
+    assert res.ok, f"sim truss 0 was not planned: {res.failure} {res.reason}"
+    check = check_grasp_on_truth(res.grasp, truss.truth)
+    assert check.ok, check.reason
+    return truss
 
 
 @pytest.fixture(scope="module")

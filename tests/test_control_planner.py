@@ -34,15 +34,26 @@ def _frame(setup, seed):
     return cam.get_frame(), truss
 
 
+#: Sim trusses every one of which the whole pipeline must plan with the grasp on the true peduncle.
+PINNED_SEEDS = tuple(range(8))
+
+
 @pytest.fixture(scope="module")
 def planned(planner, setup):
-    """The first sim truss (seeds 0..) the whole pipeline plans; with its frame and truth."""
-    for seed in range(30):
-        frame, truss = _frame(setup, seed)
-        res = planner.plan(frame.rgb, frame.depth_m)
-        if res.ok:
-            return res, frame, truss
-    pytest.fail("no synthetic truss among seeds 0..29 could be planned")
+    """Sim truss 0, planned (asserted), with its frame and truth."""
+    frame, truss = _frame(setup, 0)
+    res = planner.plan(frame.rgb, frame.depth_m)
+    assert res.ok, f"sim truss 0 was not planned: {res.failure} {res.reason}"
+    return res, frame, truss
+
+
+@pytest.mark.parametrize("seed", PINNED_SEEDS)
+def test_pinned_sim_trusses_plan_on_the_truth(planner, setup, seed):
+    frame, truss = _frame(setup, seed)
+    res = planner.plan(frame.rgb, frame.depth_m)
+    assert res.ok, f"{res.failure}: {res.reason}"
+    check = check_grasp_on_truth(res.grasp, truss.truth)
+    assert check.ok, check.reason
 
 
 def _pinhole_on_plane(setup, xy, height):
