@@ -1,8 +1,9 @@
 """Truss features: the value the vision front-end produces and the grasp core consumes.
 
 All coordinates are pixels ``(x, y)`` in the ORIGINAL image frame (x right, y down). Distances
-are converted to mm with ``px_per_mm`` only when reported to people. The JSON form is the one of
-``DESIGN.md`` ("Features JSON"); extra keys are allowed and kept.
+are converted to mm with ``px_per_mm`` only when reported to people. The JSON form is
+:meth:`TrussFeatures.to_json`'s; :meth:`TrussFeatures.from_json` checks every field's type and
+shape (one-line :class:`InputError` naming the field); unknown keys are kept as they are.
 """
 
 from __future__ import annotations
@@ -15,11 +16,14 @@ from typing import Any
 
 import numpy as np
 
+from vinejax.checks import px_per_mm as checked_px_per_mm
 from vinejax.errors import InputError
 from vinejax.jsonio import read_json
 
 #: Machine-readable status values of a features record.
 STATUSES = ("ok", "no_truss", "no_tomatoes", "no_peduncle", "no_grasp", "bad_image", "several_trusses")
+#: Statuses of a record that holds no truss at all: there is nothing to plan on.
+NO_TRUSS_STATUSES = ("no_truss", "bad_image")
 
 
 @dataclass
@@ -52,12 +56,19 @@ class Grasp2D:
         return out
 
     @classmethod
-    def from_json(cls, d: dict[str, Any]) -> "Grasp2D":
-        found = bool(d.get("found", False))
+    def from_json(cls, d: Any, where: str = "grasp") -> Grasp2D:
+        """Parse a grasp JSON object; :class:`InputError` naming the field (``where`` prefixes it)."""
+        d = _object(d, where)
+        found = d.get("found", False)
+        if not isinstance(found, bool):
+            raise InputError(f"{where}.found: must be true or false, got {_shown(found)}")
         extra = {k: v for k, v in d.items() if k not in ("found", "xy", "angle", "reason")}
         if not found:
-            return cls(False, reason=str(d.get("reason", "")), extra=extra)
-        return cls(True, _arr(d["xy"], (2,), "grasp.xy"), float(d["angle"]), "", extra)
+            return cls(False, reason=_string(d.get("reason", ""), f"{where}.reason"), extra=extra)
+        for key in ("xy", "angle"):
+            if key not in d:
+                raise InputError(f"{where}: a found grasp needs 'xy' [x, y] and 'angle' (rad); '{key}' is missing")
+        return cls(True, _arr(d["xy"], (2,), f"{where}.xy"), _number(d["angle"], f"{where}.angle"), "", extra)
 
 
 @dataclass
@@ -104,7 +115,7 @@ class TrussFeatures:
         return (w[:, None] * np.asarray(self.centers, float)).sum(0) / w.sum()
 
     def to_json(self) -> dict[str, Any]:
-        """The features JSON of DESIGN.md (plain Python types, ready for ``json.dump``)."""
+        """The features JSON (plain Python types, ready for ``json.dump``)."""
         com = self.com
         out: dict[str, Any] = {
             "image": self.image,
@@ -131,40 +142,54 @@ class TrussFeatures:
         return out
 
     @classmethod
-    def from_json(cls, d: dict[str, Any]) -> "TrussFeatures":
-        """Parse a features JSON dict; raises :class:`InputError` naming the bad field."""
-        if not isinstance(d, dict):
-            raise InputError("features JSON must be an object")
-        try:
-            ppm = float(d["px_per_mm"])
-        except (KeyError, TypeError, ValueError):
-            raise InputError("features JSON: 'px_per_mm' missing or not a number") from None
-        if not (math.isfinite(ppm) and ppm > 0):
-            raise InputError(f"features JSON: px_per_mm must be a positive number, got {ppm}")
-        toms = d.get("tomatoes", []) or []
-        try:
-            centers = _arr([t["center"] for t in toms], (-1, 2), "tomatoes[].center")
-            radii = _arr([t["radius"] for t in toms], (-1,), "tomatoes[].radius")
-        except (KeyError, TypeError):
-            raise InputError("features JSON: each tomato needs 'center' [x, y] and 'radius'") from None
-        ped = d.get("peduncle") or {}
+    def from_json(cls, d: Any, source: str = "features JSON") -> TrussFeatures:
+        """Parse a features JSON object, checking every field's type and shape.
+
+        ``null`` stands for an absent optional field. ``trusses`` (several trusses in one image)
+        must be a list of features objects; each is checked the same way and kept as given.
+
+        Raises:
+            InputError: one line, ``"<source>: <field>: <what is wrong>"``; ``px_per_mm`` must lie
+                in :data:`vinejax.checks.PX_PER_MM_RANGE`.
+        """
+        d = _object(d, source)
+        if d.get("px_per_mm") is None:
+            raise InputError(f"{source}: 'px_per_mm' is missing")
+        ppm = checked_px_per_mm(_number(d["px_per_mm"], f"{source}: px_per_mm"), f"{source}: px_per_mm")
+        tomatoes = _list(d.get("tomatoes"), f"{source}: tomatoes")
+        centers, radii = [], []
+        for i, t in enumerate(tomatoes):
+            t = _object(t, f"{source}: tomatoes[{i}]")
+            for key in ("center", "radius"):
+                if key not in t:
+                    raise InputError(f"{source}: tomatoes[{i}]: needs 'center' [x, y] and 'radius'; '{key}' is missing")
+            centers.append(_arr(t["center"], (2,), f"{source}: tomatoes[{i}].center"))
+            radii.append(_number(t["radius"], f"{source}: tomatoes[{i}].radius"))
+        ped = _object(_or_empty(d.get("peduncle")), f"{source}: peduncle",
+                      "an object with 'path', 'junctions', 'ends', 'branches'")
+        branches = _list(ped.get("branches"), f"{source}: peduncle.branches")
         grasp = d.get("grasp")
+        timing = _object(_or_empty(d.get("timing_ms")), f"{source}: timing_ms", "an object of numbers (ms)")
+        for i, t in enumerate(_list(d.get("trusses"), f"{source}: trusses")):
+            cls.from_json(t, f"{source}: trusses[{i}]")
+        image = d.get("image")
+        if image is not None and not isinstance(image, str):
+            raise InputError(f"{source}: image: must be a file name or null, got {_shown(image)}")
         known = {"image", "px_per_mm", "status", "tomatoes", "com", "peduncle", "grasp",
                  "timing_ms", "image_size"}
-        size = d.get("image_size")
         return cls(
             px_per_mm=ppm,
-            centers=centers,
-            radii=radii,
-            peduncle=_arr(ped.get("path", []), (-1, 2), "peduncle.path"),
-            junctions=_arr(ped.get("junctions", []), (-1, 2), "peduncle.junctions"),
-            ends=_arr(ped.get("ends", []), (-1, 2), "peduncle.ends"),
-            branches=[_arr(b, (-1, 2), "peduncle.branches[]") for b in ped.get("branches", [])],
-            status=str(d.get("status", "ok")),
-            image=d.get("image"),
-            image_size=None if size is None else (int(size[0]), int(size[1])),
-            grasp=None if grasp is None else Grasp2D.from_json(grasp),
-            timing_ms={k: float(v) for k, v in (d.get("timing_ms") or {}).items()},
+            centers=np.asarray(centers, np.float64).reshape(-1, 2),
+            radii=np.asarray(radii, np.float64),
+            peduncle=_arr(ped.get("path"), (-1, 2), f"{source}: peduncle.path"),
+            junctions=_arr(ped.get("junctions"), (-1, 2), f"{source}: peduncle.junctions"),
+            ends=_arr(ped.get("ends"), (-1, 2), f"{source}: peduncle.ends"),
+            branches=[_arr(b, (-1, 2), f"{source}: peduncle.branches[{i}]") for i, b in enumerate(branches)],
+            status=_string(d.get("status", "ok"), f"{source}: status"),
+            image=image,
+            image_size=_image_size(d.get("image_size"), f"{source}: image_size"),
+            grasp=None if grasp is None else Grasp2D.from_json(grasp, f"{source}: grasp"),
+            timing_ms={str(k): _number(v, f"{source}: timing_ms.{k}") for k, v in timing.items()},
             extra={k: v for k, v in d.items() if k not in known},
         )
 
@@ -176,29 +201,76 @@ class TrussFeatures:
     def load(cls, path: str | Path) -> "TrussFeatures":
         """Read a features JSON file; :class:`InputError` if missing or malformed."""
         p = Path(path)
-        d = read_json(p, "features JSON file")
-        try:
-            return cls.from_json(d)
-        except InputError as e:
-            raise InputError(f"{p}: {e}") from None
+        return cls.from_json(read_json(p, "features JSON file"), source=str(p))
 
 
 def _list2(a: np.ndarray) -> list[list[float]]:
     return [[float(p[0]), float(p[1])] for p in np.asarray(a, float).reshape(-1, 2)]
 
 
+def _shown(v: Any) -> str:
+    """A JSON value, shortened for a one-line message."""
+    text = json.dumps(v) if isinstance(v, (dict, list, str, int, float, bool)) or v is None else repr(v)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _or_empty(v: Any) -> Any:
+    """``{}`` for a JSON null (an absent optional object), else ``v`` unchanged."""
+    return {} if v is None else v
+
+
+def _object(v: Any, name: str, what: str = "an object") -> dict[str, Any]:
+    if not isinstance(v, dict):
+        raise InputError(f"{name}: expected {what}, got {_shown(v)}")
+    return v
+
+
+def _list(v: Any, name: str) -> list[Any]:
+    if v is None:
+        return []
+    if not isinstance(v, list):
+        raise InputError(f"{name}: expected a list, got {_shown(v)}")
+    return v
+
+
+def _number(v: Any, name: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise InputError(f"{name}: expected a finite number, got {_shown(v)}")
+    return float(v)
+
+
+def _string(v: Any, name: str) -> str:
+    if not isinstance(v, str):
+        raise InputError(f"{name}: expected a string, got {_shown(v)}")
+    return v
+
+
+def _image_size(v: Any, name: str) -> tuple[int, int] | None:
+    if v is None:
+        return None
+    if (not isinstance(v, list) or len(v) != 2
+            or not all(isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in v)):
+        raise InputError(f"{name}: expected [width, height] in px, got {_shown(v)}")
+    return int(v[0]), int(v[1])
+
+
 def _arr(v: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
-    """Convert to a finite float array of the given shape (-1 = any length)."""
+    """Convert to a finite float array of the given shape (-1 = any length); None is empty."""
+    if v is None:
+        v = []
+    if isinstance(v, (str, dict, bool)):
+        raise InputError(f"{name}: expected numbers, got {_shown(v)}")
     try:
-        a = np.asarray(v, dtype=float)
+        a = np.asarray(v, dtype=np.float64)
     except (TypeError, ValueError):
-        raise InputError(f"{name}: not numeric") from None
-    if a.size == 0:
+        raise InputError(f"{name}: not numeric, got {_shown(v)}") from None
+    if a.size == 0 and -1 in shape:
         return np.zeros(tuple(0 if s == -1 else s for s in shape))
     try:
         a = a.reshape(shape)
     except ValueError:
-        raise InputError(f"{name}: expected shape {shape}, got {a.shape}") from None
+        want = {(2,): "[x, y]", (-1, 2): "a list of [x, y] points", (-1,): "a list of numbers"}.get(shape, str(shape))
+        raise InputError(f"{name}: expected {want}, got {_shown(v)}") from None
     if not np.all(np.isfinite(a)):
         raise InputError(f"{name}: contains NaN or infinity")
     return a

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from vinejax.errors import InputError
-from vinejax.features import TrussFeatures
+from vinejax.features import NO_TRUSS_STATUSES, TrussFeatures
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -96,6 +96,8 @@ def run_plan(args: argparse.Namespace) -> int:
     for src, dst in zip(files, targets):
         try:
             f = TrussFeatures.load(src)
+            if f.status in NO_TRUSS_STATUSES:
+                raise InputError(f"status is {f.status!r}: there is no truss to plan")
             pack_features([f])  # validates radii, coordinates, scale
             features.append(f)
             good.append((src, dst))
