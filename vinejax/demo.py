@@ -88,9 +88,9 @@ def run(seed: int | None = None, setup_path: str | Path | None = None) -> DemoRe
 
 
 def annotate(rgb: np.ndarray, plan: Any, planner: Any) -> np.ndarray:
-    """The paper-style picture: VISION's drawing of the features and the chosen grasp, with the
-    grasp core's feasible candidates as black closing segments, and a caption strip with the
-    joint angles.
+    """The paper-style picture: the features and the chosen grasp as ``vinejax.vision.plot`` draws
+    them, the grasp core's feasible candidates as black closing segments, and a caption strip with
+    the joint angles.
 
     Returns:
         RGB uint8 ``(H + strip, W, 3)``.

@@ -265,7 +265,8 @@ def pack_features(features: Sequence[TrussFeatures] | TrussFeatures, *, k: int =
 
 
 def pack_json(records: Sequence[dict[str, Any]], **kwargs: Any) -> TrussBatch:
-    """Pack features-JSON dicts (DESIGN.md's format); keyword arguments as :func:`pack_features`."""
+    """Pack features-JSON dicts (:meth:`TrussFeatures.to_json`'s format); keyword arguments as
+    :func:`pack_features`."""
     return pack_features([TrussFeatures.from_json(r) for r in records], **kwargs)
 
 
