@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vinejax.labelme import labelme_to_features, read_px_per_mm
 from vinejax.features import TrussFeatures
+from vinejax.labelme import group_ids, labelme_to_features, read_px_per_mm
 
 LABELS = Path(__file__).parent / "data" / "labels"
 #: tomatoes per truss, in group_id order (blue_0: the order of the boxes in blue_0.xml)
@@ -34,10 +34,8 @@ def _trusses(name: str) -> dict[int, TrussFeatures]:
     """Features of each truss (group_id -> TrussFeatures) at the scale in ``<name>_info.json``."""
     d = _raw(name)
     ppm = read_px_per_mm(LABELS / f"{name}_info.json")
-    groups = sorted({s["group_id"] for s in d["shapes"]})
-    return {g: labelme_to_features({**d, "shapes": [s for s in d["shapes"] if s["group_id"] == g]},
-                                   ppm, source=f"{name} group {g}")
-            for g in groups}
+    return {g: labelme_to_features(d, ppm, source=f"{name} group {g}", group_id=g)
+            for g in group_ids(d, source=name)}
 
 
 def _distance_to_polyline(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
