@@ -29,12 +29,12 @@ DOC = ROOT / "ARCHITECTURE.md"
 #: failure until they are clean, and fails as soon as they are (remove them from here then). The
 #: coordinator empties this set after merging the hardware / simulation rework.
 KNOWN_VIOLATIONS: dict[str, set[str]] = {
-    "drivers": {"imports"},                 # camera → synth, safety → kinematics inside a function
-    "control": {"imports", "cycles"},       # planner/sim/log/pick_place import each other, sim → drivers
+    "drivers": {"imports", "words"},        # camera → synth, safety → kinematics inside a function
+    "control": {"imports", "cycles", "words"},  # planner/sim/log/pick_place import each other
     "control.cli": {"imports"},
     "drivers.cli": {"imports"},
-    "calibration": {"imports"},             # fk/poses import inside functions; reference_fk moves to tests
-    "calibration.cli": {"imports"},
+    "calibration": {"imports", "words"},    # fk/poses import inside functions; reference_fk moves to tests
+    "calibration.cli": {"imports", "words"},
     "vision.cli": {"imports"},
     "geometry.cli": {"imports"},
 }
@@ -42,6 +42,10 @@ KNOWN_VIOLATIONS: dict[str, set[str]] = {
 #: The trailing comment that allows a function-local vinejax import (it keeps an optional
 #: dependency optional), e.g. ``from vinejax.scale import ray_map  # optional: ray``.
 OPTIONAL_MARK = re.compile(r"#\s*optional:\s*\S+")
+
+#: Words that point outside the repository (design notes, the paper's source, people's roles):
+#: the code and its docstrings must stand on their own.
+OUTSIDE_WORDS = re.compile(r"DESIGN\.md|FACTS\.md|paper\.tex|\bengineers?\b", re.I)
 
 
 # ----------------------------------------------------------------------------- the document
@@ -254,6 +258,14 @@ def test_imports_point_down(unit):
 def test_no_import_cycles(unit):
     cycles = [c for c in import_cycles(IMPORTS) if unit in {unit_of(m) for m in c}]
     _expect(unit, "cycles", [" -> ".join(c) for c in cycles])
+
+
+@pytest.mark.parametrize("unit", UNITS)
+def test_no_references_outside_the_repository(unit):
+    found = [f"{path.relative_to(ROOT)}:{n}: {line.strip()}"
+             for path in sorted(PACKAGE.rglob("*.py")) if unit_of(module_name(path)) == unit
+             for n, line in enumerate(path.read_text().splitlines(), 1) if OUTSIDE_WORDS.search(line)]
+    _expect(unit, "words", found)
 
 
 def test_every_unit_is_in_the_table():
