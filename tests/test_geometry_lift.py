@@ -82,7 +82,7 @@ def test_default_setup_axes():
     setup = CameraSetup.load()
     c = setup.intrinsics
     pose = lift_grasp(Grasp2D(True, np.array([c.cx, c.cy]), 0.0), setup)
-    np.testing.assert_allclose(pose.position[2], setup.extra["peduncle_height_m"], atol=1e-12)
+    np.testing.assert_allclose(pose.position[2], setup.table_height_m + setup.peduncle_height_m, atol=1e-12)
     assert abs(abs(pose.closing_angle) - math.pi / 2) < 1e-9   # image x -> base y axis
 
 
@@ -110,6 +110,53 @@ def test_lift_refuses_bad_input():
         lift_grasp(Grasp2D(True, np.array([600.0, 300.0]), 0.0), setup, depth_m=-0.2)
     with pytest.raises(InputError, match="in front"):
         lift_grasp(Grasp2D(True, np.array([600.0, 300.0]), 0.0), setup, grasp_height_m=2.0)
-    bare = CameraSetup(setup.intrinsics, setup.T_base_cam, {})
     with pytest.raises(InputError, match="peduncle_height_m"):
-        lift_grasp(Grasp2D(True, np.array([600.0, 300.0]), 0.0), bare)
+        CameraSetup(setup.intrinsics, setup.T_base_cam, {"peduncle_height_m": "high"})
+
+
+def test_heights_have_one_meaning(tmp_path):
+    """The peduncle plane is ``table_height_m + peduncle_height_m`` (height ABOVE the table) for
+    the lift, the nominal scale and the file round trip; the keys load from the file's top level
+    and from an ``extra`` object of older files."""
+    setup = _setup()
+    assert setup.table_height_m == 0.01 and setup.peduncle_height_m == 0.035
+    assert "peduncle_height_m" not in setup.extra
+    xy = np.array([600.0, 300.0])
+    pose = lift_grasp(Grasp2D(True, xy, 0.0), setup)
+    assert pose.position[2] == pytest.approx(0.045, abs=1e-12)
+    px, depth = setup.project(pose.position)
+    np.testing.assert_allclose(px, xy, atol=1e-6)
+    i = setup.intrinsics
+    _, d0 = setup.pixel_to_plane_depth(np.array([i.cx, i.cy]), 0.045)
+    assert setup.px_per_mm() == pytest.approx(0.5 * (i.fx + i.fy) / (d0 * 1000.0))
+    import json
+
+    d = setup.to_json()
+    d["T_base_cam"] = np.asarray(d["T_base_cam"]).tolist()
+    top = tmp_path / "top.json"
+    top.write_text(json.dumps(d))
+    old = {k: v for k, v in d.items() if k not in ("table_height_m", "peduncle_height_m")}
+    old["extra"] = {"table_height_m": 0.01, "peduncle_height_m": 0.035}
+    nested = tmp_path / "nested.json"
+    nested.write_text(json.dumps(old))
+    for f in (top, nested):
+        back = CameraSetup.load(f)
+        assert (back.table_height_m, back.peduncle_height_m) == (0.01, 0.035)
+
+
+def test_pixel_to_plane_undistorts():
+    """With lens distortion the ray of a distorted pixel meets the plane where the point projects
+    from (cv2.projectPoints as the independent forward model)."""
+    import cv2
+
+    setup = _setup(dist=(-0.12, 0.05, 0.001, -0.0008, 0.0))
+    rng = np.random.default_rng(4)
+    p = np.column_stack([rng.uniform(0.1, 0.35, 20), rng.uniform(-0.15, 0.1, 20), np.full(20, 0.045)])
+    T = setup.T_base_cam
+    pc = (p - T[:3, 3]) @ T[:3, :3]
+    i = setup.intrinsics
+    px, _ = cv2.projectPoints(pc, np.zeros(3), np.zeros(3), i.K, np.asarray(i.dist))
+    back = setup.pixel_to_plane(px.reshape(-1, 2), 0.045)
+    np.testing.assert_allclose(back, p, atol=2e-5)
+    naive = CameraSetup(Intrinsics(i.fx, i.fy, i.cx, i.cy, i.width, i.height), T).pixel_to_plane(px.reshape(-1, 2), 0.045)
+    assert np.max(np.linalg.norm(naive - p, axis=1)) > 1e-3   # ignoring the distortion is wrong

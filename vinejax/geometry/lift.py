@@ -1,10 +1,9 @@
 """Lift an image-plane grasp to a grasp pose in the robot base frame.
 
-The pixel's viewing ray (camera intrinsics, ``T_base_cam``) is intersected with the horizontal
-plane at the peduncle's height (the paper's measured constant, ``peduncle_height_m`` of the set-up
-file, above ``table_height_m``), or the pixel is back-projected at a measured depth. The gripper
-approaches from above (pitch = pi/2); the closing direction is carried to the base x-y plane by
-lifting a second pixel a few px along it.
+The pixel's viewing ray is intersected with the peduncle plane ``CameraSetup.peduncle_z_m``
+(``CameraSetup.pixel_to_plane``, lens distortion removed), or the pixel is back-projected at a
+measured depth. The gripper approaches from above (pitch = pi/2); the closing direction is carried
+to the base x-y plane by lifting two pixels a few px on either side along it.
 """
 
 from __future__ import annotations
@@ -13,8 +12,6 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-import cv2
-import jax.numpy as jnp
 import numpy as np
 
 from vinejax.camera_model import CameraSetup
@@ -63,37 +60,6 @@ def roll_for_closing_angle(closing_angle: float, yaw: float) -> float:
     return wrap_half_pi(yaw + math.pi / 2 - closing_angle)
 
 
-def normalized_coordinates(setup: CameraSetup, xy: np.ndarray) -> np.ndarray:
-    """Undistorted normalised image coordinates ``(M, 2)`` of pixels ``xy (M, 2)``."""
-    intr = setup.intrinsics
-    pts = np.asarray(xy, np.float64).reshape(-1, 2)
-    if any(d != 0 for d in intr.dist):
-        und = cv2.undistortPoints(pts.reshape(-1, 1, 2), intr.K, np.asarray(intr.dist, np.float64))
-        return und.reshape(-1, 2)
-    return np.stack([(pts[:, 0] - intr.cx) / intr.fx, (pts[:, 1] - intr.cy) / intr.fy], axis=1)
-
-
-def rays_plane_points(normalized: Any, T_base_cam: Any, plane_z: Any, xp: Any = jnp
-                      ) -> tuple[Any, Any]:
-    """Intersect viewing rays with horizontal planes (batched; JAX by default, differentiable
-    and jittable; ``xp=numpy`` for float64 NumPy).
-
-    Args:
-        normalized: ``(..., 2)`` undistorted normalised image coordinates.
-        T_base_cam: ``(4, 4)`` camera pose in the base frame (m).
-        plane_z: ``(...,)`` plane heights in the base frame (m).
-
-    Returns:
-        ``(points (..., 3) m, t (...,))`` with ``t`` the ray parameter (camera-frame depth z);
-        ``t <= 0`` or non-finite means the plane is behind the camera or parallel to the ray.
-    """
-    d_cam = xp.concatenate([normalized, xp.ones_like(normalized[..., :1])], axis=-1)
-    d = d_cam @ T_base_cam[:3, :3].T
-    o = T_base_cam[:3, 3]
-    t = (plane_z - o[2]) / d[..., 2]
-    return o + t[..., None] * d, t
-
-
 def lift_grasp(grasp: Grasp2D, setup: CameraSetup, *, depth_m: float | None = None,
                grasp_height_m: float | None = None, approach_m: float = 0.06) -> GraspPose:
     """The base-frame grasp pose of an image-plane grasp.
@@ -103,13 +69,12 @@ def lift_grasp(grasp: Grasp2D, setup: CameraSetup, *, depth_m: float | None = No
         setup: intrinsics and ``T_base_cam``.
         depth_m: camera-frame depth (z) of the grasp pixel, e.g. from a RealSense depth image;
             when given it is used instead of the plane.
-        grasp_height_m: height of the grasp plane in the base frame; default
-            ``table_height_m + peduncle_height_m`` of the set-up file.
+        grasp_height_m: base-frame z of the grasp plane (m); default the set-up's peduncle
+            plane ``setup.peduncle_z_m`` (``table_height_m + peduncle_height_m``).
         approach_m: height of the pre-grasp and lift poses above the grasp point.
 
     Raises:
-        InputError: grasp not found, non-finite input, no plane height known, or the plane is not
-            in front of the camera.
+        InputError: grasp not found, non-finite input, or the plane is not in front of the camera.
     """
     if not grasp.found:
         raise InputError(f"cannot lift a grasp that was not found ({grasp.reason or 'no reason'})")
@@ -120,25 +85,21 @@ def lift_grasp(grasp: Grasp2D, setup: CameraSetup, *, depth_m: float | None = No
         raise InputError("approach_m must be finite")
     d = np.array([math.cos(grasp.angle), math.sin(grasp.angle)])
     pix = np.stack([xy, xy - _DIRECTION_PX * d, xy + _DIRECTION_PX * d])
-    norm = normalized_coordinates(setup, pix)
     T = np.asarray(setup.T_base_cam, np.float64)
     if depth_m is not None:
         if not (math.isfinite(depth_m) and depth_m > 0):
             raise InputError(f"depth_m must be a positive number, got {depth_m}")
-        p_cam = depth_m * np.array([norm[0, 0], norm[0, 1], 1.0])
-        position = T[:3, :3] @ p_cam + T[:3, 3]
+        n = setup.normalized(xy)
+        position = T[:3, :3] @ (depth_m * np.array([n[0], n[1], 1.0])) + T[:3, 3]
         plane_z, how = float(position[2]), "depth"
     else:
         if grasp_height_m is None:
-            if "peduncle_height_m" not in setup.extra:
-                raise InputError("no grasp height: give grasp_height_m or depth_m, or set "
-                                 "'peduncle_height_m' in the calibration file")
-            grasp_height_m = float(setup.extra.get("table_height_m", 0.0)) + float(setup.extra["peduncle_height_m"])
+            grasp_height_m = setup.peduncle_z_m
         if not math.isfinite(grasp_height_m):
             raise InputError("grasp_height_m must be finite")
         plane_z, how = float(grasp_height_m), "plane"
-    pts, t = rays_plane_points(norm, T, np.full(3, plane_z), xp=np)
-    if not np.all(np.isfinite(t)) or np.any(t <= 0):
+    pts, t = setup.pixel_to_plane_depth(pix, plane_z)
+    if not np.all(np.isfinite(t)):
         raise InputError(f"the grasp plane z = {plane_z:.3f} m is not in front of the camera")
     if how == "plane":
         position = pts[0]
