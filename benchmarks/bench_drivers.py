@@ -23,8 +23,8 @@ import time
 from dynamixel_sdk import COMM_SUCCESS, GroupSyncWrite
 
 from vinejax.drivers import protocol as P
-from vinejax.drivers.arm import ADDR_PRESENT_LOAD, ADDR_PROFILE_ACCELERATION
-from vinejax.drivers.sim import start_sim_arm
+from vinejax.drivers.xl430 import ADDR_PRESENT_LOAD, ADDR_PROFILE_ACCELERATION
+from vinejax.sim.arm import start_sim_arm
 
 
 def _median_ms(fn, n: int) -> float:

@@ -36,8 +36,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from vinejax.camera_model import CameraSetup
     from vinejax.control.planner import Planner
-    from vinejax.control.sim import truss_in_reach
-    from vinejax.drivers.camera import SimTrussCamera
+    from vinejax.sim.camera import SimTrussCamera
+    from vinejax.sim.scenes import truss_in_reach
 
     setup = CameraSetup.load()
     frames = []

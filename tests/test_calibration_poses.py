@@ -72,7 +72,7 @@ def test_routine_saves_every_pose_before_a_failure(fk, tmp_path):
 
     from vinejax.calibration.render import SimMarkerCamera
     from vinejax.calibration.routine import record_samples
-    from vinejax.drivers.sim import start_sim_arm
+    from vinejax.sim.arm import start_sim_arm
 
     fk_fn, _ = fk
     setup = CameraSetup.load()

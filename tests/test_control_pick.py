@@ -18,9 +18,11 @@ from vinejax.cli import main
 from vinejax.control.log import OUTCOMES, PickLog, attempts, read_log, replay
 from vinejax.control.pick_place import SEQUENCE, ActParams, PickPlace, RunAborted
 from vinejax.control.planner import Planner
-from vinejax.control.sim import check_grasp_on_truth, run_sim, truss_in_reach
-from vinejax.drivers.camera import SimTrussCamera
-from vinejax.drivers.sim import start_sim_arm
+from vinejax.evaluate.truth import check_grasp_on_truth
+from vinejax.sim.arm import start_sim_arm
+from vinejax.sim.camera import SimTrussCamera
+from vinejax.sim.run import run_sim
+from vinejax.sim.scenes import truss_in_reach
 
 ARM_IDS = (1, 2, 4, 6, 7)
 ARM_JOINTS = ("waist", "shoulder", "elbow", "wrist_angle", "wrist_rotate")
@@ -251,8 +253,8 @@ def test_pick_cli_real_path_with_a_recording_and_the_emulated_bus(setup, good_tr
     """``vinejax pick --port --recording``: the real camera driver plays a recorded scene, the real
     arm driver talks to the emulated bus; the recording ends after one frame, like a camera
     unplugged mid-run: the second attempt is logged, the arm goes to sleep, exit status 2."""
-    from vinejax.drivers.camera import write_recording
-    from vinejax.drivers.emulator import ServoChainEmulator
+    from vinejax.drivers.realsense import write_recording
+    from vinejax.sim.emulator import ServoChainEmulator
 
     frame = SimTrussCamera(setup, source=lambda k: good_truss).get_frame()
     rec = write_recording(tmp_path / "scene.db3", [frame])
@@ -278,8 +280,8 @@ def test_pick_cli_real_path_with_a_recording_and_the_emulated_bus(setup, good_tr
 
 
 def test_pick_cli_no_servo_answering(setup, good_truss, tmp_path, capsys):
-    from vinejax.drivers.camera import write_recording
-    from vinejax.drivers.emulator import ServoChainEmulator
+    from vinejax.drivers.realsense import write_recording
+    from vinejax.sim.emulator import ServoChainEmulator
 
     rec = write_recording(tmp_path / "scene.db3", [SimTrussCamera(setup, source=lambda k: good_truss).get_frame()])
     emu = ServoChainEmulator.px150()

@@ -15,14 +15,9 @@ import numpy as np
 import pytest
 
 from vinejax.control.planner import STAGES, Planner, plan_grasp_padded
-from vinejax.control.sim import (
-    Reach,
-    check_grasp_on_truth,
-    place_in_reach,
-    project_on_polyline,
-    truss_in_reach,
-)
-from vinejax.drivers.camera import SimTrussCamera
+from vinejax.evaluate.truth import check_grasp_on_truth, project_on_polyline
+from vinejax.sim.camera import SimTrussCamera
+from vinejax.sim.scenes import Reach, place_in_reach, truss_in_reach
 from vinejax.errors import InputError
 from vinejax.features import Grasp2D, TrussFeatures
 from vinejax.geometry import plan_grasp
@@ -71,7 +66,7 @@ def _fingertip_below_tool():
 def test_plan_pose_and_joint_targets(planned, planner, setup):
     res, frame, truss = planned
     assert res.ok and res.failure == "" and set(res.targets) == set(STAGES)
-    h = setup.extra["peduncle_height_m"]
+    h = setup.peduncle_z_m
     # The grasp pixel's ray meets the stem plane at (x, y); the tool point sits above the stem so
     # the fingertips end finger_depth below its underside (the clearance test's assumption).
     g = planner.gripper
@@ -191,7 +186,7 @@ def test_projection_on_polyline():
 
 
 def test_place_in_reach_moves_image_and_truth(setup):
-    from vinejax.control.sim import _shift_truss
+    from vinejax.sim.scenes import _shift_truss
     from vinejax.synth import generate_truss
 
     truss = generate_truss(11, px_per_mm=1.7)
@@ -207,7 +202,7 @@ def test_place_in_reach_moves_image_and_truth(setup):
     _, s, _ = project_on_polyline(placed.truth.peduncle, placed.truth.com)
     arc = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(placed.truth.peduncle, axis=0), axis=1))])
     anchor = np.array([np.interp(s, arc, placed.truth.peduncle[:, i]) for i in range(2)])
-    p = _pinhole_on_plane(setup, anchor, setup.extra["peduncle_height_m"])
+    p = _pinhole_on_plane(setup, anchor, setup.peduncle_z_m)
     assert reach.target_m[0] - 0.01 <= math.hypot(p[0], p[1]) <= reach.target_m[1] + 0.01
     on = placed.stem_mask | placed.tomato_mask
     ys, xs = np.nonzero(on)
@@ -216,7 +211,7 @@ def test_place_in_reach_moves_image_and_truth(setup):
 
 
 def test_stored_truss_round_trip(setup, tmp_path):
-    from vinejax.control.sim import load_truss, save_truss
+    from vinejax.sim.scenes import load_truss, save_truss
 
     truss = truss_in_reach(5, setup)
     save_truss(truss, tmp_path / "t")

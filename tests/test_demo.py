@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from vinejax.cli import main
-from vinejax.control.sim import check_grasp_on_truth
+from vinejax.evaluate.truth import check_grasp_on_truth
 from vinejax.demo import OUTPUTS, output_dir, run, summary, write_outputs
 from vinejax.errors import InputError
 from vinejax.features import TrussFeatures

@@ -13,10 +13,10 @@ import pytest
 from vinejax.cli import main
 from vinejax.drivers import protocol as P
 from vinejax.drivers.arm import PincherArm, scan
-from vinejax.drivers.emulator import ServoChainEmulator
-from vinejax.drivers.safety import closed_form_points, check_points
+from vinejax.sim.emulator import ServoChainEmulator
+from vinejax.drivers.safety import GoalGuard, GuardUnavailable, arm_collision, fingertip_beyond_tool_m
 from vinejax.drivers.servos import ServoTable
-from vinejax.drivers.sim import start_sim_arm
+from vinejax.sim.arm import start_sim_arm
 from vinejax.errors import DriverError, InputError, LimitError, ServoFault
 
 TABLE = ServoTable.load()
@@ -362,6 +362,41 @@ def test_bad_goal_values(sim):
         arm.open_gripper(finger_m=float("nan"))
 
 
+# ---------------------------------------------------------------------------------------------
+# Independent reference: closed-form FK of the PX150 from its URDF origins
+# ---------------------------------------------------------------------------------------------
+
+
+def _rot(axis, a):
+    c, s = np.cos(a), np.sin(a)
+    R = np.zeros(a.shape + (3, 3))
+    i, j = {"x": (1, 2), "y": (2, 0), "z": (0, 1)}[axis]
+    k = 3 - i - j
+    R[..., k, k] = 1.0
+    R[..., i, i], R[..., i, j], R[..., j, i], R[..., j, j] = c, -s, s, c
+    return R
+
+
+def closed_form_points(q):
+    """Fingertip centre and corners (fingers open), tool point, wrist and marker mount (N, 3) m
+    for q (N, 5), from the PX150 URDF origins: waist z 0.06566, shoulder z 0.03891, elbow
+    (0.05, 0, 0.15), wrist (0.15, 0, 0), along the wrist x axis gripper_link 0.065, ee_arm 0.043
+    (ar_tag at (-0.017, 0, 0.04155) from it), ee_bar 0.023, ee_gripper 0.027575; finger boxes
+    end 0.040 past fingers_link, 0.037 m (open) + 0.008 m from the axis."""
+    q = np.asarray(q, dtype=np.float64)
+    R1 = _rot("z", q[:, 0]) @ _rot("y", q[:, 1])
+    p_el = np.array([0.0, 0.0, 0.06566 + 0.03891]) + R1 @ np.array([0.05, 0.0, 0.15])
+    R2 = R1 @ _rot("y", q[:, 2])
+    p_wr = p_el + R2 @ np.array([0.15, 0.0, 0.0])
+    R4 = R2 @ _rot("y", q[:, 3]) @ _rot("x", q[:, 4])
+    p_ee_arm = p_wr + R4 @ np.array([0.065 + 0.043, 0.0, 0.0])
+    p_tool = p_ee_arm + R4 @ np.array([0.023 + 0.027575, 0.0, 0.0])
+    tip = p_ee_arm + R4 @ np.array([0.023 + 0.040, 0.0, 0.0])
+    side = R4 @ np.array([0.0, 0.037 + 0.008, 0.0])
+    return {"fingertip": tip, "left fingertip": tip + side, "right fingertip": tip - side, "tool": p_tool,
+            "wrist": p_wr, "marker mount": p_ee_arm + R4 @ np.array([-0.017, 0.0, 0.04155])}
+
+
 def test_goal_below_the_table_is_refused(sim):
     arm, emu = sim
     q = np.array([0.0, 1.0, 0.8, 0.6, 0.0])
@@ -372,12 +407,13 @@ def test_goal_below_the_table_is_refused(sim):
     assert len(emu.goal_log) == n_goals
 
 
-def _path_through_table(rng, lo, hi, floor):
-    """Two poses above the table whose joint-space segment dips below it (closed-form FK)."""
+def _path_through_table(rng, guard, floor):
+    """Two poses the guard accepts whose joint-space segment dips below the table (closed-form FK)."""
     while True:
-        a, b = rng.uniform(lo, hi, size=(2, 5))
-        ends = closed_form_points(np.stack([a, b]))
-        if min(p[:, 2].min() for p in ends.values()) < floor + 0.02:
+        a, b = rng.uniform(guard.lower, guard.upper, size=(2, 5))
+        try:
+            guard.check(a), guard.check(b)
+        except LimitError:
             continue
         mid = closed_form_points(np.linspace(a, b, 17))
         if min(p[:, 2].min() for p in mid.values()) < floor - 0.01:
@@ -386,8 +422,7 @@ def _path_through_table(rng, lo, hi, floor):
 
 def test_path_through_the_table_is_refused(sim):
     arm, emu = sim
-    lo, hi = arm.guard.lower, arm.guard.upper
-    a, b = _path_through_table(np.random.default_rng(3), lo, hi, arm.guard.table_z + arm.guard.clearance_m)
+    a, b = _path_through_table(np.random.default_rng(3), arm.guard, arm.guard.table_z + arm.guard.clearance_m)
     for name, v in zip(arm.joint_names, a):  # put the arm at a by hand and hold it there
         emu.set_joint_angle(name, float(v))
     arm.torque(True)
@@ -429,16 +464,66 @@ def _random_goals(arm, emu):
         prev = q
 
 
-def test_kinematics_fk_agrees_with_the_closed_form():
+def test_collision_model_agrees_with_the_closed_form():
     rng = np.random.default_rng(1)
     q = rng.uniform(-1.5, 1.5, size=(17, 5))
-    ours, kin = closed_form_points(q), check_points(q)
-    for name in ours:
-        assert np.allclose(ours[name], kin[name], atol=2e-5)
+    ref, pts = closed_form_points(q), arm_collision().points(q)
+    assert np.allclose(pts["px150/ee_gripper_link"][:, 0], ref["tool"], atol=2e-5)
+    assert np.allclose(pts["px150/ar_tag_link"][:, 0], ref["marker mount"], atol=2e-5)
+    fingers = np.concatenate([pts["px150/left_finger_link"], pts["px150/right_finger_link"]], axis=1)
+    far = np.concatenate([ref["left fingertip"][:, None], ref["right fingertip"][:, None]], axis=1)
+    # the outer far edge of each open finger box is a segment of corners; its centre is the reference
+    for k in range(2):
+        d = np.linalg.norm(fingers - far[:, k:k + 1], axis=2).min(axis=1)
+        assert np.all(d <= 0.0101)   # a corner 10 mm (half the box's 20 mm height) from the edge centre
     home = closed_form_points(np.zeros((1, 5)))["tool"][0]
-    assert home == pytest.approx([0.358575, 0.0, 0.25457], abs=1e-6)  # FACTS.md
+    assert home == pytest.approx([0.358575, 0.0, 0.25457], abs=1e-6)
     sleep = closed_form_points(np.array([TABLE.poses["sleep"]]))["tool"][0]
     assert sleep == pytest.approx([0.1231, 0.0, 0.0734], abs=1e-3)
+
+
+def test_fingertip_offset_comes_from_the_urdf():
+    """Finger boxes end 0.040 m past fingers_link; the tool point is 0.027575 m past it."""
+    assert fingertip_beyond_tool_m() == pytest.approx(0.040 - 0.027575, abs=1e-7)
+
+
+MARKER_GOAL = [1.313, 0.887, 0.537, -1.541, 2.909]
+
+
+def test_marker_mount_under_the_table_never_reaches_the_bus(sim):
+    """Fingertips, tool and wrist are above the table at this goal, but the marker mount is not."""
+    arm, emu = sim
+    ref = closed_form_points(np.array([MARKER_GOAL]))
+    assert ref["marker mount"][0, 2] == pytest.approx(-0.017, abs=1e-3)
+    assert min(ref[k][0, 2] for k in ("fingertip", "tool", "wrist")) > 0.005
+    n_goals = len(emu.goal_log)
+    with pytest.raises(LimitError, match="ar_tag_link"):
+        arm.move(MARKER_GOAL)
+    assert len(emu.goal_log) == n_goals
+
+
+def test_the_table_plane_reaches_the_guard():
+    """connect(table_z=0.10): a goal whose fingertips are between z = 0 and 0.10 is refused and
+    never sent; it is accepted with the table at 0."""
+    q = np.array([0.0, 0.0, 0.3, 1.0, 0.0])
+    tip = closed_form_points(q[None])["fingertip"][0, 2]
+    assert 0.02 < tip < 0.09
+    with start_sim_arm(pose="home", table_z=0.10) as (arm, emu):
+        assert arm.guard.table_z == 0.10
+        n_goals = len(emu.goal_log)
+        with pytest.raises(LimitError, match="below the table plane z=0.100"):
+            arm.move(q)
+        assert len(emu.goal_log) == n_goals
+    GoalGuard.for_px150(TABLE, table_z=0.0).check(q)
+
+
+def test_a_guard_without_kinematics_refuses_to_move():
+    guard = GoalGuard(TABLE, points_fn=None)
+    with start_sim_arm(guard=guard) as (arm, emu):
+        n_goals = len(emu.goal_log)
+        with pytest.raises(GuardUnavailable, match="refusing to move"):
+            arm.home()
+        assert len(emu.goal_log) == n_goals
 
 
 # ---------------------------------------------------------------------------------------------

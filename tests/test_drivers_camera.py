@@ -17,13 +17,9 @@ import pytest
 rs = pytest.importorskip("pyrealsense2")
 
 from vinejax.camera_model import CameraSetup, Intrinsics  # noqa: E402
-from vinejax.drivers.camera import (  # noqa: E402
-    RealSenseCamera,
-    SimTrussCamera,
-    deproject_pixel,
-    nominal_px_per_mm,
-    plane_depth,
-)
+from vinejax.camera_model import nominal_px_per_mm  # noqa: E402
+from vinejax.drivers.realsense import RealSenseCamera, deproject_pixel  # noqa: E402
+from vinejax.sim.camera import SimTrussCamera  # noqa: E402
 from vinejax.errors import CameraError  # noqa: E402
 
 W, H = 320, 240
@@ -189,10 +185,10 @@ def test_sim_camera_depth_matches_calibration():
     setup = CameraSetup.load()
     cam = SimTrussCamera(setup, source=lambda k: _fake_truss(setup, k), stop_after=2)
     T = setup.T_base_cam
-    cam_height = T[2, 3] - setup.extra["table_height_m"]
-    ped_h = setup.extra["peduncle_height_m"]
+    cam_height = T[2, 3] - setup.table_height_m
+    ped_h = setup.peduncle_z_m
     # Straight-down camera: the plane z = h is at depth (camera height - h) everywhere.
-    np.testing.assert_allclose(plane_depth(setup, 0.0), cam_height, rtol=1e-6)
+    np.testing.assert_allclose(setup.plane_depth(0.0), cam_height, rtol=1e-6)
     assert nominal_px_per_mm(setup) == pytest.approx(910.0 / ((T[2, 3] - ped_h) * 1000.0))
     frame = cam.get_frame()
     truss = cam.last_truss

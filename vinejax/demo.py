@@ -75,7 +75,7 @@ def run(seed: int | None = None, setup_path: str | Path | None = None) -> DemoRe
 
     from vinejax.camera_model import CameraSetup
     from vinejax.control.planner import Planner
-    from vinejax.control.sim import default_scene
+    from vinejax.sim.scenes import default_scene
 
     setup = CameraSetup.load(setup_path)
     frame, truss = default_scene(setup, seed)

@@ -33,12 +33,16 @@ class DriverError(VinejaxError):
 
 
 class ServoFault(DriverError):
-    """A servo reported a hardware error (overload, overheating, ...) or an alert bit."""
+    """A servo reported a hardware error or did not answer properly.
 
-    def __init__(self, servo_id: int, joint: str, reason: str):
+    ``hardware_bits`` is the servo's Hardware Error Status (address 70; 0 when the fault is a
+    communication error: no status packet, corrupt packets, a refused write)."""
+
+    def __init__(self, servo_id: int, joint: str, reason: str, hardware_bits: int = 0):
         self.servo_id = servo_id
         self.joint = joint
         self.reason = reason
+        self.hardware_bits = int(hardware_bits)
         super().__init__(f"servo {servo_id} ({joint}): {reason}")
 
 

@@ -132,7 +132,7 @@ def _check_distinct(args, samples_out: Path) -> None:
 def _record_real(fk, setup, samples_out: Path, args):
     from vinejax.calibration.routine import record_samples
     from vinejax.drivers.arm import PincherArm
-    from vinejax.drivers.camera import RealSenseCamera
+    from vinejax.drivers.realsense import RealSenseCamera
 
     camera = RealSenseCamera(args.camera or None)
     try:
@@ -155,7 +155,7 @@ def _record_sim(fk, setup, samples_out: Path, args):
     from vinejax.calibration.render import SimMarkerCamera
     from vinejax.calibration.routine import record_samples
     from vinejax.calibration.synthetic import TICK_RAD, random_truth
-    from vinejax.drivers.sim import start_sim_arm
+    from vinejax.sim.arm import start_sim_arm
 
     rng = np.random.default_rng(args.seed)
     truth = random_truth(rng, setup)

@@ -100,7 +100,7 @@ def run_pick(args: argparse.Namespace) -> int:
     try:
         planner = Planner(setup=setup, branch_filter=args.branches)
         if args.sim:
-            from vinejax.control.sim import run_sim
+            from vinejax.sim.run import run_sim
 
             _warm(planner)
             act = ActParams(move_s=args.move_time or 1.0)
@@ -135,7 +135,7 @@ def _print_partial(log: Any) -> None:
 def _run_real(args: argparse.Namespace, planner: Any, log: Any, act: Any, on_attempt: Any) -> Any:
     from vinejax.control.pick_place import PickPlace
     from vinejax.drivers.arm import PincherArm
-    from vinejax.drivers.camera import RealSenseCamera
+    from vinejax.drivers.realsense import RealSenseCamera
     from vinejax.errors import DriverError
 
     try:

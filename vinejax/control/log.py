@@ -2,7 +2,7 @@
 
 An attempt line has ``"event": "attempt"`` and the keys ``trial``, ``time`` (ISO 8601 UTC),
 ``outcome`` (one of :data:`OUTCOMES`), ``reason``, ``timing_ms``, ``features`` (the features JSON
-of DESIGN.md), ``plan`` (grasp 2D and 3D, tool positions and joint targets per stage, IK errors),
+of ``TrussFeatures.to_json``), ``plan`` (grasp 2D and 3D, tool positions and joint targets per stage, IK errors),
 ``motions`` (each executed step: target, reached, largest joint error), ``recovery`` and, in
 simulation, ``truth`` (the true peduncle and junctions) with ``truth_check``. Other lines are run
 events: ``start`` (set-up, mode), ``error`` (a run-level failure with its message),
@@ -23,10 +23,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
+import subprocess
+
 import numpy as np
 
+import vinejax
+from vinejax.control.planner import TOOL_LINK, features_for_grasp, plan_grasp_padded
 from vinejax.errors import InputError, VinejaxError
+from vinejax.evaluate.truth import check_grasp_on_truth
 from vinejax.features import Grasp2D, TrussFeatures
+from vinejax.geometry import GripperParams
+from vinejax.kinematics import load_robot
+from vinejax.paths import REPO_ROOT
 
 #: Attempt outcomes: success, or the paper's failure modes.
 OUTCOMES = ("success", "vision", "planning", "control", "overload")
@@ -34,11 +42,6 @@ OUTCOMES = ("success", "vision", "planning", "control", "overload")
 
 def code_version() -> dict[str, Any]:
     """vinejax's version and, in a git checkout, the commit and whether files were modified."""
-    import subprocess
-
-    import vinejax
-    from vinejax.paths import REPO_ROOT
-
     out: dict[str, Any] = {"vinejax": vinejax.__version__}
     try:
         run = lambda *a: subprocess.run(["git", "-C", str(REPO_ROOT), *a], capture_output=True,  # noqa: E731
@@ -204,8 +207,6 @@ class ReplayReport:
 def _recheck_attempt(rec: dict[str, Any], chain: Any, gripper: Any, tol_m: float,
                      branch_filter: str = "all") -> list[str]:
     """Problems found re-checking one attempt line (empty = consistent)."""
-    from vinejax.control.sim import check_grasp_on_truth
-
     out: list[str] = []
     outcome = rec.get("outcome")
     if outcome not in OUTCOMES:
@@ -220,8 +221,6 @@ def _recheck_attempt(rec: dict[str, Any], chain: Any, gripper: Any, tol_m: float
     logged_grasp = plan.get("grasp")
     # planning stage: the grasp re-planned from the logged features is the logged grasp
     if feats is not None and feats.status == "ok" and logged_grasp is not None and gripper is not None:
-        from vinejax.control.planner import features_for_grasp, plan_grasp_padded
-
         g = plan_grasp_padded(features_for_grasp(feats, branch_filter), gripper)
         lg = Grasp2D.from_json(logged_grasp)
         if g.found != lg.found:
@@ -273,10 +272,6 @@ def replay(path: str | Path, *, check: bool = True) -> ReplayReport:
     tol = 0.004
     branch_filter = "all"
     if check:
-        from vinejax.control.planner import TOOL_LINK
-        from vinejax.geometry import GripperParams
-        from vinejax.kinematics import load_robot
-
         chain = load_robot().chain(TOOL_LINK)
         gripper = GripperParams.default()
         start = next((r for r in records if r.get("event") == "start"), {})

@@ -8,9 +8,10 @@ features or camera frame; in simulation also a grasp off the true peduncle), ``p
 grasp, or a target out of reach or refused by the driver's limit check before anything moved),
 ``control`` (a motion did not reach its target within tolerance, or the bus stopped answering) or
 ``overload`` (a servo reported a hardware error). After ``control`` / ``overload`` the arm is
-recovered (reboot the faulted servos, open, home) before the next attempt. Ctrl-C stops the run
-leaving the arm holding its pose (torque on) when it holds a truss, else moving it to sleep; it is
-never left limp in mid-air.
+recovered (reboot the faulted servos, open, home) before the next attempt. Ctrl-C (SIGINT) or
+SIGTERM stops the run leaving the arm holding its pose (torque on) when it holds a truss, else
+moving it to sleep (holding where it is when the guard refuses the sleep pose); it is never left
+limp in mid-air, and an ``interrupted`` event is logged.
 """
 
 from __future__ import annotations
@@ -63,33 +64,61 @@ class ActParams:
     tol_rad: float = 0.05
 
 
-#: Words of a ServoFault's reason that mean a hardware error of the servo (the paper's
-#: "overload" failure); other faults (no status packet, CRC) are communication errors.
-HARDWARE_WORDS = ("overload", "overheat", "hardware error", "electrical", "encoder", "voltage", "alert")
-
-
 def is_hardware_fault(e: ServoFault) -> bool:
-    """Whether a ServoFault is a servo hardware error (vs a servo that did not answer)."""
-    return any(w in e.reason.lower() for w in HARDWARE_WORDS)
+    """Whether a ServoFault is a servo hardware error (its Hardware Error Status is non-zero: the
+    paper's "overload" failure) rather than a communication error (no or corrupt status packet)."""
+    return e.hardware_bits != 0
 
 
 class RunAborted(Exception):
     """The run cannot go on (camera gone, arm does not recover); the message says why."""
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM arrived during a run; handled exactly like Ctrl-C (a KeyboardInterrupt)."""
+
+
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def _raise_terminated(signum: int, frame: Any) -> None:
+    raise Terminated(f"signal {signal.Signals(signum).name}")
+
+
+@contextmanager
+def _sigterm_as_interrupt():
+    """While a run goes on, SIGTERM raises :class:`Terminated` (a KeyboardInterrupt)."""
+    try:
+        old = signal.signal(signal.SIGTERM, _raise_terminated)
+    except ValueError:  # not the main thread: signals cannot be handled here
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 @contextmanager
 def _no_sigint():
-    """Defer Ctrl-C while the arm is being made safe (a second Ctrl-C must not leave it limp)."""
-    pending = []
+    """Defer Ctrl-C and SIGTERM while the arm is being made safe (a second Ctrl-C must not leave
+    it limp); a signal that arrived meanwhile is re-raised (KeyboardInterrupt / Terminated) when
+    the block ends."""
+    pending: list[int] = []
     try:
-        old = signal.signal(signal.SIGINT, lambda *a: pending.append(a))
+        old = {s: signal.signal(s, lambda signum, _f: pending.append(signum)) for s in _STOP_SIGNALS}
     except ValueError:  # not the main thread: nothing to defer
         yield
         return
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, old)
+        for s, handler in old.items():
+            signal.signal(s, handler)
+    if pending:
+        if pending[0] == signal.SIGTERM:
+            raise Terminated("signal SIGTERM (deferred while the arm was made safe)")
+        raise KeyboardInterrupt
 
 
 class PickPlace:
@@ -104,17 +133,23 @@ class PickPlace:
         judge: ``(PlanResult) -> (ok, record dict)`` run after a complete plan; in simulation the
             check against the synthetic truth. A failed judgement makes the outcome ``vision``.
         before_attempt: ``(trial) -> None`` called before each attempt (simulation: fault injection).
+        judge_motion: ``(attempt record) -> (ok, reason)`` run after a sequence that completed; in
+            simulation the 3D check (table contact, fingertip heights). A failed judgement makes
+            the outcome ``control``.
     """
 
     def __init__(self, arm: Any, camera: Any, planner: Planner, *, log: PickLog | None = None,
                  act: ActParams | None = None,
                  judge: Callable[[PlanResult], tuple[bool, dict[str, Any]]] | None = None,
-                 before_attempt: Callable[[int], None] | None = None):
+                 before_attempt: Callable[[int], None] | None = None,
+                 judge_motion: Callable[[dict[str, Any]], tuple[bool, str]] | None = None):
         self.arm, self.camera, self.planner = arm, camera, planner
         self.log = log if log is not None else PickLog(None)
         self.act = act if act is not None else ActParams()
         self.judge = judge
         self.before_attempt = before_attempt
+        self.judge_motion = judge_motion
+        self.safe_state = ""  # what the last make-safe step left the arm doing
         self.holding = False  # gripper closed on a truss (between "close" and "release")
 
     # -- one attempt ------------------------------------------------------------------------
@@ -160,6 +195,10 @@ class PickPlace:
             t0 = time.perf_counter()
             outcome, reason = self._execute(plan, rec["motions"])
             rec["timing_ms"]["motion"] = (time.perf_counter() - t0) * 1e3
+            if outcome == "success" and self.judge_motion is not None:
+                moved_ok, why = self.judge_motion(rec)
+                if not moved_ok:
+                    outcome, reason = "control", why
             if outcome in ("control", "overload") or (outcome == "planning" and reason.startswith("refused")):
                 rec["recovery"] = self.recover()
             if outcome == "success" and not judged_ok:
@@ -172,10 +211,14 @@ class PickPlace:
                 self._make_safe()
                 raise RunAborted(f"the arm did not recover after trial {trial}: {rec['recovery']['error']}")
             return rec
-        except KeyboardInterrupt:
-            left = self._interrupt_safe()
+        except KeyboardInterrupt as e:
+            try:
+                left = self._interrupt_safe()
+            except KeyboardInterrupt:  # signalled again while making safe: deferred until safe
+                left = self.safe_state
             self.log.event("interrupted", trial=trial, arm=left, motions=rec["motions"],
-                           outcome_so_far=rec["outcome"])
+                           outcome_so_far=rec["outcome"],
+                           signal="SIGTERM" if isinstance(e, Terminated) else "SIGINT")
             raise
 
     def _finish(self, rec: dict[str, Any], t_start: float) -> dict[str, Any]:
@@ -254,15 +297,27 @@ class PickPlace:
         return {"ok": False, "steps": steps, "error": error}
 
     def _make_safe(self) -> str:
-        """Leave the arm at rest: sleep pose (torque stays on). Returns what was done."""
+        """Leave the arm at rest: sleep pose, or holding where it is while it holds a truss or
+        when the goal guard refuses the sleep pose (torque stays on). Returns what was done (also
+        in :attr:`safe_state`); a Ctrl-C / SIGTERM meanwhile is re-raised afterwards."""
         with _no_sigint():
-            try:
-                if self.holding:
-                    return self._hold()
-                self.arm.sleep()
-                return "sleep"
-            except DriverError as e:
-                return f"could not move to sleep ({e})"
+            self.safe_state = self._rest_or_hold()
+        return self.safe_state
+
+    def _rest_or_hold(self) -> str:
+        try:
+            if self.holding:
+                return self._hold()
+            self.arm.sleep()
+            return "sleep"
+        except LimitError as e:
+            return f"holding its pose: the sleep pose is refused ({e})"
+        except DriverError as e:
+            return f"could not move to sleep ({e})"
+
+    def rest(self) -> str:
+        """After a run: move to sleep, or keep holding where the guard refuses it."""
+        return self._make_safe()
 
     def _hold(self) -> str:
         state = self.arm.read_state()
@@ -287,6 +342,10 @@ class PickPlace:
         """
         if trials < 1:
             raise InputError(f"--trials must be at least 1, got {trials}")
+        with _sigterm_as_interrupt():
+            return self._run(trials, on_attempt)
+
+    def _run(self, trials: int, on_attempt: Callable[[dict[str, Any]], None] | None) -> Summary:
         self.log.event("start", trials=trials, version=code_version(), gripper=asdict(self.planner.gripper),
                        ik_pos_tol_m=self.planner.motion.ik_pos_tol_m, stages=list(STAGES),
                        branch_filter=getattr(self.planner, "branch_filter", "all"),

@@ -18,23 +18,27 @@ from typing import Any
 import numpy as np
 
 from vinejax.camera_model import CameraSetup
-from vinejax.drivers.camera import nominal_px_per_mm
+from vinejax.drivers.safety import TOOL_LINK, fingertip_beyond_tool_m
 from vinejax.errors import InputError, LimitError
 from vinejax.features import Grasp2D, TrussFeatures
+from vinejax.geometry import GripperParams, pack_features, plan_batch, plan_winners
+from vinejax.geometry.lift import lift_grasp, roll_for_closing_angle
+from vinejax.geometry.plan import grasp_from_winners
+from vinejax.geometry.toy import random_truss
+from vinejax.geometry.winners import warm_winners
+from vinejax.kinematics import load_robot, solve_ik
+from vinejax.synth import generate_truss
+from vinejax.vision import detect
 
 #: The motion targets a plan gives joint angles for, in the order they are executed.
 STAGES = ("pre_grasp", "grasp", "lift", "place", "pre_place")
-#: The tool of the PincherX 150 whose pose the grasp fixes (between the finger tips).
-TOOL_LINK = "px150/ee_gripper_link"
-#: How far the fingertips reach below the tool point ``ee_gripper_link`` when the tool points
-#: down: the finger boxes of px150.urdf end 40 mm below ``fingers_link``, the tool point is
-#: 27.575 mm below it, so 12.4 mm.
-FINGERTIP_BELOW_TOOL_M = 0.040 - 0.027575
 #: Padded sizes of the grasp core's batch (tomatoes N, junctions J, stem segments S) and its
 #: candidate count: one compiled shape for every ordinary truss (the core's own buckets would
 #: compile a new shape for a truss with more tomatoes or a longer stem).
 GRASP_PAD = {"N": 16, "J": 16, "S": 256}
 GRASP_CANDIDATES = 512
+#: Seed of the synthetic truss :meth:`Planner.warmup` plans on when given no image.
+WARMUP_SEED = 3
 
 
 def plan_grasp_padded(features: TrussFeatures, gripper: Any = None) -> Grasp2D:
@@ -50,9 +54,6 @@ def plan_grasp_padded(features: TrussFeatures, gripper: Any = None) -> Grasp2D:
     Returns:
         :class:`Grasp2D` (px; closing angle rad); ``found=False`` with the core's reason.
     """
-    from vinejax.geometry import GripperParams, plan_winners
-    from vinejax.geometry.plan import grasp_from_winners
-
     g = gripper if gripper is not None else GripperParams.default()
     won = plan_winners(_pack_padded(features), g, rescore_full_size=True)      # NumPy out
     grasp = grasp_from_winners(won, 0, float(features.px_per_mm))
@@ -64,16 +65,11 @@ def plan_grasp_padded(features: TrussFeatures, gripper: Any = None) -> Grasp2D:
 def warm_grasp_core(features: TrussFeatures, gripper: Any = None) -> None:
     """Compile every shape :func:`plan_grasp_padded` can run (the winners-only passes and the
     full scorer they fall back to, at the fixed padded sizes)."""
-    from vinejax.geometry import GripperParams
-    from vinejax.geometry.winners import warm_winners
-
     warm_winners(_pack_padded(features), gripper if gripper is not None else GripperParams.default())
 
 
 def _pack_padded(features: TrussFeatures):
     """One truss as a ``TrussBatch`` at the fixed sizes :data:`GRASP_PAD` / :data:`GRASP_CANDIDATES`."""
-    from vinejax.geometry import pack_features
-
     return pack_features([features], min_sizes=GRASP_PAD, n_candidates=GRASP_CANDIDATES)
 
 
@@ -83,7 +79,8 @@ class MotionParams:
 
     Attributes:
         approach_m: height of the pre-grasp above the grasp (straight down onto the stem).
-        place_m: where the grasped peduncle is put down, ``(3,)``; beside the belt, in reach.
+        place_m: where the grasped peduncle is put down, ``(3,)``: base-frame x, y and the height
+            above the table plane; beside the belt, in reach.
         retreat_m: height of the pre-place pose above the place pose.
         depth_window_px: half-size of the window where the depth of the grasp pixel is read.
         height_range_m: accepted grasp heights above the table from depth; outside, the set-up's
@@ -92,7 +89,7 @@ class MotionParams:
         tool_above_stem_m: height of the tool point above the peduncle's centre line at the
             grasp; None = derived from the gripper so that the fingertips reach exactly
             ``finger_depth_mm`` below the stem's underside, the depth the grasp core's clearance
-            test assumes (``FINGERTIP_BELOW_TOOL_M - stem_width/2 - finger_depth`` = 7.4 mm).
+            test assumes (fingertip offset from the URDF − stem_width/2 − finger_depth = 7.4 mm).
     """
 
     approach_m: float = 0.06
@@ -194,16 +191,12 @@ def features_for_grasp(features: TrussFeatures, branch_filter: str = "all") -> T
     if branch_filter == "all":
         return features
     if branch_filter == "attached":
-        from dataclasses import replace
-
         return replace(features, branches=attached_branches(features))
     raise InputError(f"branch filter must be one of {', '.join(BRANCH_FILTERS)}, got {branch_filter!r}")
 
 
 def grasp_candidates(features: TrussFeatures, gripper: Any = None) -> tuple[np.ndarray, np.ndarray]:
     """The feasible grasp candidates of a truss (for drawing): ``(xy (M, 2) px, angle (M,) rad)``."""
-    from vinejax.geometry import GripperParams, pack_features, plan_batch
-
     g = gripper if gripper is not None else GripperParams.default()
     res = plan_batch(pack_features([features], min_sizes=GRASP_PAD, n_candidates=GRASP_CANDIDATES), g)
     ok = np.asarray(res.feasible[0], bool)
@@ -229,22 +222,20 @@ class Planner:
         if branch_filter not in BRANCH_FILTERS:
             raise InputError(f"branch filter must be one of {', '.join(BRANCH_FILTERS)}, got {branch_filter!r}")
         self.branch_filter = branch_filter
-        from vinejax.geometry import GripperParams
-        from vinejax.kinematics import load_robot
-
         self.robot = robot if robot is not None else load_robot()
         self.chain = self.robot.chain(TOOL_LINK)
         self.joint_names = tuple(self.chain.joint_names)
         self.setup = setup if setup is not None else CameraSetup.load()
         self.gripper = gripper if gripper is not None else GripperParams.default()
         self.motion = motion if motion is not None else MotionParams()
-        self.px_per_mm = float(px_per_mm) if px_per_mm is not None else nominal_px_per_mm(self.setup)
+        self.px_per_mm = float(px_per_mm) if px_per_mm is not None else self.setup.px_per_mm()
         self.vision_params = vision_params
-        self.table_height_m = float(self.setup.extra.get("table_height_m", 0.0))
-        self.peduncle_height_m = float(self.setup.extra.get("peduncle_height_m", 0.035))
+        #: Fingertip reach past the tool point (m), from the URDF's finger geometry.
+        self.fingertip_beyond_tool_m = fingertip_beyond_tool_m()
         place = np.asarray(self.motion.place_m, float)
         if place.shape != (3,) or not np.all(np.isfinite(place)):
             raise InputError(f"place position must be a finite (x, y, z) in metres, got {self.motion.place_m!r}")
+        place = place + np.array([0.0, 0.0, self.setup.table_height_m])  # place_m z is above the table
         self._place = place
         self._pre_place = place + np.array([0.0, 0.0, self.motion.retreat_m])
         self.warm = False
@@ -252,8 +243,6 @@ class Planner:
     # -- stages -----------------------------------------------------------------------------
     def detect(self, rgb: np.ndarray) -> TrussFeatures:
         """Vision: ``rgb`` RGB uint8 ``(H, W, 3)`` → features (status ``ok`` or a reason)."""
-        from vinejax.vision import detect
-
         return detect(rgb, self.px_per_mm, params=self.vision_params)
 
     def grasp_depth(self, depth: np.ndarray | None, xy: np.ndarray) -> float | None:
@@ -303,8 +292,6 @@ class Planner:
 
     def plan_features(self, features: TrussFeatures, depth: np.ndarray | None = None) -> PlanResult:
         """Plan from features already detected (grasp → lift → IK); see :meth:`plan`."""
-        from vinejax.geometry.lift import lift_grasp
-
         timing: dict[str, float] = {}
         if features.status != "ok":
             return PlanResult(False, "vision", f"vision: {features.status}", features, timing_ms=timing)
@@ -322,11 +309,11 @@ class Planner:
             pose = None
             if depth_at is not None:
                 pose = lift_grasp(grasp, self.setup, depth_m=depth_at, approach_m=self.motion.approach_m)
-                h = float(pose.position[2]) - self.table_height_m
+                h = float(pose.position[2]) - self.setup.table_height_m
                 lo, hi = self.motion.height_range_m
                 source = "depth" if lo <= h <= hi else "nominal"
             if source == "nominal":
-                pose = lift_grasp(grasp, self.setup, grasp_height_m=self.peduncle_height_m,
+                pose = lift_grasp(grasp, self.setup, grasp_height_m=self.setup.peduncle_z_m,
                                   approach_m=self.motion.approach_m)
         except (LimitError, InputError) as e:
             timing["lift"] = (time.perf_counter() - t0) * 1e3
@@ -348,16 +335,13 @@ class Planner:
         g = self.gripper
         up = self.motion.tool_above_stem_m
         if up is None:
-            up = FINGERTIP_BELOW_TOOL_M - 1e-3 * (g.stem_width_mm / 2 + g.finger_depth_mm)
+            up = self.fingertip_beyond_tool_m - 1e-3 * (g.stem_width_mm / 2 + g.finger_depth_mm)
         dz = np.array([0.0, 0.0, up])
         pose.extra["tool_above_stem_m"] = float(up)
         return replace(pose, position=pose.position + dz, pre_grasp=pose.pre_grasp + dz,
                        lift=pose.lift + dz)
 
     def _solve_targets(self, features: TrussFeatures, grasp: Grasp2D, pose: Any) -> PlanResult:
-        from vinejax.geometry.lift import roll_for_closing_angle
-        from vinejax.kinematics import solve_ik
-
         positions = np.stack([np.asarray(pose.pre_grasp, float), np.asarray(pose.position, float),
                               np.asarray(pose.lift, float), self._place, self._pre_place])
         if not np.all(np.isfinite(positions)):
@@ -395,18 +379,16 @@ class Planner:
         only when a first pass fails), and plans with and without depth.
 
         Args:
-            rgb / depth: an image to plan on (default: the demo's synthetic truss with its depth).
+            rgb / depth: an image to plan on (default: a synthetic truss at the set-up's image
+                size and scale, with the table plane's depth).
         """
         if rgb is None:
-            from vinejax.control.sim import default_scene
-
-            frame, _ = default_scene(self.setup)
-            rgb, depth = frame.rgb, frame.depth_m
+            intr = self.setup.intrinsics
+            rgb = generate_truss(WARMUP_SEED, width=intr.width, height=intr.height, px_per_mm=self.px_per_mm).image
+            depth = self.setup.plane_depth(self.setup.table_height_m)
         t0 = time.perf_counter()
         self.plan(rgb, depth)
         cold = (time.perf_counter() - t0) * 1e3
-        from vinejax.geometry.toy import random_truss
-
         warm_grasp_core(random_truss(0), self.gripper)   # any truss: the padded shapes are fixed
         self._compile_ik()
         self.plan(rgb, None)
@@ -415,8 +397,6 @@ class Planner:
 
     def _compile_ik(self) -> None:
         """Both IK passes at the batch size of :data:`STAGES` (one target out of reach)."""
-        from vinejax.kinematics import solve_ik
-
         n = len(STAGES)
         pos = np.tile(np.array([[0.2, 0.0, 0.1]], np.float32), (n, 1))
         pos[-1] = (0.6, 0.0, 0.1)

@@ -1,6 +1,6 @@
 """The PincherX 150 over dynamixel-sdk (Protocol 2.0): connect, move, read state, gripper, faults.
 
-    arm = PincherArm.connect("/dev/ttyUSB0")      # or the emulator's pty (vinejax.drivers.sim)
+    arm = PincherArm.connect("/dev/ttyUSB0")      # or the emulator's pty (vinejax.sim.arm)
     arm.move([0.0, -0.3, 0.4, 0.2, 0.0], duration_s=1.5)   # one Sync Write; True if reached
     s = arm.read_state()                            # one Sync Read: position/velocity/load (5,)
     arm.close_gripper(); arm.open_gripper()
@@ -29,38 +29,24 @@ from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, GroupS
 
 from vinejax.checks import float_array
 from vinejax.drivers import protocol as P
-from vinejax.drivers.safety import GoalGuard
+from vinejax.drivers.safety import GoalGuard, GuardUnavailable
 from vinejax.drivers.servos import ServoSpec, ServoTable
-from vinejax.errors import DriverError, InputError, LimitError, ServoFault
+from vinejax.drivers.xl430 import (ADDR_DRIVE_MODE, ADDR_GOAL_POSITION, ADDR_GOAL_PWM, ADDR_HARDWARE_ERROR, ADDR_HOMING_OFFSET,
+                                   ADDR_MAX_POSITION, ADDR_MIN_POSITION, ADDR_MOVING_STATUS,
+                                   ADDR_OPERATING_MODE, ADDR_PRESENT_LOAD, ADDR_PRESENT_POSITION,
+                                   ADDR_PRESENT_VOLTAGE, ADDR_PROFILE_ACCELERATION, ADDR_RETURN_DELAY,
+                                   ADDR_SECONDARY_ID, ADDR_STATUS_RETURN_LEVEL, ADDR_TORQUE_ENABLE,
+                                   ADDR_VELOCITY_LIMIT, MAX_TIME_PROFILE_MS, RPM_UNIT, STATUS_RETURN_ALL)
+from vinejax.errors import DriverError, InputError, LimitError, RobotModelError, ServoFault
 
 log = logging.getLogger(__name__)
 
-# Control table addresses (XL430-W250)
-ADDR_RETURN_DELAY = 9
-ADDR_DRIVE_MODE = 10
-ADDR_OPERATING_MODE = 11
-ADDR_SECONDARY_ID = 12
-ADDR_HOMING_OFFSET = 20
-ADDR_VELOCITY_LIMIT = 44
-ADDR_MAX_POSITION = 48
-ADDR_MIN_POSITION = 52
-ADDR_TORQUE_ENABLE = 64
-ADDR_HARDWARE_ERROR = 70
-ADDR_GOAL_PWM = 100
-ADDR_PROFILE_ACCELERATION = 108
-ADDR_GOAL_POSITION = 116
-ADDR_MOVING_STATUS = 123
-ADDR_PRESENT_LOAD = 126
-ADDR_PRESENT_POSITION = 132
-ADDR_PRESENT_VOLTAGE = 144
 STATE_LENGTH = 12  # load 126/2, velocity 128/4, position 132/4
 MOVE_LENGTH = 12  # profile acceleration 108/4, profile velocity 112/4, goal position 116/4
 
-RPM_UNIT = 0.229  # rev/min per Present Velocity unit
 #: Pauses between the tries of a transaction that failed (a busy host can miss the SDK's ~34 ms
 #: reply window once or twice; a servo that is really gone fails all of them).
 RETRY_PAUSES_S = (0.005, 0.02, 0.05)
-MAX_PROFILE_MS = 32767
 # Opening the PWM-driven gripper to a width (open_gripper(finger_m=...)).
 _GRIPPER_LEAD_TICKS = 60  # the full-PWM pass stops 5.3° short of the width ...
 _GRIPPER_TOL_TICKS = 4  # ... and the fine passes aim within 0.35° (about 0.1 mm of finger)
@@ -196,7 +182,7 @@ class PincherArm:
     @classmethod
     def connect(cls, port: str, baud: int = 1_000_000, *, table: ServoTable | None = None,
                 table_z: float = 0.0, clearance_m: float = 0.005, configure: bool = True,
-                torque_on: bool = True) -> "PincherArm":
+                torque_on: bool = True, guard: GoalGuard | None = None) -> "PincherArm":
         """Open ``port``, ping all servos and (``configure``) bring them into the driver's set-up.
 
         Set-up: servos whose EEPROM differs from servos.json (return delay, drive mode with the
@@ -207,11 +193,17 @@ class PincherArm:
         their master reads. An arm that is already set up is not touched (no torque drop). Then
         (``torque_on``) every servo holds its present position.
 
-        ``table_z``/``clearance_m``: the table plane in the base frame and the margin the fingertip,
-        tool and wrist keep above it. Raises DriverError (port, no answer, wrong model) or ServoFault.
+        ``table_z``/``clearance_m``: the table plane (base-frame z, m) and the margin every part of
+        the arm's URDF collision model keeps above it (``guard``: a ready goal guard instead).
+        Raises DriverError (port, no answer, wrong model), GuardUnavailable (no robot model to
+        check goals with: the arm would not move) or ServoFault.
         """
         table = table or ServoTable.load()
-        guard = GoalGuard(table, table_z=table_z, clearance_m=clearance_m)
+        if guard is None:
+            try:
+                guard = GoalGuard.for_px150(table, table_z=table_z, clearance_m=clearance_m)
+            except RobotModelError as e:
+                raise GuardUnavailable(f"cannot check goals against the robot model ({e}); refusing to move") from None
         guard.warm_up()  # compile the FK now, not in the middle of the first move
         handler = open_port(port, baud)
         arm = cls(handler, table, guard, port, baud)
@@ -268,8 +260,8 @@ class PincherArm:
         run under ``self._lock``, so clearing the mark before each one is safe."""
         self._port.is_using = False
 
-    def _fault(self, servo_id: int, reason: str) -> ServoFault:
-        return ServoFault(servo_id, self.table.joint_of(servo_id), reason)
+    def _fault(self, servo_id: int, reason: str, hardware_bits: int = 0) -> ServoFault:
+        return ServoFault(servo_id, self.table.joint_of(servo_id), reason, hardware_bits)
 
     def _read(self, servo_id: int, addr: int, size: int) -> bytes:
         """READ, tried up to 3 times; ServoFault on failure or a status error."""
@@ -513,7 +505,7 @@ class PincherArm:
             for sid in ids:
                 bits = data[sid][0]
                 if bits:
-                    out.append(self._fault(sid, self._hardware_reason(sid, bits)))
+                    out.append(self._fault(sid, self._hardware_reason(sid, bits), bits))
             return out
 
     def _hardware_reason(self, sid: int, bits: int) -> str:
@@ -531,7 +523,8 @@ class PincherArm:
         if faults:
             if len(faults) > 1:
                 others = ", ".join(f"{f.servo_id} ({f.joint}): {f.reason}" for f in faults[1:])
-                raise ServoFault(faults[0].servo_id, faults[0].joint, f"{faults[0].reason}; also {others}")
+                raise ServoFault(faults[0].servo_id, faults[0].joint, f"{faults[0].reason}; also {others}",
+                                 faults[0].hardware_bits)
             raise faults[0]
 
     def _reboot_one(self, sid: int) -> None:
@@ -590,7 +583,7 @@ class PincherArm:
             if alerted:
                 sid = alerted[0]
                 bits = self._read_value(sid, ADDR_HARDWARE_ERROR, 1)
-                raise self._fault(sid, self._hardware_reason(sid, bits))
+                raise self._fault(sid, self._hardware_reason(sid, bits), bits)
             load = np.empty(6)
             vel = np.empty(6)
             ticks = np.empty(6, dtype=np.int64)
@@ -633,8 +626,8 @@ class PincherArm:
         False if that did not happen within ``duration + timeout_s``; ServoFault on a hardware error.
         Without ``wait`` returns True once the goal is sent.
         """
-        if not (np.isfinite(duration_s) and 0 < duration_s <= MAX_PROFILE_MS / 1000):
-            raise InputError(f"move duration must be in (0, {MAX_PROFILE_MS / 1000}] s, got {duration_s}")
+        if not (np.isfinite(duration_s) and 0 < duration_s <= MAX_TIME_PROFILE_MS / 1000):
+            raise InputError(f"move duration must be in (0, {MAX_TIME_PROFILE_MS / 1000}] s, got {duration_s}")
         if not 0 <= accel_fraction <= 0.5:
             raise InputError(f"accel_fraction must be in [0, 0.5], got {accel_fraction}")
         q = self.guard.as_goal(q)
@@ -647,7 +640,7 @@ class PincherArm:
             peak = float(np.max(np.abs(q - now.position))) / (duration_s * (1 - accel_fraction))
             if peak > speed_limit:
                 duration_s = float(np.max(np.abs(q - now.position))) / (speed_limit * (1 - accel_fraction)) * 1.02
-                duration_s = min(duration_s, MAX_PROFILE_MS / 1000)
+                duration_s = min(duration_s, MAX_TIME_PROFILE_MS / 1000)
             vel_ms = int(round(duration_s * 1000))
             acc_ms = int(round(vel_ms * accel_fraction))
             ticks = self.table.rad_to_ticks(q)
@@ -710,7 +703,7 @@ class PincherArm:
         alert = self._write(self._grip.id, ADDR_GOAL_PWM, int(pwm), 2)
         if alert:
             bits = self._read_value(self._grip.id, ADDR_HARDWARE_ERROR, 1)
-            raise self._fault(self._grip.id, self._hardware_reason(self._grip.id, bits))
+            raise self._fault(self._grip.id, self._hardware_reason(self._grip.id, bits), bits)
 
     def _run_gripper(self, pwm: int, timeout_s: float, stop_ticks: int | None = None) -> float:
         """Drive the gripper by PWM until ``stop_ticks`` (default: the finger limit in the

@@ -29,7 +29,7 @@ def _port(args) -> Iterator[str]:
     if not args.sim:
         yield args.port
         return
-    from vinejax.drivers.emulator import ServoChainEmulator
+    from vinejax.sim.emulator import ServoChainEmulator
 
     emu = ServoChainEmulator.px150(configured=True)
     try:

@@ -1,6 +1,6 @@
-"""Cameras: an Intel RealSense D435 (live or a recording) and a simulated camera over synthetic trusses.
+"""The Intel RealSense D435 camera (live or a recording) over pyrealsense2.
 
-Both serve :class:`Frame` objects: an RGB colour image, a depth image in metres ALIGNED to the
+It serves :class:`Frame` objects: an RGB colour image, a depth image in metres ALIGNED to the
 colour image (pixel ``(x, y)`` of ``depth_m`` is the depth of colour pixel ``(x, y)``; 0 = no
 depth), and the colour intrinsics. Depth is the z coordinate in the colour camera's optical frame
 (OpenCV convention: z forward, x right, y down), as RealSense defines it.
@@ -17,18 +17,14 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-from vinejax.camera_model import CameraSetup, Intrinsics
+from vinejax.camera_model import Intrinsics
 from vinejax.errors import CameraError, InputError
-
-if TYPE_CHECKING:  # pragma: no cover
-    from vinejax.synth import SynthTruss
 
 #: Colour and depth stream size and rate requested from a live D435.
 D435_SIZE = (1280, 720)
@@ -317,116 +313,3 @@ def write_recording(path: str | Path, frames: list[Frame], *, depth_scale: float
 
         gc.collect()
     return path
-
-
-def plane_depth(setup: CameraSetup, height_m: float) -> np.ndarray:
-    """Depth image of the horizontal base-frame plane ``z = height_m`` as the camera sees it.
-
-    Returns:
-        float32 ``(H, W)`` optical-frame z in metres per pixel (0 where the ray misses the plane).
-    """
-    intr = setup.intrinsics
-    u, v = np.meshgrid(np.arange(intr.width, dtype=float), np.arange(intr.height, dtype=float))
-    rays = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)], -1)  # z = 1
-    R, t = setup.T_base_cam[:3, :3], setup.T_base_cam[:3, 3]
-    rz = rays @ R[2]  # base-frame z change per unit of optical z
-    with np.errstate(divide="ignore", invalid="ignore"):
-        depth = (height_m - t[2]) / rz
-    return np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
-
-
-def nominal_px_per_mm(setup: CameraSetup, height_m: float | None = None) -> float:
-    """Image scale (px/mm) at the principal point on the plane ``z = height_m`` (default: the peduncle height)."""
-    h = float(setup.extra.get("peduncle_height_m", 0.0)) if height_m is None else float(height_m)
-    intr = setup.intrinsics
-    z = plane_depth_at(setup, (intr.cx, intr.cy), h)
-    if not z > 0:
-        raise InputError("set-up: the camera does not see the table plane at its principal point")
-    return float(0.5 * (intr.fx + intr.fy) / (z * 1000.0))
-
-
-def plane_depth_at(setup: CameraSetup, xy: Any, height_m: float) -> float:
-    """Depth (m) of the plane ``z = height_m`` at one pixel ``xy`` (0 if the ray misses it)."""
-    intr = setup.intrinsics
-    ray = np.array([(xy[0] - intr.cx) / intr.fx, (xy[1] - intr.cy) / intr.fy, 1.0])
-    rz = float(ray @ setup.T_base_cam[2, :3])
-    if abs(rz) < 1e-12:
-        return 0.0
-    d = (height_m - setup.T_base_cam[2, 3]) / rz
-    return float(d) if d > 0 else 0.0
-
-
-class SimTrussCamera:
-    """A camera that serves synthetic truss images (engineer SYNTH's generator) for ``--sim`` and tests.
-
-    Frame ``k`` shows ``source(k)``; its depth is the table plane of the set-up (``table_height_m``),
-    with the truss (stem and tomatoes) as a flat layer at ``peduncle_height_m`` — consistent with
-    ``T_base_cam`` and the intrinsics, so that lifting a grasp pixel with that depth lands on the
-    peduncle. The served truss (with its ground truth) is kept in :attr:`last_truss`.
-
-    Args:
-        setup: camera set-up (default ``calib/default.json``); the image size is its intrinsics'.
-        source: ``k -> SynthTruss``; default ``generate_truss(seed + k)`` at the set-up's scale.
-        seed: first seed of the default source.
-        stop_after: serve this many frames, then raise CameraError as an unplugged camera does.
-        with_depth: serve depth (False: ``Frame.depth_m`` is None).
-    """
-
-    def __init__(self, setup: CameraSetup | None = None, *,
-                 source: Callable[[int], "SynthTruss"] | None = None, seed: int = 0,
-                 stop_after: int | None = None, with_depth: bool = True):
-        self.setup = setup if setup is not None else CameraSetup.load()
-        self.intrinsics = self.setup.intrinsics
-        self.px_per_mm = nominal_px_per_mm(self.setup)
-        self.seed = int(seed)
-        self._source = source if source is not None else self._default_source
-        self.stop_after = stop_after
-        self.with_depth = with_depth
-        self.table_height_m = float(self.setup.extra.get("table_height_m", 0.0))
-        self.peduncle_height_m = float(self.setup.extra.get("peduncle_height_m", 0.0))
-        self._table = plane_depth(self.setup, self.table_height_m)
-        self._truss_layer = plane_depth(self.setup, self.peduncle_height_m)
-        self.frames_served = 0
-        self.last_truss: "SynthTruss | None" = None
-        self._open = True
-
-    def _default_source(self, k: int) -> "SynthTruss":
-        from vinejax.synth import generate_truss
-
-        return generate_truss(self.seed + k, width=self.intrinsics.width, height=self.intrinsics.height,
-                              px_per_mm=self.px_per_mm)
-
-    def depth_for(self, truss: "SynthTruss") -> np.ndarray:
-        """The depth image (float32 ``(H, W)``, m) served with ``truss``."""
-        on_truss = np.asarray(truss.stem_mask, bool) | np.asarray(truss.tomato_mask, bool)
-        return np.where(on_truss, self._truss_layer, self._table).astype(np.float32)
-
-    def get_frame(self) -> Frame:
-        """The next synthetic frame; CameraError once ``stop_after`` frames were served or after close."""
-        if not self._open:
-            raise CameraError("simulated camera is closed")
-        if self.stop_after is not None and self.frames_served >= self.stop_after:
-            raise CameraError(f"simulated camera: no frame after {self.frames_served} frames (unplugged)")
-        truss = self._source(self.frames_served)
-        rgb = np.asarray(truss.image)
-        h, w = self.intrinsics.height, self.intrinsics.width
-        if rgb.shape != (h, w, 3) or rgb.dtype != np.uint8:
-            raise CameraError(f"simulated camera: truss image is {rgb.shape} {rgb.dtype}, need ({h}, {w}, 3) uint8")
-        self.last_truss = truss
-        depth = self.depth_for(truss) if self.with_depth else None
-        k = self.frames_served
-        self.frames_served += 1
-        return Frame(rgb, depth, self.intrinsics, k, k * 1000.0 / D435_FPS)
-
-    def deproject(self, xy: Any, depth_m: float) -> np.ndarray:
-        """The point at pixel ``xy`` and depth ``depth_m`` (m), ``(3,)`` in the optical frame."""
-        return deproject_pixel(self.intrinsics, xy, depth_m)
-
-    def close(self) -> None:
-        self._open = False
-
-    def __enter__(self) -> "SimTrussCamera":
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()

@@ -16,17 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
+from vinejax.drivers.xl430 import DRIVE_REVERSE, DRIVE_TIME_BASED, OPERATING_MODES
 from vinejax.errors import RobotModelError
 from vinejax.paths import PX150_DIR
 
 SERVOS_JSON = PX150_DIR / "servos.json"
-
-#: Operating Mode register values (address 11).
-OPERATING_MODES = {"current": 0, "velocity": 1, "position": 3, "extended_position": 4, "pwm": 16}
-
-#: Drive Mode bits (address 10).
-DRIVE_REVERSE = 0x01
-DRIVE_TIME_BASED = 0x04
 
 
 @dataclass(frozen=True)

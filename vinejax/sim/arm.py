@@ -1,6 +1,6 @@
 """The emulated PincherX 150: an arm driver connected to a servo-chain emulator on a pty.
 
-    from vinejax.drivers.sim import start_sim_arm
+    from vinejax.sim.arm import start_sim_arm
     with start_sim_arm() as (arm, emu):
         arm.home()
         emu.inject_overload(4)
@@ -14,7 +14,7 @@ from contextlib import contextmanager
 from typing import Iterator
 
 from vinejax.drivers.arm import PincherArm
-from vinejax.drivers.emulator import ServoChainEmulator
+from vinejax.sim.emulator import ServoChainEmulator
 
 
 @contextmanager

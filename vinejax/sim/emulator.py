@@ -35,79 +35,8 @@ from dataclasses import dataclass
 
 from vinejax.drivers import protocol as P
 from vinejax.drivers.servos import ServoTable
+from vinejax.drivers.xl430 import ITEM_AT, ITEMS, ITEMS_BY_ADDRESS, MAX_TIME_PROFILE_MS, OPERATING_MODES, TABLE_SIZE, Item
 
-# --------------------------------------------------------------------------------------------
-# Control table of the XL430-W250 (address, size, name, EEPROM?, writable?, default, min, max, signed)
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Item:
-    addr: int
-    size: int
-    name: str
-    eeprom: bool
-    writable: bool
-    default: int
-    lo: int = 0
-    hi: int = 0
-    signed: bool = False
-
-
-_ITEMS = (
-    Item(0, 2, "model_number", True, False, 1060),
-    Item(2, 4, "model_information", True, False, 0),
-    Item(6, 1, "firmware_version", True, False, 46),
-    Item(7, 1, "id", True, True, 1, 0, 252),
-    Item(8, 1, "baud_rate", True, True, 1, 0, 7),
-    Item(9, 1, "return_delay_time", True, True, 250, 0, 254),
-    Item(10, 1, "drive_mode", True, True, 0, 0, 13),
-    Item(11, 1, "operating_mode", True, True, 3, 0, 16),
-    Item(12, 1, "secondary_id", True, True, 255, 0, 255),
-    Item(13, 1, "protocol_type", True, True, 2, 1, 2),
-    Item(20, 4, "homing_offset", True, True, 0, -1044479, 1044479, True),
-    Item(24, 4, "moving_threshold", True, True, 10, 0, 1023),
-    Item(31, 1, "temperature_limit", True, True, 72, 0, 100),
-    Item(32, 2, "max_voltage_limit", True, True, 140, 60, 140),
-    Item(34, 2, "min_voltage_limit", True, True, 60, 60, 140),
-    Item(36, 2, "pwm_limit", True, True, 885, 0, 885),
-    Item(44, 4, "velocity_limit", True, True, 265, 0, 1023),
-    Item(48, 4, "max_position_limit", True, True, 4095, 0, 4095),
-    Item(52, 4, "min_position_limit", True, True, 0, 0, 4095),
-    Item(63, 1, "shutdown", True, True, 0x34, 0, 255),
-    Item(64, 1, "torque_enable", False, True, 0, 0, 1),
-    Item(65, 1, "led", False, True, 0, 0, 1),
-    Item(68, 1, "status_return_level", False, True, 2, 0, 2),
-    Item(69, 1, "registered_instruction", False, False, 0),
-    Item(70, 1, "hardware_error_status", False, False, 0),
-    Item(76, 2, "velocity_i_gain", False, True, 1000, 0, 16383),
-    Item(78, 2, "velocity_p_gain", False, True, 100, 0, 16383),
-    Item(80, 2, "position_d_gain", False, True, 4000, 0, 16383),
-    Item(82, 2, "position_i_gain", False, True, 0, 0, 16383),
-    Item(84, 2, "position_p_gain", False, True, 640, 0, 16383),
-    Item(88, 2, "feedforward_2nd_gain", False, True, 0, 0, 16383),
-    Item(90, 2, "feedforward_1st_gain", False, True, 0, 0, 16383),
-    Item(98, 1, "bus_watchdog", False, True, 0, 0, 127),
-    Item(100, 2, "goal_pwm", False, True, 0, -885, 885, True),
-    Item(104, 4, "goal_velocity", False, True, 0, -265, 265, True),
-    Item(108, 4, "profile_acceleration", False, True, 0, 0, 32767),
-    Item(112, 4, "profile_velocity", False, True, 0, 0, 32767),
-    Item(116, 4, "goal_position", False, True, 2048, 0, 4095, True),
-    Item(120, 2, "realtime_tick", False, False, 0),
-    Item(122, 1, "moving", False, False, 0),
-    Item(123, 1, "moving_status", False, False, 0),
-    Item(124, 2, "present_pwm", False, False, 0, signed=True),
-    Item(126, 2, "present_load", False, False, 0, signed=True),
-    Item(128, 4, "present_velocity", False, False, 0, signed=True),
-    Item(132, 4, "present_position", False, False, 2048, signed=True),
-    Item(136, 4, "velocity_trajectory", False, False, 0, signed=True),
-    Item(140, 4, "position_trajectory", False, False, 0, signed=True),
-    Item(144, 2, "present_input_voltage", False, False, 120),
-    Item(146, 1, "present_temperature", False, False, 30),
-)
-ITEMS = {it.name: it for it in _ITEMS}
-_ITEM_AT = {it.addr: it for it in _ITEMS}
-TABLE_SIZE = 147
 
 _RPM_UNIT = 0.229  # Present Velocity / Velocity Limit unit, rev/min
 _ACC_UNIT = 214.577  # Profile Acceleration unit in velocity-based mode, rev/min²
@@ -203,7 +132,7 @@ class EmulatedServo:
         self.mount_sign = mount_sign
         self.mount_offset = mount_offset
         self.table = bytearray(TABLE_SIZE)
-        for it in _ITEMS:
+        for it in ITEMS_BY_ADDRESS:
             self._put(it, it.default)
         self._put(ITEMS["id"], servo_id)
         self.goal_theta: float | None = None
@@ -307,7 +236,7 @@ class EmulatedServo:
         updates: list[tuple[Item, int]] = []
         a = addr
         while a < end:
-            it = _ITEM_AT.get(a)
+            it = ITEM_AT.get(a)
             if it is None:
                 return P.ERR_ACCESS  # reserved address or the middle of an item
             if a + it.size > end:
@@ -326,7 +255,7 @@ class EmulatedServo:
             elif it.name == "goal_pwm":
                 hi = self.get("pwm_limit")
                 lo = -hi
-            elif it.name == "operating_mode" and value not in (0, 1, 3, 4, 16):
+            elif it.name == "operating_mode" and value not in OPERATING_MODES.values():
                 return P.ERR_DATA_LIMIT
             if not lo <= value <= hi:
                 return P.ERR_DATA_LIMIT
@@ -365,7 +294,7 @@ class EmulatedServo:
     def reset_ram(self, now: float) -> None:
         """What a REBOOT does: RAM back to defaults, hardware error cleared."""
         self.joint.freeze(now)
-        for it in _ITEMS:
+        for it in ITEMS_BY_ADDRESS:
             if not it.eeprom:
                 self._put(it, it.default)
         self.goal_theta = None
