@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, GroupSyncRead, GroupSyncWrite, PacketHandler, PortHandler
+from dynamixel_sdk.protocol2_packet_handler import (INST_READ, INST_WRITE, PKT_ERROR, PKT_ID, PKT_INSTRUCTION,
+                                                    PKT_LENGTH_H, PKT_LENGTH_L, PKT_PARAMETER0)
 
 from vinejax.checks import float_array
 from vinejax.drivers import protocol as P
@@ -168,12 +170,18 @@ class PincherArm:
         self._sync_faults = GroupSyncRead(handler, self._ph, ADDR_HARDWARE_ERROR, 1)
         for sid in table.ids:
             self._sync_faults.addParam(sid)
+        self._sync_goal = GroupSyncRead(handler, self._ph, ADDR_PROFILE_ACCELERATION, MOVE_LENGTH)
+        for s in self._arm:
+            self._sync_goal.addParam(s.id)
         g = table.gripper
         lo, hi = g.finger_limits_m
         self._grip_closed_ticks = int(table.rad_to_ticks(g.angle_from_finger(lo)))
         self._grip_open_ticks = int(table.rad_to_ticks(g.angle_from_finger(hi)))
         self.gripper_holding = False
         self.configured = True  # False when connect(configure=False) found EEPROM differences
+        #: Why each shadow is not verified to follow its master (empty: all linked); moves are
+        #: refused while it is not empty.
+        self.unlinked_shadows: dict[int, str] = {}
         self._closed = False
 
     # ------------------------------------------------------------------------------------------
@@ -209,6 +217,7 @@ class PincherArm:
         arm = cls(handler, table, guard, port, baud)
         try:
             arm._ping_all()
+            arm._ensure_status_return_level()
             if configure:
                 arm._configure()
             else:
@@ -217,6 +226,7 @@ class PincherArm:
                     arm.configured = False
                     arm._event(None, "not configured", f"EEPROM differs from servos.json on servos {sorted(diffs)}; "
                                "positions of reversed servos may read mirrored until a configuring connect", logging.INFO)
+            arm._verify_shadows()
             if torque_on:
                 arm.torque(True)
         except BaseException:
@@ -263,18 +273,40 @@ class PincherArm:
     def _fault(self, servo_id: int, reason: str, hardware_bits: int = 0) -> ServoFault:
         return ServoFault(servo_id, self.table.joint_of(servo_id), reason, hardware_bits)
 
-    def _read(self, servo_id: int, addr: int, size: int) -> bytes:
-        """READ, tried up to 3 times; ServoFault on failure or a status error."""
+    def _exchange(self, tx: list[int], n_params: int) -> tuple[list[int], int, int]:
+        """Send one instruction packet and take its status packet: ``(params, sdk result, error
+        byte)``. A status packet that does not carry exactly ``n_params`` parameters (the late
+        reply to an earlier request: status packets carry no address) counts as corrupt."""
+        self._free_port()
+        rx, result, error = self._ph.txRxPacket(self._port, tx)
+        if result != COMM_SUCCESS:
+            return [], result, 0
+        if (rx[PKT_LENGTH_L] | rx[PKT_LENGTH_H] << 8) != n_params + 4:  # instruction, error, CRC
+            return [], COMM_RX_CORRUPT, 0
+        return list(rx[PKT_PARAMETER0 + 1: PKT_PARAMETER0 + 1 + n_params]), COMM_SUCCESS, rx[PKT_ERROR]
+
+    def _retry_pause(self, servo_id: int, what: str, attempt: int, result: int, pause: float) -> None:
+        """After a failed try: note it, wait, then drop whatever arrived meanwhile (a late reply)."""
+        self._event(servo_id, "retry", f"{what} try {attempt + 1}: {_result_reason(result)}")
+        time.sleep(pause)
+        self._port.clearPort()
+
+    def _try_read(self, servo_id: int, addr: int, size: int) -> tuple[bytes, int, int]:
+        """READ, tried up to 3 times: ``(data, sdk result, error byte)`` of the last try."""
+        tx = [0] * 14
+        tx[PKT_ID], tx[PKT_LENGTH_L], tx[PKT_LENGTH_H], tx[PKT_INSTRUCTION] = servo_id, 7, 0, INST_READ
+        tx[PKT_PARAMETER0: PKT_PARAMETER0 + 4] = list(P.le_bytes(addr, 2) + P.le_bytes(size, 2))
         result, error, data = COMM_RX_TIMEOUT, 0, []
         for attempt, pause in enumerate(RETRY_PAUSES_S):
-            self._free_port()
-            data, result, error = self._ph.readTxRx(self._port, servo_id, addr, size)
-            if result == COMM_SUCCESS and len(data) != size:
-                result = COMM_RX_CORRUPT  # a late reply to an earlier request of another length
+            data, result, error = self._exchange(tx, size)
             if result == COMM_SUCCESS:
                 break
-            self._event(servo_id, "retry", f"READ {addr}/{size} try {attempt + 1}: {_result_reason(result)}")
-            time.sleep(pause)
+            self._retry_pause(servo_id, f"READ {addr}/{size}", attempt, result, pause)
+        return bytes(data), result, error
+
+    def _read(self, servo_id: int, addr: int, size: int) -> bytes:
+        """READ, tried up to 3 times; ServoFault on failure or a status error."""
+        data, result, error = self._try_read(servo_id, addr, size)
         if result != COMM_SUCCESS:
             raise self._fault(servo_id, _result_reason(result))
         if error & 0x7F:
@@ -283,16 +315,16 @@ class PincherArm:
 
     def _write(self, servo_id: int, addr: int, value: int, size: int) -> int:
         """WRITE with status, tried up to 3 times (writes here are idempotent); returns the error
-        byte's alert bit. ServoFault on failure."""
-        data = list(P.le_bytes(value, size))
+        byte's alert bit. ServoFault on failure or a refused write."""
+        tx = [0] * (size + 12)
+        tx[PKT_ID], tx[PKT_LENGTH_L], tx[PKT_LENGTH_H], tx[PKT_INSTRUCTION] = servo_id, size + 5, 0, INST_WRITE
+        tx[PKT_PARAMETER0: PKT_PARAMETER0 + 2 + size] = list(P.le_bytes(addr, 2) + P.le_bytes(value, size))
         result, error = COMM_RX_TIMEOUT, 0
         for attempt, pause in enumerate(RETRY_PAUSES_S):
-            self._free_port()
-            result, error = self._ph.writeTxRx(self._port, servo_id, addr, size, data)
+            _, result, error = self._exchange(tx, 0)
             if result == COMM_SUCCESS:
                 break
-            self._event(servo_id, "retry", f"WRITE {addr}/{size} try {attempt + 1}: {_result_reason(result)}")
-            time.sleep(pause)
+            self._retry_pause(servo_id, f"WRITE {addr}/{size}", attempt, result, pause)
         if result != COMM_SUCCESS:
             raise self._fault(servo_id, _result_reason(result))
         if error & 0x7F:
@@ -306,7 +338,8 @@ class PincherArm:
         """One Sync Read: (data per ID, error byte per ID, failed ID -> sdk result).
 
         GroupSyncRead sends the request; the status packets are taken in ID-list order with the
-        SDK's readRx so the error byte (alert bit) of each one is kept.
+        SDK's rxPacket so the error byte (alert bit) of each one is kept; a packet from another ID
+        or of another length than ``size`` (a late reply) fails the read.
         """
         data: dict[int, bytes] = {}
         errors: dict[int, int] = {}
@@ -316,14 +349,15 @@ class PincherArm:
         if result != COMM_SUCCESS:
             return data, errors, {ids[0]: result}
         for sid in ids:
-            payload, result, error = self._ph.readRx(self._port, sid, size)
-            if result == COMM_SUCCESS and len(payload) != size:
+            rx, result = self._ph.rxPacket(self._port, False)
+            if result == COMM_SUCCESS and (rx[PKT_ID] != sid or (rx[PKT_LENGTH_L] | rx[PKT_LENGTH_H] << 8) != size + 4):
                 result = COMM_RX_CORRUPT
             if result != COMM_SUCCESS:
                 failed[sid] = result
                 break  # later packets are unusable after a lost one; they get flushed
-            data[sid] = bytes(payload)
-            errors[sid] = error
+            data[sid] = bytes(rx[PKT_PARAMETER0 + 1: PKT_PARAMETER0 + 1 + size])
+            errors[sid] = rx[PKT_ERROR]
+        self._port.is_using = False
         return data, errors, failed
 
     def _robust_sync_read(self, group: GroupSyncRead, ids: list[int], addr: int, size: int) -> tuple[dict[int, bytes], dict[int, int]]:
@@ -340,19 +374,11 @@ class PincherArm:
         data, errors = {}, {}
         bad: list[tuple[int, int]] = []
         for s in ids:
-            res, err, payload = COMM_RX_TIMEOUT, 0, []
-            for pause in RETRY_PAUSES_S:
-                self._free_port()
-                payload, res, err = self._ph.readTxRx(self._port, s, addr, size)
-                if res == COMM_SUCCESS and len(payload) != size:
-                    res = COMM_RX_CORRUPT
-                if res == COMM_SUCCESS:
-                    break
-                time.sleep(pause)
+            payload, res, err = self._try_read(s, addr, size)
             if res != COMM_SUCCESS:
                 bad.append((s, res))
                 continue
-            data[s], errors[s] = bytes(payload), err
+            data[s], errors[s] = payload, err
         if bad:
             s, res = bad[0]
             reason = _result_reason(res)
@@ -389,6 +415,44 @@ class PincherArm:
             first = missing[0]
             others = ", ".join(f"{s.id} ({s.name})" for s in missing[1:])
             raise ServoFault(first.id, first.name, "does not answer PING" + (f"; neither do {others}" if others else ""))
+
+    def _ensure_status_return_level(self) -> None:
+        """Read every servo's Status Return Level (68) and set it to 2 where it is lower (the
+        driver needs a status packet for every WRITE). Level 1 answers READ, so the value is read
+        and rewritten with a write that expects no reply; level 0 answers only PING, so a servo
+        whose READ fails gets the same blind write. DriverError if a servo does not take it."""
+        for s in self.table.servos:
+            data, result, _err = self._try_read(s.id, ADDR_STATUS_RETURN_LEVEL, 1)
+            level = data[0] if result == COMM_SUCCESS else None
+            if level == STATUS_RETURN_ALL:
+                continue
+            self._free_port()
+            self._ph.write1ByteTxOnly(self._port, s.id, ADDR_STATUS_RETURN_LEVEL, STATUS_RETURN_ALL)
+            time.sleep(0.002)
+            data, result, _err = self._try_read(s.id, ADDR_STATUS_RETURN_LEVEL, 1)
+            if result != COMM_SUCCESS or data[0] != STATUS_RETURN_ALL:
+                was = "unreadable (level 0 answers only PING)" if level is None else str(level)
+                raise DriverError(f"servo {s.id} ({s.name}) answers PING but its Status Return Level is {was} "
+                                  f"and it did not take {STATUS_RETURN_ALL}; set address 68 to 2")
+            self._event(s.id, "status return level", f"was {'unreadable' if level is None else level}, "
+                        f"set to {STATUS_RETURN_ALL} so that writes are acknowledged", logging.INFO)
+
+    def _verify_shadows(self) -> None:
+        """Read back each shadow's Secondary ID and Drive Mode: a shadow follows its master only
+        with Secondary ID = the master's ID and its own drive mode (reverse bit, time-based
+        profile); otherwise it holds while the master moves and the two fight."""
+        self.unlinked_shadows = {}
+        for s in self.table.shadows:
+            sec = self._read_value(s.id, ADDR_SECONDARY_ID, 1)
+            mode = self._read_value(s.id, ADDR_DRIVE_MODE, 1)
+            problems = []
+            if sec != s.secondary_id:
+                problems.append(f"Secondary ID {sec}, not {s.secondary_id}")
+            if mode != s.drive_mode:
+                problems.append(f"Drive Mode {mode}, not {s.drive_mode}")
+            if problems:
+                self.unlinked_shadows[s.id] = ", ".join(problems)
+                self._event(s.id, "shadow not linked", self.unlinked_shadows[s.id])
 
     def _eeprom_plan(self, s: ServoSpec) -> list[tuple[int, int, int]]:
         """(address, size, value) of every EEPROM item the driver sets on servo ``s``."""
@@ -503,10 +567,18 @@ class PincherArm:
             data, _errors = self._robust_sync_read(self._sync_faults, ids, ADDR_HARDWARE_ERROR, 1)
             out = []
             for sid in ids:
-                bits = data[sid][0]
+                bits = data[sid][0] and self._confirmed_hardware_error(sid, data[sid][0])
                 if bits:
                     out.append(self._fault(sid, self._hardware_reason(sid, bits), bits))
             return out
+
+    def _confirmed_hardware_error(self, sid: int, bits: int) -> int:
+        """Hardware Error Status re-read by a single READ before it is reported: a status packet
+        names no address, so a stray reply could pass for it. Returns the re-read value."""
+        again = self._read_value(sid, ADDR_HARDWARE_ERROR, 1)
+        if again != bits:
+            self._event(sid, "unconfirmed", f"hardware error status read 0x{bits:02x}, re-read 0x{again:02x}")
+        return again
 
     def _hardware_reason(self, sid: int, bits: int) -> str:
         text = f"{P.describe_hardware_error(bits)} (hardware error status 0x{bits:02x})"
@@ -580,10 +652,11 @@ class PincherArm:
             data, errors = self._robust_sync_read(self._sync_state, self._state_ids, ADDR_PRESENT_LOAD, STATE_LENGTH)
             stamp = time.monotonic()
             alerted = [sid for sid in self._state_ids if errors.get(sid, 0) & P.ALERT_BIT]
-            if alerted:
-                sid = alerted[0]
+            for sid in alerted:
                 bits = self._read_value(sid, ADDR_HARDWARE_ERROR, 1)
-                raise self._fault(sid, self._hardware_reason(sid, bits), bits)
+                if bits:
+                    raise self._fault(sid, self._hardware_reason(sid, bits), bits)
+                self._event(sid, "unconfirmed", "alert bit in a status packet, hardware error status 0")
             load = np.empty(6)
             vel = np.empty(6)
             ticks = np.empty(6, dtype=np.int64)
@@ -604,8 +677,10 @@ class PincherArm:
             out = {}
             for s in self.table.servos:
                 d = self._read(s.id, ADDR_PRESENT_VOLTAGE, 3)
+                bits = self._read_value(s.id, ADDR_HARDWARE_ERROR, 1)
+                bits = bits and self._confirmed_hardware_error(s.id, bits)
                 out[s.id] = {"voltage_v": P.le_value(d[0:2]) / 10.0, "temperature_c": float(d[2]),
-                             "hardware_error": float(self._read_value(s.id, ADDR_HARDWARE_ERROR, 1))}
+                             "hardware_error": float(bits)}
             return out
 
     # ------------------------------------------------------------------------------------------
@@ -620,11 +695,15 @@ class PincherArm:
         """Move the 5 arm joints to ``q`` (5,) rad in ``duration_s`` by one Sync Write of Profile
         Acceleration / Profile Velocity (time-based: ms) / Goal Position at address 108.
 
-        The goal and the joint-space path from the present position are checked first (LimitError:
-        nothing is sent). The duration is stretched if a joint would exceed the velocity limit.
-        With ``wait``: polls the state until every joint is within ``tol_rad`` and still, returns
-        False if that did not happen within ``duration + timeout_s``; ServoFault on a hardware error.
-        Without ``wait`` returns True once the goal is sent.
+        Refused before anything is sent: a shadow not verified linked to its master (DriverError),
+        a goal or a joint-space path from the present position that the guard refuses
+        (LimitError), a duration outside the time-based profile's (0, 32.737] s (InputError). The
+        duration is stretched (up to 32.737 s) if a joint would exceed the velocity limit. After
+        the Sync Write the profile and goal are read back: a servo that refused them (a Sync Write
+        has no status packet) raises DriverError. With ``wait``: polls the state until every joint
+        is within ``tol_rad`` and still, returns False if that did not happen within
+        ``duration + timeout_s``; ServoFault on a hardware error. Without ``wait`` returns True
+        once the goal is sent and confirmed.
         """
         if not (np.isfinite(duration_s) and 0 < duration_s <= MAX_TIME_PROFILE_MS / 1000):
             raise InputError(f"move duration must be in (0, {MAX_TIME_PROFILE_MS / 1000}] s, got {duration_s}")
@@ -633,6 +712,10 @@ class PincherArm:
         q = self.guard.as_goal(q)
         with self._lock:
             self._check_open()
+            if self.unlinked_shadows:
+                sid, why = next(iter(self.unlinked_shadows.items()))
+                raise DriverError(f"refusing to move: shadow servo {sid} ({self.table.joint_of(sid)}) is not "
+                                  f"linked to its master ({why}); connect with configure=True to set it up")
             now = self.read_state()
             q = self.guard.check(q, now.position)  # raises LimitError before anything is sent
             self.check_faults()  # shadows do not show up in the state read
@@ -654,10 +737,23 @@ class PincherArm:
             result = writer.txPacket()
             if result != COMM_SUCCESS:
                 raise DriverError(f"Sync Write of the goal failed on {self.port}: {_result_reason(result)}")
+            self._confirm_goal(vel_ms, ticks)
             self._last_goal = q
         if not wait:
             return True
         return self.wait_until_reached(q, duration_s + timeout_s, tol_rad)
+
+    def _confirm_goal(self, vel_ms: int, ticks: np.ndarray) -> None:
+        """Read Profile Velocity and Goal Position back from every arm master (one Sync Read);
+        DriverError naming the first servo that did not take them."""
+        ids = [s.id for s in self._arm]
+        data, _ = self._robust_sync_read(self._sync_goal, ids, ADDR_PROFILE_ACCELERATION, MOVE_LENGTH)
+        for s, t in zip(self._arm, ticks):
+            got_vel = P.le_value(data[s.id][4:8])
+            got_goal = P.le_value(data[s.id][8:12], signed=True)
+            if got_vel != vel_ms or got_goal != int(t):
+                raise DriverError(f"servo {s.id} ({s.name}) refused the goal: it holds profile {got_vel} ms and goal "
+                                  f"{got_goal} ticks, not {vel_ms} ms and {int(t)} ticks")
 
     def profile_running(self) -> bool:
         """True while any arm servo still runs its motion profile (Moving Status bit 1, one Sync Read)."""

@@ -6,15 +6,19 @@ path, which the real ``dynamixel_sdk.PortHandler`` opens like a USB serial adapt
 thread reads instruction packets from the master side and answers with status packets, only once a
 request has been read completely (the SDK flushes its input before each request).
 
-Modelled: the XL430-W250 control table (EEPROM items writable only with torque off, access /
-range / limit errors), PING, READ, WRITE, SYNC_READ, SYNC_WRITE, REBOOT, broadcast, Status Return
+Modelled: the XL430-W250 control table (``vinejax.drivers.xl430``; EEPROM items writable only with
+torque off, access / range / limit errors, Profile Velocity up to 32737 ms under the time-based
+profile and up to Velocity Limit under the velocity-based one), PING, READ, WRITE, SYNC_READ, SYNC_WRITE, REBOOT, broadcast, Status Return
 Level, Return Delay Time, secondary IDs (a shadow executes packets for its master's ID and never
 answers them), drive mode reverse and homing offset, time-based and velocity-based profiles (a
 trapezoid in time), present position / velocity / load, PWM mode for the gripper (the finger moves
 until its mechanical stop or an object). Faults: hardware error bits with a torque drop (per the
 Shutdown register) and the alert bit in every status packet until REBOOT, a servo that stops
-answering, corrupted CRCs, a slow bus, something in the way of a joint. Every Goal Position that
-arrives is logged per servo (``goal_log``, ``goals(id)``), every applied write in ``write_log``.
+answering, corrupted CRCs, a slow bus, replies that arrive late (after the host gave up on
+them), something in the way of a joint; shadows without Secondary ID and Status Return Level 1 at
+power-on (``px150`` options). Every Goal Position that arrives (also one then refused) is logged
+per servo (``goal_log``, ``goals(id)``), every applied write in ``write_log``. Time comes from
+``clock`` (default ``time.monotonic``).
 
 Mechanics: servos that share a joint (master + shadow) drive one angle ``theta`` (rad, URDF
 convention). A servo mounted mirrored (``mount_sign = -1``) sees ``-theta``; the emulator mounts the
@@ -31,7 +35,8 @@ import threading
 import time
 import tty
 from collections import Counter
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 from vinejax.drivers import protocol as P
 from vinejax.drivers.servos import ServoTable
@@ -255,6 +260,11 @@ class EmulatedServo:
             elif it.name == "goal_pwm":
                 hi = self.get("pwm_limit")
                 lo = -hi
+            elif it.name == "profile_velocity":
+                # time-based: a move time in ms up to 32737; velocity-based: up to Velocity Limit
+                hi = MAX_TIME_PROFILE_MS if self.time_based else self.get("velocity_limit")
+            elif it.name == "profile_acceleration" and self.time_based:
+                hi = MAX_TIME_PROFILE_MS
             elif it.name == "operating_mode" and value not in OPERATING_MODES.values():
                 return P.ERR_DATA_LIMIT
             if not lo <= value <= hi:
@@ -406,6 +416,7 @@ class GoalLog(list):
 @dataclass
 class _Faults:
     bus_delay_s: float = 0.0
+    late: dict[int, list[float]] = field(default_factory=dict)  # servo id -> delays of its next replies
 
 
 class ServoChainEmulator:
@@ -414,7 +425,10 @@ class ServoChainEmulator:
     Also a context manager: ``with ServoChainEmulator.px150() as emu: port = emu.port``.
     """
 
-    def __init__(self, servos: list[EmulatedServo], joints: dict[str, _Joint]):
+    def __init__(self, servos: list[EmulatedServo], joints: dict[str, _Joint],
+                 clock: Callable[[], float] = time.monotonic):
+        #: Time source (s) of the mechanics and every log; inject a manual clock for exact tests.
+        self.clock = clock
         self.servos = {s.id: s for s in servos}
         self.joints = joints
         self.goal_log = GoalLog()
@@ -430,12 +444,15 @@ class ServoChainEmulator:
         self.port: str | None = None
         self.errors: list[str] = []  # unexpected exceptions inside the thread (tests assert empty)
         self.boot_s = _BOOT_S  # how long a rebooting servo does not answer (real time)
+        self._late_timers: list[threading.Timer] = []
+        self._write_lock = threading.Lock()
 
     # --- construction -----------------------------------------------------------------------
     @classmethod
     def px150(cls, table: ServoTable | None = None, *, pose: str = "sleep",
               shadow_offsets: dict[int, int] | None = None, configured: bool = False,
-              time_scale: float = 1.0) -> "ServoChainEmulator":
+              time_scale: float = 1.0, unlinked_shadows: bool = False, status_return_level: int = 2,
+              clock: Callable[[], float] = time.monotonic) -> "ServoChainEmulator":
         """The PincherX 150 chain as it arrives from the factory: IDs, baud and secondary IDs set,
         everything else at the XL430 defaults; the arm resting in ``pose`` (a name in servos.json).
 
@@ -445,6 +462,9 @@ class ServoChainEmulator:
         modes, limits, calibrated shadows), so connecting needs no torque drop.
         ``time_scale``: the mechanics run this many times faster than real time (fast simulations;
         profile registers stay in ms, present velocities read faster accordingly).
+        ``unlinked_shadows``: the shadows have no Secondary ID (a replaced servo), so they ignore
+        what is sent to their master. ``status_return_level``: Status Return Level (68) of every
+        servo at power-on (1: answers PING and READ only). ``clock``: the time source.
         """
         if not time_scale > 0:
             raise ValueError(f"time_scale must be > 0, got {time_scale}")
@@ -469,8 +489,9 @@ class ServoChainEmulator:
             servo = EmulatedServo(spec.id, spec.name, joint, mount_sign=-1 if spec.reverse else 1,
                                   mount_offset=offsets.get(spec.id, 0) if spec.is_shadow else 0)
             servo.set("baud_rate", 3)  # 1 Mbps, as Interbotix ships the arm
-            if spec.secondary_id is not None:
+            if spec.secondary_id is not None and not unlinked_shadows:
                 servo.set("secondary_id", spec.secondary_id)
+            servo.set("status_return_level", status_return_level)
             joint.servos.append(servo)
             servos.append(servo)
         for joint in joints.values():  # master first: it drives the joint when torqued
@@ -480,7 +501,8 @@ class ServoChainEmulator:
                 servo.set("return_delay_time", table.return_delay_time)
                 servo.set("drive_mode", spec.drive_mode)
                 servo.set("operating_mode", spec.operating_mode_value)
-                servo.set("secondary_id", 255 if spec.secondary_id is None else spec.secondary_id)
+                linked = spec.secondary_id is not None and not unlinked_shadows
+                servo.set("secondary_id", spec.secondary_id if linked else 255)
                 servo.set("velocity_limit", table.velocity_limit)
                 servo.set("min_position_limit", spec.min_ticks)
                 servo.set("max_position_limit", spec.max_ticks)
@@ -490,7 +512,7 @@ class ServoChainEmulator:
                     theta = servo.joint.traj.theta1
                     raw = servo.ticks_of(theta) - servo.get("homing_offset")
                     servo.set("homing_offset", int(round(master.ticks_of(theta) - raw)))
-        return cls(servos, joints)
+        return cls(servos, joints, clock=clock)
 
     # --- lifecycle ---------------------------------------------------------------------------
     def start(self) -> str:
@@ -512,7 +534,18 @@ class ServoChainEmulator:
             os.write(self._wake_w, b"x")
             self._thread.join(timeout=5)
             self._thread = None
-        for name in ("_master_fd", "_slave_fd", "_wake_r", "_wake_w"):
+        for t in self._late_timers:
+            t.cancel()
+            t.join(timeout=1)
+        self._late_timers.clear()
+        with self._write_lock:
+            fd, self._master_fd = self._master_fd, None
+        if fd is not None:
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        for name in ("_slave_fd", "_wake_r", "_wake_w"):
             fd = getattr(self, name)
             if fd is not None:
                 try:
@@ -557,20 +590,47 @@ class ServoChainEmulator:
                     break
                 try:
                     with self._lock:
-                        replies, delay = self._handle(pkt, time.monotonic())
+                        replies, delay = self._handle(pkt, self.clock())
+                        now_out, later = self._split_late(replies)
                 except Exception as e:  # never let a bug kill the bus silently
                     self.errors.append(repr(e))
                     continue
-                if replies:
+                for late_s, late_pkt in later:
+                    t = threading.Timer(late_s, self._write_out, (late_pkt,))
+                    t.daemon = True
+                    self._late_timers.append(t)
+                    t.start()
+                if now_out:
                     if delay > 0:
                         time.sleep(delay)
-                    try:
-                        os.write(master, b"".join(replies))
-                    except OSError:
+                    if not self._write_out(b"".join(now_out)):
                         return
 
-    def _handle(self, pkt: P.Packet, now: float) -> tuple[list[bytes], float]:
-        """Execute one instruction packet; returns (status packets to send, delay before sending)."""
+    def _split_late(self, replies: list[tuple["EmulatedServo", bytes]]) -> tuple[list[bytes], list[tuple[float, bytes]]]:
+        """Replies to send now, and (delay s, reply) of those a late-reply fault holds back."""
+        now_out: list[bytes] = []
+        later: list[tuple[float, bytes]] = []
+        for servo, data in replies:
+            pending = self._faults.late.get(servo.id)
+            if pending:
+                later.append((pending.pop(0), data))
+            else:
+                now_out.append(data)
+        return now_out, later
+
+    def _write_out(self, data: bytes) -> bool:
+        with self._write_lock:
+            fd = self._master_fd
+            if fd is None:
+                return False
+            try:
+                os.write(fd, data)
+            except OSError:
+                return False
+        return True
+
+    def _handle(self, pkt: P.Packet, now: float) -> tuple[list[tuple["EmulatedServo", bytes]], float]:
+        """Execute one instruction packet; returns ((servo, status packet) to send, delay before sending)."""
         self.packet_counts[pkt.instruction] += 1
         alive = [s for s in self.servos.values() if not s.silent and now >= s.booting_until]
         own = [s for s in alive if s.id == pkt.dxl_id]
@@ -586,7 +646,7 @@ class ServoChainEmulator:
         if not pkt.crc_ok:
             for s in own:
                 status(s, P.ERR_CRC, kind="ping")
-            return replies, self._delay(repliers)
+            return list(zip(repliers, replies)), self._delay(repliers)
 
         inst, prm = pkt.instruction, pkt.params
         if pkt.dxl_id == P.BROADCAST_ID:
@@ -642,7 +702,7 @@ class ServoChainEmulator:
         else:
             for s in own:
                 status(s, P.ERR_INSTRUCTION)
-        return replies, self._delay(repliers)
+        return list(zip(repliers, replies)), self._delay(repliers)
 
     def _status(self, s: EmulatedServo, error: int, params: bytes) -> bytes:
         pkt = P.status_packet(s.id, error, params)
@@ -662,7 +722,7 @@ class ServoChainEmulator:
         If the Shutdown register selects it, torque drops; every status packet then has the alert bit."""
         with self._lock:
             s = self.servos[servo_id]
-            now = time.monotonic()
+            now = self.clock()
             s.joint.freeze(now)
             s.table[70] |= 1 << bit
             if bit == P.HW_OVERHEATING:
@@ -688,6 +748,12 @@ class ServoChainEmulator:
         with self._lock:
             self.servos[servo_id].corrupt_crc_left = count
 
+    def delay_replies(self, servo_id: int, seconds: float, count: int = 1) -> None:
+        """The next ``count`` status packets of a servo arrive ``seconds`` late (the emulator goes
+        on answering others meanwhile), as a reply held in a USB adapter's buffer does."""
+        with self._lock:
+            self._faults.late.setdefault(servo_id, []).extend([float(seconds)] * int(count))
+
     def set_bus_delay(self, seconds: float) -> None:
         """A slow bus: every reply is sent ``seconds`` late."""
         with self._lock:
@@ -698,7 +764,7 @@ class ServoChainEmulator:
         whatever the goal (the servo then pushes at full load). No arguments: remove it."""
         with self._lock:
             j = self.joints[joint]
-            now = time.monotonic()
+            now = self.clock()
             j.freeze(now)
             if lo is None and hi is None:
                 j.block = None
@@ -716,7 +782,7 @@ class ServoChainEmulator:
             else:
                 g = (table or ServoTable.load()).gripper
                 joint.obstacle = g.angle_from_finger(finger_m)
-            joint.replan(time.monotonic())
+            joint.replan(self.clock())
 
     def clear_faults(self) -> None:
         """Remove silent servos, CRC corruption and bus delay (hardware errors need a REBOOT)."""
@@ -725,6 +791,7 @@ class ServoChainEmulator:
                 s.silent = False
                 s.corrupt_crc_left = 0
             self._faults.bus_delay_s = 0.0
+            self._faults.late.clear()
 
     # --- inspection (for tests) --------------------------------------------------------------
     def goals(self, servo_id: int) -> list[int]:
@@ -735,18 +802,18 @@ class ServoChainEmulator:
     def joint_angle(self, joint: str) -> float:
         """The true angle (rad, URDF convention) of a joint now."""
         with self._lock:
-            return self.joints[joint].state(time.monotonic())[0]
+            return self.joints[joint].state(self.clock())[0]
 
     def register(self, servo_id: int, name: str) -> int:
         """A control-table item of a servo now (signed where the item is)."""
         with self._lock:
             s = self.servos[servo_id]
-            s.refresh(time.monotonic())
+            s.refresh(self.clock())
             return s.get(name)
 
     def set_joint_angle(self, joint: str, theta: float) -> None:
         """Put a joint somewhere by hand (torque off), e.g. to start a test from a pose."""
         with self._lock:
             j = self.joints[joint]
-            now = time.monotonic()
+            now = self.clock()
             j.traj = _Trajectory(theta0=theta, t0=now, theta1=theta)
