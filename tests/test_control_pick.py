@@ -214,6 +214,11 @@ def test_sim_run_log_replays(planner, tmp_path):
         assert a["outcome"] in OUTCOMES and a["truth"] and "truth_check" in a
         if a["outcome"] == "success":
             assert a["truth_check"]["ok"] and all(m["ok"] for m in a["motions"])
+            d3 = a["sim"]["3d"]  # judged in 3D: nothing under the table, fingertips under the stem
+            assert d3["goals_checked"] >= 5 and d3["lowest_z_m"] >= 0.0
+            assert 0.0 < d3["fingertip_z_m"] < d3["stem_underside_z_m"]
+    audit = next(r for r in recs if r.get("event") == "sim_audit")
+    assert audit["goals"] >= 15 and audit["lowest_z_m"] >= 0.0
     report = replay(path)
     assert report.problems == [] and report.checked == 3
     # a tampered joint target no longer re-checks

@@ -6,7 +6,8 @@ the TRUE peduncle, between two TRUE junctions and clear of them, closing across 
 (:func:`~vinejax.evaluate.truth.check_grasp_on_truth`), every motion reached its target with no
 servo fault, and in 3D (:class:`Judge3D`) no part of the arm went below the table plane along the
 goals the emulator received, and the fingertips at the grasp reached under the stem while
-staying above the table; a 3D failure is a ``control`` failure.
+staying above the table; a 3D failure is a ``control`` failure. At the end a ``sim_audit`` event
+logs the lowest part over every goal the emulator received in the run.
 """
 
 from __future__ import annotations
@@ -61,18 +62,38 @@ class Judge3D:
         with self.emu._lock:
             self._start = len(self.emu.goal_log)
 
-    def goal_sets(self) -> np.ndarray:
-        """Arm goals ``(M, 5)`` rad received since :meth:`mark` (each a full set of the five
-        masters' latest goals, one per Goal Position write)."""
+    def goal_sets(self, start: int | None = None) -> np.ndarray:
+        """Arm goals ``(M, 5)`` rad received since :meth:`mark` (or since goal-log entry
+        ``start``): after each Goal Position a master received, the five masters' latest goals."""
         with self.emu._lock:
-            records = list(self.emu.goal_log[self._start:])
+            records = list(self.emu.goal_log[self._start if start is None else start:])
+        last = dict(self._last) if start is None else {}
         out = []
         for r in records:
             if r.servo_id in self._masters:
-                self._last[r.servo_id] = r.ticks
-                if len(self._last) == len(self._masters):
-                    out.append([self._last[i] for i in self._masters])
+                last[r.servo_id] = r.ticks
+                if len(last) == len(self._masters):
+                    out.append([last[i] for i in self._masters])
+        if start is None:
+            self._last = last
         return self.table.ticks_to_rad(np.asarray(out, float).reshape(-1, len(self._masters)))
+
+    def lowest_along(self, goals: np.ndarray) -> tuple[str, float]:
+        """``(part, z m)`` of the lowest checked point over ``goals (M, 5)`` and the joint-space
+        segments between consecutive ones."""
+        s = np.linspace(0.0, 1.0, _PATH_SAMPLES + 1)[:-1, None]
+        path = [goals[0][None, :]] + [a + s[1:] * (b - a) for a, b in zip(goals[:-1], goals[1:])] + [goals[-1:]]
+        part, _k, z = self._measure.lowest(np.concatenate(path))
+        return part, z
+
+    def audit(self) -> dict[str, Any]:
+        """Every goal the emulator received in the run: how many, and the lowest part and its z."""
+        goals = self.goal_sets(start=0)
+        if not len(goals):
+            return {"goals": 0}
+        part, z = self.lowest_along(goals)
+        return {"goals": int(len(goals)), "lowest_part": part, "lowest_z_m": round(z, 4),
+                "table_z_m": self.setup.table_height_m}
 
     def fingertip_z(self, q: np.ndarray) -> float:
         """Base-frame z (m) of the fingertip centre at arm angles ``q (5,)`` rad."""
@@ -83,10 +104,7 @@ class Judge3D:
         goals = self.goal_sets()
         figures: dict[str, Any] = {"goals_checked": int(len(goals))}
         if len(goals):
-            s = np.linspace(0.0, 1.0, _PATH_SAMPLES + 1)[:-1, None]
-            path = [goals[0][None, :]] + [a + s[1:] * (b - a) for a, b in zip(goals[:-1], goals[1:])] + [goals[-1:]]
-            samples = np.concatenate(path)
-            part, _k, z = self._measure.lowest(samples)
+            part, z = self.lowest_along(goals)
             figures.update(lowest_part=part, lowest_z_m=round(z, 4))
             if z < self.setup.table_height_m:
                 return False, (f"table contact: {part} went to z={z:.4f} m, below the table plane "
@@ -169,4 +187,5 @@ def run_sim(planner: Any, trials: int, *, log: PickLog | None = None, act: ActPa
         finally:
             injector.cancel()
         routine.rest()
+        log.event("sim_audit", **judge3d.audit())
     return summary
