@@ -30,16 +30,18 @@ SLEEP = np.array([0.0, -1.80, 1.55, 0.8, 0.0])
 ACT = ActParams(move_s=1.0)
 
 
+#: A sim truss seed the default set-up plans correctly (asserted by the fixture).
+GOOD_SEED = 0
+
+
 @pytest.fixture(scope="module")
 def good_truss(planner, setup):
-    """A sim truss the pipeline plans and that passes the truth check (first of seeds 0..)."""
-    for seed in range(30):
-        truss = truss_in_reach(seed, setup)
-        frame = SimTrussCamera(setup, source=lambda k: truss).get_frame()
-        res = planner.plan(frame.rgb, frame.depth_m)
-        if res.ok and check_grasp_on_truth(res.grasp, truss.truth).ok:
-            return truss
-    pytest.fail("no synthetic truss among seeds 0..29 was planned correctly")
+    """The sim truss of :data:`GOOD_SEED`: planned, and the plan passes the truth check."""
+    truss = truss_in_reach(GOOD_SEED, setup)
+    frame = SimTrussCamera(setup, source=lambda k: truss).get_frame()
+    res = planner.plan(frame.rgb, frame.depth_m)
+    assert res.ok and check_grasp_on_truth(res.grasp, truss.truth).ok, res.reason
+    return truss
 
 
 @pytest.fixture(scope="module")

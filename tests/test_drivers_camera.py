@@ -171,7 +171,7 @@ def test_bad_sources_give_clear_errors(tmp_path):
 
 
 def _fake_truss(setup: CameraSetup, seed: int) -> SimpleNamespace:
-    """A stand-in truss (image + masks) to test the camera alone; SYNTH's generator is tested by SYNTH."""
+    """A stand-in truss (image + masks) to test the camera alone; the generator has its own tests."""
     rng = np.random.default_rng(seed)
     w, h = setup.intrinsics.width, setup.intrinsics.height
     stem = np.zeros((h, w), bool)

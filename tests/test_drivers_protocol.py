@@ -11,7 +11,7 @@ from vinejax.drivers import protocol as P
 
 SDK = Protocol2PacketHandler()
 
-# Test vectors from the ROBOTIS Protocol 2.0 e-manual (FACTS.md)
+# Test vectors from the ROBOTIS Protocol 2.0 e-manual
 PING_1 = bytes.fromhex("FF FF FD 00 01 03 00 01 19 4E")
 PING_1_REPLY = bytes.fromhex("FF FF FD 00 01 07 00 55 00 06 04 26 65 5D")
 READ_1_132_4 = bytes.fromhex("FF FF FD 00 01 07 00 02 84 00 04 00 1D 15")

@@ -136,7 +136,7 @@ def _record_real(fk, setup, samples_out: Path, args):
 
     camera = RealSenseCamera(args.camera or None)
     try:
-        arm = PincherArm.connect(args.arm)
+        arm = PincherArm.connect(args.arm, table_z=setup.table_height_m)  # the set-up's table plane
         try:
             samples = record_samples(arm, camera, fk, setup, samples_out, n_poses=args.poses, seed=args.seed,
                                      progress=not args.quiet)
@@ -159,7 +159,7 @@ def _record_sim(fk, setup, samples_out: Path, args):
 
     rng = np.random.default_rng(args.seed)
     truth = random_truth(rng, setup)
-    with start_sim_arm(time_scale=5.0) as (arm, _emu):
+    with start_sim_arm(time_scale=5.0, table_z=setup.table_height_m) as (arm, _emu):
         def marker_link_pose():
             # the true angle differs from the reading by the encoder's resolution
             q = np.asarray(arm.read_state().position, float) + rng.normal(0, TICK_RAD, 5)

@@ -1,1 +1,1 @@
-"""vinejax.control."""
+"""The Planner (image -> joint targets), the pick-and-place routine and its log."""

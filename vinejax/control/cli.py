@@ -148,7 +148,7 @@ def _run_real(args: argparse.Namespace, planner: Any, log: Any, act: Any, on_att
         raise
     try:
         try:
-            arm = PincherArm.connect(args.port)
+            arm = PincherArm.connect(args.port, table_z=planner.setup.table_height_m)
         except DriverError as e:
             log.event("error", message=f"arm: {e}")
             raise

@@ -6,7 +6,8 @@ of ``TrussFeatures.to_json``), ``plan`` (grasp 2D and 3D, tool positions and joi
 ``motions`` (each executed step: target, reached, largest joint error), ``recovery`` and, in
 simulation, ``truth`` (the true peduncle and junctions) with ``truth_check``. Other lines are run
 events: ``start`` (set-up, mode), ``error`` (a run-level failure with its message),
-``interrupted`` (Ctrl-C: what the arm was left doing) and ``end``.
+``interrupted`` (Ctrl-C or SIGTERM: which signal, what the arm was left doing), ``end`` and, in
+simulation, ``sim_audit`` (the lowest part of the arm over every goal the emulator received).
 
 :func:`replay` re-reads a log, re-checks every attempt against what the library computes from the
 logged data (FK of the joint targets, the grasp re-planned from the logged features, the truth

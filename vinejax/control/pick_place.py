@@ -38,7 +38,7 @@ SEQUENCE = (("pre_grasp", "move"), ("open", "open"), ("grasp", "move"), ("close"
 
 
 #: Inner fingertip distance = 2 * (finger position - FINGER_INNER_OFFSET_M): with the fingers at
-#: their open limit (0.037 m) the pads are 35 mm apart (the paper authors' open width).
+#: their open limit (0.037 m) the pads are 35 mm apart (the open width of the paper's gripper).
 FINGER_INNER_OFFSET_M = 0.0195
 
 
@@ -212,10 +212,7 @@ class PickPlace:
                 raise RunAborted(f"the arm did not recover after trial {trial}: {rec['recovery']['error']}")
             return rec
         except KeyboardInterrupt as e:
-            try:
-                left = self._interrupt_safe()
-            except KeyboardInterrupt:  # signalled again while making safe: deferred until safe
-                left = self.safe_state
+            left = self._interrupt_safe_quiet()  # a second signal waits until the arm is safe
             self.log.event("interrupted", trial=trial, arm=left, motions=rec["motions"],
                            outcome_so_far=rec["outcome"],
                            signal="SIGTERM" if isinstance(e, Terminated) else "SIGINT")
@@ -324,6 +321,13 @@ class PickPlace:
         self.arm.move(np.asarray(state.position, float), duration_s=0.3, wait=True)
         return "holding the truss at its current pose (torque on)"
 
+    def _interrupt_safe_quiet(self) -> str:
+        """:meth:`_interrupt_safe`, a signal meanwhile absorbed (one is being handled already)."""
+        try:
+            return self._interrupt_safe()
+        except KeyboardInterrupt:
+            return self.safe_state
+
     def _interrupt_safe(self) -> str:
         """Ctrl-C: stop where it is if holding a truss, otherwise go to sleep."""
         return self._make_safe()
@@ -353,6 +357,11 @@ class PickPlace:
                        T_base_cam=self.planner.setup.T_base_cam, px_per_mm=self.planner.px_per_mm)
         try:
             self.prepare()
+        except KeyboardInterrupt as e:
+            left = self._interrupt_safe_quiet()
+            self.log.event("interrupted", trial=None, arm=left, motions=[], outcome_so_far=None,
+                           signal="SIGTERM" if isinstance(e, Terminated) else "SIGINT")
+            raise
         except DriverError as e:
             self.log.event("error", message=f"arm did not go home: {e}")
             self._make_safe()
