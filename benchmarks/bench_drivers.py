@@ -96,6 +96,10 @@ def main() -> None:
                 ("goal of 5 servos", _median_ms(sync_write, n), "5 x WRITE", _median_ms(individual_writes, n)),
             ]
         move_ms = _median_ms(move_no_wait, max(10, n // 10))
+        home = arm.table.poses["home"]
+        guard_ms = _median_ms(lambda: arm.guard.check(home, q_hold), max(10, n // 10))
+        ticks = arm.table.rad_to_ticks(q_hold)
+        confirm_ms = _median_ms(lambda: arm._confirm_goal(1000, ticks), max(10, n // 10))
         assert emu.errors == []
         retries = [e for e in arm.events if e.kind in ("retry", "sync read failed")]
 
@@ -108,7 +112,9 @@ def main() -> None:
         print(f"{what:<18} {'Sync':>8} {ours:7.3f} {_wire_ms(w_ours):6.2f}   {base_name:<10} {base:7.3f} "
               f"{_wire_ms(w_base):6.2f} {base / ours:8.1f}x")
     print(f"{'move(wait=False)':<18} {'full':>8} {move_ms:7.3f}          (limits + table check on the path, state + fault "
-          "Sync Reads, Sync Write)")
+          "Sync Reads, Sync Write, goal read-back)")
+    print(f"{'  of which guard':<18} {'':>8} {guard_ms:7.3f}          (every URDF collision part at 17 path samples)")
+    print(f"{'  of which confirm':<18} {'':>8} {confirm_ms:7.3f}          (one Sync Read of profile + goal, 5 servos)")
     print(f"transient bus errors: driver retried {len(retries)}; baseline packets lost {failures} "
           "(a busy host can miss dynamixel-sdk's ~34 ms reply window)")
 

@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 
 from vinejax.control.planner import STAGES, Planner, plan_grasp_padded
-from vinejax.evaluate.truth import check_grasp_on_truth, project_on_polyline
-from vinejax.sim.camera import SimTrussCamera
-from vinejax.sim.scenes import Reach, place_in_reach, truss_in_reach
 from vinejax.errors import InputError
+from vinejax.evaluate.truth import check_grasp_on_truth, project_on_polyline
 from vinejax.features import Grasp2D, TrussFeatures
 from vinejax.geometry import plan_grasp
+from vinejax.sim.camera import SimTrussCamera
+from vinejax.sim.scenes import Reach, place_in_reach, truss_in_reach
 
 
 def _frame(setup, seed):

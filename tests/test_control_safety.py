@@ -13,7 +13,13 @@ import pytest
 from vinejax.camera_model import CameraSetup
 from vinejax.cli import main
 from vinejax.control.log import attempts, read_log
-from vinejax.control.pick_place import ActParams, PickPlace, Terminated, _no_sigint, is_hardware_fault
+from vinejax.control.pick_place import (
+    ActParams,
+    PickPlace,
+    Terminated,
+    _no_sigint,
+    is_hardware_fault,
+)
 from vinejax.drivers.servos import ServoTable
 from vinejax.errors import ServoFault
 from vinejax.evaluate.truth import check_grasp_on_truth

@@ -13,11 +13,16 @@ import pytest
 from vinejax.cli import main
 from vinejax.drivers import protocol as P
 from vinejax.drivers.arm import PincherArm, scan
-from vinejax.sim.emulator import ServoChainEmulator
-from vinejax.drivers.safety import GoalGuard, GuardUnavailable, arm_collision, fingertip_beyond_tool_m
+from vinejax.drivers.safety import (
+    GoalGuard,
+    GuardUnavailable,
+    arm_collision,
+    fingertip_beyond_tool_m,
+)
 from vinejax.drivers.servos import ServoTable
-from vinejax.sim.arm import start_sim_arm
 from vinejax.errors import DriverError, InputError, LimitError, ServoFault
+from vinejax.sim.arm import start_sim_arm
+from vinejax.sim.emulator import ServoChainEmulator
 
 TABLE = ServoTable.load()
 TICK = 2 * math.pi / 4096

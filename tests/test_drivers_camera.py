@@ -16,11 +16,14 @@ import pytest
 
 rs = pytest.importorskip("pyrealsense2")
 
-from vinejax.camera_model import CameraSetup, Intrinsics  # noqa: E402
-from vinejax.camera_model import nominal_px_per_mm  # noqa: E402
+from vinejax.camera_model import (  # noqa: E402
+    CameraSetup,
+    Intrinsics,
+    nominal_px_per_mm,  # noqa: E402
+)
 from vinejax.drivers.realsense import RealSenseCamera, deproject_pixel  # noqa: E402
-from vinejax.sim.camera import SimTrussCamera  # noqa: E402
 from vinejax.errors import CameraError  # noqa: E402
+from vinejax.sim.camera import SimTrussCamera  # noqa: E402
 
 W, H = 320, 240
 COLOUR = dict(fx=300.0, fy=300.0, ppx=160.0, ppy=120.0)

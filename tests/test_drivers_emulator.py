@@ -14,8 +14,8 @@ from dynamixel_sdk import COMM_RX_TIMEOUT, COMM_SUCCESS, PacketHandler
 
 from vinejax.drivers import protocol as P
 from vinejax.drivers.arm import open_port
-from vinejax.sim.emulator import ServoChainEmulator, _trapezoid_times, _Trajectory
 from vinejax.drivers.servos import ServoTable
+from vinejax.sim.emulator import ServoChainEmulator, _Trajectory, _trapezoid_times
 
 
 class RawClient:

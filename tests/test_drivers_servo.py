@@ -13,7 +13,12 @@ from dynamixel_sdk import COMM_RX_TIMEOUT, COMM_SUCCESS
 from vinejax.drivers import protocol as P
 from vinejax.drivers.arm import PincherArm
 from vinejax.drivers.servos import ServoTable
-from vinejax.drivers.xl430 import ADDR_PRESENT_VOLTAGE, ADDR_PROFILE_VELOCITY, MAX_TIME_PROFILE_MS, OPERATING_MODES
+from vinejax.drivers.xl430 import (
+    ADDR_PRESENT_VOLTAGE,
+    ADDR_PROFILE_VELOCITY,
+    MAX_TIME_PROFILE_MS,
+    OPERATING_MODES,
+)
 from vinejax.errors import DriverError, InputError, RobotModelError
 from vinejax.sim.arm import start_sim_arm
 from vinejax.sim.emulator import ServoChainEmulator, _trapezoid_times

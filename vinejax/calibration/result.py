@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +14,7 @@ from vinejax.calibration.samples import CalibrationSamples
 from vinejax.calibration.solve import CalibrationResult
 from vinejax.camera_model import DEFAULT_SETUP
 from vinejax.errors import InputError
+from vinejax.jsonio import atomic_write
 
 #: Keys of the default set-up copied into a result so it can replace ``calib/default.json``.
 _SETUP_KEYS = ("peduncle_height_m", "table_height_m")
@@ -96,9 +96,8 @@ def check_writable(path: str | Path, force: bool) -> Path:
 
 def write_text_atomic(path: Path, text: str) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    with atomic_write(path) as fh:  # a unique temporary name beside the file
+        fh.write(text)
     return path
 
 

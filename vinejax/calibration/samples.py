@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,7 +22,7 @@ import numpy as np
 
 from vinejax.camera_model import Intrinsics
 from vinejax.errors import InputError
-from vinejax.jsonio import read_json
+from vinejax.jsonio import atomic_write, read_json
 
 N_JOINTS = 5
 
@@ -120,9 +119,8 @@ class CalibrationSamples:
         """Write atomically (temp file + rename), so a crash never leaves half a file."""
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
-        tmp = p.with_name(p.name + ".tmp")
-        tmp.write_text(json.dumps(self.to_json(), indent=1))
-        os.replace(tmp, p)
+        with atomic_write(p) as fh:  # a unique temporary name beside the file
+            fh.write(json.dumps(self.to_json(), indent=1))
         return p
 
     @classmethod

@@ -19,12 +19,11 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
+import subprocess
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
-
-import subprocess
 
 import numpy as np
 

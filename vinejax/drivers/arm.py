@@ -25,21 +25,60 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, GroupSyncRead, GroupSyncWrite, PacketHandler, PortHandler
-from dynamixel_sdk.protocol2_packet_handler import (INST_READ, INST_WRITE, PKT_ERROR, PKT_ID, PKT_INSTRUCTION,
-                                                    PKT_LENGTH_H, PKT_LENGTH_L, PKT_PARAMETER0)
+from dynamixel_sdk import (
+    COMM_RX_CORRUPT,
+    COMM_RX_TIMEOUT,
+    COMM_SUCCESS,
+    GroupSyncRead,
+    GroupSyncWrite,
+    PacketHandler,
+    PortHandler,
+)
+from dynamixel_sdk.protocol2_packet_handler import (
+    INST_READ,
+    INST_WRITE,
+    PKT_ERROR,
+    PKT_ID,
+    PKT_INSTRUCTION,
+    PKT_LENGTH_H,
+    PKT_LENGTH_L,
+    PKT_PARAMETER0,
+)
 
 from vinejax.checks import float_array
 from vinejax.drivers import protocol as P
 from vinejax.drivers.safety import GoalGuard, GuardUnavailable
 from vinejax.drivers.servos import ServoSpec, ServoTable
-from vinejax.drivers.xl430 import (ADDR_DRIVE_MODE, ADDR_GOAL_POSITION, ADDR_GOAL_PWM, ADDR_HARDWARE_ERROR, ADDR_HOMING_OFFSET,
-                                   ADDR_MAX_POSITION, ADDR_MIN_POSITION, ADDR_MOVING_STATUS,
-                                   ADDR_OPERATING_MODE, ADDR_PRESENT_LOAD, ADDR_PRESENT_POSITION,
-                                   ADDR_PRESENT_VOLTAGE, ADDR_PROFILE_ACCELERATION, ADDR_RETURN_DELAY,
-                                   ADDR_SECONDARY_ID, ADDR_STATUS_RETURN_LEVEL, ADDR_TORQUE_ENABLE,
-                                   ADDR_VELOCITY_LIMIT, MAX_TIME_PROFILE_MS, RPM_UNIT, STATUS_RETURN_ALL)
-from vinejax.errors import DriverError, InputError, LimitError, RobotModelError, ServoFault
+from vinejax.drivers.xl430 import (
+    ADDR_DRIVE_MODE,
+    ADDR_GOAL_POSITION,
+    ADDR_GOAL_PWM,
+    ADDR_HARDWARE_ERROR,
+    ADDR_HOMING_OFFSET,
+    ADDR_MAX_POSITION,
+    ADDR_MIN_POSITION,
+    ADDR_MOVING_STATUS,
+    ADDR_OPERATING_MODE,
+    ADDR_PRESENT_LOAD,
+    ADDR_PRESENT_POSITION,
+    ADDR_PRESENT_VOLTAGE,
+    ADDR_PROFILE_ACCELERATION,
+    ADDR_RETURN_DELAY,
+    ADDR_SECONDARY_ID,
+    ADDR_STATUS_RETURN_LEVEL,
+    ADDR_TORQUE_ENABLE,
+    ADDR_VELOCITY_LIMIT,
+    MAX_TIME_PROFILE_MS,
+    RPM_UNIT,
+    STATUS_RETURN_ALL,
+)
+from vinejax.errors import (
+    DriverError,
+    InputError,
+    LimitError,
+    RobotModelError,
+    ServoFault,
+)
 
 log = logging.getLogger(__name__)
 

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from vinejax.errors import InputError
+from vinejax.jsonio import atomic_write
 
 DEFAULT_LINK = "px150/ee_gripper_link"
 TARGET_COLUMNS = ("x", "y", "z", "pitch", "roll")
@@ -106,13 +107,11 @@ def run_ik(args) -> int:
     clash = [n for n in names + ["success", "pos_err_m", "rot_err_rad"] if n in header]
     if clash:
         raise InputError(f"{args.targets} already has output column(s) {', '.join(clash)}")
-    tmp = out.with_name(out.name + ".tmp")
-    with open(tmp, "w", newline="") as fh:
+    with atomic_write(out, newline="") as fh:  # a unique temporary name beside --out
         w = csv.writer(fh)
         w.writerow(header + names + ["success", "pos_err_m", "rot_err_rad"])
         for row, q, ok, pe, re in zip(rows, res.q, res.success, res.pos_err_m, res.rot_err_rad):
             w.writerow(row + [f"{v:.9f}" for v in q] + [int(bool(ok)), f"{pe:.3e}", f"{re:.3e}"])
-    tmp.replace(out)
     n_ok = int(res.success.sum())
     print(f"{n_ok} of {len(res.q)} targets reached; wrote {out}")
     return 0 if n_ok == len(res.q) else 1

@@ -40,8 +40,15 @@ from dataclasses import dataclass, field
 
 from vinejax.drivers import protocol as P
 from vinejax.drivers.servos import ServoTable
-from vinejax.drivers.xl430 import ITEM_AT, ITEMS, ITEMS_BY_ADDRESS, MAX_TIME_PROFILE_MS, OPERATING_MODES, TABLE_SIZE, Item
-
+from vinejax.drivers.xl430 import (
+    ITEM_AT,
+    ITEMS,
+    ITEMS_BY_ADDRESS,
+    MAX_TIME_PROFILE_MS,
+    OPERATING_MODES,
+    TABLE_SIZE,
+    Item,
+)
 
 _RPM_UNIT = 0.229  # Present Velocity / Velocity Limit unit, rev/min
 _ACC_UNIT = 214.577  # Profile Acceleration unit in velocity-based mode, rev/min²

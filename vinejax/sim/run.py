@@ -64,16 +64,18 @@ class Judge3D:
 
     def goal_sets(self, start: int | None = None) -> np.ndarray:
         """Arm goals ``(M, 5)`` rad received since :meth:`mark` (or since goal-log entry
-        ``start``): after each Goal Position a master received, the five masters' latest goals."""
+        ``start``): after each packet that carried Goal Positions, the five masters' latest goals."""
         with self.emu._lock:
             records = list(self.emu.goal_log[self._start if start is None else start:])
         last = dict(self._last) if start is None else {}
         out = []
-        for r in records:
+        for k, r in enumerate(records):
             if r.servo_id in self._masters:
                 last[r.servo_id] = r.ticks
-                if len(last) == len(self._masters):
-                    out.append([last[i] for i in self._masters])
+            # the goals of one packet (a Sync Write) share its arrival time: one pose, not five
+            packet_done = k + 1 == len(records) or records[k + 1].t != r.t
+            if packet_done and len(last) == len(self._masters):
+                out.append([last[i] for i in self._masters])
         if start is None:
             self._last = last
         return self.table.ticks_to_rad(np.asarray(out, float).reshape(-1, len(self._masters)))

@@ -20,7 +20,11 @@ from vinejax.camera_model import CameraSetup
 from vinejax.control.planner import plan_grasp_padded
 from vinejax.drivers.realsense import Frame
 from vinejax.errors import InputError
-from vinejax.evaluate.truth import cumulative_arc, check_grasp_on_truth, project_on_polyline
+from vinejax.evaluate.truth import (
+    check_grasp_on_truth,
+    cumulative_arc,
+    project_on_polyline,
+)
 from vinejax.features import Grasp2D, TrussFeatures
 from vinejax.sim.camera import SimTrussCamera
 from vinejax.synth import generate_truss
