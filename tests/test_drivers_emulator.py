@@ -66,9 +66,23 @@ def write_params(addr: int, value: int, size: int) -> bytes:
     return P.le_bytes(addr, 2) + P.le_bytes(value, size)
 
 
+class ManualClock:
+    """The emulator's time source in these tests: the mechanics move only when a test advances
+    it (``emu.clock.advance(s)``), so a loaded machine cannot change what a test sees."""
+
+    def __init__(self) -> None:
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+    def advance(self, seconds: float) -> None:
+        self.t += seconds
+
+
 @pytest.fixture
 def emu():
-    e = ServoChainEmulator.px150()
+    e = ServoChainEmulator.px150(clock=ManualClock())
     e.start()
     yield e
     e.stop()
@@ -201,7 +215,7 @@ def test_torque_on_holds_and_time_based_profile_reaches_goal(emu, client):
     client.request(1, P.WRITE, write_params(116, 2548, 4))
     assert emu.register(1, "moving") == 1
     assert emu.joints["waist"].traj.duration == pytest.approx(0.6) and emu.joints["waist"].traj.accel == pytest.approx(0.15)
-    time.sleep(0.8)
+    emu.clock.advance(0.8)
     assert emu.register(1, "present_position") == 2548 and emu.register(1, "moving") == 0
     assert emu.joint_angle("waist") == pytest.approx(500 * 2 * math.pi / 4096)
 
@@ -265,7 +279,7 @@ def test_signed_load_and_velocity_registers(emu, client):
     client.request(1, P.WRITE, write_params(64, 1, 1))
     client.request(1, P.WRITE, write_params(112, 2000, 4))
     client.request(1, P.WRITE, write_params(116, 1048, 4))
-    time.sleep(0.3)
+    emu.clock.advance(0.3)
     (r,) = client.request(1, P.READ, read_params(128, 4))
     assert P.to_signed(P.le_value(r.params), 4) < 0
 
@@ -276,12 +290,12 @@ def test_gripper_pwm_moves_to_its_stop_and_stalls_on_an_object(emu, client):
     client.request(8, P.WRITE, write_params(64, 1, 1))
     emu.set_gripper_obstacle(0.022)
     client.request(8, P.WRITE, write_params(100, -300, 2))
-    time.sleep(1.2)
+    emu.clock.advance(1.2)
     finger = table.gripper.finger_from_angle(float(table.ticks_to_rad(emu.register(8, "present_position"))))
     assert finger == pytest.approx(0.022, abs=2e-4)
     assert emu.register(8, "present_load") == round(-300 * 1000 / 885)  # stalled: full PWM load
     emu.set_gripper_obstacle(None)
-    time.sleep(0.6)
+    emu.clock.advance(0.6)
     lo = table.gripper.finger_limits_m[0]
     finger = table.gripper.finger_from_angle(float(table.ticks_to_rad(emu.register(8, "present_position"))))
     assert finger == pytest.approx(lo - 0.0005, abs=2e-4)  # the mechanical stop just past the limit
@@ -301,7 +315,7 @@ def test_overload_drops_torque_sets_alert_until_reboot(emu, client):
     (r,) = client.request(4, P.REBOOT)
     assert r.error & P.ALERT_BIT  # the acknowledgement still carries the alert
     assert client.request(4, P.PING, timeout=0.03) == []  # booting
-    time.sleep(0.5)
+    emu.clock.advance(0.5)
     (r,) = client.request(4, P.READ, read_params(70, 1))
     assert r.error == 0 and r.params[0] == 0
 

@@ -20,6 +20,7 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+import yourdfpy
 
 from vinejax.checks import float_array
 from vinejax.drivers.servos import ServoTable
@@ -74,8 +75,6 @@ class ArmCollision:
     """
 
     def __init__(self, urdf_path: str | Path | None = None, arm_joints: tuple[str, ...] | None = None):
-        import yourdfpy
-
         self.robot = load_robot(urdf_path)
         names = self.robot.joint_names
         arm = tuple(arm_joints) if arm_joints is not None else names[:5]
