@@ -15,7 +15,8 @@ from dynamixel_sdk import COMM_RX_TIMEOUT, COMM_SUCCESS, PacketHandler
 from vinejax.drivers import protocol as P
 from vinejax.drivers.arm import open_port
 from vinejax.drivers.servos import ServoTable
-from vinejax.sim.emulator import ServoChainEmulator, _Trajectory, _trapezoid_times
+from vinejax.sim.emulator import ServoChainEmulator
+from vinejax.sim.physics import Trajectory, trapezoid_times
 
 
 class RawClient:
@@ -221,10 +222,10 @@ def test_torque_on_holds_and_time_based_profile_reaches_goal(emu, client):
 
 
 def test_trapezoid_in_time_closed_form():
-    T, Ta = _trapezoid_times(1.0, True, 2000, 500, 131)
+    T, Ta = trapezoid_times(1.0, True, 2000, 500, 131)
     assert (T, Ta) == (2.0, 0.5)
-    assert _trapezoid_times(1.0, True, 2000, 1500, 131) == (2.0, 1.0)  # acceleration at most half
-    tr = _Trajectory(theta0=0.0, t0=0.0, theta1=1.0, duration=T, accel=Ta)
+    assert trapezoid_times(1.0, True, 2000, 1500, 131) == (2.0, 1.0)  # acceleration at most half
+    tr = Trajectory(theta0=0.0, t0=0.0, theta1=1.0, duration=T, accel=Ta)
     v = 1.0 / (T - Ta)
     assert tr.at(Ta)[0] == pytest.approx(0.5 * v * Ta)
     assert tr.at(T / 2)[0] == pytest.approx(0.5)  # symmetric
@@ -232,17 +233,17 @@ def test_trapezoid_in_time_closed_form():
     assert tr.at(T - Ta / 2)[1] == pytest.approx(v / 2)
     assert tr.at(T + 1)[:3] == (1.0, 0.0, False)
     # a move too fast for the velocity limit (131 x 0.229 rpm) is stretched
-    T2, _ = _trapezoid_times(3.0, True, 100, 0, 131)
+    T2, _ = trapezoid_times(3.0, True, 100, 0, 131)
     assert T2 == pytest.approx(3.0 / (131 * 0.229 * 2 * math.pi / 60))
 
 
 def test_velocity_based_profile_closed_form():
     speed = 100 * 0.229 * 2 * math.pi / 60  # Profile Velocity 100 = 22.9 rev/min
-    assert _trapezoid_times(1.0, False, 100, 0, 265) == pytest.approx((1.0 / speed, 0.0))
+    assert trapezoid_times(1.0, False, 100, 0, 265) == pytest.approx((1.0 / speed, 0.0))
     acc = 50 * 214.577 * 2 * math.pi / 3600  # Profile Acceleration 50 (214.577 rev/min² units)
-    T, Ta = _trapezoid_times(1.0, False, 100, 50, 265)
+    T, Ta = trapezoid_times(1.0, False, 100, 50, 265)
     assert Ta == pytest.approx(speed / acc) and T == pytest.approx(1.0 / speed + speed / acc)
-    T, Ta = _trapezoid_times(0.01, False, 100, 50, 265)  # too short to reach the speed: a triangle
+    T, Ta = trapezoid_times(0.01, False, 100, 50, 265)  # too short to reach the speed: a triangle
     assert Ta == pytest.approx(math.sqrt(0.01 / acc)) and T == pytest.approx(2 * Ta)
 
 

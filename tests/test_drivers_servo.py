@@ -21,7 +21,8 @@ from vinejax.drivers.xl430 import (
 )
 from vinejax.errors import DriverError, InputError, RobotModelError
 from vinejax.sim.arm import start_sim_arm
-from vinejax.sim.emulator import ServoChainEmulator, _trapezoid_times
+from vinejax.sim.emulator import ServoChainEmulator
+from vinejax.sim.physics import trapezoid_times
 
 TABLE = ServoTable.load()
 ARM_IDS = [s.id for s in TABLE.arm_servos]
@@ -186,7 +187,7 @@ def test_injected_clock_makes_the_profile_exact():
         try:
             goal = np.array([0.4, 0.0, 0.0, 0.0, 0.0])
             assert arm.move(goal, duration_s=1.0, accel_fraction=0.25, wait=False)
-            T, Ta = _trapezoid_times(0.4, True, 1000, 250, TABLE.velocity_limit)
+            T, Ta = trapezoid_times(0.4, True, 1000, 250, TABLE.velocity_limit)
             assert (T, Ta) == (1.0, 0.25)
             start = emu.joint_angle("waist")
             clock.t += 0.5

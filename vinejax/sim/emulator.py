@@ -1,4 +1,7 @@
-"""A byte-exact Protocol 2.0 emulator of a chain of XL430-W250 servos on a pseudo-terminal.
+"""A byte-exact Protocol 2.0 emulator of a chain of XL430-W250 servos on a pseudo-terminal: the bus.
+
+Each servo is a :class:`~vinejax.sim.servo.EmulatedServo` (its control table); their joints'
+mechanics are :mod:`vinejax.sim.physics`.
 
 ``ServoChainEmulator.px150()`` builds the PincherX 150's eight servos from
 ``robots/pincherx150/servos.json``; ``start()`` opens a pty (``os.openpty``) and returns the slave's
@@ -40,384 +43,10 @@ from dataclasses import dataclass, field
 
 from vinejax.drivers import protocol as P
 from vinejax.drivers.servos import ServoTable
-from vinejax.drivers.xl430 import (
-    ITEM_AT,
-    ITEMS,
-    ITEMS_BY_ADDRESS,
-    MAX_TIME_PROFILE_MS,
-    OPERATING_MODES,
-    TABLE_SIZE,
-    Item,
-)
+from vinejax.sim.physics import Joint, Trajectory
+from vinejax.sim.servo import EmulatedServo, GoalLog
 
-_RPM_UNIT = 0.229  # Present Velocity / Velocity Limit unit, rev/min
-_ACC_UNIT = 214.577  # Profile Acceleration unit in velocity-based mode, rev/min²
-_PWM_MAX = 885
-_NO_LOAD_SPEED = 57.0 * 2 * math.pi / 60  # rad/s at 12 V, full PWM (XL430-W250 spec)
-_TICKS = 4096
-_K = _TICKS / (2 * math.pi)  # ticks per rad
 _BOOT_S = 0.08  # time a rebooting servo does not answer
-
-
-# --------------------------------------------------------------------------------------------
-# Motion of one joint over time
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass
-class _Trajectory:
-    """theta(t) of a joint: a trapezoid in time from theta0 to theta1, or a constant-speed PWM run
-    between two stops. Times in seconds (time.monotonic), angles in rad."""
-
-    theta0: float
-    t0: float
-    theta1: float | None = None  # profile target (None for PWM)
-    duration: float = 0.0
-    accel: float = 0.0
-    omega: float = 0.0  # PWM speed, rad/s (signed)
-    lo: float = -math.inf
-    hi: float = math.inf
-
-    def at(self, t: float) -> tuple[float, float, bool]:
-        """(theta, dtheta/dt, still moving) at time t."""
-        tau = max(0.0, t - self.t0)
-        if self.theta1 is None:  # PWM run
-            theta = self.theta0 + self.omega * tau
-            if theta <= self.lo and self.omega <= 0:
-                return self.lo, 0.0, False
-            if theta >= self.hi and self.omega >= 0:
-                return self.hi, 0.0, False
-            return theta, self.omega, self.omega != 0.0
-        delta = self.theta1 - self.theta0
-        T, Ta = self.duration, self.accel
-        if tau >= T or delta == 0.0:
-            return self.theta1, 0.0, False
-        v = delta / (T - Ta)
-        if Ta > 0 and tau < Ta:
-            return self.theta0 + 0.5 * v / Ta * tau * tau, v * tau / Ta, True
-        if tau < T - Ta:
-            return self.theta0 + 0.5 * v * Ta + v * (tau - Ta), v, True
-        rest = T - tau
-        return self.theta1 - 0.5 * v / Ta * rest * rest, v * rest / Ta, True
-
-
-def _trapezoid_times(delta: float, time_based: bool, prof_vel: int, prof_acc: int, vel_limit: int,
-                     time_scale: float = 1.0) -> tuple[float, float]:
-    """(total time, acceleration time) in s of a move of |delta| rad under the servo's profile,
-    divided by ``time_scale`` (an emulator running faster than real time)."""
-    T, Ta = _trapezoid_times_real(delta, time_based, prof_vel, prof_acc, vel_limit)
-    return T / time_scale, Ta / time_scale
-
-
-def _trapezoid_times_real(delta: float, time_based: bool, prof_vel: int, prof_acc: int, vel_limit: int) -> tuple[float, float]:
-    dist = abs(delta)
-    max_speed = max(vel_limit, 1) * _RPM_UNIT * 2 * math.pi / 60
-    if time_based and prof_vel > 0:
-        T = prof_vel / 1000.0
-        Ta = min(prof_acc / 1000.0, T / 2)
-        # the servo cannot exceed its velocity limit: stretch the move if needed
-        if T - Ta > 0 and dist / (T - Ta) > max_speed:
-            T = dist / max_speed + Ta
-        return T, Ta
-    speed = max_speed if (time_based or prof_vel == 0) else min(prof_vel * _RPM_UNIT * 2 * math.pi / 60, max_speed)
-    if time_based or prof_acc == 0:
-        return dist / speed, 0.0
-    acc = prof_acc * _ACC_UNIT * 2 * math.pi / 3600
-    Ta = speed / acc
-    if dist < speed * Ta:  # triangle
-        Ta = math.sqrt(dist / acc)
-        return 2 * Ta, Ta
-    return dist / speed + Ta, Ta
-
-
-# --------------------------------------------------------------------------------------------
-# One servo
-# --------------------------------------------------------------------------------------------
-
-
-class EmulatedServo:
-    """An XL430-W250: its control table bytes, its mounting on a joint and its fault state."""
-
-    def __init__(self, servo_id: int, name: str, joint: "_Joint", mount_sign: int = 1, mount_offset: int = 0):
-        self.name = name
-        self.joint = joint
-        self.mount_sign = mount_sign
-        self.mount_offset = mount_offset
-        self.table = bytearray(TABLE_SIZE)
-        for it in ITEMS_BY_ADDRESS:
-            self._put(it, it.default)
-        self._put(ITEMS["id"], servo_id)
-        self.goal_theta: float | None = None
-        self.silent = False
-        self.corrupt_crc_left = 0
-        self.booting_until = 0.0
-        self.temperature = 30
-
-    # --- raw register access ----------------------------------------------------------------
-    def _put(self, item: Item, value: int) -> None:
-        self.table[item.addr : item.addr + item.size] = P.le_bytes(value, item.size)
-
-    def get(self, name: str) -> int:
-        it = ITEMS[name]
-        return P.le_value(self.table[it.addr : it.addr + it.size], signed=it.signed)
-
-    def set(self, name: str, value: int) -> None:
-        self._put(ITEMS[name], value)
-
-    @property
-    def id(self) -> int:
-        return self.table[7]
-
-    @property
-    def secondary_id(self) -> int | None:
-        s = self.table[12]
-        return None if s > 252 else s
-
-    @property
-    def reverse(self) -> bool:
-        return bool(self.table[10] & 0x01)
-
-    @property
-    def time_based(self) -> bool:
-        return bool(self.table[10] & 0x04)
-
-    @property
-    def torque(self) -> bool:
-        return bool(self.table[64])
-
-    @property
-    def mode(self) -> int:
-        return self.table[11]
-
-    # --- angle <-> register frame ------------------------------------------------------------
-    def _frame_sign(self) -> int:
-        """Sign from joint angle to this servo's register values (mounting x reverse bit)."""
-        return self.mount_sign * (-1 if self.reverse else 1)
-
-    def ticks_of(self, theta: float) -> float:
-        """Present Position value (float ticks) when the joint is at ``theta``."""
-        native = 2048 + self.mount_sign * theta * _K + self.mount_offset
-        frame = (4096 - native) if self.reverse else native
-        return frame + self.get("homing_offset")
-
-    def theta_of(self, ticks: int) -> float:
-        """Joint angle at which this servo would read ``ticks``."""
-        frame = ticks - self.get("homing_offset")
-        native = (4096 - frame) if self.reverse else frame
-        return (native - 2048 - self.mount_offset) / (self.mount_sign * _K)
-
-    # --- dynamic registers ------------------------------------------------------------------
-    def refresh(self, now: float) -> None:
-        """Write the present values (position, velocity, load, ...) into the table."""
-        theta, omega, moving = self.joint.state(now)
-        sign = self._frame_sign()
-        ticks = self.ticks_of(theta)
-        self.set("present_position", int(round(ticks)))
-        self.set("position_trajectory", int(round(ticks)))
-        vel = int(round(sign * omega * 60 / (2 * math.pi) / _RPM_UNIT))
-        self.set("present_velocity", vel)
-        self.set("velocity_trajectory", vel)
-        load = int(max(-1000, min(1000, round(sign * self.joint.load(now, self)))))
-        self.set("present_load", load)
-        if self.mode == 16:
-            self.set("present_pwm", self.get("goal_pwm") if self.torque else 0)
-        else:
-            self.set("present_pwm", int(round(load * _PWM_MAX / 1000)))
-        self.set("moving", 1 if moving else 0)
-        in_position = abs(self.get("goal_position") - ticks) <= self.get("moving_threshold")
-        self.set("moving_status", (0x01 if in_position else 0) | (0x02 if moving else 0))
-        self.set("realtime_tick", int(now * 1000) % 32768)
-        self.set("present_temperature", self.temperature)
-
-    def alert(self) -> int:
-        return P.ALERT_BIT if self.table[70] else 0
-
-    # --- instructions ------------------------------------------------------------------------
-    def read(self, addr: int, size: int, now: float) -> tuple[int, bytes]:
-        if size < 1 or addr + size > TABLE_SIZE:
-            return P.ERR_DATA_RANGE, b""
-        self.refresh(now)
-        return 0, bytes(self.table[addr : addr + size])
-
-    def write(self, addr: int, data: bytes, now: float, log: "GoalLog", addressed: int, inst: int,
-              write_log: list | None = None) -> int:
-        """Apply a write; returns the status error number (0 = done). All or nothing."""
-        end = addr + len(data)
-        if not data or end > TABLE_SIZE:
-            return P.ERR_DATA_RANGE
-        updates: list[tuple[Item, int]] = []
-        a = addr
-        while a < end:
-            it = ITEM_AT.get(a)
-            if it is None:
-                return P.ERR_ACCESS  # reserved address or the middle of an item
-            if a + it.size > end:
-                return P.ERR_DATA_LENGTH
-            if not it.writable or (it.eeprom and self.torque):
-                return P.ERR_ACCESS
-            value = P.le_value(data[a - addr : a - addr + it.size], signed=it.signed)
-            updates.append((it, value))
-            a += it.size
-        for it, value in updates:
-            if it.name == "goal_position":
-                log.append(GoalRecord(now, self.id, addressed, value, inst))
-            lo, hi = it.lo, it.hi
-            if it.name == "goal_position":
-                lo, hi = self.get("min_position_limit"), self.get("max_position_limit")
-            elif it.name == "goal_pwm":
-                hi = self.get("pwm_limit")
-                lo = -hi
-            elif it.name == "profile_velocity":
-                # time-based: a move time in ms up to 32737; velocity-based: up to Velocity Limit
-                hi = MAX_TIME_PROFILE_MS if self.time_based else self.get("velocity_limit")
-            elif it.name == "profile_acceleration" and self.time_based:
-                hi = MAX_TIME_PROFILE_MS
-            elif it.name == "operating_mode" and value not in OPERATING_MODES.values():
-                return P.ERR_DATA_LIMIT
-            if not lo <= value <= hi:
-                return P.ERR_DATA_LIMIT
-        for it, value in updates:
-            self._apply(it, value, now)
-        if write_log is not None:
-            write_log.append((now, self.id, addr, bytes(data)))
-        return 0
-
-    def _apply(self, it: Item, value: int, now: float) -> None:
-        old = self.get(it.name)
-        if it.name == "torque_enable":
-            if value and self.table[70] & self.get("shutdown"):
-                return  # a shut-down servo keeps its torque off until REBOOT
-            self._put(it, value)
-            if value and not old:
-                # Goal Position takes the present position so enabling torque never jumps
-                theta, _, _ = self.joint.state(now)
-                self.set("goal_position", int(round(self.ticks_of(theta))))
-                self.goal_theta = theta
-                self.set("goal_pwm", 0)
-            self.joint.replan(now)
-            return
-        self._put(it, value)
-        if it.name == "operating_mode" and value != old:
-            # changing the operating mode resets profile values and gains
-            for name in ("profile_acceleration", "profile_velocity", "position_p_gain", "position_i_gain",
-                         "position_d_gain", "goal_pwm"):
-                self.set(name, ITEMS[name].default)
-        elif it.name == "goal_position":
-            self.goal_theta = self.theta_of(value)
-            self.joint.replan(now)
-        elif it.name == "goal_pwm":
-            self.joint.replan(now)
-
-    def reset_ram(self, now: float) -> None:
-        """What a REBOOT does: RAM back to defaults, hardware error cleared."""
-        self.joint.freeze(now)
-        for it in ITEMS_BY_ADDRESS:
-            if not it.eeprom:
-                self._put(it, it.default)
-        self.goal_theta = None
-        self.temperature = 30
-        self.joint.replan(now)
-
-
-# --------------------------------------------------------------------------------------------
-# One joint (several servos may drive it)
-# --------------------------------------------------------------------------------------------
-
-
-class _Joint:
-    """A mechanical degree of freedom driven by one master servo and optional shadows."""
-
-    def __init__(self, name: str, theta: float, gravity: float = 0.0, stops: tuple[float, float] | None = None,
-                 time_scale: float = 1.0):
-        self.name = name
-        self.time_scale = time_scale
-        self.servos: list[EmulatedServo] = []
-        self.traj = _Trajectory(theta0=theta, t0=0.0, theta1=theta)
-        self.gravity = gravity  # load in 0.1 % at sin(theta) = 1
-        self.stops = stops  # mechanical stops (rad), e.g. of the gripper
-        self.obstacle: float | None = None  # an object between the fingers (rad where they stop)
-        self.block: tuple[float, float] | None = None  # something in the way of the arm (rad)
-
-    def state(self, now: float) -> tuple[float, float, bool]:
-        theta, omega, moving = self.traj.at(now)
-        if self.block is not None and not self.block[0] <= theta <= self.block[1]:
-            return min(max(theta, self.block[0]), self.block[1]), 0.0, moving
-        return theta, omega, moving
-
-    def freeze(self, now: float) -> None:
-        theta, _, _ = self.state(now)
-        self.traj = _Trajectory(theta0=theta, t0=now, theta1=theta)
-
-    def _driver(self) -> EmulatedServo | None:
-        for s in self.servos:  # master first
-            if s.torque and s.table[70] & s.get("shutdown") == 0:
-                return s
-        return None
-
-    def replan(self, now: float) -> None:
-        """Start the motion the torqued servo (master first) asks for, from where the joint is."""
-        theta, _, _ = self.state(now)
-        s = self._driver()
-        if s is None:
-            self.traj = _Trajectory(theta0=theta, t0=now, theta1=theta)
-            return
-        if s.mode == 16:  # PWM
-            pwm = s.get("goal_pwm")
-            omega = s._frame_sign() * pwm / _PWM_MAX * _NO_LOAD_SPEED * self.time_scale
-            lo, hi = self.stops if self.stops else (-math.inf, math.inf)
-            if self.obstacle is not None and omega < 0:
-                lo = max(lo, self.obstacle) if theta >= self.obstacle else lo
-            self.traj = _Trajectory(theta0=theta, t0=now, omega=omega, lo=lo, hi=hi)
-            return
-        target = s.goal_theta if s.goal_theta is not None else theta
-        T, Ta = _trapezoid_times(target - theta, s.time_based, s.get("profile_velocity"),
-                                 s.get("profile_acceleration"), s.get("velocity_limit"), self.time_scale)
-        self.traj = _Trajectory(theta0=theta, t0=now, theta1=target, duration=T, accel=Ta)
-
-    def load(self, now: float, who: EmulatedServo) -> float:
-        """Load (0.1 %, joint direction) that servo ``who`` feels."""
-        theta, omega, moving = self.state(now)
-        if not who.torque:
-            return 0.0
-        if who.mode == 16:
-            pwm = who.get("goal_pwm")
-            force = pwm / _PWM_MAX * 1000 * who._frame_sign()
-            return force if not moving else 0.1 * force
-        load = self.gravity * math.sin(theta) + 100.0 * omega / (math.pi * self.time_scale)
-        if self.block is not None and who.goal_theta is not None:
-            # pushing against the obstacle: PWM = P gain / 128 x position error (XL430 P control)
-            wanted, _, _ = self.traj.at(now)
-            load += who.get("position_p_gain") / 128 * (wanted - theta) * _K * 1000 / _PWM_MAX
-        # a shadow whose Homing Offset disagrees with its master pulls against it
-        driver = self._driver()
-        if driver is not None and driver is not who and who.goal_theta is not None and driver.goal_theta is not None:
-            load += 2.0 * (who.goal_theta - driver.goal_theta) * _K
-        elif driver is who:
-            for other in self.servos:
-                if other is not who and other.torque and other.goal_theta is not None and who.goal_theta is not None:
-                    load += 2.0 * (who.goal_theta - other.goal_theta) * _K
-        return load
-
-
-# --------------------------------------------------------------------------------------------
-# The chain on a pty
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class GoalRecord:
-    """One Goal Position that reached a servo: time (s, monotonic), the servo that executed it,
-    the ID the packet addressed (differs for a shadow), the value (ticks) and the instruction."""
-
-    t: float
-    servo_id: int
-    addressed_id: int
-    ticks: int
-    instruction: int
-
-
-class GoalLog(list):
-    """Every Goal Position received, in arrival order (a list of GoalRecord)."""
 
 
 @dataclass
@@ -432,7 +61,7 @@ class ServoChainEmulator:
     Also a context manager: ``with ServoChainEmulator.px150() as emu: port = emu.port``.
     """
 
-    def __init__(self, servos: list[EmulatedServo], joints: dict[str, _Joint],
+    def __init__(self, servos: list[EmulatedServo], joints: dict[str, Joint],
                  clock: Callable[[], float] = time.monotonic):
         #: Time source (s) of the mechanics and every log; inject a manual clock for exact tests.
         self.clock = clock
@@ -482,15 +111,15 @@ class ServoChainEmulator:
         g = table.gripper
         closed, opened = g.finger_limits_m
         stops = (g.angle_from_finger(closed - 0.0005), g.angle_from_finger(opened + 0.0005))
-        joints: dict[str, _Joint] = {}
+        joints: dict[str, Joint] = {}
         servos: list[EmulatedServo] = []
         for spec in table.servos:
             if spec.joint not in joints:
                 if spec.joint == "gripper":
-                    joints[spec.joint] = _Joint("gripper", g.angle_from_finger(opened), stops=stops,
+                    joints[spec.joint] = Joint("gripper", g.angle_from_finger(opened), stops=stops,
                                                 time_scale=time_scale)
                 else:
-                    joints[spec.joint] = _Joint(spec.joint, q0.get(spec.joint, 0.0), gravity.get(spec.joint, 0.0),
+                    joints[spec.joint] = Joint(spec.joint, q0.get(spec.joint, 0.0), gravity.get(spec.joint, 0.0),
                                                 time_scale=time_scale)
             joint = joints[spec.joint]
             servo = EmulatedServo(spec.id, spec.name, joint, mount_sign=-1 if spec.reverse else 1,
@@ -823,4 +452,4 @@ class ServoChainEmulator:
         with self._lock:
             j = self.joints[joint]
             now = self.clock()
-            j.traj = _Trajectory(theta0=theta, t0=now, theta1=theta)
+            j.traj = Trajectory(theta0=theta, t0=now, theta1=theta)
