@@ -158,5 +158,6 @@ def test_pixel_to_plane_undistorts():
     px, _ = cv2.projectPoints(pc, np.zeros(3), np.zeros(3), i.K, np.asarray(i.dist))
     back = setup.pixel_to_plane(px.reshape(-1, 2), 0.045)
     np.testing.assert_allclose(back, p, atol=2e-5)
-    naive = CameraSetup(Intrinsics(i.fx, i.fy, i.cx, i.cy, i.width, i.height), T).pixel_to_plane(px.reshape(-1, 2), 0.045)
+    pinhole = CameraSetup(Intrinsics(i.fx, i.fy, i.cx, i.cy, i.width, i.height), T)
+    naive = pinhole.pixel_to_plane(px.reshape(-1, 2), 0.045)
     assert np.max(np.linalg.norm(naive - p, axis=1)) > 1e-3   # ignoring the distortion is wrong

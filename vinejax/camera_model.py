@@ -133,7 +133,8 @@ class CameraSetup:
         if not np.allclose(R @ R.T, np.eye(3), atol=1e-5) or np.linalg.det(R) < 0:
             raise InputError(f"{p}: T_base_cam's rotation is not a rotation matrix")
         extra = {k: v for k, v in d.items() if k not in ("intrinsics", "T_base_cam")}
-        nested = extra.get("extra") if isinstance(extra.get("extra"), dict) else {}
+        raw = extra.get("extra")
+        nested: dict[str, Any] = raw if isinstance(raw, dict) else {}  # older files kept them there
         heights = {k: extra.pop(k, nested.get(k)) for k in _HEIGHT_KEYS}
         try:
             return cls(intr, T, extra, **{k: v for k, v in heights.items() if v is not None})

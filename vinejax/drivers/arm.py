@@ -88,6 +88,9 @@ MOVE_LENGTH = 12  # profile acceleration 108/4, profile velocity 112/4, goal pos
 #: Pauses between the tries of a transaction that failed (a busy host can miss the SDK's ~34 ms
 #: reply window once or twice; a servo that is really gone fails all of them).
 RETRY_PAUSES_S = (0.005, 0.02, 0.05)
+#: Pause before servos that did not answer PING at connect are pinged once more (when others
+#: answered): a busy host must not report a servo missing that is there.
+PING_AGAIN_PAUSE_S = 0.2
 # Opening the PWM-driven gripper to a width (open_gripper(finger_m=...)).
 _GRIPPER_LEAD_TICKS = 60  # the full-PWM pass stops 5.3° short of the width ...
 _GRIPPER_TOL_TICKS = 4  # ... and the fine passes aim within 0.35° (about 0.1 mm of finger)
@@ -335,7 +338,8 @@ class PincherArm:
         tx = [0] * 14
         tx[PKT_ID], tx[PKT_LENGTH_L], tx[PKT_LENGTH_H], tx[PKT_INSTRUCTION] = servo_id, 7, 0, INST_READ
         tx[PKT_PARAMETER0: PKT_PARAMETER0 + 4] = list(P.le_bytes(addr, 2) + P.le_bytes(size, 2))
-        result, error, data = COMM_RX_TIMEOUT, 0, []
+        result, error = COMM_RX_TIMEOUT, 0
+        data: list[int] = []
         for attempt, pause in enumerate(RETRY_PAUSES_S):
             data, result, error = self._exchange(tx, size)
             if result == COMM_SUCCESS:
@@ -433,8 +437,22 @@ class PincherArm:
     # set-up
     # ------------------------------------------------------------------------------------------
     def _ping_all(self) -> None:
+        missing = self._ping(list(self.table.servos))
+        if missing and len(missing) < len(self.table.servos):
+            time.sleep(PING_AGAIN_PAUSE_S)
+            missing = self._ping(missing)
+        if len(missing) == len(self.table.servos):
+            raise DriverError(f"no servo answers on {self.port} at {self.baud} baud "
+                              "(check the power supply, the cable and the baud rate)")
+        if missing:
+            first = missing[0]
+            others = ", ".join(f"{s.id} ({s.name})" for s in missing[1:])
+            raise ServoFault(first.id, first.name, "does not answer PING" + (f"; neither do {others}" if others else ""))
+
+    def _ping(self, servos: list[ServoSpec]) -> list[ServoSpec]:
+        """PING each servo (retried); returns those that did not answer. DriverError for a wrong model."""
         missing: list[ServoSpec] = []
-        for s in self.table.servos:
+        for s in servos:
             model, result = None, COMM_RX_TIMEOUT
             for pause in RETRY_PAUSES_S:
                 self._free_port()
@@ -447,13 +465,7 @@ class PincherArm:
             elif model != self.table.model_number:
                 raise DriverError(f"servo {s.id} ({s.name}) on {self.port} is model {model}, "
                                   f"expected {self.table.model_number} (XL430-W250)")
-        if len(missing) == len(self.table.servos):
-            raise DriverError(f"no servo answers on {self.port} at {self.baud} baud "
-                              "(check the power supply, the cable and the baud rate)")
-        if missing:
-            first = missing[0]
-            others = ", ".join(f"{s.id} ({s.name})" for s in missing[1:])
-            raise ServoFault(first.id, first.name, "does not answer PING" + (f"; neither do {others}" if others else ""))
+        return missing
 
     def _ensure_status_return_level(self) -> None:
         """Read every servo's Status Return Level (68) and set it to 2 where it is lower (the

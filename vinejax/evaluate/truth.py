@@ -8,12 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from vinejax import polyline
 from vinejax.features import Grasp2D, TrussFeatures
-
-
-def cumulative_arc(poly: np.ndarray) -> np.ndarray:
-    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
-    return np.concatenate([[0.0], np.cumsum(seg)])
 
 
 def project_on_polyline(poly: np.ndarray, p: np.ndarray) -> tuple[float, float, np.ndarray]:
@@ -26,15 +22,8 @@ def project_on_polyline(poly: np.ndarray, p: np.ndarray) -> tuple[float, float, 
     Returns:
         ``(distance px, arc length px at the foot, unit tangent (2,) there)``.
     """
-    a, b = poly[:-1], poly[1:]
-    d = b - a
-    L2 = np.maximum((d * d).sum(1), 1e-12)
-    t = np.clip(((p - a) * d).sum(1) / L2, 0.0, 1.0)
-    foot = a + t[:, None] * d
-    dist = np.linalg.norm(foot - p, axis=1)
-    i = int(np.argmin(dist))
-    s = cumulative_arc(poly)[i] + t[i] * math.sqrt(L2[i])
-    return float(dist[i]), float(s), d[i] / math.sqrt(L2[i])
+    pr = polyline.project(poly, p)
+    return float(pr.distance[0]), float(pr.s[0]), pr.tangent[0]
 
 
 @dataclass

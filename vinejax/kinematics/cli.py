@@ -12,6 +12,7 @@ import numpy as np
 
 from vinejax.errors import InputError
 from vinejax.jsonio import atomic_write
+from vinejax.kinematics import load_robot, solve_ik
 
 DEFAULT_LINK = "px150/ee_gripper_link"
 TARGET_COLUMNS = ("x", "y", "z", "pitch", "roll")
@@ -64,8 +65,6 @@ def _enable_compile_cache() -> None:
 
 
 def _chain(args):
-    from vinejax.kinematics import load_robot
-
     return load_robot(args.robot).chain(args.link)
 
 
@@ -80,7 +79,6 @@ def run_ik(args) -> int:
     elif args.out is None:
         raise InputError("--targets needs --out FILE.csv")
     _enable_compile_cache()
-    from vinejax.kinematics import solve_ik
 
     chain = _chain(args)
     if args.targets is None:
@@ -94,6 +92,8 @@ def run_ik(args) -> int:
 
     header, rows, targets = _read_targets(args.targets)
     out = args.out
+    if out is None:  # refused above already; keeps the type checker informed
+        raise InputError("--targets needs --out FILE.csv")
     if out.is_dir():
         raise InputError(f"--out {out} is a folder; give a CSV file name")
     if out.exists() and out.resolve() == args.targets.resolve():

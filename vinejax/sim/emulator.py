@@ -11,7 +11,8 @@ request has been read completely (the SDK flushes its input before each request)
 
 Modelled: the XL430-W250 control table (``vinejax.drivers.xl430``; EEPROM items writable only with
 torque off, access / range / limit errors, Profile Velocity up to 32737 ms under the time-based
-profile and up to Velocity Limit under the velocity-based one), PING, READ, WRITE, SYNC_READ, SYNC_WRITE, REBOOT, broadcast, Status Return
+profile and up to Velocity Limit under the velocity-based one), PING, READ, WRITE, SYNC_READ,
+SYNC_WRITE, REBOOT, broadcast, Status Return
 Level, Return Delay Time, secondary IDs (a shadow executes packets for its master's ID and never
 answers them), drive mode reverse and homing offset, time-based and velocity-based profiles (a
 trapezoid in time), present position / velocity / load, PWM mode for the gripper (the finger moves
@@ -242,7 +243,8 @@ class ServoChainEmulator:
                     if not self._write_out(b"".join(now_out)):
                         return
 
-    def _split_late(self, replies: list[tuple["EmulatedServo", bytes]]) -> tuple[list[bytes], list[tuple[float, bytes]]]:
+    def _split_late(self, replies: list[tuple[EmulatedServo, bytes]]
+                    ) -> tuple[list[bytes], list[tuple[float, bytes]]]:
         """Replies to send now, and (delay s, reply) of those a late-reply fault holds back."""
         now_out: list[bytes] = []
         later: list[tuple[float, bytes]] = []

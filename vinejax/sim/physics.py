@@ -66,7 +66,8 @@ def trapezoid_times(delta: float, time_based: bool, prof_vel: int, prof_acc: int
     return T / time_scale, Ta / time_scale
 
 
-def _trapezoid_times_real(delta: float, time_based: bool, prof_vel: int, prof_acc: int, vel_limit: int) -> tuple[float, float]:
+def _trapezoid_times_real(delta: float, time_based: bool, prof_vel: int, prof_acc: int,
+                          vel_limit: int) -> tuple[float, float]:
     dist = abs(delta)
     max_speed = max(vel_limit, 1) * RPM_UNIT * 2 * math.pi / 60
     if time_based and prof_vel > 0:

@@ -132,7 +132,7 @@ def start_pose(table: ServoTable, guard: GoalGuard) -> str:
 
 def run_sim(planner: Any, trials: int, *, log: PickLog | None = None, act: ActParams | None = None, seed: int = 0,
             fault_rate: float = 0.0, on_attempt: Callable[[dict[str, Any]], None] | None = None,
-            camera_stops_after: int | None = None, reach: Reach = Reach(),
+            camera_stops_after: int | None = None, reach: Reach | None = None,
             time_scale: float = 5.0) -> Summary:
     """Run ``trials`` simulated attempts (emulated PincherX 150, synthetic trusses in reach).
 
@@ -145,7 +145,7 @@ def run_sim(planner: Any, trials: int, *, log: PickLog | None = None, act: ActPa
         seed: trial ``k`` shows the truss of seed ``seed + k``.
         fault_rate: probability of an injected servo fault per attempt.
         camera_stops_after: simulate a camera unplugged after this many frames.
-        reach: where trusses are put.
+        reach: where trusses are put (default :class:`Reach`).
         time_scale: the emulated servos move this many times faster than real time.
 
     Returns:
@@ -155,6 +155,7 @@ def run_sim(planner: Any, trials: int, *, log: PickLog | None = None, act: ActPa
         RunAborted: the camera stopped or the arm did not recover (logged, arm made safe).
     """
     setup = planner.setup
+    reach = reach if reach is not None else Reach()
     act = act if act is not None else ActParams(move_s=1.0)
     log = log if log is not None else PickLog(None)
     camera = SimTrussCamera(setup, source=lambda k: truss_in_reach(seed + k, setup, reach),

@@ -16,13 +16,13 @@ from typing import Any
 import cv2
 import numpy as np
 
+from vinejax import polyline
 from vinejax.camera_model import CameraSetup
 from vinejax.control.planner import plan_grasp_padded
 from vinejax.drivers.realsense import Frame
 from vinejax.errors import InputError
 from vinejax.evaluate.truth import (
     check_grasp_on_truth,
-    cumulative_arc,
     project_on_polyline,
 )
 from vinejax.features import Grasp2D, TrussFeatures
@@ -96,10 +96,9 @@ def place_in_reach(truss: Any, setup: CameraSetup, rng: np.random.Generator, rea
     if len(poly) < 2 or com is None:
         return None
     _, s_star, _ = project_on_polyline(poly, com if anchor is None else np.asarray(anchor, float))
-    arc = cumulative_arc(poly)
     span = reach.stem_span_mm * truss.px_per_mm
-    near = poly[np.abs(arc - s_star) <= span]
-    anchor = np.array([np.interp(s_star, arc, poly[:, 0]), np.interp(s_star, arc, poly[:, 1])])
+    near = poly[np.abs(polyline.cumulative_length(poly) - s_star) <= span]
+    anchor = polyline.point_at(poly, s_star)
     # pixels -> base: sample target points in the reach ring, map them to pixels (camera looks down)
     for _ in range(tries):
         r = rng.uniform(*reach.target_m)
