@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 from vinejax.drivers import protocol as P
 from vinejax.drivers.servos import ServoTable
 from vinejax.sim.physics import Joint, Trajectory
-from vinejax.sim.servo import EmulatedServo, GoalLog
+from vinejax.sim.servo import EmulatedServo, GoalLog, GoalRecord
 
 _BOOT_S = 0.08  # time a rebooting servo does not answer
 
@@ -432,6 +432,11 @@ class ServoChainEmulator:
             self._faults.late.clear()
 
     # --- inspection (for tests) --------------------------------------------------------------
+    def goal_records(self, start: int = 0) -> list[GoalRecord]:
+        """The goal log from entry ``start`` on (a copy), in arrival order."""
+        with self._lock:
+            return list(self.goal_log[start:])
+
     def goals(self, servo_id: int) -> list[int]:
         """Every Goal Position value (ticks) that reached ``servo_id``, in order."""
         with self._lock:

@@ -59,14 +59,12 @@ class Judge3D:
 
     def mark(self) -> None:
         """Start a new attempt: only goals from now on are judged."""
-        with self.emu._lock:
-            self._start = len(self.emu.goal_log)
+        self._start = len(self.emu.goal_records())
 
     def goal_sets(self, start: int | None = None) -> np.ndarray:
         """Arm goals ``(M, 5)`` rad received since :meth:`mark` (or since goal-log entry
         ``start``): after each packet that carried Goal Positions, the five masters' latest goals."""
-        with self.emu._lock:
-            records = list(self.emu.goal_log[self._start if start is None else start:])
+        records = self.emu.goal_records(self._start if start is None else start)
         last = dict(self._last) if start is None else {}
         out = []
         for k, r in enumerate(records):
