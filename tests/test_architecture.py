@@ -29,10 +29,6 @@ DOC = ROOT / "ARCHITECTURE.md"
 #: failure until they are clean, and fails as soon as they are (remove them from here then). The
 #: coordinator empties this set after merging the hardware / simulation rework.
 KNOWN_VIOLATIONS: dict[str, set[str]] = {
-    "drivers": {"imports", "words"},        # camera → synth, safety → kinematics inside a function
-    "control": {"imports", "cycles", "words"},  # planner/sim/log/pick_place import each other
-    "control.cli": {"imports"},
-    "drivers.cli": {"imports"},
     "calibration": {"imports", "words"},    # fk/poses import inside functions; reference_fk moves to tests
     "calibration.cli": {"imports", "words"},
     "vision.cli": {"imports"},

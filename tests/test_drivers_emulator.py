@@ -14,8 +14,9 @@ from dynamixel_sdk import COMM_RX_TIMEOUT, COMM_SUCCESS, PacketHandler
 
 from vinejax.drivers import protocol as P
 from vinejax.drivers.arm import open_port
-from vinejax.drivers.emulator import ServoChainEmulator, _Trajectory, _trapezoid_times
 from vinejax.drivers.servos import ServoTable
+from vinejax.sim.emulator import ServoChainEmulator
+from vinejax.sim.physics import Trajectory, trapezoid_times
 
 
 class RawClient:
@@ -66,9 +67,23 @@ def write_params(addr: int, value: int, size: int) -> bytes:
     return P.le_bytes(addr, 2) + P.le_bytes(value, size)
 
 
+class ManualClock:
+    """The emulator's time source in these tests: the mechanics move only when a test advances
+    it (``emu.clock.advance(s)``), so a loaded machine cannot change what a test sees."""
+
+    def __init__(self) -> None:
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+    def advance(self, seconds: float) -> None:
+        self.t += seconds
+
+
 @pytest.fixture
 def emu():
-    e = ServoChainEmulator.px150()
+    e = ServoChainEmulator.px150(clock=ManualClock())
     e.start()
     yield e
     e.stop()
@@ -201,16 +216,16 @@ def test_torque_on_holds_and_time_based_profile_reaches_goal(emu, client):
     client.request(1, P.WRITE, write_params(116, 2548, 4))
     assert emu.register(1, "moving") == 1
     assert emu.joints["waist"].traj.duration == pytest.approx(0.6) and emu.joints["waist"].traj.accel == pytest.approx(0.15)
-    time.sleep(0.8)
+    emu.clock.advance(0.8)
     assert emu.register(1, "present_position") == 2548 and emu.register(1, "moving") == 0
     assert emu.joint_angle("waist") == pytest.approx(500 * 2 * math.pi / 4096)
 
 
 def test_trapezoid_in_time_closed_form():
-    T, Ta = _trapezoid_times(1.0, True, 2000, 500, 131)
+    T, Ta = trapezoid_times(1.0, True, 2000, 500, 131)
     assert (T, Ta) == (2.0, 0.5)
-    assert _trapezoid_times(1.0, True, 2000, 1500, 131) == (2.0, 1.0)  # acceleration at most half
-    tr = _Trajectory(theta0=0.0, t0=0.0, theta1=1.0, duration=T, accel=Ta)
+    assert trapezoid_times(1.0, True, 2000, 1500, 131) == (2.0, 1.0)  # acceleration at most half
+    tr = Trajectory(theta0=0.0, t0=0.0, theta1=1.0, duration=T, accel=Ta)
     v = 1.0 / (T - Ta)
     assert tr.at(Ta)[0] == pytest.approx(0.5 * v * Ta)
     assert tr.at(T / 2)[0] == pytest.approx(0.5)  # symmetric
@@ -218,17 +233,17 @@ def test_trapezoid_in_time_closed_form():
     assert tr.at(T - Ta / 2)[1] == pytest.approx(v / 2)
     assert tr.at(T + 1)[:3] == (1.0, 0.0, False)
     # a move too fast for the velocity limit (131 x 0.229 rpm) is stretched
-    T2, _ = _trapezoid_times(3.0, True, 100, 0, 131)
+    T2, _ = trapezoid_times(3.0, True, 100, 0, 131)
     assert T2 == pytest.approx(3.0 / (131 * 0.229 * 2 * math.pi / 60))
 
 
 def test_velocity_based_profile_closed_form():
     speed = 100 * 0.229 * 2 * math.pi / 60  # Profile Velocity 100 = 22.9 rev/min
-    assert _trapezoid_times(1.0, False, 100, 0, 265) == pytest.approx((1.0 / speed, 0.0))
+    assert trapezoid_times(1.0, False, 100, 0, 265) == pytest.approx((1.0 / speed, 0.0))
     acc = 50 * 214.577 * 2 * math.pi / 3600  # Profile Acceleration 50 (214.577 rev/min² units)
-    T, Ta = _trapezoid_times(1.0, False, 100, 50, 265)
+    T, Ta = trapezoid_times(1.0, False, 100, 50, 265)
     assert Ta == pytest.approx(speed / acc) and T == pytest.approx(1.0 / speed + speed / acc)
-    T, Ta = _trapezoid_times(0.01, False, 100, 50, 265)  # too short to reach the speed: a triangle
+    T, Ta = trapezoid_times(0.01, False, 100, 50, 265)  # too short to reach the speed: a triangle
     assert Ta == pytest.approx(math.sqrt(0.01 / acc)) and T == pytest.approx(2 * Ta)
 
 
@@ -265,7 +280,7 @@ def test_signed_load_and_velocity_registers(emu, client):
     client.request(1, P.WRITE, write_params(64, 1, 1))
     client.request(1, P.WRITE, write_params(112, 2000, 4))
     client.request(1, P.WRITE, write_params(116, 1048, 4))
-    time.sleep(0.3)
+    emu.clock.advance(0.3)
     (r,) = client.request(1, P.READ, read_params(128, 4))
     assert P.to_signed(P.le_value(r.params), 4) < 0
 
@@ -276,12 +291,12 @@ def test_gripper_pwm_moves_to_its_stop_and_stalls_on_an_object(emu, client):
     client.request(8, P.WRITE, write_params(64, 1, 1))
     emu.set_gripper_obstacle(0.022)
     client.request(8, P.WRITE, write_params(100, -300, 2))
-    time.sleep(1.2)
+    emu.clock.advance(1.2)
     finger = table.gripper.finger_from_angle(float(table.ticks_to_rad(emu.register(8, "present_position"))))
     assert finger == pytest.approx(0.022, abs=2e-4)
     assert emu.register(8, "present_load") == round(-300 * 1000 / 885)  # stalled: full PWM load
     emu.set_gripper_obstacle(None)
-    time.sleep(0.6)
+    emu.clock.advance(0.6)
     lo = table.gripper.finger_limits_m[0]
     finger = table.gripper.finger_from_angle(float(table.ticks_to_rad(emu.register(8, "present_position"))))
     assert finger == pytest.approx(lo - 0.0005, abs=2e-4)  # the mechanical stop just past the limit
@@ -301,7 +316,7 @@ def test_overload_drops_torque_sets_alert_until_reboot(emu, client):
     (r,) = client.request(4, P.REBOOT)
     assert r.error & P.ALERT_BIT  # the acknowledgement still carries the alert
     assert client.request(4, P.PING, timeout=0.03) == []  # booting
-    time.sleep(0.5)
+    emu.clock.advance(0.5)
     (r,) = client.request(4, P.READ, read_params(70, 1))
     assert r.error == 0 and r.params[0] == 0
 

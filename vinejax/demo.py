@@ -22,8 +22,8 @@ import numpy as np
 
 from vinejax.camera_model import CameraSetup
 from vinejax.control.planner import Planner, features_for_grasp, grasp_candidates
-from vinejax.control.sim import default_scene
 from vinejax.errors import InputError
+from vinejax.sim.scenes import default_scene
 from vinejax.vision.plot import draw_features
 
 #: Files the demo writes into its output folder.

@@ -14,7 +14,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from vinejax.errors import InputError
+from vinejax.camera_model import CameraSetup
+from vinejax.control.log import PickLog, Summary, attempts, format_attempt, read_log, replay
+from vinejax.control.pick_place import ActParams, PickPlace, RunAborted
+from vinejax.control.planner import Planner
+from vinejax.drivers.arm import PincherArm
+from vinejax.drivers.realsense import RealSenseCamera
+from vinejax.errors import DriverError, InputError
+from vinejax.sim.run import run_sim
 
 
 def register(sub: Any) -> None:
@@ -58,8 +65,6 @@ def _default_log() -> Path:
 
 
 def run_pick(args: argparse.Namespace) -> int:
-    from vinejax.control.log import attempts, format_attempt, read_log, replay
-
     if args.replay:
         report = replay(args.replay)
         if not args.quiet:
@@ -88,11 +93,6 @@ def run_pick(args: argparse.Namespace) -> int:
     if args.sim and (args.camera is not None or args.recording):
         raise InputError("--sim uses its own simulated camera; drop --camera/--recording")
 
-    from vinejax.camera_model import CameraSetup
-    from vinejax.control.log import PickLog
-    from vinejax.control.pick_place import ActParams, RunAborted
-    from vinejax.control.planner import Planner
-
     setup = CameraSetup.load(args.setup)
     log_path = Path(args.log) if args.log else _default_log()
     log = PickLog(log_path, force=args.force)
@@ -100,8 +100,6 @@ def run_pick(args: argparse.Namespace) -> int:
     try:
         planner = Planner(setup=setup, branch_filter=args.branches)
         if args.sim:
-            from vinejax.control.sim import run_sim
-
             _warm(planner)
             act = ActParams(move_s=args.move_time or 1.0)
             summary = run_sim(planner, args.trials, log=log, act=act, seed=args.seed,
@@ -126,18 +124,11 @@ def _warm(planner: Any) -> None:
 
 
 def _print_partial(log: Any) -> None:
-    from vinejax.control.log import Summary, attempts
-
     if attempts(log.records):
         print(Summary.of(log.records).table())
 
 
 def _run_real(args: argparse.Namespace, planner: Any, log: Any, act: Any, on_attempt: Any) -> Any:
-    from vinejax.control.pick_place import PickPlace
-    from vinejax.drivers.arm import PincherArm
-    from vinejax.drivers.camera import RealSenseCamera
-    from vinejax.errors import DriverError
-
     try:
         if args.recording:
             camera = RealSenseCamera(recording=args.recording)
@@ -148,7 +139,7 @@ def _run_real(args: argparse.Namespace, planner: Any, log: Any, act: Any, on_att
         raise
     try:
         try:
-            arm = PincherArm.connect(args.port)
+            arm = PincherArm.connect(args.port, table_z=planner.setup.table_height_m)
         except DriverError as e:
             log.event("error", message=f"arm: {e}")
             raise
