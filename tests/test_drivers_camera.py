@@ -16,15 +16,14 @@ import pytest
 
 rs = pytest.importorskip("pyrealsense2")
 
-from vinejax.camera_model import CameraSetup, Intrinsics  # noqa: E402
-from vinejax.drivers.camera import (  # noqa: E402
-    RealSenseCamera,
-    SimTrussCamera,
-    deproject_pixel,
-    nominal_px_per_mm,
-    plane_depth,
+from vinejax.camera_model import (  # noqa: E402
+    CameraSetup,
+    Intrinsics,
+    nominal_px_per_mm,  # noqa: E402
 )
+from vinejax.drivers.realsense import RealSenseCamera, deproject_pixel  # noqa: E402
 from vinejax.errors import CameraError  # noqa: E402
+from vinejax.sim.camera import SimTrussCamera  # noqa: E402
 
 W, H = 320, 240
 COLOUR = dict(fx=300.0, fy=300.0, ppx=160.0, ppy=120.0)
@@ -175,7 +174,7 @@ def test_bad_sources_give_clear_errors(tmp_path):
 
 
 def _fake_truss(setup: CameraSetup, seed: int) -> SimpleNamespace:
-    """A stand-in truss (image + masks) to test the camera alone; SYNTH's generator is tested by SYNTH."""
+    """A stand-in truss (image + masks) to test the camera alone; the generator has its own tests."""
     rng = np.random.default_rng(seed)
     w, h = setup.intrinsics.width, setup.intrinsics.height
     stem = np.zeros((h, w), bool)
@@ -189,10 +188,10 @@ def test_sim_camera_depth_matches_calibration():
     setup = CameraSetup.load()
     cam = SimTrussCamera(setup, source=lambda k: _fake_truss(setup, k), stop_after=2)
     T = setup.T_base_cam
-    cam_height = T[2, 3] - setup.extra["table_height_m"]
-    ped_h = setup.extra["peduncle_height_m"]
+    cam_height = T[2, 3] - setup.table_height_m
+    ped_h = setup.peduncle_z_m
     # Straight-down camera: the plane z = h is at depth (camera height - h) everywhere.
-    np.testing.assert_allclose(plane_depth(setup, 0.0), cam_height, rtol=1e-6)
+    np.testing.assert_allclose(setup.plane_depth(0.0), cam_height, rtol=1e-6)
     assert nominal_px_per_mm(setup) == pytest.approx(910.0 / ((T[2, 3] - ped_h) * 1000.0))
     frame = cam.get_frame()
     truss = cam.last_truss

@@ -7,7 +7,10 @@ import math
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+from vinejax.drivers.arm import PincherArm, scan
+from vinejax.drivers.protocol import describe_hardware_error
 from vinejax.errors import DriverError
+from vinejax.sim.emulator import ServoChainEmulator
 
 
 def register(sub) -> None:
@@ -29,8 +32,6 @@ def _port(args) -> Iterator[str]:
     if not args.sim:
         yield args.port
         return
-    from vinejax.drivers.emulator import ServoChainEmulator
-
     emu = ServoChainEmulator.px150(configured=True)
     try:
         yield emu.start()
@@ -47,16 +48,12 @@ def _print_state(arm) -> None:
     print(f"{'gripper':<13} finger {1000 * s.gripper:.1f} mm, ticks {s.ticks[5]}, load {100 * s.gripper_load:.1f} %")
     health = arm.read_health()
     print(f"{'id':>3} {'servo':<16} {'V':>5} {'°C':>4}  hardware error")
-    from vinejax.drivers.protocol import describe_hardware_error
-
     for sid, h in health.items():
         print(f"{sid:3d} {arm.table.joint_of(sid):<16} {h['voltage_v']:5.1f} {h['temperature_c']:4.0f}  "
               f"{describe_hardware_error(int(h['hardware_error']))}")
 
 
 def run_arm(args: argparse.Namespace) -> int:
-    from vinejax.drivers.arm import PincherArm, scan
-
     with _port(args) as port:
         if args.action == "ping":
             results = scan(port, args.baud)
