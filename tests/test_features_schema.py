@@ -80,7 +80,11 @@ def test_good_record_round_trips_and_null_means_absent(good):
                                     "timing_ms": None, "image_size": None, "trusses": None})
     assert bare.centers.shape == (0, 2) and bare.peduncle.shape == (0, 2) and bare.branches == []
     several = _with(good, "trusses", [good, good])
-    assert TrussFeatures.from_json(several).extra["trusses"] == [good, good]  # kept as given
+    parsed = TrussFeatures.from_json(several)  # every truss parsed as a record of its own
+    assert len(parsed.trusses) == 2 and "trusses" not in parsed.extra
+    np.testing.assert_array_equal(parsed.trusses[1].centers, f.centers)
+    assert [t["center"] for t in parsed.to_json()["trusses"][0]["tomatoes"]] == \
+        [t["center"] for t in good["tomatoes"]]
     grasp = Grasp2D.from_json({"found": True, "xy": [3, 4], "angle": 0.5, "score": 1})
     assert grasp.found and grasp.extra == {"score": 1} and np.allclose(grasp.xy, [3, 4])
 
