@@ -87,7 +87,7 @@ def score(f, groups: dict[int, dict], ppm_label: float, plan=None) -> dict:
         w = g["radii"] ** 3
         com = (w[:, None] * g["centers"]).sum(0) / w.sum()
         out["com_mm"] = float(np.linalg.norm(f.com - com) / ppm_label)
-    if plan is not None:
+    if plan is not None and all(len(g["peduncle"]) >= 2 for g in groups.values()):
         # Which labelled truss each detected truss is (most of its matched tomatoes), and
         # whether its grasp lies on that truss's own peduncle.
         offset, own = 0, []
