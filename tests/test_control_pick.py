@@ -219,6 +219,8 @@ def test_sim_run_log_replays(planner, tmp_path):
             d3 = a["sim"]["3d"]  # judged in 3D: nothing under the table, fingertips under the stem
             assert d3["goals_checked"] >= 5 and d3["lowest_z_m"] >= 0.0
             assert 0.0 < d3["fingertip_z_m"] < d3["stem_underside_z_m"]
+            # the lowest part over the attempt's goals is a finger at the grasp (same figure)
+            assert d3["lowest_z_m"] == pytest.approx(d3["fingertip_z_m"], abs=5e-4)
     audit = next(r for r in recs if r.get("event") == "sim_audit")
     assert audit["goals"] >= 15 and audit["lowest_z_m"] >= 0.0
     report = replay(path)

@@ -81,8 +81,8 @@ class Judge3D:
     def lowest_along(self, goals: np.ndarray) -> tuple[str, float]:
         """``(part, z m)`` of the lowest checked point over ``goals (M, 5)`` and the joint-space
         segments between consecutive ones."""
-        s = np.linspace(0.0, 1.0, _PATH_SAMPLES + 1)[:-1, None]
-        path = [goals[0][None, :]] + [a + s[1:] * (b - a) for a, b in zip(goals[:-1], goals[1:])] + [goals[-1:]]
+        s = np.linspace(0.0, 1.0, _PATH_SAMPLES + 1)[1:, None]  # each segment's samples, its goal included
+        path = [goals[:1]] + [a + s * (b - a) for a, b in zip(goals[:-1], goals[1:])]
         part, _k, z = self._measure.lowest(np.concatenate(path))
         return part, z
 
