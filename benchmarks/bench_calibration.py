@@ -25,12 +25,15 @@ from vinejax.calibration.marker import marker_pose_pnp
 from vinejax.calibration.solve import SolveOptions, calibrate
 from vinejax.calibration.synthetic import synthetic_dataset
 
+#: whether this version of the solver has the model-mismatch tests (to time the solve with and without)
+_HAS_DIAGNOSE = "diagnose" in SolveOptions.__dataclass_fields__
+_NO_TESTS = {"diagnose": False} if _HAS_DIAGNOSE else {}
 OPENCV = ("tsai", "park", "horaud", "andreff", "daniilidis", "rw_shah", "rw_li")
 
 
 def run_config(fk, fk_batch, noise_px: float, n_poses: int, outliers: float, trials: int) -> dict[str, np.ndarray]:
     errs: dict[str, list] = {m: [] for m in (*OPENCV, "ours_fk_exact", "ours")}
-    solve_s = []
+    solve_s, bare_s = [], []
     for seed in range(trials):
         samples, truth, _ = synthetic_dataset(1000 + seed, fk, n_poses=n_poses, pixel_noise_px=noise_px,
                                               outlier_fraction=outliers)
@@ -44,10 +47,15 @@ def run_config(fk, fk_batch, noise_px: float, n_poses: int, outliers: float, tri
         res = calibrate(samples, fk)
         solve_s.append(time.perf_counter() - t)
         errs["ours"].append(transform_error(res.T_base_cam, truth.T_base_cam))
-        exact = calibrate(samples, fk, SolveOptions(joint_sigma_rad=0.0))  # ablation: FK taken as exact
+        if _HAS_DIAGNOSE:
+            t = time.perf_counter()
+            calibrate(samples, fk, SolveOptions(**_NO_TESTS))
+            bare_s.append(time.perf_counter() - t)
+        exact = calibrate(samples, fk, SolveOptions(joint_sigma_rad=0.0, **_NO_TESTS))  # ablation: FK taken as exact
         errs["ours_fk_exact"].append(transform_error(exact.T_base_cam, truth.T_base_cam))
     out = {m: np.median(np.array(v), axis=0) * [1e3, np.degrees(1)] for m, v in errs.items()}
     out["solve_s"] = np.median(solve_s[1:] if len(solve_s) > 1 else solve_s)
+    out["bare_s"] = np.median(bare_s[1:] if len(bare_s) > 1 else bare_s) if bare_s else np.nan
     return out
 
 
@@ -67,7 +75,7 @@ def main() -> None:
           "(encoder noise 1 tick = 0.088 deg; PnP per sample for OpenCV)")
     cols = (*OPENCV, "ours_fk_exact", "ours")
     head = f"{'noise px':>8} {'poses':>5} {'outl':>5} | " + " ".join(f"{m:>13}" for m in cols) \
-        + f" | {'best CV / ours':>15} {'ours solve s':>12}"
+        + f" | {'best CV / ours':>15} {'ours solve s':>12} {'no tests s':>10}"
     print(head)
     print("-" * len(head))
     for noise, n, outl in configs:
@@ -76,7 +84,7 @@ def main() -> None:
         best_r = min(r[m][1] for m in OPENCV)
         cells = " ".join(f"{r[m][0]:6.2f}/{r[m][1]:6.3f}" for m in cols)
         ratio = f"{best_t / r['ours'][0]:5.1f}x/{best_r / r['ours'][1]:5.1f}x"
-        print(f"{noise:8.2f} {n:5d} {outl:5.0%} | {cells} | {ratio:>15} {r['solve_s']:12.3f}", flush=True)
+        print(f"{noise:8.2f} {n:5d} {outl:5.0%} | {cells} | {ratio:>15} {r['solve_s']:12.3f} {r['bare_s']:10.3f}", flush=True)
     print("cells: translation mm / rotation deg; 'best CV / ours' = best OpenCV method's error over ours "
           "(> 1: ours is better); 'inf' = the method failed. ours_fk_exact = our refinement without the "
           "per-sample joint terms (ablation).")

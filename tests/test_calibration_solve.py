@@ -5,15 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vinejax.calibration.fk import marker_link_fk
+from vinejax.calibration.fk import marker_link_fk, marker_link_limits
 from vinejax.calibration.handeye import all_closed_form
 from vinejax.calibration.lie import invert, make_transform, matrix_to_rotvec, transform_error
 from vinejax.calibration.marker import marker_pose_pnp
-from vinejax.calibration.reference_fk import px150_ar_tag_fk
 from vinejax.calibration.samples import CalibrationSamples
 from vinejax.calibration.solve import SolveOptions, calibrate, predicted_covariance
 from vinejax.calibration.synthetic import TICK_RAD, make_samples, random_truth, synthetic_dataset
 from vinejax.errors import CalibrationError
+
+from reference_px150_fk import LOWER, UPPER, px150_ar_tag_fk
 
 N_TRIALS = 20
 
@@ -40,6 +41,10 @@ def test_reference_fk_matches_urdf_chain(fk):
     np.testing.assert_allclose(_fk_batch(fk, q), _fk_batch(px150_ar_tag_fk, q), atol=2e-6)
     # the published home-pose position of ar_tag_link: ee_arm at x = 0.05+0.15+0.065+0.043, tag −0.017 / +0.04155
     np.testing.assert_allclose(_fk_batch(fk, np.zeros((1, 5)))[0, :3, 3], [0.291, 0.0, 0.29612], atol=1e-6)
+    # the limits the calibration reads from the URDF match the published table
+    lower, upper = marker_link_limits()
+    np.testing.assert_allclose(lower, LOWER, atol=1e-4)
+    np.testing.assert_allclose(upper, UPPER, atol=1e-4)
 
 
 def test_noiseless_samples_give_the_truth_exactly(fk):
@@ -84,6 +89,22 @@ def test_reported_std_matches_the_actual_errors(fk, trials):
     assert 0.6 < rms < 1.6, rms
 
 
+def test_std_grows_with_noise_larger_than_assumed(fk, trials):
+    """Corner noise 1.5 px against an assumed 0.5 px: χ²/dof near 9, std scaled ×3, still calibrated."""
+    z, scale = [], []
+    for k, (_, truth, q) in enumerate(trials[:10]):
+        samples = make_samples(truth, fk, q, np.random.default_rng(700 + k), pixel_noise_px=1.5)
+        r = calibrate(samples, fk)
+        d_rot = np.degrees(matrix_to_rotvec(r.T_base_cam[:3, :3] @ truth.T_base_cam[:3, :3].T))
+        d_t = (r.T_base_cam[:3, 3] - truth.T_base_cam[:3, 3]) * 1e3
+        z.append(np.r_[d_rot / r.std["T_base_cam"]["rotation_deg"], d_t / r.std["T_base_cam"]["translation_mm"]])
+        scale.append(r.noise_scale)
+        assert "corner noise" in " ".join(r.warnings)  # the misfit is reported, no cause is blamed
+        assert not any(f.matters for f in r.findings)
+    assert 2.4 < np.median(scale) < 3.6, scale
+    assert 0.6 < np.sqrt(np.mean(np.square(z))) < 1.6
+
+
 def test_ten_percent_outliers_stay_within_2mm_0p2deg_and_are_named(fk, trials):
     errs = []
     for k, (_, truth, q) in enumerate(trials):
@@ -119,7 +140,10 @@ def test_joint_offsets_are_recovered(fk):
 
     q = generate_poses(fk, CameraSetup(truth.intrinsics, truth.T_base_cam), 16, T_ee_marker=truth.T_ee_marker, seed=11)
     samples = make_samples(truth, fk, q, rng, pixel_noise_px=0.3, joint_noise_rad=TICK_RAD)
-    plain = calibrate(samples, fk)
+    with pytest.raises(CalibrationError, match="--joint-offsets"):  # ignoring the offsets is refused
+        calibrate(samples, fk)
+    plain = calibrate(samples, fk, SolveOptions(on_mismatch="warn"))
+    assert plain.findings[0].cause == "joint_offsets" and "encoder zero offsets" in plain.warnings[0]
     r = calibrate(samples, fk, SolveOptions(estimate_joint_offsets=True))
     err_off = np.degrees(np.abs(r.joint_offsets - truth.joint_offsets))
     assert err_off.max() < 0.15, err_off
@@ -203,11 +227,11 @@ def test_no_nan_for_garbage_corners(fk, trials):
 
 
 def test_fewer_samples_or_rejections_do_not_recompile(fk, trials):
-    from vinejax.calibration.solve import _compiled
+    from vinejax.calibration.model import compiled
 
     samples = trials[1][0]
     calibrate(samples, fk)
-    step = _compiled(fk, "cauchy")[0]
+    step = compiled(fk, "cauchy")[0]
     size = step._cache_size()
     sub = CalibrationSamples(samples.intrinsics, samples.marker, samples.joints[:11], samples.corners[:11])
     calibrate(sub, fk)

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import functools
 from typing import Callable
 
 import jax.numpy as jnp
+import numpy as np
 
 from vinejax.errors import RobotModelError
 
@@ -13,6 +15,15 @@ MARKER_LINK = "px150/ar_tag_link"
 
 #: FK signature the calibration accepts: q (..., n) rad → T_base_link (..., 4, 4) m.
 FkFn = Callable[[jnp.ndarray], jnp.ndarray]
+
+
+@functools.lru_cache(maxsize=4)
+def _chain(urdf_path):
+    try:
+        from vinejax.kinematics import load_robot
+    except ImportError as e:  # pragma: no cover - only while the kinematics package is missing
+        raise RobotModelError(f"vinejax.kinematics is not available ({e})") from None
+    return load_robot(urdf_path).chain(MARKER_LINK)
 
 
 def marker_link_fk(urdf_path=None) -> tuple[FkFn, tuple[str, ...]]:
@@ -24,9 +35,11 @@ def marker_link_fk(urdf_path=None) -> tuple[FkFn, tuple[str, ...]]:
     Raises:
         RobotModelError: the kinematics package or the URDF is not available.
     """
-    try:
-        from vinejax.kinematics import load_robot
-    except ImportError as e:  # pragma: no cover - only while the kinematics package is missing
-        raise RobotModelError(f"vinejax.kinematics is not available ({e})") from None
-    chain = load_robot(urdf_path).chain(MARKER_LINK)
+    chain = _chain(urdf_path)
     return chain.fk, tuple(chain.joint_names)
+
+
+def marker_link_limits(urdf_path=None) -> tuple[np.ndarray, np.ndarray]:
+    """Joint limits (lower, upper), (5,) rad each, of the chain to the marker link, from the URDF."""
+    chain = _chain(urdf_path)
+    return np.asarray(chain.lower, float).copy(), np.asarray(chain.upper, float).copy()

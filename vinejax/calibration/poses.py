@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vinejax.calibration.fk import FkFn
+from vinejax.calibration.fk import FkFn, marker_link_limits
 from vinejax.calibration.lie import invert
 from vinejax.calibration.samples import MarkerSpec
 from vinejax.camera_model import CameraSetup
@@ -112,7 +112,7 @@ def generate_poses(fk: FkFn, setup: CameraSetup, n: int, *, marker: MarkerSpec |
         setup: camera set-up the poses must be visible in (nominal T_base_cam is enough).
         n: number of poses.
         T_ee_marker: (4, 4) nominal marker mount on the link (default: identity, marker on +z).
-        lower, upper: (5,) joint limits, rad (default: the PX150's).
+        lower, upper: (5,) joint limits, rad (default: the URDF's, ``marker_link_limits()``).
         seed: random seed; the result is deterministic per seed.
         min_tool_height_m: lowest allowed height of the gripper tip and fingers (m, base frame).
     Returns:
@@ -120,11 +120,12 @@ def generate_poses(fk: FkFn, setup: CameraSetup, n: int, *, marker: MarkerSpec |
     Raises:
         CalibrationError: fewer than n candidates pass the visibility test.
     """
-    from vinejax.calibration.reference_fk import LOWER, UPPER
-
     marker = marker or MarkerSpec()
-    lo = np.asarray(LOWER if lower is None else lower, float)
-    hi = np.asarray(UPPER if upper is None else upper, float)
+    if lower is None or upper is None:
+        urdf_lower, urdf_upper = marker_link_limits()
+        lower = urdf_lower if lower is None else lower
+        upper = urdf_upper if upper is None else upper
+    lo, hi = np.asarray(lower, float), np.asarray(upper, float)
     T_em = np.eye(4) if T_ee_marker is None else np.asarray(T_ee_marker, float)
     rng = np.random.default_rng(seed)
     m = n_candidates

@@ -1,9 +1,7 @@
-"""Closed-form forward kinematics of the PincherX 150 to ``px150/ar_tag_link``.
+"""Test oracle: closed-form forward kinematics of the PincherX 150 to ``px150/ar_tag_link``.
 
-Written from Interbotix's published joint table (``FACTS.md``: origins, axes, all rpy 0), not from
-the URDF, so it is an independent check of the URDF-based FK of :mod:`vinejax.kinematics`. The
-calibration uses the URDF chain (:func:`vinejax.calibration.fk.marker_link_fk`); this function is
-for tests, benchmarks and as a stand-in FK with the same signature.
+Written from Interbotix's published joint table (joint origins and axes, all rpy 0), not from the
+URDF, so it checks the URDF-based FK that the calibration uses independently.
 """
 
 from __future__ import annotations
@@ -11,9 +9,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-#: Arm joint order of the chain root → ar_tag_link.
-ARM_JOINTS = ("waist", "shoulder", "elbow", "wrist_angle", "wrist_rotate")
-#: Joint limits (rad), same order.
+#: Joint limits (rad) of waist, shoulder, elbow, wrist_angle, wrist_rotate, from the same table.
 LOWER = np.array([-np.pi, -1.97222, -2.09440, -1.74533, -np.pi])
 UPPER = np.array([np.pi, 1.93732, 1.65806, 2.14675, np.pi])
 

@@ -1,0 +1,285 @@
+"""The reprojection model of the eye-on-base calibration and its robust Levenberg–Marquardt solver (JAX).
+
+Corner j of sample i is predicted (px) as::
+
+    u_ij = camera.project(T_base_cam⁻¹ · FK(q_i + offsets + δq_i) · T_link_marker · (scale · p_j))
+
+:class:`State` holds the unknowns as typed values: two ``jaxlie.SE3`` poses, the encoder zero
+offsets (5,), the per-sample joint corrections δq (M, 5), and three model corrections used only to
+diagnose a wrong set-up (marker scale, focal scales, principal-point shift). A step is a
+:class:`Tangent` (camera pose left-increment, marker pose right-increment, ...) plus δq, applied by
+:func:`retract`; a 0/1 ``Tangent`` of free parameters decides what a solve estimates, so every
+variant runs the same compiled code.
+
+Each sample's 8 corner residuals depend on the global parameters and on its own 5 joint
+corrections only, so the Jacobian is built per sample (forward-mode AD, vmapped) and assembled
+into the arrow-shaped normal matrix. A robust loss (Cauchy, Huber) acts on each sample's whole χ²
+(corners and joint priors together) through re-weighted Gauss–Newton steps; a step is kept only
+if the robust cost drops.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import jax_dataclasses as jdc
+import jaxlie
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+from vinejax.calibration.camera import PinholeCamera
+from vinejax.calibration.fk import FkFn
+
+
+@jdc.pytree_dataclass
+class Tangent:
+    """A step of the global parameters.
+
+    Attributes:
+        cam: (6,) left increment of T_base_cam, jaxlie order (translation m, rotation rad), base frame.
+        marker: (6,) right increment of T_link_marker (same order), marker frame.
+        offsets: (5,) encoder zero offsets, rad.
+        marker_scale: (1,) log of the marker-size factor.
+        focal: (2,) log of the fx, fy factors.
+        principal: (2,) cx, cy shift, px.
+    """
+
+    cam: jax.Array
+    marker: jax.Array
+    offsets: jax.Array
+    marker_scale: jax.Array
+    focal: jax.Array
+    principal: jax.Array
+
+    @staticmethod
+    def filled(value: float = 0.0, dtype=jnp.float64, **fields: float) -> "Tangent":
+        """A tangent with every entry ``value``, or per field (e.g. ``filled(0, cam=1, marker=1)``)."""
+        sizes = {"cam": 6, "marker": 6, "offsets": 5, "marker_scale": 1, "focal": 2, "principal": 2}
+        return Tangent(**{k: jnp.full(n, fields.get(k, value), dtype) for k, n in sizes.items()})
+
+
+_, _unravel = ravel_pytree(Tangent.filled(0.0, jnp.float32))
+#: Number of global parameters (the length of a flattened :class:`Tangent`).
+N_GLOBAL = int(ravel_pytree(Tangent.filled(0.0, jnp.float32))[0].shape[0])
+
+
+def flat(t: Tangent) -> jax.Array:
+    """(N_GLOBAL,) vector of a tangent, field order as declared."""
+    return ravel_pytree(t)[0]
+
+
+def field_index(name: str) -> np.ndarray:
+    """Indices of one Tangent field in the flattened vector."""
+    return np.flatnonzero(np.asarray(flat(Tangent.filled(0.0, jnp.float32, **{name: 1.0}))))
+
+
+@jdc.pytree_dataclass
+class State:
+    """The unknowns.
+
+    Attributes:
+        T_base_cam: camera pose in the base frame.
+        T_link_marker: marker pose in the marker link's frame.
+        joint_offsets: (5,) rad; true joints = measured + offsets.
+        joint_corrections: (M, 5) rad, per-sample joint errors (M = padded number of samples).
+        camera: intrinsics (nominal, unless a diagnosis frees them).
+        log_marker_scale: () log of the marker-size factor (0 = the size given).
+    """
+
+    T_base_cam: jaxlie.SE3
+    T_link_marker: jaxlie.SE3
+    joint_offsets: jax.Array
+    joint_corrections: jax.Array
+    camera: PinholeCamera
+    log_marker_scale: jax.Array
+
+    @staticmethod
+    def create(T_base_cam: np.ndarray, T_link_marker: np.ndarray, camera: PinholeCamera, m: int,
+               offsets: np.ndarray | None = None) -> "State":
+        f = lambda a: jnp.asarray(a, jnp.float64)  # noqa: E731
+        return State(jaxlie.SE3.from_matrix(f(T_base_cam)), jaxlie.SE3.from_matrix(f(T_link_marker)),
+                     f(np.zeros(5) if offsets is None else offsets), f(np.zeros((m, 5))), camera, f(0.0))
+
+
+@jdc.pytree_dataclass
+class Problem:
+    """Measured data and weights of one solve (M = padded number of samples).
+
+    Attributes:
+        joints: (M, 5) measured joints, rad.  corners: (M, 4, 2) px.  mask: (M,) 1 = sample used.
+        obj: (4, 3) marker corners in the marker frame, m.
+        pixel_sigma: () px; joint_sigma: () rad (per-sample prior); offset_sigma: () rad (offset prior).
+        use_dq: () 1 to estimate per-sample joint corrections.  loss_c2: () χ² where the robust loss bends.
+        free: (N_GLOBAL,) 1 for each estimated global parameter.
+    """
+
+    joints: jax.Array
+    corners: jax.Array
+    mask: jax.Array
+    obj: jax.Array
+    pixel_sigma: jax.Array
+    joint_sigma: jax.Array
+    offset_sigma: jax.Array
+    use_dq: jax.Array
+    loss_c2: jax.Array
+    free: jax.Array
+
+
+def retract(s: State, d: Tangent) -> State:
+    """The state moved by a global step (the joint corrections are left as they are)."""
+    return State(jaxlie.SE3.exp(d.cam) @ s.T_base_cam, s.T_link_marker @ jaxlie.SE3.exp(d.marker),
+                 s.joint_offsets + d.offsets, s.joint_corrections, s.camera.corrected(d.focal, d.principal),
+                 s.log_marker_scale + d.marker_scale[0])
+
+
+def _apply(s: State, step: jax.Array) -> State:
+    """Global + local step (N_GLOBAL + 5 M,) applied."""
+    m = s.joint_corrections.shape[0]
+    t = retract(s, _unravel(step[:N_GLOBAL]))
+    return jdc.replace(t, joint_corrections=t.joint_corrections + step[N_GLOBAL:].reshape(m, 5))
+
+
+def _sample_corners(s: State, obj: jax.Array, fk: FkFn, q: jax.Array) -> jax.Array:
+    """Corners (4, 2) px of one sample at the full joint vector q (5,) rad."""
+    T = fk(q).astype(q.dtype)
+    p_link = s.T_link_marker.apply(obj * jnp.exp(s.log_marker_scale))
+    p_base = p_link @ T[:3, :3].T + T[:3, 3]
+    return s.camera.project(s.T_base_cam.inverse().apply(p_base))
+
+
+def corner_px(s: State, p: Problem, fk: FkFn) -> jax.Array:
+    """Predicted corners (M, 4, 2) px."""
+    q = p.joints + s.joint_offsets[None, :] + s.joint_corrections
+    return jax.vmap(lambda qi: _sample_corners(s, p.obj, fk, qi))(q)
+
+
+def _offset_prior_scale(p: Problem) -> jax.Array:
+    return flat(Tangent.filled(0.0, p.free.dtype, offsets=1.0)) * p.free / p.offset_sigma
+
+
+def residuals(s: State, p: Problem, fk: FkFn) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Whitened residual blocks: corners (M, 4, 2), joint-correction prior (M, 5), offset prior (5,)."""
+    r_px = (corner_px(s, p, fk) - p.corners) / p.pixel_sigma * p.mask[:, None, None]
+    r_dq = s.joint_corrections / p.joint_sigma * p.mask[:, None] * p.use_dq
+    b_off = _unravel(_offset_prior_scale(p)).offsets
+    return r_px, r_dq, s.joint_offsets * b_off
+
+
+def _sample_weights(chi2: jax.Array, c2: jax.Array, loss: str) -> tuple[jax.Array, jax.Array]:
+    """IRLS weights (M,) and robust cost (M,) of per-sample χ² values; c2 = the χ² where it bends."""
+    if loss == "cauchy":
+        return 1.0 / (1.0 + chi2 / c2), c2 * jnp.log1p(chi2 / c2)
+    if loss == "huber":
+        e, c = jnp.sqrt(chi2 + 1e-30), jnp.sqrt(c2)
+        return jnp.where(e <= c, 1.0, c / e), jnp.where(e <= c, chi2, 2 * c * e - c2)
+    return jnp.ones_like(chi2), chi2
+
+
+def _cost(s: State, p: Problem, fk: FkFn, loss: str) -> jax.Array:
+    r_px, r_dq, r_off = residuals(s, p, fk)
+    _, rho = _sample_weights(jnp.sum(r_px**2, axis=(1, 2)) + jnp.sum(r_dq**2, axis=1), p.loss_c2, loss)
+    return jnp.sum(rho) + jnp.sum(r_off**2)
+
+
+def _normal_equations(s: State, p: Problem, fk: FkFn, loss: str) -> tuple[jax.Array, jax.Array]:
+    """H = JᵀWJ (P, P) and g = JᵀWr (P,) at s, P = N_GLOBAL + 5 M (globals first, then δq by sample)."""
+    m = s.joint_corrections.shape[0]
+    dtype = p.joints.dtype
+    zg, z5 = jnp.zeros(N_GLOBAL, dtype), jnp.zeros(5, dtype)
+
+    def sample_res(g, dl, q_i, dq_i, c_i):
+        t = retract(s, _unravel(g))
+        return ((_sample_corners(t, p.obj, fk, q_i + t.joint_offsets + dq_i + dl) - c_i) / p.pixel_sigma).ravel()
+
+    def per_sample(q_i, dq_i, c_i):
+        jg, jl = jax.jacfwd(sample_res, argnums=(0, 1))(zg, z5, q_i, dq_i, c_i)
+        return sample_res(zg, z5, q_i, dq_i, c_i), jg, jl
+
+    r, Jg, Jl = jax.vmap(per_sample)(p.joints, s.joint_corrections, p.corners)  # (M,8) (M,8,G) (M,8,5)
+    mk = p.mask
+    pg = p.free
+    pl = jnp.broadcast_to((mk * p.use_dq)[:, None], (m, 5))
+    r = r * mk[:, None]
+    Jg = Jg * (mk[:, None, None] * pg)
+    Jl = Jl * (mk[:, None, None] * pl[:, None, :])
+    a = p.use_dq * mk / p.joint_sigma                      # (M,) prior scale of the joint corrections
+    r_dq = s.joint_corrections * a[:, None]
+    w, _ = _sample_weights(jnp.sum(r * r, 1) + jnp.sum(r_dq * r_dq, 1), p.loss_c2, loss)
+    b_off = _offset_prior_scale(p)                          # (G,), nonzero on free offsets only
+    off_flat = flat(jdc.replace(Tangent.filled(0.0, dtype), offsets=s.joint_offsets))
+    Hgg = jnp.einsum("n,nki,nkj->ij", w, Jg, Jg) + jnp.diag(b_off * b_off)
+    Hgl = jnp.einsum("n,nki,nkj->inj", w, Jg, Jl).reshape(N_GLOBAL, 5 * m)
+    Hll = jnp.einsum("n,nki,nkj->nij", w, Jl, Jl) + (w * a * a)[:, None, None] * jax.vmap(jnp.diag)(pl)
+    Hll = (jnp.eye(m, dtype=dtype)[:, None, :, None] * Hll[:, :, None, :]).reshape(5 * m, 5 * m)
+    H = jnp.block([[Hgg, Hgl], [Hgl.T, Hll]])
+    gg = jnp.einsum("n,nki,nk->i", w, Jg, r) + b_off * b_off * off_flat
+    gl = jnp.einsum("n,nki,nk->ni", w, Jl, r) + (w * a)[:, None] * r_dq * pl
+    return H, jnp.concatenate([gg, gl.ravel()])
+
+
+def _param_mask(p: Problem) -> jax.Array:
+    """(P,) 1 for every estimated parameter (free globals, then δq of used samples)."""
+    return jnp.concatenate([p.free, jnp.repeat(p.mask * p.use_dq, 5)])
+
+
+def _lm_step(s: State, lam, cost, p: Problem, fk: FkFn, loss: str):
+    """One damped, re-weighted Gauss–Newton step; accepted only if the robust cost drops."""
+    pmask = _param_mask(p)
+    H, g = _normal_equations(s, p, fk, loss)
+    d = jnp.diag(H)
+    A = H + jnp.diag(lam * (d + 1e-9) + (1.0 - pmask))
+    step = -jnp.linalg.solve(A, g) * pmask
+    step = jnp.where(jnp.all(jnp.isfinite(step)), step, 0.0)
+    cand = _apply(s, step)
+    c_new = _cost(cand, p, fk, loss)
+    better = jnp.isfinite(c_new) & (c_new < cost)
+    s = jax.tree.map(lambda a, b: jnp.where(better, a, b), cand, s)
+    lam = jnp.where(better, jnp.maximum(lam / 3.0, 1e-9), jnp.minimum(lam * 4.0, 1e9))
+    return s, lam, jnp.where(better, c_new, cost)
+
+
+@functools.lru_cache(maxsize=16)
+def compiled(fk: FkFn, loss: str):
+    """jit-compiled (step, cost, corner_px, residuals, normal matrix) for one FK and loss."""
+    step = jax.jit(lambda s, lam, c, p: _lm_step(s, lam, c, p, fk, loss))
+    cost = jax.jit(lambda s, p: _cost(s, p, fk, loss))
+    px = jax.jit(lambda s, p: corner_px(s, p, fk))
+    res = jax.jit(lambda s, p: residuals(s, p, fk))
+    hess = jax.jit(lambda s, p: _normal_equations(s, p, fk, loss)[0])
+    return step, cost, px, res, hess
+
+
+def levenberg_marquardt(s: State, p: Problem, fk: FkFn, loss: str, iterations: int) -> State:
+    """LM steps until the cost stalls (relative change < 1e-12), damping saturates, or ``iterations``."""
+    step, cost_fn = compiled(fk, loss)[:2]
+    cost = cost_fn(s, p)
+    lam = jnp.asarray(1e-3, jnp.float64)
+    for _ in range(iterations):
+        prev = float(cost)
+        s, lam, cost = step(s, lam, cost, p)
+        c = float(cost)
+        if (c < prev and prev - c < 1e-12 * max(prev, 1e-30)) or float(lam) >= 1e9:
+            break
+    return s
+
+
+def information(s: State, p: Problem, fk: FkFn, loss: str) -> tuple[np.ndarray, np.ndarray]:
+    """JᵀWJ (P, P) at s and the (P,) bool mask of estimated parameters."""
+    H = np.asarray(compiled(fk, loss)[4](s, p))
+    return H, np.asarray(_param_mask(p)) > 0
+
+
+def pose_jacobians(s: State) -> tuple[np.ndarray, np.ndarray]:
+    """(6, 6) maps from the tangents (cam, marker) to the reported [rotation rad, translation m] increments.
+
+    Camera: rotation left-increment and translation, both in the base frame (δt = v − [t]× ω).
+    Marker: rotation right-increment (marker frame), translation in the link frame (δt = R v).
+    """
+    t = np.asarray(s.T_base_cam.translation())
+    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    M_cam = np.block([[np.zeros((3, 3)), np.eye(3)], [np.eye(3), -tx]])
+    R = np.asarray(s.T_link_marker.rotation().as_matrix())
+    M_mk = np.block([[np.zeros((3, 3)), np.eye(3)], [R, np.zeros((3, 3))]])
+    return M_cam, M_mk
