@@ -9,7 +9,7 @@ import pytest
 
 from vinejax.calibration.fk import marker_link_fk
 from vinejax.calibration.lie import transform_error
-from vinejax.calibration.samples import CalibrationSamples
+from vinejax.calibration.samples import CalibrationSamples, MarkerSpec
 from vinejax.calibration.synthetic import synthetic_dataset
 from vinejax.camera_model import CameraSetup
 from vinejax.cli import main
@@ -36,6 +36,7 @@ def test_calibrate_from_samples_writes_result_and_yaml(dataset, tmp_path, capsys
     assert sorted(d["rejected"]) == truth.outliers
     assert set(d["residuals_px"]) == {f"pose {i:02d}" for i in range(15)}
     assert d["rms_px"] < 1.0 and len(d["std"]["T_base_cam"]["translation_mm"]) == 3
+    assert d["warnings"] == [] and not any(t["matters"] for t in d["mismatch_tests"])
     assert np.asarray(d["T_ee_marker"]).shape == (4, 4)
     assert "transformation:" in yml.read_text()
 
@@ -106,6 +107,28 @@ def test_too_few_samples(dataset, tmp_path, capsys):
     few = CalibrationSamples(samples.intrinsics, samples.marker, samples.joints[:3], samples.corners[:3])
     p = few.save(tmp_path / "few.json")
     _fails_without_output(["--samples", str(p)], tmp_path, capsys, "record at least")
+
+
+def test_wrong_marker_size_is_refused_naming_it_and_accepted_on_request(dataset, tmp_path, capsys):
+    _, samples, truth = dataset
+    wrong = CalibrationSamples(samples.intrinsics, MarkerSpec(size_m=0.035), samples.joints, samples.corners,
+                               samples.names)
+    p = wrong.save(tmp_path / "wrong_size.json")
+    _fails_without_output(["--samples", str(p)], tmp_path, capsys, "wrong marker size: the corners fit a 39")
+    out = tmp_path / "accepted.json"
+    assert main(["calibrate", "--samples", str(p), "--out", str(out), "--accept-mismatch"]) == 0
+    err = capsys.readouterr().err
+    assert "vinejax: warning: set-up mismatch" in err and "wrong marker size" in err
+    d = json.loads(out.read_text())
+    assert "wrong marker size" in d["warnings"][0] and d["reduced_chi2"] > 4
+    assert d["mismatch_tests"][0]["cause"] == "marker_size" and d["mismatch_tests"][0]["matters"]
+
+
+def test_joints_in_degrees_are_refused_naming_it(dataset, tmp_path, capsys):
+    _, samples, _ = dataset
+    deg = CalibrationSamples(samples.intrinsics, samples.marker, np.degrees(samples.joints), samples.corners)
+    p = deg.save(tmp_path / "degrees.json")
+    _fails_without_output(["--samples", str(p)], tmp_path, capsys, "look like degrees")
 
 
 def test_camera_needs_arm_and_missing_port(dataset, tmp_path, capsys):

@@ -107,7 +107,7 @@ def test_duplicated_samples_do_not_shrink_the_uncertainty(fk, data):
     for key in ("translation_mm", "rotation_deg"):
         np.testing.assert_allclose(r.std["T_base_cam"][key], once.std["T_base_cam"][key], rtol=1e-6)
     assert len(r.names) == 15 and sum(map(len, r.repeats.values())) == 135
-    assert "135 samples repeat an earlier pose" in r.warnings[0]
+    assert "135 samples repeat an earlier pose" in r.warnings[0] and "15 distinct poses" in r.warnings[0]
     assert np.abs(_z(r, truth)).max() < 3.0
 
 

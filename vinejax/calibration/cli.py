@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,7 @@ def register(sub) -> None:
                        description="Find T_base_cam (and the marker mount) by a robust reprojection "
                                    "refinement against the URDF. Give exactly one of --samples, --arm, --sim.")
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--samples", type=Path, help="recorded samples JSON (format in DESIGN.md)")
+    src.add_argument("--samples", type=Path, help="recorded samples JSON (format in the README)")
     src.add_argument("--arm", metavar="PORT", help="serial port of the real arm: record samples, then solve")
     src.add_argument("--sim", action="store_true", help="emulated arm + rendered marker frames (known truth)")
     p.add_argument("--camera", nargs="?", const="", default=None, metavar="SERIAL",
@@ -37,6 +38,8 @@ def register(sub) -> None:
     p.add_argument("--joint-offsets", action="store_true",
                    help="also estimate shoulder/elbow/wrist_angle encoder zero offsets")
     p.add_argument("--no-reject", action="store_true", help="keep every sample (no outlier rejection)")
+    p.add_argument("--accept-mismatch", action="store_true",
+                   help="save the result even when the mismatch tests name a set-up mistake (as a warning)")
     p.add_argument("--urdf", type=Path, help="URDF to use instead of robots/pincherx150/px150.urdf")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run_calibrate)
@@ -53,8 +56,8 @@ def _summary(result) -> str:
         f"rpy = [{rpy[0]:.2f}, {rpy[1]:.2f}, {rpy[2]:.2f}] deg",
         f"  std: t = [{', '.join(f'{v:.2f}' for v in sd['translation_mm'])}] mm, "
         f"rot = [{', '.join(f'{v:.3f}' for v in sd['rotation_deg'])}] deg",
-        f"reprojection RMS {result.rms_px:.3f} px over {int(result.inliers.sum())} samples "
-        f"(start: {result.initial})",
+        f"reprojection RMS {result.rms_px:.3f} px over {int(result.inliers.sum())} samples, "
+        f"χ²/dof {result.reduced_chi2:.2f} (start: {result.initial})",
     ]
     if result.rejected:
         lines.append(f"rejected as outliers: {', '.join(result.rejected)}")
@@ -62,7 +65,7 @@ def _summary(result) -> str:
 
 
 def run_calibrate(args: argparse.Namespace) -> int:
-    from vinejax.calibration.fk import marker_link_fk
+    from vinejax.calibration.fk import marker_link_fk, marker_link_limits
     from vinejax.calibration.result import check_writable, save_result
     from vinejax.calibration.samples import CalibrationSamples
     from vinejax.calibration.solve import SolveOptions, calibrate
@@ -81,7 +84,9 @@ def run_calibrate(args: argparse.Namespace) -> int:
     _check_distinct(args, samples_out)
 
     fk, _ = marker_link_fk(args.urdf)
-    opts = SolveOptions(loss=args.loss, estimate_joint_offsets=args.joint_offsets, reject_outliers=not args.no_reject)
+    limits = marker_link_limits(args.urdf)
+    opts = SolveOptions(loss=args.loss, estimate_joint_offsets=args.joint_offsets, reject_outliers=not args.no_reject,
+                        on_mismatch="warn" if args.accept_mismatch else "refuse")
     extra = {}
     if args.samples:
         samples = CalibrationSamples.load(args.samples)
@@ -98,7 +103,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
         print(f"samples saved to {samples_out}")
         source = str(samples_out)
     try:
-        result = calibrate(samples, fk, opts)
+        result = calibrate(samples, fk, opts, joint_limits=limits)
     except CalibrationError as e:
         if args.samples:
             raise
@@ -106,6 +111,8 @@ def run_calibrate(args: argparse.Namespace) -> int:
                                "after fixing, re-run with --samples)") from None
     save_result(args.out, result, samples, yaml_path=args.yaml, force=args.force, source=source, extra=extra)
     print(_summary(result))
+    for w in result.warnings:
+        print(f"vinejax: warning: {w}", file=sys.stderr)
     if args.sim:
         from vinejax.calibration.lie import transform_error
 

@@ -26,8 +26,9 @@ def result_to_json(result: CalibrationResult, samples: CalibrationSamples, *, so
 
     Keys: intrinsics, T_base_cam (4×4), T_ee_marker (4×4), rms_px, residuals_px ({name: px}),
     rejected (names), std (translation_mm / rotation_deg per transform), joint_offsets_rad,
-    marker, n_samples, initial_estimate, samples (path), created (UTC ISO time), plus the
-    table/peduncle heights of the default set-up.
+    reduced_chi2, noise_scale (factor on the std), warnings (lines), mismatch_tests (one per
+    cause tried), repeats ({kept: [merged]}), marker, n_samples, initial_estimate, samples (path),
+    created (UTC ISO time), plus the table/peduncle heights of the default set-up.
     """
     out: dict[str, Any] = {
         "description": "Eye-on-base calibration by 'vinejax calibrate' (reprojection refinement against the URDF).",
@@ -39,6 +40,11 @@ def result_to_json(result: CalibrationResult, samples: CalibrationSamples, *, so
         "rejected": list(result.rejected),
         "std": result.std,
         "joint_offsets_rad": [float(v) for v in result.joint_offsets],
+        "reduced_chi2": float(result.reduced_chi2),
+        "noise_scale": float(result.noise_scale),
+        "warnings": list(result.warnings),
+        "mismatch_tests": [f.to_json() for f in result.findings],
+        "repeats": dict(result.repeats),
         "marker": samples.marker.to_json(),
         "n_samples": int(np.sum(result.inliers)),
         "initial_estimate": result.initial,

@@ -245,8 +245,9 @@ def calibrate(samples: CalibrationSamples, fk: FkFn, opts: SolveOptions | None =
     warnings: list[str] = []
     if repeats:
         k = sum(map(len, repeats.values()))
-        warnings.append(f"{k} samples repeat an earlier pose (same joints and corners) and were counted once: "
-                        + "; ".join(f"{', '.join(v)} = {kept}" for kept, v in repeats.items()))
+        kept, same = next(iter(repeats.items()))
+        warnings.append(f"{k} samples repeat an earlier pose (joints within 2 encoder ticks, corners within 1 px) "
+                        f"and were counted once, leaving {n} distinct poses (e.g. {same[0]} = {kept})")
     with jax.enable_x64(True):
         q_pad = np.zeros((padded_size(n), 5))
         q_pad[:n] = samples.joints
