@@ -1,57 +1,24 @@
-"""Small SO(3) / SE(3) helpers used by the calibration: rotation vectors, quaternions, errors.
+"""NumPy (float64) rotation and rigid-transform helpers for I/O, OpenCV results and error reports.
 
-Two flavours: ``jnp`` functions (jittable, differentiable, safe at zero angle) for the solver, and
-``np`` functions (float64) for I/O, initial estimates and error reports.
+The solver itself works on ``jaxlie.SE3`` values (:mod:`vinejax.calibration.model`); these helpers
+handle plain (4, 4) matrices around it. Rotation vectors and quaternions go through SciPy's
+``Rotation``.
 """
 
 from __future__ import annotations
 
-import jax.numpy as jnp
 import numpy as np
-
-
-def so3_exp(omega: jnp.ndarray) -> jnp.ndarray:
-    """Rotation matrix of a rotation vector (Rodrigues), differentiable at 0.
-
-    Args:
-        omega: (..., 3) axis × angle, rad.
-    Returns:
-        (..., 3, 3) rotation matrices.
-    """
-    theta2 = jnp.sum(omega * omega, axis=-1)[..., None, None]
-    small = theta2 < 1e-12
-    safe2 = jnp.where(small, 1.0, theta2)
-    theta = jnp.sqrt(safe2)
-    # Taylor expansions near 0 keep the gradient finite.
-    a = jnp.where(small, 1.0 - theta2 / 6.0, jnp.sin(theta) / theta)
-    b = jnp.where(small, 0.5 - theta2 / 24.0, (1.0 - jnp.cos(theta)) / safe2)
-    wx, wy, wz = omega[..., 0], omega[..., 1], omega[..., 2]
-    zero = jnp.zeros_like(wx)
-    K = jnp.stack([jnp.stack([zero, -wz, wy], -1),
-                   jnp.stack([wz, zero, -wx], -1),
-                   jnp.stack([-wy, wx, zero], -1)], -2)
-    eye = jnp.eye(3, dtype=omega.dtype)
-    return eye + a * K + b * (K @ K)
+from scipy.spatial.transform import Rotation
 
 
 def rotvec_to_matrix(omega: np.ndarray) -> np.ndarray:
-    """NumPy float64 twin of :func:`so3_exp`; (..., 3) rad → (..., 3, 3)."""
+    """Rotation matrices (..., 3, 3) of rotation vectors omega (..., 3), axis × angle in rad."""
     omega = np.asarray(omega, float)
-    theta = np.linalg.norm(omega, axis=-1)[..., None, None]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        a = np.where(theta < 1e-8, 1.0, np.sin(theta) / np.where(theta < 1e-8, 1, theta))
-        b = np.where(theta < 1e-8, 0.5, (1 - np.cos(theta)) / np.where(theta < 1e-8, 1, theta**2))
-    wx, wy, wz = omega[..., 0], omega[..., 1], omega[..., 2]
-    z = np.zeros_like(wx)
-    K = np.stack([np.stack([z, -wz, wy], -1), np.stack([wz, z, -wx], -1),
-                  np.stack([-wy, wx, z], -1)], -2)
-    return np.eye(3) + a * K + b * (K @ K)
+    return Rotation.from_rotvec(omega.reshape(-1, 3)).as_matrix().reshape(omega.shape[:-1] + (3, 3))
 
 
 def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
     """Rotation vector (3,) rad of a 3×3 rotation matrix (robust near 0 and π)."""
-    from scipy.spatial.transform import Rotation
-
     return Rotation.from_matrix(np.asarray(R, float)).as_rotvec()
 
 
@@ -69,7 +36,7 @@ def transform_error(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float
 
 
 def make_transform(R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """4×4 homogeneous transform from a 3×3 rotation and a (3,) translation."""
+    """4×4 homogeneous transform from a 3×3 rotation and a (3,) translation (m)."""
     T = np.eye(4)
     T[:3, :3] = R
     T[:3, 3] = np.asarray(t, float).reshape(3)
@@ -77,7 +44,7 @@ def make_transform(R: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 
 def invert(T: np.ndarray) -> np.ndarray:
-    """Inverse of a (..., 4, 4) rigid transform."""
+    """Inverse of (..., 4, 4) rigid transforms."""
     T = np.asarray(T, float)
     R = np.swapaxes(T[..., :3, :3], -1, -2)
     out = np.zeros_like(T)
@@ -88,7 +55,7 @@ def invert(T: np.ndarray) -> np.ndarray:
 
 
 def project_to_rotation(M: np.ndarray) -> np.ndarray:
-    """Closest rotation matrix (Frobenius) to a 3×3 matrix, via SVD."""
+    """Closest rotation matrix (Frobenius) to a 3×3 matrix, via SVD (cleans OpenCV's float results)."""
     U, _, Vt = np.linalg.svd(np.asarray(M, float))
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
     return U @ D @ Vt
@@ -96,7 +63,5 @@ def project_to_rotation(M: np.ndarray) -> np.ndarray:
 
 def matrix_to_quaternion_xyzw(R: np.ndarray) -> np.ndarray:
     """Unit quaternion (x, y, z, w) of a rotation matrix, w ≥ 0."""
-    from scipy.spatial.transform import Rotation
-
     q = Rotation.from_matrix(np.asarray(R, float)).as_quat()
     return -q if q[3] < 0 else q

@@ -28,7 +28,6 @@ from vinejax.calibration.fit import (Fit, fit, free_mask, global_covariance, ini
                                      pose_covariance, problem, tangent_covariance)
 from vinejax.calibration.fk import FkFn
 from vinejax.calibration.handeye import all_closed_form
-from vinejax.calibration.lie import make_transform
 from vinejax.calibration.marker import marker_pose_pnp
 from vinejax.calibration.model import compiled
 from vinejax.calibration.samples import CalibrationSamples, MarkerSpec
