@@ -4,8 +4,8 @@ For each configuration (corner noise σ, number of poses, outlier share; encoder
 0.088° throughout) and each trial seed, one synthetic data set (perturbed ``calib/default.json``
 geometry, diverse visible poses, FK from the URDF) is solved by
 ``cv2.calibrateHandEye`` (Tsai, Park, Horaud, Andreff, Daniilidis; per-sample IPPE_SQUARE PnP,
-eye-to-hand inversions), ``cv2.calibrateRobotWorldHandEye`` (Shah, Li) and ``vinejax.calibration.calibrate`` (also without
-its per-sample joint terms, as an ablation).
+eye-to-hand inversions), ``cv2.calibrateRobotWorldHandEye`` (Shah, Li) and
+``vinejax.calibration.calibrate`` (also without its per-sample joint terms, as an ablation).
 The table gives the median T_base_cam error (translation mm / rotation deg) over the trials.
 
     python benchmarks/bench_calibration.py [--quick] [--trials N]
@@ -84,7 +84,8 @@ def main() -> None:
         best_r = min(r[m][1] for m in OPENCV)
         cells = " ".join(f"{r[m][0]:6.2f}/{r[m][1]:6.3f}" for m in cols)
         ratio = f"{best_t / r['ours'][0]:5.1f}x/{best_r / r['ours'][1]:5.1f}x"
-        print(f"{noise:8.2f} {n:5d} {outl:5.0%} | {cells} | {ratio:>15} {r['solve_s']:12.3f} {r['bare_s']:10.3f}", flush=True)
+        times = f"{r['solve_s']:12.3f} {r['bare_s']:10.3f}"
+        print(f"{noise:8.2f} {n:5d} {outl:5.0%} | {cells} | {ratio:>15} {times}", flush=True)
     print("cells: translation mm / rotation deg; 'best CV / ours' = best OpenCV method's error over ours "
           "(> 1: ours is better); 'inf' = the method failed. ours_fk_exact = our refinement without the "
           "per-sample joint terms (ablation).")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from reference_px150_fk import LOWER, UPPER, px150_ar_tag_fk
 
 from vinejax.calibration.fk import marker_link_fk, marker_link_limits
 from vinejax.calibration.handeye import all_closed_form
@@ -13,8 +14,6 @@ from vinejax.calibration.samples import CalibrationSamples
 from vinejax.calibration.solve import SolveOptions, calibrate, predicted_covariance
 from vinejax.calibration.synthetic import TICK_RAD, make_samples, random_truth, synthetic_dataset
 from vinejax.errors import CalibrationError
-
-from reference_px150_fk import LOWER, UPPER, px150_ar_tag_fk
 
 N_TRIALS = 20
 

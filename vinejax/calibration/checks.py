@@ -45,7 +45,8 @@ def _signed_area(c: np.ndarray) -> np.ndarray:
 
 
 def _inside(c: np.ndarray, width: int, height: int, margin: float = 1.0) -> np.ndarray:
-    return (c[..., 0] >= -margin) & (c[..., 0] <= width + margin) & (c[..., 1] >= -margin) & (c[..., 1] <= height + margin)
+    x, y = c[..., 0], c[..., 1]
+    return (x >= -margin) & (x <= width + margin) & (y >= -margin) & (y <= height + margin)
 
 
 def check_corners(samples: CalibrationSamples) -> None:
@@ -61,7 +62,8 @@ def check_corners(samples: CalibrationSamples) -> None:
     swapped_inside = _inside(c[..., ::-1], w, h).all()
     if mirrored.mean() > 0.5:
         hint = ("x and y look swapped: with [x, y] exchanged every corner lies inside the image"
-                if outside.any() and swapped_inside else "the coordinates look swapped ([y, x]) or listed in reverse order")
+                if outside.any() and swapped_inside
+                else "the coordinates look swapped ([y, x]) or listed in reverse order")
         raise CalibrationError(
             f"the marker corners run counter-clockwise (mirrored) in {int(mirrored.sum())} of {len(c)} samples: "
             f"{hint}; give [x, y] pixels in OpenCV's ArUco order (top-left, top-right, bottom-right, bottom-left)")

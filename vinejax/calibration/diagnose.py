@@ -17,8 +17,8 @@ systematic error is not an outlier).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 from scipy.stats import chi2 as chi2_dist

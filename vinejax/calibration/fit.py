@@ -12,8 +12,17 @@ import numpy as np
 from vinejax.calibration.camera import PinholeCamera
 from vinejax.calibration.fk import FkFn
 from vinejax.calibration.lie import matrix_to_rotvec
-from vinejax.calibration.model import (Problem, State, Tangent, compiled, field_index, flat, information,
-                                       levenberg_marquardt, pose_jacobians)
+from vinejax.calibration.model import (
+    Problem,
+    State,
+    Tangent,
+    compiled,
+    field_index,
+    flat,
+    information,
+    levenberg_marquardt,
+    pose_jacobians,
+)
 from vinejax.calibration.samples import CalibrationSamples
 
 #: Encoder offsets that are observable from the marker alone: waist is one with the camera's yaw,

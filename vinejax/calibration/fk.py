@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import functools
-from typing import Callable
+from collections.abc import Callable
 
 import jax.numpy as jnp
 import numpy as np
 
-from vinejax.errors import RobotModelError
+from vinejax.kinematics import load_robot
 
 #: The link the marker is mounted on (its +z is the marker's normal at the nominal mount).
 MARKER_LINK = "px150/ar_tag_link"
@@ -19,10 +19,6 @@ FkFn = Callable[[jnp.ndarray], jnp.ndarray]
 
 @functools.lru_cache(maxsize=4)
 def _chain(urdf_path):
-    try:
-        from vinejax.kinematics import load_robot
-    except ImportError as e:  # pragma: no cover - only while the kinematics package is missing
-        raise RobotModelError(f"vinejax.kinematics is not available ({e})") from None
     return load_robot(urdf_path).chain(MARKER_LINK)
 
 
@@ -33,7 +29,7 @@ def marker_link_fk(urdf_path=None) -> tuple[FkFn, tuple[str, ...]]:
         (fk, joint_names): fk maps (..., 5) joint angles (rad) to (..., 4, 4) T_base_artag;
         joint_names is the chain's joint order (waist, shoulder, elbow, wrist_angle, wrist_rotate).
     Raises:
-        RobotModelError: the kinematics package or the URDF is not available.
+        RobotModelError: the URDF is missing or has no such chain.
     """
     chain = _chain(urdf_path)
     return chain.fk, tuple(chain.joint_names)

@@ -20,10 +20,9 @@ import numpy as np
 from vinejax.calibration.fk import FkFn, marker_link_limits
 from vinejax.calibration.lie import invert
 from vinejax.calibration.samples import MarkerSpec
+from vinejax.calibration.solve import predicted_covariance
 from vinejax.camera_model import CameraSetup
 from vinejax.errors import CalibrationError
-
-
 
 #: Gripper points in the ar_tag_link frame (FACTS.md joint table): ee_gripper_link is at
 #: (0.023 + 0.027575 + 0.017, 0, −0.04155) from ar_tag_link; the fingers reach ±0.037 m along y.
@@ -92,8 +91,6 @@ def batched_fk(fk: FkFn):
 
 def design_score(q: np.ndarray, fk: FkFn, setup: CameraSetup, marker: MarkerSpec, T_ee_marker: np.ndarray) -> float:
     """Predicted T_base_cam variance of a pose set, in units of the targets: Σ var_t/(1 mm)² + Σ var_r/(0.1°)²."""
-    from vinejax.calibration.solve import predicted_covariance
-
     cov = predicted_covariance(q, fk, setup.intrinsics, marker, setup.T_base_cam, T_ee_marker)
     d = np.diag(cov)
     score = float(np.sum(d[3:6]) / 1e-3**2 + np.sum(d[0:3]) / np.radians(0.1) ** 2)

@@ -24,8 +24,17 @@ import numpy as np
 
 from vinejax.calibration import checks
 from vinejax.calibration.diagnose import CAUSES, Finding, diagnose
-from vinejax.calibration.fit import (Fit, fit, free_mask, global_covariance, initial_state, padded_size,
-                                     pose_covariance, problem, tangent_covariance)
+from vinejax.calibration.fit import (
+    Fit,
+    fit,
+    free_mask,
+    global_covariance,
+    initial_state,
+    padded_size,
+    pose_covariance,
+    problem,
+    tangent_covariance,
+)
 from vinejax.calibration.fk import FkFn
 from vinejax.calibration.handeye import all_closed_form
 from vinejax.calibration.marker import marker_pose_pnp
