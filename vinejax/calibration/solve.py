@@ -106,13 +106,13 @@ class CalibrationResult:
         inliers: (N,) bool.
         rejected: names of the rejected samples.
         std: standard deviations {"T_base_cam": {"translation_mm": (3,), "rotation_deg": (3,)},
-            "T_ee_marker": {...}, "joint_offsets_deg": (5,)} (base / link axes), scaled by
-            ``noise_scale``.
+            "T_ee_marker": {...}, "joint_offsets_deg": (5,)} (base / link axes), at the observed
+            corner noise (``noise_scale`` × the assumed σ when the fit is worse than assumed).
         covariance: (12, 12) of [rot_cam (rad), t_cam (m), rot_marker (rad), t_marker (m)].
         initial: name of the closed-form estimate the refinement started from.
         names: sample names (after merging repeats).
         reduced_chi2: χ² per degree of freedom of the fit under the assumed pixel noise.
-        noise_scale: factor the standard deviations were multiplied by, sqrt(max(1, reduced_chi2)).
+        noise_scale: sqrt(max(1, reduced_chi2)), the factor on the assumed corner noise σ.
         repeats: {kept sample: [samples merged into it because they repeat its pose]}.
         findings: outcome of each model-mismatch test (see :class:`~vinejax.calibration.diagnose.Finding`).
         warnings: one line per problem found that did not stop the calibration.
@@ -218,7 +218,7 @@ def _start(solver: _Solver, T_be: np.ndarray, initial) -> tuple[str, object]:
     costs = {k: c for k, c in costs.items() if np.isfinite(c)}
     if not costs:
         raise CalibrationError("no usable initial estimate (non-finite reprojection); check intrinsics and joints")
-    name = min(costs, key=costs.get)
+    name = min(costs, key=lambda k: costs[k])
     return name, states[name]
 
 
@@ -326,7 +326,8 @@ def _compiled_fk(fk: FkFn):
 
 
 def predicted_covariance(joints: np.ndarray, fk: FkFn, intrinsics: Intrinsics, marker: MarkerSpec,
-                         T_base_cam: np.ndarray, T_ee_marker: np.ndarray, opts: SolveOptions | None = None) -> np.ndarray:
+                         T_base_cam: np.ndarray, T_ee_marker: np.ndarray,
+                         opts: SolveOptions | None = None) -> np.ndarray:
     """Covariance (12, 12) the calibration would have at these poses if the noise is as assumed in opts.
 
     Used to plan poses. Args: joints (N, 5) rad; T_base_cam, T_ee_marker (4, 4) a nominal set-up.
@@ -336,18 +337,15 @@ def predicted_covariance(joints: np.ndarray, fk: FkFn, intrinsics: Intrinsics, m
     n = len(joints)
     with jax.enable_x64(True):
         s = CalibrationSamples(intrinsics, marker, joints, np.zeros((n, 4, 2)))
-        solver = _Solver(s, fk, opts)
-        p = solver.problem(np.ones(n, bool))
+        p = _Solver(s, fk, opts).problem(np.ones(n, bool))
         state = initial_state(s, T_base_cam, T_ee_marker)
-        exact = np.asarray(compiled(fk, opts.loss)[2](state, p))[:n]  # exact corners: residuals 0, weights 1
-        s = CalibrationSamples(intrinsics, marker, joints, exact)
-        solver = _Solver(s, fk, opts)
-        p = solver.problem(np.ones(n, bool))
+        p = jdc.replace(p, corners=compiled(fk, opts.loss)[2](state, p))  # exact corners: residuals 0, weights 1
         f = Fit(state, p, np.ones(n, bool), np.zeros(n), 0.0, 1)
         return pose_covariance(f, tangent_covariance(f, fk, opts.loss))
 
 
-def reprojection_rms(samples: CalibrationSamples, fk: FkFn, T_base_cam: np.ndarray, T_ee_marker: np.ndarray) -> np.ndarray:
+def reprojection_rms(samples: CalibrationSamples, fk: FkFn, T_base_cam: np.ndarray,
+                     T_ee_marker: np.ndarray) -> np.ndarray:
     """Per-sample RMS corner error (N,) px of a given calibration, FK taken as exact."""
     with jax.enable_x64(True):
         s = samples.only_seen()
