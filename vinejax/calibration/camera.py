@@ -5,8 +5,12 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import jax_dataclasses as jdc
+import numpy as np
 
 from vinejax.camera_model import Intrinsics
+
+#: A pytree leaf: a traced/device JAX array, or a float64 NumPy array handed to a jitted call.
+Leaf = jax.Array | np.ndarray
 
 
 @jdc.pytree_dataclass
@@ -18,24 +22,24 @@ class PinholeCamera:
         dist: (5,) OpenCV distortion k1, k2, p1, p2, k3.
     """
 
-    fx: jax.Array
-    fy: jax.Array
-    cx: jax.Array
-    cy: jax.Array
-    dist: jax.Array
+    fx: Leaf
+    fy: Leaf
+    cx: Leaf
+    cy: Leaf
+    dist: Leaf
 
     @staticmethod
-    def from_intrinsics(intr: Intrinsics, dtype=jnp.float64) -> "PinholeCamera":
+    def from_intrinsics(intr: Intrinsics) -> PinholeCamera:
+        """Float64 NumPy leaves (a jitted call takes them as they are; no eager JAX work)."""
         d = (list(intr.dist) + [0.0] * 5)[:5]
-        f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
-        return PinholeCamera(f(intr.fx), f(intr.fy), f(intr.cx), f(intr.cy), f(d))
+        return PinholeCamera(*(np.asarray(v, np.float64) for v in (intr.fx, intr.fy, intr.cx, intr.cy, d)))
 
-    def corrected(self, log_focal: jax.Array, principal_px: jax.Array) -> "PinholeCamera":
+    def corrected(self, log_focal: Leaf, principal_px: Leaf) -> "PinholeCamera":
         """fx, fy scaled by exp(log_focal) (2,); cx, cy shifted by principal_px (2,) px."""
         return PinholeCamera(self.fx * jnp.exp(log_focal[0]), self.fy * jnp.exp(log_focal[1]),
                              self.cx + principal_px[0], self.cy + principal_px[1], self.dist)
 
-    def project(self, p_cam: jax.Array) -> jax.Array:
+    def project(self, p_cam: Leaf) -> jax.Array:
         """Pixels (..., 2) of camera-frame points p_cam (..., 3) m (points behind the camera stay finite)."""
         k1, k2, p1, p2, k3 = (self.dist[i] for i in range(5))
         z = jnp.where(p_cam[..., 2] > 1e-6, p_cam[..., 2], 1e-6)

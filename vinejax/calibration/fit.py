@@ -5,7 +5,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import jax.numpy as jnp
 import jax_dataclasses as jdc
 import numpy as np
 
@@ -13,12 +12,11 @@ from vinejax.calibration.camera import PinholeCamera
 from vinejax.calibration.fk import FkFn
 from vinejax.calibration.lie import matrix_to_rotvec
 from vinejax.calibration.model import (
+    N_GLOBAL,
     Problem,
     State,
-    Tangent,
     compiled,
     field_index,
-    flat,
     information,
     levenberg_marquardt,
     pose_jacobians,
@@ -35,22 +33,22 @@ def padded_size(n: int) -> int:
     return max(16, 1 << (n - 1).bit_length())
 
 
-def free_mask(*fields: str, dtype=jnp.float64) -> jnp.ndarray:
+def free_mask(*fields: str) -> np.ndarray:
     """(N_GLOBAL,) 0/1: the two poses always, plus the named Tangent fields (offsets: observable ones only)."""
-    t = Tangent.filled(0.0, dtype, cam=1.0, marker=1.0, **{f: 1.0 for f in fields})
-    if "offsets" in fields:
-        t = jdc.replace(t, offsets=jnp.asarray(OBSERVABLE_OFFSETS, dtype))
-    return flat(t)
+    free = np.zeros(N_GLOBAL)
+    for name in ("cam", "marker", *fields):
+        free[field_index(name)] = OBSERVABLE_OFFSETS if name == "offsets" else 1.0
+    return free
 
 
-def problem(samples: CalibrationSamples, mask: np.ndarray, free: jnp.ndarray, *, pixel_sigma_px: float,
+def problem(samples: CalibrationSamples, mask: np.ndarray, free: np.ndarray, *, pixel_sigma_px: float,
             joint_sigma_rad: float, offset_sigma_rad: float, loss_scale_px: float) -> Problem:
     """The padded :class:`Problem` of the samples (mask (N,) bool: samples used)."""
     n = len(samples)
     m = padded_size(n)
     joints, corners, msk = np.zeros((m, 5)), np.zeros((m, 4, 2)), np.zeros(m)
     joints[:n], corners[:n], msk[:n] = samples.joints, samples.corners, mask
-    f = lambda a: jnp.asarray(a, jnp.float64)  # noqa: E731
+    f = lambda a: np.asarray(a, np.float64)  # noqa: E731  (NumPy leaves: no eager JAX work)
     return Problem(f(joints), f(corners), f(msk), f(samples.marker.object_points()), f(pixel_sigma_px),
                    f(max(joint_sigma_rad, 1e-12)), f(offset_sigma_rad), f(float(joint_sigma_rad > 0)),
                    f(8.0 * (loss_scale_px / pixel_sigma_px) ** 2), f(free))

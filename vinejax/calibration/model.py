@@ -21,6 +21,7 @@ if the robust cost drops.
 from __future__ import annotations
 
 import functools
+from typing import cast
 
 import jax
 import jax.numpy as jnp
@@ -28,8 +29,9 @@ import jax_dataclasses as jdc
 import jaxlie
 import numpy as np
 from jax.flatten_util import ravel_pytree
+from scipy.spatial.transform import Rotation
 
-from vinejax.calibration.camera import PinholeCamera
+from vinejax.calibration.camera import Leaf, PinholeCamera
 from vinejax.calibration.fk import FkFn
 
 
@@ -46,12 +48,12 @@ class Tangent:
         principal: (2,) cx, cy shift, px.
     """
 
-    cam: jax.Array
-    marker: jax.Array
-    offsets: jax.Array
-    marker_scale: jax.Array
-    focal: jax.Array
-    principal: jax.Array
+    cam: Leaf
+    marker: Leaf
+    offsets: Leaf
+    marker_scale: Leaf
+    focal: Leaf
+    principal: Leaf
 
     @staticmethod
     def filled(value: float = 0.0, dtype=jnp.float64, **fields: float) -> "Tangent":
@@ -70,6 +72,7 @@ def flat(t: Tangent) -> jax.Array:
     return ravel_pytree(t)[0]
 
 
+@functools.cache
 def field_index(name: str) -> np.ndarray:
     """Indices of one Tangent field in the flattened vector."""
     return np.flatnonzero(np.asarray(flat(Tangent.filled(0.0, jnp.float32, **{name: 1.0}))))
@@ -90,17 +93,25 @@ class State:
 
     T_base_cam: jaxlie.SE3
     T_link_marker: jaxlie.SE3
-    joint_offsets: jax.Array
-    joint_corrections: jax.Array
+    joint_offsets: Leaf
+    joint_corrections: Leaf
     camera: PinholeCamera
-    log_marker_scale: jax.Array
+    log_marker_scale: Leaf
 
     @staticmethod
     def create(T_base_cam: np.ndarray, T_link_marker: np.ndarray, camera: PinholeCamera, m: int,
-               offsets: np.ndarray | None = None) -> "State":
-        f = lambda a: jnp.asarray(a, jnp.float64)  # noqa: E731
-        return State(jaxlie.SE3.from_matrix(f(T_base_cam)), jaxlie.SE3.from_matrix(f(T_link_marker)),
-                     f(np.zeros(5) if offsets is None else offsets), f(np.zeros((m, 5))), camera, f(0.0))
+               offsets: np.ndarray | None = None) -> State:
+        """A state from (4, 4) matrices, with float64 NumPy leaves (no eager JAX work)."""
+        return State(_se3(T_base_cam), _se3(T_link_marker),
+                     np.zeros(5) if offsets is None else np.asarray(offsets, np.float64), np.zeros((m, 5)),
+                     camera, np.asarray(0.0))
+
+
+def _se3(T: np.ndarray) -> jaxlie.SE3:
+    """jaxlie.SE3 of a (4, 4) rigid transform, parameters (wxyz, xyz) as a float64 NumPy array."""
+    T = np.asarray(T, np.float64)
+    x, y, z, w = Rotation.from_matrix(T[:3, :3]).as_quat()
+    return jaxlie.SE3(wxyz_xyz=cast(jax.Array, np.array([w, x, y, z, *T[:3, 3]])))  # a NumPy leaf on purpose
 
 
 @jdc.pytree_dataclass
@@ -115,16 +126,16 @@ class Problem:
         free: (N_GLOBAL,) 1 for each estimated global parameter.
     """
 
-    joints: jax.Array
-    corners: jax.Array
-    mask: jax.Array
-    obj: jax.Array
-    pixel_sigma: jax.Array
-    joint_sigma: jax.Array
-    offset_sigma: jax.Array
-    use_dq: jax.Array
-    loss_c2: jax.Array
-    free: jax.Array
+    joints: Leaf
+    corners: Leaf
+    mask: Leaf
+    obj: Leaf
+    pixel_sigma: Leaf
+    joint_sigma: Leaf
+    offset_sigma: Leaf
+    use_dq: Leaf
+    loss_c2: Leaf
+    free: Leaf
 
 
 def retract(s: State, d: Tangent) -> State:
@@ -141,9 +152,9 @@ def _apply(s: State, step: jax.Array) -> State:
     return jdc.replace(t, joint_corrections=t.joint_corrections + step[N_GLOBAL:].reshape(m, 5))
 
 
-def _sample_corners(s: State, obj: jax.Array, fk: FkFn, q: jax.Array) -> jax.Array:
+def _sample_corners(s: State, obj: Leaf, fk: FkFn, q: Leaf) -> jax.Array:
     """Corners (4, 2) px of one sample at the full joint vector q (5,) rad."""
-    T = fk(q).astype(q.dtype)
+    T = fk(jnp.asarray(q)).astype(q.dtype)
     p_link = s.T_link_marker.apply(obj * jnp.exp(s.log_marker_scale))
     p_base = p_link @ T[:3, :3].T + T[:3, 3]
     return s.camera.project(s.T_base_cam.inverse().apply(p_base))
@@ -159,7 +170,7 @@ def _offset_prior_scale(p: Problem) -> jax.Array:
     return flat(Tangent.filled(0.0, p.free.dtype, offsets=1.0)) * p.free / p.offset_sigma
 
 
-def residuals(s: State, p: Problem, fk: FkFn) -> tuple[jax.Array, jax.Array, jax.Array]:
+def residuals(s: State, p: Problem, fk: FkFn) -> tuple[jax.Array, Leaf, Leaf]:
     """Whitened residual blocks: corners (M, 4, 2), joint-correction prior (M, 5), offset prior (5,)."""
     r_px = (corner_px(s, p, fk) - p.corners) / p.pixel_sigma * p.mask[:, None, None]
     r_dq = s.joint_corrections / p.joint_sigma * p.mask[:, None] * p.use_dq
@@ -167,7 +178,7 @@ def residuals(s: State, p: Problem, fk: FkFn) -> tuple[jax.Array, jax.Array, jax
     return r_px, r_dq, s.joint_offsets * b_off
 
 
-def _sample_weights(chi2: jax.Array, c2: jax.Array, loss: str) -> tuple[jax.Array, jax.Array]:
+def _sample_weights(chi2: Leaf, c2: Leaf, loss: str) -> tuple[Leaf, Leaf]:
     """IRLS weights (M,) and robust cost (M,) of per-sample χ² values; c2 = the χ² where it bends."""
     if loss == "cauchy":
         return 1.0 / (1.0 + chi2 / c2), c2 * jnp.log1p(chi2 / c2)
