@@ -5,7 +5,7 @@ Public API (imported lazily, so ``vinejax --help`` stays fast)::
     from vinejax.calibration import (CalibrationSamples, MarkerSpec, MarkerDetector, marker_pose_pnp,
         hand_eye, robot_world_hand_eye, calibrate, SolveOptions, CalibrationResult, save_result,
         easy_handeye_yaml, synthetic_dataset, render_marker, generate_poses, record_samples,
-        marker_link_fk)
+        marker_link_fk, marker_link_limits, Finding)
 """
 
 from __future__ import annotations
@@ -22,7 +22,8 @@ _EXPORTS = {
     "render_marker": "render", "SimMarkerCamera": "render",
     "generate_poses": "poses", "visibility": "poses",
     "record_samples": "routine",
-    "marker_link_fk": "fk",
+    "marker_link_fk": "fk", "marker_link_limits": "fk",
+    "Finding": "diagnose",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -24,7 +24,7 @@ from vinejax.calibration.solve import predicted_covariance
 from vinejax.camera_model import CameraSetup
 from vinejax.errors import CalibrationError
 
-#: Gripper points in the ar_tag_link frame (FACTS.md joint table): ee_gripper_link is at
+#: Gripper points in the ar_tag_link frame (from the URDF's joint origins): ee_gripper_link is at
 #: (0.023 + 0.027575 + 0.017, 0, −0.04155) from ar_tag_link; the fingers reach ±0.037 m along y.
 _TOOL_POINTS = np.array([[0.067575, 0.0, -0.04155], [0.067575, 0.037, -0.04155], [0.067575, -0.037, -0.04155]])
 

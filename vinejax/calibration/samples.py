@@ -1,6 +1,6 @@
 """Calibration samples: measured joint angles + the marker's four image corners, and their JSON file.
 
-File format (``DESIGN.md``)::
+File format::
 
     {"intrinsics": {"fx": .., "fy": .., "cx": .., "cy": .., "dist": [5], "width": .., "height": ..},
      "marker": {"dictionary": "DICT_4X4_50", "id": 26, "size_m": 0.039},
@@ -131,7 +131,7 @@ class CalibrationSamples:
             raise InputError(f"{source}: expected a JSON object with intrinsics, marker, samples")
         for key in ("intrinsics", "marker", "samples"):
             if key not in d:
-                raise InputError(f"{source}: missing key {key!r} (see the samples format in DESIGN.md)")
+                raise InputError(f"{source}: missing key {key!r} (see the samples format in the README)")
         intr = Intrinsics.from_json(d["intrinsics"])
         marker = MarkerSpec.from_json(d["marker"])
         rows = d["samples"]

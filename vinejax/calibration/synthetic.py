@@ -15,14 +15,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vinejax.calibration.checks import TICK_RAD
 from vinejax.calibration.fk import FkFn
 from vinejax.calibration.lie import invert, make_transform, rotvec_to_matrix
 from vinejax.calibration.poses import batched_fk, generate_poses
 from vinejax.calibration.samples import CalibrationSamples, MarkerSpec
 from vinejax.camera_model import CameraSetup, Intrinsics
-
-#: One encoder tick of the XL430 (4096 per turn), rad.
-TICK_RAD = 2 * np.pi / 4096
 
 
 @dataclass
