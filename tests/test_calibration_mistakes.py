@@ -133,3 +133,10 @@ def test_swapped_corner_coordinates_are_refused_as_such(fk, data):
         calibrate(dataclasses.replace(samples, corners=samples.corners[..., ::-1].copy()), fk)
     with pytest.raises(CalibrationError, match="counter-clockwise"):  # reversed corner order
         calibrate(dataclasses.replace(samples, corners=samples.corners[:, ::-1].copy()), fk)
+
+
+def test_corners_outside_the_image_name_the_resolution(fk, data):
+    samples = data[0]
+    small = _with_intrinsics(samples, width=640, height=360)  # intrinsics of another stream
+    with pytest.raises(CalibrationError, match="corners outside the 640×360 image of the intrinsics"):
+        calibrate(small, fk)
