@@ -17,13 +17,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vinejax.calibration.fk import FkFn
+from vinejax.calibration.fk import FkFn, marker_link_limits
 from vinejax.calibration.lie import invert
 from vinejax.calibration.samples import MarkerSpec
+from vinejax.calibration.solve import predicted_covariance
 from vinejax.camera_model import CameraSetup
 from vinejax.errors import CalibrationError
 
-#: Gripper points in the ar_tag_link frame (FACTS.md joint table): ee_gripper_link is at
+#: Gripper points in the ar_tag_link frame (from the URDF's joint origins): ee_gripper_link is at
 #: (0.023 + 0.027575 + 0.017, 0, −0.04155) from ar_tag_link; the fingers reach ±0.037 m along y.
 _TOOL_POINTS = np.array([[0.067575, 0.0, -0.04155], [0.067575, 0.037, -0.04155], [0.067575, -0.037, -0.04155]])
 
@@ -90,8 +91,6 @@ def batched_fk(fk: FkFn):
 
 def design_score(q: np.ndarray, fk: FkFn, setup: CameraSetup, marker: MarkerSpec, T_ee_marker: np.ndarray) -> float:
     """Predicted T_base_cam variance of a pose set, in units of the targets: Σ var_t/(1 mm)² + Σ var_r/(0.1°)²."""
-    from vinejax.calibration.solve import predicted_covariance
-
     cov = predicted_covariance(q, fk, setup.intrinsics, marker, setup.T_base_cam, T_ee_marker)
     d = np.diag(cov)
     score = float(np.sum(d[3:6]) / 1e-3**2 + np.sum(d[0:3]) / np.radians(0.1) ** 2)
@@ -110,7 +109,7 @@ def generate_poses(fk: FkFn, setup: CameraSetup, n: int, *, marker: MarkerSpec |
         setup: camera set-up the poses must be visible in (nominal T_base_cam is enough).
         n: number of poses.
         T_ee_marker: (4, 4) nominal marker mount on the link (default: identity, marker on +z).
-        lower, upper: (5,) joint limits, rad (default: the PX150's).
+        lower, upper: (5,) joint limits, rad (default: the URDF's, ``marker_link_limits()``).
         seed: random seed; the result is deterministic per seed.
         min_tool_height_m: lowest allowed height of the gripper tip and fingers (m, base frame).
     Returns:
@@ -118,11 +117,12 @@ def generate_poses(fk: FkFn, setup: CameraSetup, n: int, *, marker: MarkerSpec |
     Raises:
         CalibrationError: fewer than n candidates pass the visibility test.
     """
-    from vinejax.calibration.reference_fk import LOWER, UPPER
-
     marker = marker or MarkerSpec()
-    lo = np.asarray(LOWER if lower is None else lower, float)
-    hi = np.asarray(UPPER if upper is None else upper, float)
+    if lower is None or upper is None:
+        urdf_lower, urdf_upper = marker_link_limits()
+        lower = urdf_lower if lower is None else lower
+        upper = urdf_upper if upper is None else upper
+    lo, hi = np.asarray(lower, float), np.asarray(upper, float)
     T_em = np.eye(4) if T_ee_marker is None else np.asarray(T_ee_marker, float)
     rng = np.random.default_rng(seed)
     m = n_candidates
