@@ -263,7 +263,7 @@ def run_varied(args, overrides: dict, lab_summary, lab_ms) -> None:
           "found / true\n")
     lab = by_kind.pop("lab belt")
     lab_row = Group(pairs=lab.pairs, ms=lab.ms)
-    for i, p, t in lab.pairs:
+    for _, p, t in lab.pairs:
         lab_row.status[p.status] = lab_row.status.get(p.status, 0) + 1
         lab_row.trusses_true += 1
         if len(p.radii):

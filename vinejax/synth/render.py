@@ -203,7 +203,7 @@ def _draw_truss(img: np.ndarray, lay: TrussLayout, rng: np.random.Generator, loo
     cover = np.zeros((h, w), np.float32)
     for i in rng.permutation(len(lay.radii)):
         base = np.array([rng.uniform(140, 190), rng.uniform(26, 52), rng.uniform(14, 30)], np.float32)
-        if ripeness is not None:  # toward orange: under-ripe fruit, or a redder/yellower variety
+        if ripeness is not None and xr is not None:  # toward orange: under-ripe fruit, or a redder/yellower variety
             orange = np.array([xr.uniform(200, 232), xr.uniform(92, 140), xr.uniform(20, 45)], np.float32)
             m = float(np.clip(ripeness + xr.normal(0, 0.12), 0.0, 1.0))
             base = (1 - m) * base + m * orange
@@ -303,6 +303,8 @@ def render_belt(width: int, height: int, rng: np.random.Generator) -> np.ndarray
 def _light_gain(look: Look, w: int, h: int) -> np.ndarray:
     """Extra illumination of the non-even lights, float32 (h, w): gradients, falloff, exposure."""
     xr = look.rng
+    if xr is None:
+        raise ValueError("a non-even light draws from look.rng")
     xx = (np.arange(w, dtype=np.float32)[None, :] - w / 2) / (max(w, h) / 2)
     yy = (np.arange(h, dtype=np.float32)[:, None] - h / 2) / (max(w, h) / 2)
     if look.light == "uneven":

@@ -22,8 +22,7 @@ from vinejax.labelme import features_to_labelme, trusses_to_labelme
 from vinejax.synth.layout import TrussLayout, random_layout
 from vinejax.synth.render import Look, render, render_empty
 from vinejax.synth.surfaces import crate_walls
-from vinejax.synth.truss import (MAX_SIDE_PX, N_TOMATOES_RANGE, PX_PER_MM_RANGE, _place, check_look,
-                                 free_box, look_rng)
+from vinejax.synth.truss import MAX_SIDE_PX, N_TOMATOES_RANGE, PX_PER_MM_RANGE, _place, check_look, free_box, look_rng
 
 #: Most trusses one scene holds.
 MAX_TRUSSES = 4
@@ -50,6 +49,7 @@ class SynthScene:
         background, light, palette: the look (see :func:`generate_scene`).
         tight, touching, border: how the scene was arranged.
         seed: the seed it was generated from.
+        flags: LabelMe image-level flags (``empty``, ``tight``, ``touching``, ``border``).
     """
 
     image: np.ndarray
