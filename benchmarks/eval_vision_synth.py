@@ -226,13 +226,16 @@ def run_varied(args, overrides: dict, lab_summary, lab_ms) -> None:
 
     per_kind = 10 if args.quick else args.per_kind
     n_empty = 10 if args.quick else args.empty
+    kinds = [k for k in BACKGROUNDS if not args.backgrounds or k in args.backgrounds.split(",")]
     by_kind: dict[str, Group] = {"lab belt": Group()}
-    by_kind.update({k: Group() for k in BACKGROUNDS})
+    by_kind.update({k: Group() for k in kinds})
     by_arr: dict[str, Group] = {name: Group() for name in dict(ARRANGEMENTS)}
     by_light: dict[str, Group] = {name: Group() for name in LIGHTS}
     total = Group()
     t_start = time.perf_counter()
     for kk, kind in enumerate(BACKGROUNDS):
+        if kind not in kinds:
+            continue
         for i in range(per_kind):
             seed = VARIED_SEED0 + 10_000 * kk + i
             arr_name, arr = ARRANGEMENTS[i % len(ARRANGEMENTS)]
@@ -283,6 +286,8 @@ def run_varied(args, overrides: dict, lab_summary, lab_ms) -> None:
           "status no_truss")
     print(f"{'':14}{'imgs':>5}{'false trusses':>15}{'false tomatoes':>16}{'no_truss':>10}  status")
     for kk, kind in enumerate(BACKGROUNDS):
+        if kind not in kinds:
+            continue
         false_t = false_tom = ok = 0
         status: dict[str, int] = {}
         for i in range(n_empty):
@@ -307,6 +312,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--varied", action="store_true", help="also the varied set and the empty images")
     ap.add_argument("--per-kind", type=int, default=40, help="varied scenes per background kind (default 40)")
     ap.add_argument("--empty", type=int, default=50, help="empty images per background kind (default 50)")
+    ap.add_argument("--backgrounds", default="", metavar="A,B",
+                    help="varied set: only these background kinds (default all; for debugging)")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="override a VisionParams field (for tuning on other seeds)")
     args = ap.parse_args(argv)
