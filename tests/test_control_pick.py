@@ -36,11 +36,13 @@ GOOD_SEED = 0
 
 @pytest.fixture(scope="module")
 def good_truss(planner, setup):
-    """The sim truss of :data:`GOOD_SEED`: planned, and the plan passes the truth check."""
+    """Sim truss 0: the pipeline plans it and the grasp passes the truth check (both asserted)."""
     truss = truss_in_reach(GOOD_SEED, setup)
     frame = SimTrussCamera(setup, source=lambda k: truss).get_frame()
     res = planner.plan(frame.rgb, frame.depth_m)
-    assert res.ok and check_grasp_on_truth(res.grasp, truss.truth).ok, res.reason
+    assert res.ok, f"sim truss 0 was not planned: {res.failure} {res.reason}"
+    check = check_grasp_on_truth(res.grasp, truss.truth)
+    assert check.ok, check.reason
     return truss
 
 
