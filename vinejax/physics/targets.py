@@ -1,0 +1,47 @@
+"""Joint targets for a grasp given directly in the base frame (tests and hand-placed grasps).
+
+``grasp_targets(position, closing_angle)`` gives the pre-grasp, grasp, lift and place joint
+targets the Planner would give for a tool point at ``position`` closing along ``closing_angle``:
+the same approach height, place position, tool pointing down and wrist roll rule.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from vinejax.errors import InputError
+
+
+def grasp_targets(position: Any, closing_angle: float, motion: Any = None, robot: Any = None) -> dict[str, np.ndarray]:
+    """Joint targets ``(5,)`` rad per stage for a tool point ``position`` (3,) m, base frame, and a
+    closing direction ``closing_angle`` (rad, base frame, about z).
+
+    Raises:
+        InputError: a target the IK does not reach within the Planner's tolerances.
+    """
+    from vinejax.control.planner import STAGES, TOOL_LINK, MotionParams
+    from vinejax.geometry.lift import roll_for_closing_angle
+    from vinejax.kinematics import load_robot, solve_ik
+
+    motion = motion if motion is not None else MotionParams()
+    chain = (robot if robot is not None else load_robot()).chain(TOOL_LINK)
+    p = np.asarray(position, float)
+    up = np.array([0.0, 0.0, motion.approach_m])
+    place = np.asarray(motion.place_m, float)
+    positions = np.stack([p + up, p, p + up, place, place + np.array([0.0, 0.0, motion.retreat_m])])
+    roll = float(roll_for_closing_angle(float(closing_angle), math.atan2(p[1], p[0])))
+    n = len(positions)
+    res = solve_ik(chain, positions.astype(np.float32), np.full(n, math.pi / 2, np.float32),
+                   np.full(n, roll, np.float32))
+    q = np.asarray(res.q, float)
+    bad = [s for s, e, r in zip(STAGES, np.asarray(res.pos_err_m), np.asarray(res.rot_err_rad))
+           if not (e <= motion.ik_pos_tol_m and r <= motion.ik_rot_tol_rad)]
+    if bad:
+        raise InputError(f"grasp at {np.round(p, 3).tolist()} m: no IK solution for {', '.join(bad)}")
+    return {s: q[i] for i, s in enumerate(STAGES)}
+
+
+__all__ = ["grasp_targets"]
