@@ -27,6 +27,9 @@ def register(sub: Any) -> None:
     mode.add_argument("--port", help="serial port of the arm's U2D2 (e.g. /dev/ttyUSB0)")
     mode.add_argument("--sim", action="store_true", help="emulated servos and synthetic trusses")
     mode.add_argument("--replay", metavar="FILE.jsonl", help="re-check and summarise a pick log")
+    mode.add_argument("--physics", action="store_true", help="synthetic trusses, the plan judged by MuJoCo physics")
+    p.add_argument("--rule", choices=("ours", "paper", "both"), default="ours", help="--physics: grasp rule")
+    p.add_argument("--view", metavar="DIR", help="--physics: write a strip of frames per attempt here")
     p.add_argument("--camera", nargs="?", const="", default=None, metavar="SERIAL",
                    help="use a live RealSense (optionally the one with this serial)")
     p.add_argument("--recording", metavar="FILE", help="use a RealSense recording (.db3/.bag) as the camera")
@@ -77,6 +80,10 @@ def run_pick(args: argparse.Namespace) -> int:
         print(f"replay: {report.checked} attempts re-checked, all consistent")
         return 0
 
+    if args.physics:
+        from vinejax.physics.cli import run_pick_physics
+
+        return run_pick_physics(args)
     if args.trials < 1:
         raise InputError(f"--trials must be at least 1, got {args.trials}")
     if not 0.0 <= args.faults <= 1.0:

@@ -203,15 +203,26 @@ def _surface_top(xy: np.ndarray, centers: np.ndarray, radii: np.ndarray, floor: 
     return np.maximum(h.max(1), floor)
 
 
-def _bridged(support: np.ndarray, floor: float) -> np.ndarray:
-    """Heights ``(K,)`` of a stem along its samples given the tomato ``support`` under each (``-inf``
-    where none): resting on the supports, straight across the gaps between them (the stem bridges
-    them), level beyond the last ones; never below ``floor``."""
-    ok = np.isfinite(support)
-    if not ok.any():
+def _bridged(support: np.ndarray, floor: float, s: np.ndarray | None = None) -> np.ndarray:
+    """Heights ``(K,)`` of a stiff stem along its samples (arc length ``s``, default the index)
+    given the tomato ``support`` under each (``-inf`` where none): the upper hull of the
+    supports, so it lies on the highest points and spans straight across between them, level
+    beyond the outermost ones; never below ``floor``."""
+    k = np.arange(len(support), dtype=float) if s is None else np.asarray(s, float)
+    ok = np.flatnonzero(np.isfinite(support))
+    if ok.size == 0:
         return np.full(len(support), floor)
-    k = np.arange(len(support))
-    return np.maximum(np.interp(k, k[ok], support[ok]), floor)
+    hull: list[int] = []
+    for i in ok:  # monotone-chain upper hull of (k, support)
+        while len(hull) >= 2:
+            a, b = hull[-2], hull[-1]
+            cross = (k[b] - k[a]) * (support[i] - support[a]) - (support[b] - support[a]) * (k[i] - k[a])
+            if cross >= 0:
+                hull.pop()
+            else:
+                break
+        hull.append(int(i))
+    return np.maximum(np.interp(k, k[hull], support[hull]), floor)
 
 
 def _resample(poly: np.ndarray, marks: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
@@ -268,8 +279,9 @@ def truss_body(features: TrussFeatures, setup: CameraSetup, *, table_height_m: f
     marks = np.array([int(np.argmin(((ped_px - j) ** 2).sum(1))) for j in junc_px], int)
     step_px = mat.segment_m * 1000.0 * ppm
     samples_px, junction_index = _resample(ped_px, marks, step_px)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(samples_px, axis=0), axis=1))])
     peduncle = lift_to(samples_px, lambda xy: _bridged(_surface_top(xy, centers, radii, -np.inf),
-                                                       table) + r_ped + 5e-4)
+                                                       table, arc) + r_ped + 5e-4)
 
     pedicels, p_junc, p_tom = [], [], []
     carried: set[int] = set()
