@@ -81,7 +81,7 @@ def run_pick(args: argparse.Namespace) -> int:
         return 0
 
     if args.physics:
-        from vinejax.physics.cli import run_pick_physics
+        from vinejax.physics.cli import run_pick_physics  # optional: mujoco
 
         return run_pick_physics(args)
     if args.trials < 1:

@@ -1,6 +1,6 @@
 """MuJoCo physics of the pick-and-place cell: the PincherX 150 from its URDF, trusses as bodies.
 
-    from vinejax.physics import run_physics          # vinejax pick --physics
+    from vinejax.physics.run import run_physics      # vinejax pick --physics
     from vinejax.physics.truss import truss_body     # TrussFeatures -> 3D truss geometry
     from vinejax.physics.cell import Cell            # the MuJoCo model of arm, table and truss
     from vinejax.physics.pick import execute          # joint targets -> outcome from contacts
@@ -29,12 +29,4 @@ def require_mujoco() -> Any:
     return mujoco
 
 
-def __getattr__(name: str) -> Any:
-    if name == "run_physics":  # imported lazily: it pulls in the Planner and JAX
-        from vinejax.physics.run import run_physics
-
-        return run_physics
-    raise AttributeError(name)
-
-
-__all__ = ["INSTALL_HINT", "require_mujoco", "run_physics"]
+__all__ = ["INSTALL_HINT", "require_mujoco"]

@@ -23,7 +23,10 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from vinejax import paths
+from vinejax.control.pick_place import FINGER_INNER_OFFSET_M
 from vinejax.errors import RobotModelError
+from vinejax.geometry import GripperParams
+from vinejax.jsonio import read_json
 
 #: Contact classes (MuJoCo contype bits): a geom of class X collides with the classes in
 #: ``COLLIDES_WITH[X]``. The arm does not collide with itself, tomatoes not with tomatoes, stem
@@ -99,8 +102,6 @@ class ArmDynamics:
 
 def servo_counts(servos_json: str | Path | None = None) -> dict[str, int]:
     """Number of servos driving each joint (``robots/pincherx150/servos.json``: shadows too)."""
-    from vinejax.jsonio import read_json
-
     data = read_json(Path(servos_json) if servos_json else paths.PX150_DIR / "servos.json", "servo table")
     counts: dict[str, int] = {}
     for s in data["servos"]:
@@ -172,9 +173,6 @@ def arm_mjcf(dyn: ArmDynamics | None = None, urdf: str | Path | None = None,
             the finger box's length along the tool axis.
     """
     import yourdfpy
-
-    from vinejax.control.pick_place import FINGER_INNER_OFFSET_M
-    from vinejax.geometry import GripperParams
 
     dyn = dyn if dyn is not None else ArmDynamics()
     if pad is None:

@@ -18,6 +18,7 @@ import numpy as np
 
 from vinejax.camera_model import CameraSetup
 from vinejax.errors import InputError
+from vinejax.geometry.lift import normalized_coordinates
 from vinejax.physics import require_mujoco
 from vinejax.physics.arm import (ARM, ARM_JOINTS, FINGER_JOINT, FRUIT, STEM, TABLE, ArmDynamics, arm_mjcf,
                                  contact_attrs)
@@ -190,8 +191,6 @@ class Cell:
         intr = self.setup.intrinsics
         T = np.asarray(self.setup.T_base_cam, float)
         H, W = intr.height, intr.width
-        from vinejax.geometry.lift import normalized_coordinates
-
         v, u = np.mgrid[0:H, 0:W]
         xy = np.stack([u.ravel(), v.ravel()], 1).astype(float)
         n = normalized_coordinates(self.setup, xy)

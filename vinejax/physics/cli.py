@@ -10,15 +10,17 @@ import datetime as _dt
 import sys
 from pathlib import Path
 
+from vinejax.camera_model import CameraSetup
+from vinejax.control.log import PickLog
 from vinejax.errors import InputError
+from vinejax.physics import require_mujoco
+from vinejax.physics.pick import Timing
+from vinejax.physics.run import RULES, format_record, outcome_table, prepare_view, run_physics
 
 
 def run_pick_physics(args: argparse.Namespace) -> int:
     """Run the physics trials of ``vinejax pick --physics``; prints one line per attempt, the
     outcome table and the simulation speed; returns the exit status."""
-    from vinejax.physics import require_mujoco
-    from vinejax.physics.run import RULES, format_record, outcome_table, prepare_view, run_physics
-
     if args.trials < 1:
         raise InputError(f"--trials must be at least 1, got {args.trials}")
     rule = getattr(args, "rule", None) or "ours"
@@ -31,10 +33,6 @@ def run_pick_physics(args: argparse.Namespace) -> int:
         raise InputError("--physics renders its own camera; drop --camera/--recording")
     view = prepare_view(getattr(args, "view", None))  # before MuJoCo is imported: picks the GL
     require_mujoco()
-    from vinejax.camera_model import CameraSetup
-    from vinejax.control.log import PickLog
-    from vinejax.physics.pick import Timing
-
     setup = CameraSetup.load(args.setup)
     log_path = Path(args.log) if args.log else _default_log()
     walls: list[float] = []

@@ -25,7 +25,15 @@ from typing import Any
 import numpy as np
 
 from vinejax.camera_model import CameraSetup
+from vinejax.control.pick_place import grasp_finger_m
+from vinejax.control.planner import FINGERTIP_BELOW_TOOL_M, MotionParams, Planner
 from vinejax.errors import InputError
+from vinejax.geometry import GripperParams
+from vinejax.physics import require_mujoco
+from vinejax.physics.cell import Cell
+from vinejax.physics.pick import execute
+from vinejax.physics.truss import pixel_points, truss_body
+from vinejax.synth import generate_truss
 
 RULES = ("ours", "paper")
 #: Outcomes of an attempt: the physics ones, and the Planner's when nothing was executed.
@@ -38,8 +46,6 @@ def paper_gripper(gripper: Any = None) -> Any:
     """The paper's grasp rule as grasp-core parameters: one stem-aligned, fully open variant, and
     a clearance test that sees no tomato (a fingertip depth of 1 µm) and, with the pedicels left
     out of the features (:func:`plan_paper`), nothing at all."""
-    from vinejax.geometry import GripperParams
-
     g = gripper if gripper is not None else GripperParams.default()
     return g.with_(angle_step_deg=0.0, position_error_mm=g.opening_mm, finger_depth_mm=1e-3,
                    max_penetration_mm=1000.0)
@@ -47,9 +53,6 @@ def paper_gripper(gripper: Any = None) -> Any:
 
 def make_planner(rule: str, setup: CameraSetup) -> Any:
     """The Planner of a grasp rule (:data:`RULES`)."""
-    from vinejax.control.planner import FINGERTIP_BELOW_TOOL_M, MotionParams, Planner
-    from vinejax.geometry import GripperParams
-
     if rule not in RULES:
         raise InputError(f"--rule must be one of {', '.join(RULES)}, got {rule!r}")
     if rule == "ours":
@@ -91,8 +94,6 @@ class Placement:
 
 def nominal_scale(setup: CameraSetup) -> float:
     """Image scale (px/mm) at the principal point on the peduncle plane (the synthetic trusses' scale)."""
-    from vinejax.physics.truss import pixel_points
-
     intr = setup.intrinsics
     h = float(setup.extra.get("table_height_m", 0.0)) + float(setup.extra.get("peduncle_height_m", 0.035))
     T = np.asarray(setup.T_base_cam, float)
@@ -125,9 +126,6 @@ def truss_for_trial(seed: int, setup: CameraSetup, placement: Placement = Placem
     Raises:
         InputError: no draw fits.
     """
-    from vinejax.physics.truss import pixel_points
-    from vinejax.synth import generate_truss
-
     intr = setup.intrinsics
     ppm = nominal_scale(setup)
     table = float(setup.extra.get("table_height_m", 0.0))
@@ -176,11 +174,6 @@ def attempt(seed: int, rules: dict[str, Any], setup: CameraSetup, *, timing: Any
     """Every rule of ``rules`` (name → Planner) on the truss of ``seed``, each in a fresh copy of
     the same scene; one record per rule."""
     import time
-
-    from vinejax.control.pick_place import grasp_finger_m
-    from vinejax.physics.cell import Cell
-    from vinejax.physics.pick import execute
-    from vinejax.physics.truss import truss_body
 
     truss = truss_for_trial(seed, setup, placement)
     body = truss_body(truss.truth, setup)
@@ -276,8 +269,6 @@ def run_physics(trials: int, *, rules: tuple[str, ...] = ("ours",), seed: int = 
     Raises:
         InputError: bad arguments, or mujoco missing (the message says how to install it).
     """
-    from vinejax.physics import require_mujoco
-
     if trials < 1:
         raise InputError(f"--trials must be at least 1, got {trials}")
     folder = prepare_view(view)

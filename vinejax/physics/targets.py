@@ -12,7 +12,10 @@ from typing import Any
 
 import numpy as np
 
+from vinejax.control.planner import STAGES, TOOL_LINK, MotionParams
+from vinejax.geometry.lift import roll_for_closing_angle
 from vinejax.errors import InputError
+from vinejax.kinematics import load_robot, solve_ik
 
 
 def grasp_targets(position: Any, closing_angle: float, motion: Any = None, robot: Any = None) -> dict[str, np.ndarray]:
@@ -22,10 +25,6 @@ def grasp_targets(position: Any, closing_angle: float, motion: Any = None, robot
     Raises:
         InputError: a target the IK does not reach within the Planner's tolerances.
     """
-    from vinejax.control.planner import STAGES, TOOL_LINK, MotionParams
-    from vinejax.geometry.lift import roll_for_closing_angle
-    from vinejax.kinematics import load_robot, solve_ik
-
     motion = motion if motion is not None else MotionParams()
     chain = (robot if robot is not None else load_robot()).chain(TOOL_LINK)
     p = np.asarray(position, float)

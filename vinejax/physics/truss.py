@@ -26,6 +26,7 @@ import numpy as np
 from vinejax.camera_model import CameraSetup
 from vinejax.errors import InputError
 from vinejax.features import TrussFeatures
+from vinejax.geometry.lift import normalized_coordinates, rays_plane_points
 from vinejax.physics.arm import FRUIT, STEM, contact_attrs
 
 
@@ -185,8 +186,6 @@ class TrussBody:
 # -- from features ------------------------------------------------------------------------------
 def pixel_points(setup: CameraSetup, xy: np.ndarray, z: np.ndarray) -> np.ndarray:
     """Base-frame points ``(M, 3)`` where the viewing rays of pixels ``xy (M, 2)`` meet ``z (M,)``."""
-    from vinejax.geometry.lift import normalized_coordinates, rays_plane_points
-
     pts, t = rays_plane_points(normalized_coordinates(setup, xy), np.asarray(setup.T_base_cam, float),
                                np.asarray(z, float), xp=np)
     if not np.all(np.isfinite(t)) or np.any(t <= 0):
