@@ -7,7 +7,10 @@ side by side (the paper's hardware success rates beside it for reference), how o
 was carried even after a fruit contact, the grasp rule's own verdict, and the simulation speed
 (real-time factor of the physics on one core).
 
-    python benchmarks/eval_pick_physics.py [--seeds 0:100] [--log out.jsonl]
+    python benchmarks/eval_pick_physics.py [--seeds 0:100] [--jobs 2] [--full] [--log out.jsonl]
+
+By default an attempt ends after the close once a collision or fruit contact has decided it
+(``--full`` runs every step, so that "carried anyway" counts trusses lifted despite a contact).
 """
 
 from __future__ import annotations
@@ -20,48 +23,82 @@ from collections import Counter
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from vinejax.control.log import PickLog  # noqa: E402
+from vinejax.physics.pick import Timing  # noqa: E402
 from vinejax.physics.run import PAPER_HARDWARE, RULES, outcome_table, run_physics  # noqa: E402
+
+
+def chunk(job: tuple[int, int, bool]) -> list[dict]:
+    """All attempts of seeds a..b (one worker process)."""
+    a, b, full = job
+    out: list[dict] = []
+
+    def keep(rec: dict) -> None:
+        out.append(rec)
+        print(f"  seed {rec['trial']:4d} {rec['rule']:5s} {rec['outcome']:13s} {rec.get('reason', '')}", flush=True)
+
+    run_physics(b - a, rules=RULES, seed=a, timing=Timing(stop_when_decided=not full), on_attempt=keep)
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="0:100", help="seed range a:b (default 0:100)")
+    ap.add_argument("--jobs", type=int, default=1, help="worker processes, one core each (default 1)")
+    ap.add_argument("--full", action="store_true", help="run every step even after a decided attempt")
     ap.add_argument("--log", default=None, help="also write every attempt to this JSON-lines log")
     args = ap.parse_args()
     a, b = (int(v) for v in args.seeds.split(":"))
     n = b - a
+    t0 = time.perf_counter()
+    edges = [a + round(k * n / args.jobs) for k in range(args.jobs + 1)]
+    jobs = [(lo, hi, args.full) for lo, hi in zip(edges[:-1], edges[1:]) if hi > lo]
+    if len(jobs) == 1:
+        records = chunk(jobs[0])
+    else:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(len(jobs)) as pool:
+            records = [r for part in pool.map(chunk, jobs) for r in part]
+    total = time.perf_counter() - t0
+    if args.log:
+        with PickLog(args.log) as log:
+            for rec in records:
+                log.write(rec)
+    counts = {r: Counter() for r in RULES}
     carried = {r: Counter() for r in RULES}
     clear = {r: Counter() for r in RULES}
+    fruit_n: dict[str, list[float]] = {r: [] for r in RULES}
     sim_s = wall_s = 0.0
-
-    def on_attempt(rec: dict) -> None:
-        nonlocal sim_s, wall_s
+    for rec in records:
+        rule = rec["rule"]
+        counts[rule][rec["outcome"]] += 1
         phys = rec.get("physics") or {}
         if phys:
             sim_s += phys["sim_s"]
             wall_s += phys["wall_s"]
-            carried[rec["rule"]][phys["carried"]] += 1
+            carried[rule][phys["carried"] or "decided"] += 1
+            hits = [c["finger-tomato"]["max_n"] for c in phys["contacts"].values() if "finger-tomato" in c]
+            if hits:
+                fruit_n[rule].append(max(hits))
         grasp = (rec.get("plan") or {}).get("grasp") or {}
         if grasp.get("found"):
-            clear[rec["rule"]]["clear" if grasp.get("clear", True) else "flagged"] += 1
-        print(f"  seed {rec['trial']:4d} {rec['rule']:5s} {rec['outcome']:13s} {rec.get('reason', '')}", flush=True)
-
-    t0 = time.perf_counter()
-    log = PickLog(args.log) if args.log else None
-    counts = run_physics(n, rules=RULES, seed=a, log=log, on_attempt=on_attempt)
-    if log is not None:
-        log.close()
-    total = time.perf_counter() - t0
+            clear[rule]["clear" if grasp.get("clear", True) else "flagged"] += 1
     print(f"\n{n} synthetic trusses (seeds {a}-{b - 1}), the same trusses for both rules")
     print(outcome_table(counts, n))
-    print(f"{'carried anyway':16s}" + "".join(f"{carried[r].get('success', 0):>9d} ({100 * carried[r].get('success', 0) / n:4.0f} %)"
-                                               for r in RULES) + "   (truss lifted and held, whatever it touched)")
+    if args.full:
+        row = "".join(f"{carried[r].get('success', 0):>9d} ({100 * carried[r].get('success', 0) / n:4.0f} %)"
+                      for r in RULES)
+        print(f"{'carried anyway':16s}" + row + "   (truss lifted and held, whatever it touched)")
     print(f"{'rule: clear':16s}" + "".join(f"{clear[r].get('clear', 0):>18d}" for r in RULES)
-          + "   (the rule's own clearance verdict on its grasp)")
+          + "   (grasps the rule itself judged clear of fruit and pedicels)")
+    print(f"{'fruit force N':16s}" + "".join(
+        f"{(sorted(fruit_n[r])[len(fruit_n[r]) // 2] if fruit_n[r] else float('nan')):>18.1f}" for r in RULES)
+        + "   (median of the largest finger-tomato force, attempts with a fruit contact)")
     print(f"paper, hardware: {100 * PAPER_HARDWARE['simple']:.0f} % success on simple trusses, "
           f"{100 * PAPER_HARDWARE['realistic']:.0f} % on realistic ones")
-    print(f"physics: {sim_s:.0f} s simulated in {wall_s:.0f} s: real-time factor {sim_s / max(wall_s, 1e-9):.2f} "
-          f"(one core); whole run {total:.0f} s incl. vision and planning")
+    print(f"physics: {sim_s:.0f} s simulated in {wall_s:.0f} s of worker time: real-time factor "
+          f"{sim_s / max(wall_s, 1e-9):.2f} per core; whole run {total:.0f} s with {len(jobs)} worker(s), "
+          f"incl. vision and planning")
 
 
 if __name__ == "__main__":

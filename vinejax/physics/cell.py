@@ -12,7 +12,6 @@ The base frame of the planner is MuJoCo's world frame; the table's top is at the
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 
@@ -20,8 +19,7 @@ from vinejax.camera_model import CameraSetup
 from vinejax.errors import InputError
 from vinejax.geometry.lift import normalized_coordinates
 from vinejax.physics import require_mujoco
-from vinejax.physics.arm import (ARM, ARM_JOINTS, FINGER_JOINT, FRUIT, STEM, TABLE, ArmDynamics, arm_mjcf,
-                                 contact_attrs)
+from vinejax.physics.arm import ARM, ARM_JOINTS, FINGER_JOINT, FRUIT, STEM, TABLE, ArmDynamics, arm_mjcf, contact_attrs
 from vinejax.physics.truss import TrussBody
 
 #: The arm's tool point (between the fingertips' centres), as in the Planner.
@@ -97,7 +95,8 @@ class Cell:
         truss = self.truss.mjcf() if self.truss is not None else ""
         return f"""<mujoco model="vinejax_cell">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="{timestep}" integrator="implicitfast" cone="elliptic" impratio="10" iterations="50" ls_iterations="20"/>
+  <option timestep="{timestep}" integrator="implicitfast" cone="elliptic" impratio="10"
+          iterations="50" ls_iterations="20"/>
   <visual><global offwidth="{max(640, intr.width)}" offheight="{max(480, intr.height)}"/>
     <quality shadowsize="2048"/></visual>
   <default><geom solref="0.01 1" solimp="0.95 0.99 0.001"/></default>

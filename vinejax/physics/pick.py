@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from vinejax.errors import InputError
-from vinejax.physics.arm import ARM, FRUIT, STEM, TABLE
+from vinejax.physics.arm import ARM, STEM
 from vinejax.physics.cell import CLASS_NAMES, Cell
 
 OUTCOMES = ("success", "slip", "fruit_contact", "collision", "no_grasp")
@@ -54,6 +54,8 @@ class Timing:
         contact_min_n: contacts weaker than this do not count.
         lift_min_m: smallest rise of the grasped stem that counts as lifted.
         trace_dt: sampling of the height trace in the record.
+        stop_when_decided: end the attempt after the close when a collision or a fruit contact
+            has decided it (``carried`` is then ``""``); else the whole sequence runs.
     """
 
     move_s: float = 1.5
@@ -68,6 +70,7 @@ class Timing:
     contact_min_n: float = 0.2
     lift_min_m: float = 0.05
     trace_dt: float = 0.05
+    stop_when_decided: bool = False
 
 
 def profile(q0: np.ndarray, q1: np.ndarray, duration: float, accel_fraction: float,
@@ -330,8 +333,13 @@ def execute(cell: Cell, targets: dict[str, Any], finger_m: float | None = None,
             lift_rise = run.grasped_z() - z_grasped0
         elif name == "place":
             held_after_place = all(run.stem_hold)
+        if name == "close" and tm.stop_when_decided and _judge_before_lift(run) is not None:
+            break
+    decided = _judge_before_lift(run)
     carried, carried_reason = _judge_after(held_after_close, held_after_lift, held_after_place, lift_rise, tm)
-    outcome, reason = _judge_before_lift(run) or (carried, carried_reason)
+    if decided is not None and len(steps) < len(STEPS):
+        carried = ""
+    outcome, reason = decided or (carried, carried_reason)
     return PhysicsResult(outcome, reason, steps, run.contacts, run.trace, lift_rise, cell.time,
                          time.perf_counter() - t_wall, carried)
 

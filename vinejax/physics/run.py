@@ -280,7 +280,7 @@ def run_physics(trials: int, *, rules: tuple[str, ...] = ("ours",), seed: int = 
             p.warmup()
     if log is not None:
         log.event("start", mode="physics", trials=trials, rules=list(rules), seed=seed)
-    counts = {r: Counter() for r in rules}
+    counts: dict[str, Counter] = {r: Counter() for r in rules}
     for k in range(trials):
         for rec in attempt(seed + k, planners, setup, timing=timing, view=folder):
             counts[rec["rule"]][rec["outcome"]] += 1

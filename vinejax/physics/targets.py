@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 
 from vinejax.control.planner import STAGES, TOOL_LINK, MotionParams
-from vinejax.geometry.lift import roll_for_closing_angle
 from vinejax.errors import InputError
+from vinejax.geometry.lift import roll_for_closing_angle
 from vinejax.kinematics import load_robot, solve_ik
 
 

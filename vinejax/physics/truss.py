@@ -169,7 +169,7 @@ class TrussBody:
             a, b = self.peduncle[k], self.peduncle[k + 1]
             pos = a if k == 0 else a - self.peduncle[k - 1]
             head = f'<body name="{self.prefix}/ped{k}" pos="{f(pos)}">'
-            j = ('<freejoint name="%s/free"/>' % self.prefix if k == 0
+            j = (f'<freejoint name="{self.prefix}/free"/>' if k == 0
                  else joint(f"{self.prefix}/ped{k}", mat.peduncle_diameter_m,
                             float(np.linalg.norm(a - self.peduncle[k - 1]))))
             g = (f'<geom name="{self.peduncle_geom(k)}" type="capsule" size="{r_ped:.6g}" '
@@ -305,8 +305,8 @@ def truss_body(features: TrussFeatures, setup: CameraSetup, *, table_height_m: f
         calyx = lift_to(b[-1:], lambda xy: _surface_top(xy, centers, radii, table) + mat.pedicel_diameter_m / 2)[0]
         start = peduncle[k]
         mid_z = 0.5 * (start[2] + calyx[2])
-        mid = lift_to(mid_px[None], lambda xy: np.maximum(np.full(len(xy), mid_z),
-                                                            _surface_top(xy, centers, radii, table) + 5e-4))[0]
+        mid = lift_to(mid_px[None], lambda xy, z=mid_z: np.maximum(
+            np.full(len(xy), z), _surface_top(xy, centers, radii, table) + 5e-4))[0]
         pedicels.append(np.stack([start, mid, calyx]))
         p_junc.append(k)
         p_tom.append(t)
