@@ -157,7 +157,8 @@ class ArmXML:
 
 
 def arm_mjcf(dyn: ArmDynamics | None = None, urdf: str | Path | None = None,
-             pad: tuple[float, float, float] | None = None) -> ArmXML:
+             pad: tuple[float, float, float] | None = None,
+             knob: tuple[float, float] = (0.0025, 0.0025)) -> ArmXML:
     """MJCF of the arm from the URDF.
 
     The fingers' URDF boxes are kept as non-colliding geoms; each finger collides through its
@@ -171,6 +172,10 @@ def arm_mjcf(dyn: ArmDynamics | None = None, urdf: str | Path | None = None,
             ``FINGER_INNER_OFFSET_M`` of the routine and ``gripper.json``'s thickness and width).
             The pad's inner face is the offset inside the finger joint's position and it spans
             the finger box's length along the tool axis.
+        knob: the rubber knob at each fingertip, ``(how far it reaches in past the pad, its
+            height along the tool axis)`` in m: with the fingertips below the stem (the Planner
+            puts them ``finger_depth_mm`` below its underside) the knobs close under the stem and
+            cage it, so it cannot slide out downwards.
     """
     import yourdfpy
 
@@ -224,9 +229,15 @@ def arm_mjcf(dyn: ArmDynamics | None = None, urdf: str | Path | None = None,
         y = -side * (inner - thick / 2)
         name = f"{link.name}/pad"
         pads.append(name)
+        k_in, k_h = knob
+        surface = (f'{contact_attrs(ARM)} condim="4" friction="{dyn.pad_friction} 0.003 0.0001" '
+                   f'solref="0.008 1" group="2"')
+        # the rubber knob: at the fingertip, reaching k_in further in, so that it closes under the stem
+        y_knob = -side * (inner + k_in / 2)
         return (f'<geom name={quoteattr(name)} type="box" size="{_f([length / 2, thick / 2, width / 2])}" '
-                f'pos="{_f([length / 2, y, 0.0])}" mass="0.002" {contact_attrs(ARM)} condim="4" '
-                f'friction="{dyn.pad_friction} 0.003 0.0001" solref="0.008 1" group="2" rgba="0.9 0.55 0.1 1"/>')
+                f'pos="{_f([length / 2, y, 0.0])}" mass="0.002" {surface} rgba="0.9 0.55 0.1 1"/>'
+                f'<geom name={quoteattr(f"{link.name}/knob")} type="box" size="{_f([k_h / 2, k_in / 2, width / 2])}" '
+                f'pos="{_f([length - k_h / 2, y_knob, 0.0])}" mass="0.0005" {surface} rgba="0.2 0.2 0.2 1"/>')
 
     def body(name: str, joint: Any | None, depth: int) -> str:
         link = links[name]
