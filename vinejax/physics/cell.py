@@ -41,6 +41,17 @@ def _camera_xml(name: str, T_base_cam: np.ndarray, fovy_deg: float) -> str:
             f'quat="{w:.6g} {x:.6g} {y:.6g} {z:.6g}" fovy="{fovy_deg:.6g}"/>')
 
 
+def _look_at(name: str, pos: tuple[float, float, float], target: tuple[float, float, float], fovy_deg: float) -> str:
+    """A MuJoCo camera at ``pos`` looking at ``target`` with the world z axis up in the image."""
+    p, t = np.asarray(pos, float), np.asarray(target, float)
+    z = (p - t) / np.linalg.norm(p - t)             # MuJoCo cameras look along their -z
+    x = np.cross([0.0, 0.0, 1.0], z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    axes = " ".join(f"{v:.6g}" for v in (*x, *y))
+    return f'<camera name="{name}" pos="{p[0]:.6g} {p[1]:.6g} {p[2]:.6g}" xyaxes="{axes}" fovy="{fovy_deg:.6g}"/>'
+
+
 class Cell:
     """Arm, table, camera and (optionally) one truss as a compiled MuJoCo model.
 
@@ -106,7 +117,7 @@ class Cell:
     <geom name="table" type="box" size="0.45 0.45 0.02" pos="0.15 0 {zt - 0.02:.6g}"
           {contact_attrs(TABLE)} friction="0.6 0.005 0.0001" rgba="0.2 0.35 0.75 1"/>
     {_camera_xml("overhead", np.asarray(self.setup.T_base_cam, float), fovy)}
-    <camera name="side" pos="0.55 -0.45 0.35" xyaxes="0.63 0.78 0 -0.3 0.24 0.92" fovy="45"/>
+    {_look_at("side", (0.42, -0.30, 0.22), (0.16, 0.0, 0.04), 50.0)}
     {arm.body}
     {truss}
   </worldbody>
