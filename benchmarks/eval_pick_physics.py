@@ -22,22 +22,34 @@ from collections import Counter
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+from vinejax.camera_model import CameraSetup  # noqa: E402
 from vinejax.control.log import PickLog  # noqa: E402
+from vinejax.geometry import GripperParams  # noqa: E402
 from vinejax.physics.pick import Timing  # noqa: E402
-from vinejax.physics.run import PAPER_HARDWARE, RULES, outcome_table, run_physics  # noqa: E402
+from vinejax.physics.run import PAPER_HARDWARE, RULES, make_planner, outcome_table, run_physics  # noqa: E402
 
 
-def chunk(job: tuple[int, int, bool]) -> list[dict]:
+def chunk(job: tuple[int, int, bool, float | None]) -> list[dict]:
     """All attempts of seeds a..b (one worker process)."""
-    a, b, full = job
+    a, b, full, depth = job
     out: list[dict] = []
+    setup = CameraSetup.load()
+    planners = {r: (r, make_planner(r, setup)) for r in RULES}
+    if depth is not None:
+        g = GripperParams.default().with_(finger_depth_mm=depth)
+        planners[variant_name(depth)] = ("ours", make_planner("ours", setup, gripper=g))
 
     def keep(rec: dict) -> None:
         out.append(rec)
         print(f"  seed {rec['trial']:4d} {rec['rule']:5s} {rec['outcome']:13s} {rec.get('reason', '')}", flush=True)
 
-    run_physics(b - a, rules=RULES, seed=a, timing=Timing(stop_when_decided=not full), on_attempt=keep)
+    run_physics(b - a, seed=a, setup=setup, timing=Timing(stop_when_decided=not full), on_attempt=keep,
+                planners=planners)
     return out
+
+
+def variant_name(depth: float) -> str:
+    return f"ours@{depth:g}mm"
 
 
 def main() -> None:
@@ -46,12 +58,15 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=1, help="worker processes, one core each (default 1)")
     ap.add_argument("--full", action="store_true", help="run every step even after a decided attempt")
     ap.add_argument("--log", default=None, help="also write every attempt to this JSON-lines log")
+    ap.add_argument("--finger-depth", type=float, default=None, metavar="MM",
+                    help="also run ours with the clearance test's finger_depth_mm set to MM (same tool height)")
     args = ap.parse_args()
+    names = list(RULES) + ([variant_name(args.finger_depth)] if args.finger_depth is not None else [])
     a, b = (int(v) for v in args.seeds.split(":"))
     n = b - a
     t0 = time.perf_counter()
     edges = [a + round(k * n / args.jobs) for k in range(args.jobs + 1)]
-    jobs = [(lo, hi, args.full) for lo, hi in zip(edges[:-1], edges[1:]) if hi > lo]
+    jobs = [(lo, hi, args.full, args.finger_depth) for lo, hi in zip(edges[:-1], edges[1:]) if hi > lo]
     if len(jobs) == 1:
         records = chunk(jobs[0])
     else:
@@ -64,10 +79,10 @@ def main() -> None:
         with PickLog(args.log) as log:
             for rec in records:
                 log.write(rec)
-    counts = {r: Counter() for r in RULES}
-    carried = {r: Counter() for r in RULES}
-    clear = {r: Counter() for r in RULES}
-    fruit_n: dict[str, list[float]] = {r: [] for r in RULES}
+    counts: dict[str, Counter] = {r: Counter() for r in names}
+    carried: dict[str, Counter] = {r: Counter() for r in names}
+    clear: dict[str, Counter] = {r: Counter() for r in names}
+    fruit_n: dict[str, list[float]] = {r: [] for r in names}
     sim_s = wall_s = 0.0
     for rec in records:
         rule = rec["rule"]
@@ -83,16 +98,16 @@ def main() -> None:
         grasp = (rec.get("plan") or {}).get("grasp") or {}
         if grasp.get("found"):
             clear[rule]["clear" if grasp.get("clear", True) else "flagged"] += 1
-    print(f"\n{n} synthetic trusses (seeds {a}-{b - 1}), the same trusses for both rules")
+    print(f"\n{n} synthetic trusses (seeds {a}-{b - 1}), the same trusses for every rule")
     print(outcome_table(counts, n))
     if args.full:
         row = "".join(f"{carried[r].get('success', 0):>9d} ({100 * carried[r].get('success', 0) / n:4.0f} %)"
-                      for r in RULES)
+                      for r in names)
         print(f"{'carried anyway':16s}" + row + "   (truss lifted and held, whatever it touched)")
-    print(f"{'rule: clear':16s}" + "".join(f"{clear[r].get('clear', 0):>18d}" for r in RULES)
+    print(f"{'rule: clear':16s}" + "".join(f"{clear[r].get('clear', 0):>18d}" for r in names)
           + "   (grasps the rule itself judged clear of fruit and pedicels)")
     print(f"{'fruit force N':16s}" + "".join(
-        f"{(sorted(fruit_n[r])[len(fruit_n[r]) // 2] if fruit_n[r] else float('nan')):>18.1f}" for r in RULES)
+        f"{(sorted(fruit_n[r])[len(fruit_n[r]) // 2] if fruit_n[r] else float('nan')):>18.1f}" for r in names)
         + "   (median of the largest finger-tomato force, attempts with a fruit contact)")
     print(f"paper, hardware: {100 * PAPER_HARDWARE['simple']:.0f} % success on simple trusses, "
           f"{100 * PAPER_HARDWARE['realistic']:.0f} % on realistic ones")

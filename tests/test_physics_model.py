@@ -128,3 +128,29 @@ def test_pick_physics_without_mujoco_says_how_to_install(monkeypatch, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc != 0 and len(err) == 1
     assert err[0].startswith("vinejax: error:") and "pip install" in err[0] and "physics" in err[0]
+
+
+def test_trial_trusses_lie_in_reach_and_clear_of_the_base(setup):
+    from vinejax.physics.run import Placement, truss_for_trial
+
+    place = Placement()
+    for seed in (0, 1, 2):
+        truss = truss_for_trial(seed, setup, place)
+        body = truss_body(truss.truth, setup)
+        w = body.radii ** 3
+        com = (body.centers * w[:, None]).sum(0) / w.sum()
+        assert place.com_radius_m[0] - 0.01 <= np.hypot(com[0], com[1]) <= place.com_radius_m[1] + 0.01
+        bx, by = place.base_clear_m
+        near = (np.abs(body.centers[:, 0]) < bx + body.radii) & (np.abs(body.centers[:, 1]) < by + body.radii)
+        assert not near.any()
+        assert truss_for_trial(seed, setup, place).truth.extra["shift_px"] == truss.truth.extra["shift_px"]
+
+
+def test_the_paper_rule_is_stem_aligned_fully_open_and_clearance_blind():
+    from vinejax.geometry import GripperParams
+    from vinejax.physics.run import paper_gripper
+
+    g = paper_gripper()
+    assert g.angle_step_deg == 0 and g.min_opening_mm == g.opening_mm == GripperParams.default().opening_mm
+    assert g.finger_depth_mm < 0.01          # a tomato disc of radius sqrt(D (2R - D)) < 0.4 mm
+    assert g.max_penetration_mm >= 1000

@@ -51,14 +51,17 @@ def paper_gripper(gripper: Any = None) -> Any:
                    max_penetration_mm=1000.0)
 
 
-def make_planner(rule: str, setup: CameraSetup) -> Any:
-    """The Planner of a grasp rule (:data:`RULES`)."""
+def make_planner(rule: str, setup: CameraSetup, gripper: Any = None) -> Any:
+    """The Planner of a grasp rule (:data:`RULES`); ``gripper`` replaces the grasp core's
+    parameters of ``ours`` (the tool height above the stem stays that of the default gripper)."""
     if rule not in RULES:
         raise InputError(f"--rule must be one of {', '.join(RULES)}, got {rule!r}")
-    if rule == "ours":
-        return Planner(setup=setup)
     ours = GripperParams.default()
     up = FINGERTIP_BELOW_TOOL_M - 1e-3 * (ours.stem_width_mm / 2 + ours.finger_depth_mm)
+    if rule == "ours":
+        if gripper is None:
+            return Planner(setup=setup)
+        return Planner(setup=setup, gripper=gripper, motion=MotionParams(tool_above_stem_m=up))
     return Planner(setup=setup, gripper=paper_gripper(ours), motion=MotionParams(tool_above_stem_m=up))
 
 
@@ -171,8 +174,8 @@ def truss_for_trial(seed: int, setup: CameraSetup, placement: Placement = Placem
 # -- one attempt ------------------------------------------------------------------------------------
 def attempt(seed: int, rules: dict[str, Any], setup: CameraSetup, *, timing: Any = None,
             view: Path | None = None, placement: Placement = Placement()) -> list[dict[str, Any]]:
-    """Every rule of ``rules`` (name → Planner) on the truss of ``seed``, each in a fresh copy of
-    the same scene; one record per rule."""
+    """Every planner of ``rules`` (name → ``(rule, Planner)``) on the truss of ``seed``, each in a
+    fresh copy of the same scene; one record per name (``rule`` holds the name)."""
     import time
 
     truss = truss_for_trial(seed, setup, placement)
@@ -181,8 +184,8 @@ def attempt(seed: int, rules: dict[str, Any], setup: CameraSetup, *, timing: Any
     cell.reset()
     depth = cell.depth_image(np.asarray(truss.stem_mask) | np.asarray(truss.tomato_mask))
     out = []
-    for rule, planner in rules.items():
-        rec: dict[str, Any] = {"event": "attempt", "mode": "physics", "trial": int(seed), "rule": rule,
+    for name, (rule, planner) in rules.items():
+        rec: dict[str, Any] = {"event": "attempt", "mode": "physics", "trial": int(seed), "rule": name,
                                "seed": int(truss.seed), "shift_px": truss.truth.extra.get("shift_px"),
                                "truss": {"tomatoes": int(len(body.radii)), "mass_kg": round(body.mass_kg, 4),
                                          "radii_mm": [round(float(r) * 1000, 1) for r in body.radii]}}
@@ -195,7 +198,7 @@ def attempt(seed: int, rules: dict[str, Any], setup: CameraSetup, *, timing: Any
             out.append(rec)
             continue
         cell.reset()
-        frames = _FrameStrip(cell, view, f"trial{int(seed):04d}_{rule}") if view is not None else None
+        frames = _FrameStrip(cell, view, f"trial{int(seed):04d}_{name}") if view is not None else None
         res = execute(cell, plan.targets, grasp_finger_m(plan.grasp), timing,
                       frames=frames.grab if frames is not None else None)
         if frames is not None:
@@ -262,9 +265,10 @@ def prepare_view(view: str | Path | None) -> Path | None:
 def run_physics(trials: int, *, rules: tuple[str, ...] = ("ours",), seed: int = 0,
                 setup: CameraSetup | None = None, log: Any = None, view: str | Path | None = None,
                 timing: Any = None, on_attempt: Callable[[dict[str, Any]], None] | None = None,
-                warm: bool = True) -> dict[str, Counter]:
+                warm: bool = True, planners: dict[str, Any] | None = None) -> dict[str, Counter]:
     """Run ``trials`` trusses (seeds ``seed .. seed + trials - 1``) with each rule; returns the
     outcome counts per rule. Records go to ``log`` (a ``PickLog``) and ``on_attempt``.
+    ``planners`` (name → ``(rule, Planner)``) replaces ``rules`` with named variants.
 
     Raises:
         InputError: bad arguments, or mujoco missing (the message says how to install it).
@@ -274,15 +278,16 @@ def run_physics(trials: int, *, rules: tuple[str, ...] = ("ours",), seed: int = 
     folder = prepare_view(view)
     require_mujoco()
     setup = setup if setup is not None else CameraSetup.load()
-    planners = {r: make_planner(r, setup) for r in rules}
+    named = planners if planners is not None else {r: (r, make_planner(r, setup)) for r in rules}
+    rules = tuple(named)
     if warm:
-        for p in planners.values():
+        for _, p in named.values():
             p.warmup()
     if log is not None:
         log.event("start", mode="physics", trials=trials, rules=list(rules), seed=seed)
     counts: dict[str, Counter] = {r: Counter() for r in rules}
     for k in range(trials):
-        for rec in attempt(seed + k, planners, setup, timing=timing, view=folder):
+        for rec in attempt(seed + k, named, setup, timing=timing, view=folder):
             counts[rec["rule"]][rec["outcome"]] += 1
             if log is not None:
                 log.write(rec)
