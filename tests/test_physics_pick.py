@@ -12,14 +12,14 @@ import pytest
 
 pytest.importorskip("mujoco")
 
+from test_physics_model import X0, two_tomato_features  # noqa: E402
+
 from vinejax.camera_model import CameraSetup  # noqa: E402
 from vinejax.control.planner import FINGERTIP_BELOW_TOOL_M  # noqa: E402
 from vinejax.physics.cell import Cell  # noqa: E402
 from vinejax.physics.pick import execute  # noqa: E402
 from vinejax.physics.targets import grasp_targets  # noqa: E402
 from vinejax.physics.truss import truss_body  # noqa: E402
-
-from test_physics_model import X0, two_tomato_features  # noqa: E402
 
 #: Tool point above the stem's centre line so that the fingertips end 3 mm below its underside.
 UP = FINGERTIP_BELOW_TOOL_M - 0.002 - 0.003
