@@ -18,9 +18,11 @@ from vinejax.cli import main
 from vinejax.control.log import OUTCOMES, PickLog, attempts, read_log, replay
 from vinejax.control.pick_place import SEQUENCE, ActParams, PickPlace, RunAborted
 from vinejax.control.planner import Planner
-from vinejax.control.sim import check_grasp_on_truth, run_sim, truss_in_reach
-from vinejax.drivers.camera import SimTrussCamera
-from vinejax.drivers.sim import start_sim_arm
+from vinejax.evaluate.truth import check_grasp_on_truth
+from vinejax.sim.arm import start_sim_arm
+from vinejax.sim.camera import SimTrussCamera
+from vinejax.sim.run import run_sim
+from vinejax.sim.scenes import truss_in_reach
 
 ARM_IDS = (1, 2, 4, 6, 7)
 ARM_JOINTS = ("waist", "shoulder", "elbow", "wrist_angle", "wrist_rotate")
@@ -28,10 +30,14 @@ SLEEP = np.array([0.0, -1.80, 1.55, 0.8, 0.0])
 ACT = ActParams(move_s=1.0)
 
 
+#: A sim truss seed the default set-up plans correctly (asserted by the fixture).
+GOOD_SEED = 0
+
+
 @pytest.fixture(scope="module")
 def good_truss(planner, setup):
     """Sim truss 0: the pipeline plans it and the grasp passes the truth check (both asserted)."""
-    truss = truss_in_reach(0, setup)
+    truss = truss_in_reach(GOOD_SEED, setup)
     frame = SimTrussCamera(setup, source=lambda k: truss).get_frame()
     res = planner.plan(frame.rgb, frame.depth_m)
     assert res.ok, f"sim truss 0 was not planned: {res.failure} {res.reason}"
@@ -212,6 +218,11 @@ def test_sim_run_log_replays(planner, tmp_path):
         assert a["outcome"] in OUTCOMES and a["truth"] and "truth_check" in a
         if a["outcome"] == "success":
             assert a["truth_check"]["ok"] and all(m["ok"] for m in a["motions"])
+            d3 = a["sim"]["3d"]  # judged in 3D: nothing under the table, fingertips under the stem
+            assert d3["goals_checked"] >= 5 and d3["lowest_z_m"] >= 0.0
+            assert 0.0 < d3["fingertip_z_m"] < d3["stem_underside_z_m"]
+    audit = next(r for r in recs if r.get("event") == "sim_audit")
+    assert audit["goals"] >= 15 and audit["lowest_z_m"] >= 0.0
     report = replay(path)
     assert report.problems == [] and report.checked == 3
     # a tampered joint target no longer re-checks
@@ -251,8 +262,8 @@ def test_pick_cli_real_path_with_a_recording_and_the_emulated_bus(setup, good_tr
     """``vinejax pick --port --recording``: the real camera driver plays a recorded scene, the real
     arm driver talks to the emulated bus; the recording ends after one frame, like a camera
     unplugged mid-run: the second attempt is logged, the arm goes to sleep, exit status 2."""
-    from vinejax.drivers.camera import write_recording
-    from vinejax.drivers.emulator import ServoChainEmulator
+    from vinejax.drivers.realsense import write_recording
+    from vinejax.sim.emulator import ServoChainEmulator
 
     frame = SimTrussCamera(setup, source=lambda k: good_truss).get_frame()
     rec = write_recording(tmp_path / "scene.db3", [frame])
@@ -278,8 +289,8 @@ def test_pick_cli_real_path_with_a_recording_and_the_emulated_bus(setup, good_tr
 
 
 def test_pick_cli_no_servo_answering(setup, good_truss, tmp_path, capsys):
-    from vinejax.drivers.camera import write_recording
-    from vinejax.drivers.emulator import ServoChainEmulator
+    from vinejax.drivers.realsense import write_recording
+    from vinejax.sim.emulator import ServoChainEmulator
 
     rec = write_recording(tmp_path / "scene.db3", [SimTrussCamera(setup, source=lambda k: good_truss).get_frame()])
     emu = ServoChainEmulator.px150()
