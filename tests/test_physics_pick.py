@@ -15,14 +15,14 @@ pytest.importorskip("mujoco")
 from test_physics_model import X0, two_tomato_features  # noqa: E402
 
 from vinejax.camera_model import CameraSetup  # noqa: E402
-from vinejax.control.planner import FINGERTIP_BELOW_TOOL_M  # noqa: E402
+from vinejax.drivers.safety import fingertip_beyond_tool_m  # noqa: E402
 from vinejax.physics.cell import Cell  # noqa: E402
 from vinejax.physics.pick import execute  # noqa: E402
 from vinejax.physics.targets import grasp_targets  # noqa: E402
 from vinejax.physics.truss import truss_body  # noqa: E402
 
 #: Tool point above the stem's centre line so that the fingertips end 3 mm below its underside.
-UP = FINGERTIP_BELOW_TOOL_M - 0.002 - 0.003
+UP = fingertip_beyond_tool_m() - 0.002 - 0.003
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +74,7 @@ def test_grasp_off_the_stem_holds_nothing(scene):
 
 def test_grasp_below_the_table_is_a_collision(scene):
     setup, body = scene
-    table = float(setup.extra.get("table_height_m", 0.0))
+    table = setup.table_height_m
     r = run(scene, [X0 + 0.06, 0.08, table - 0.01 + UP])
     assert r.outcome == "collision", r.reason
     assert "finger-table" in r.contacts["grasp"] or "arm-table" in r.contacts["grasp"]

@@ -17,7 +17,6 @@ import numpy as np
 
 from vinejax.camera_model import CameraSetup
 from vinejax.errors import InputError
-from vinejax.geometry.lift import normalized_coordinates
 from vinejax.physics import require_mujoco
 from vinejax.physics.arm import ARM, ARM_JOINTS, FINGER_JOINT, FRUIT, STEM, TABLE, ArmDynamics, arm_mjcf, contact_attrs
 from vinejax.physics.truss import TrussBody
@@ -69,7 +68,7 @@ class Cell:
         self.setup = setup if setup is not None else CameraSetup.load()
         self.dyn = dyn if dyn is not None else ArmDynamics()
         self.truss = truss
-        self.table_height_m = float(self.setup.extra.get("table_height_m", 0.0))
+        self.table_height_m = self.setup.table_height_m
         self.xml = self._xml(timestep)
         try:
             self.model = mujoco.MjModel.from_xml_string(self.xml)
@@ -203,7 +202,7 @@ class Cell:
         H, W = intr.height, intr.width
         v, u = np.mgrid[0:H, 0:W]
         xy = np.stack([u.ravel(), v.ravel()], 1).astype(float)
-        n = normalized_coordinates(self.setup, xy)
+        n = self.setup.normalized(xy)
         rays = np.concatenate([n, np.ones((len(n), 1))], 1) @ T[:3, :3].T  # camera z = 1 per ray
         o = T[:3, 3]
         with np.errstate(divide="ignore", invalid="ignore"):

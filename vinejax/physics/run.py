@@ -26,7 +26,8 @@ import numpy as np
 
 from vinejax.camera_model import CameraSetup
 from vinejax.control.pick_place import grasp_finger_m
-from vinejax.control.planner import FINGERTIP_BELOW_TOOL_M, MotionParams, Planner
+from vinejax.control.planner import MotionParams, Planner
+from vinejax.drivers.safety import fingertip_beyond_tool_m
 from vinejax.errors import InputError
 from vinejax.geometry import GripperParams
 from vinejax.physics import require_mujoco
@@ -57,7 +58,7 @@ def make_planner(rule: str, setup: CameraSetup, gripper: Any = None) -> Any:
     if rule not in RULES:
         raise InputError(f"--rule must be one of {', '.join(RULES)}, got {rule!r}")
     ours = GripperParams.default()
-    up = FINGERTIP_BELOW_TOOL_M - 1e-3 * (ours.stem_width_mm / 2 + ours.finger_depth_mm)
+    up = fingertip_beyond_tool_m() - 1e-3 * (ours.stem_width_mm / 2 + ours.finger_depth_mm)
     if rule == "ours":
         if gripper is None:
             return Planner(setup=setup)
@@ -97,12 +98,7 @@ class Placement:
 
 def nominal_scale(setup: CameraSetup) -> float:
     """Image scale (px/mm) at the principal point on the peduncle plane (the synthetic trusses' scale)."""
-    intr = setup.intrinsics
-    h = float(setup.extra.get("table_height_m", 0.0)) + float(setup.extra.get("peduncle_height_m", 0.035))
-    T = np.asarray(setup.T_base_cam, float)
-    p = pixel_points(setup, np.array([[intr.cx, intr.cy]]), np.array([h]))[0]
-    depth = float((np.linalg.inv(T) @ np.append(p, 1.0))[2])
-    return 0.5 * (intr.fx + intr.fy) / (depth * 1000.0)
+    return setup.px_per_mm()
 
 
 def _shifted(truss: Any, dx: int, dy: int) -> Any:
@@ -131,7 +127,7 @@ def truss_for_trial(seed: int, setup: CameraSetup, placement: Placement = Placem
     """
     intr = setup.intrinsics
     ppm = nominal_scale(setup)
-    table = float(setup.extra.get("table_height_m", 0.0))
+    table = setup.table_height_m
     T_cam_base = np.linalg.inv(np.asarray(setup.T_base_cam, float))
     for sub in range(max_draws):
         truss = generate_truss(int(seed) * 1000 + sub, width=intr.width, height=intr.height, px_per_mm=ppm)

@@ -12,15 +12,18 @@ from typing import Any
 
 import numpy as np
 
-from vinejax.control.planner import STAGES, TOOL_LINK, MotionParams
+from vinejax.control.planner import STAGES, MotionParams
+from vinejax.drivers.safety import TOOL_LINK
 from vinejax.errors import InputError
 from vinejax.geometry.lift import roll_for_closing_angle
 from vinejax.kinematics import load_robot, solve_ik
 
 
-def grasp_targets(position: Any, closing_angle: float, motion: Any = None, robot: Any = None) -> dict[str, np.ndarray]:
+def grasp_targets(position: Any, closing_angle: float, motion: Any = None, robot: Any = None,
+                  table_height_m: float = 0.0) -> dict[str, np.ndarray]:
     """Joint targets ``(5,)`` rad per stage for a tool point ``position`` (3,) m, base frame, and a
-    closing direction ``closing_angle`` (rad, base frame, about z).
+    closing direction ``closing_angle`` (rad, base frame, about z); the place height is taken
+    above ``table_height_m``, as the Planner does.
 
     Raises:
         InputError: a target the IK does not reach within the Planner's tolerances.
@@ -29,7 +32,7 @@ def grasp_targets(position: Any, closing_angle: float, motion: Any = None, robot
     chain = (robot if robot is not None else load_robot()).chain(TOOL_LINK)
     p = np.asarray(position, float)
     up = np.array([0.0, 0.0, motion.approach_m])
-    place = np.asarray(motion.place_m, float)
+    place = np.asarray(motion.place_m, float) + np.array([0.0, 0.0, table_height_m])  # z above the table
     positions = np.stack([p + up, p, p + up, place, place + np.array([0.0, 0.0, motion.retreat_m])])
     roll = float(roll_for_closing_angle(float(closing_angle), math.atan2(p[1], p[0])))
     n = len(positions)

@@ -26,7 +26,6 @@ import numpy as np
 from vinejax.camera_model import CameraSetup
 from vinejax.errors import InputError
 from vinejax.features import TrussFeatures
-from vinejax.geometry.lift import normalized_coordinates, rays_plane_points
 from vinejax.physics.arm import FRUIT, STEM, contact_attrs
 
 
@@ -186,9 +185,8 @@ class TrussBody:
 # -- from features ------------------------------------------------------------------------------
 def pixel_points(setup: CameraSetup, xy: np.ndarray, z: np.ndarray) -> np.ndarray:
     """Base-frame points ``(M, 3)`` where the viewing rays of pixels ``xy (M, 2)`` meet ``z (M,)``."""
-    pts, t = rays_plane_points(normalized_coordinates(setup, xy), np.asarray(setup.T_base_cam, float),
-                               np.asarray(z, float), xp=np)
-    if not np.all(np.isfinite(t)) or np.any(t <= 0):
+    pts, t = setup.pixel_to_plane_depth(np.asarray(xy, float), np.asarray(z, float))
+    if not np.all(np.isfinite(t)):
         raise InputError("truss body: a truss point is not in front of the camera")
     return pts
 
@@ -255,7 +253,7 @@ def truss_body(features: TrussFeatures, setup: CameraSetup, *, table_height_m: f
         InputError: no peduncle, or a point not in front of the camera.
     """
     mat = material if material is not None else TrussMaterial()
-    table = float(setup.extra.get("table_height_m", 0.0)) if table_height_m is None else float(table_height_m)
+    table = setup.table_height_m if table_height_m is None else float(table_height_m)
     ppm = float(features.px_per_mm)
     ped_px = np.asarray(features.peduncle, float).reshape(-1, 2)
     if len(ped_px) < 2 or not ppm > 0:
