@@ -125,7 +125,8 @@ def fit(state: State, samples: CalibrationSamples, fk: FkFn, loss: str, mk_probl
 
 
 def tangent_covariance(f: Fit, fk: FkFn, loss: str) -> np.ndarray:
-    """Covariance (P, P) of all parameters at the fit, (JᵀWJ)⁻¹ under the assumed noise (not scaled).
+    """Covariance (G, G) of the global parameters at the fit (joint corrections marginalised), under the
+    assumed noise; zero rows and columns for fixed parameters.
 
     Raises np.linalg.LinAlgError when the information matrix is singular.
     """
@@ -146,7 +147,7 @@ def pose_covariance(f: Fit, cov: np.ndarray) -> np.ndarray:
 
 
 def global_covariance(cov: np.ndarray, name: str) -> np.ndarray:
-    """Block of one Tangent field of a (P, P) covariance."""
+    """Block of one Tangent field of a (G, G) covariance."""
     idx = field_index(name)
     return cov[np.ix_(idx, idx)]
 

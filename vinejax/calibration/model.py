@@ -194,8 +194,27 @@ def _cost(s: State, p: Problem, fk: FkFn, loss: str) -> jax.Array:
     return jnp.sum(rho) + jnp.sum(r_off**2)
 
 
-def _normal_equations(s: State, p: Problem, fk: FkFn, loss: str) -> tuple[jax.Array, jax.Array]:
-    """H = JᵀWJ (P, P) and g = JᵀWr (P,) at s, P = N_GLOBAL + 5 M (globals first, then δq by sample)."""
+@jdc.pytree_dataclass
+class Normal:
+    """Arrow-shaped normal equations JᵀWJ x = JᵀWr (G = N_GLOBAL globals, M samples × 5 joint corrections).
+
+    Attributes:
+        Hgg: (G, G).  Hgl: (M, G, 5).  Hll: (M, 5, 5), one block per sample.  gg: (G,).  gl: (M, 5).
+        free_g: (G,) and free_l: (M, 5) 1 for each estimated parameter.
+    """
+
+    Hgg: jax.Array
+    Hgl: jax.Array
+    Hll: jax.Array
+    gg: jax.Array
+    gl: jax.Array
+    free_g: Leaf
+    free_l: jax.Array
+
+
+def _normal_equations(s: State, p: Problem, fk: FkFn, loss: str) -> Normal:
+    """The normal equations at s. Each sample's 8 corner residuals depend on the globals and on its own
+    5 joint corrections only: the Jacobian is built per sample (forward-mode AD, vmapped)."""
     m = s.joint_corrections.shape[0]
     dtype = p.joints.dtype
     zg, z5 = jnp.zeros(N_GLOBAL, dtype), jnp.zeros(5, dtype)
@@ -221,28 +240,41 @@ def _normal_equations(s: State, p: Problem, fk: FkFn, loss: str) -> tuple[jax.Ar
     b_off = _offset_prior_scale(p)                          # (G,), nonzero on free offsets only
     off_flat = flat(jdc.replace(Tangent.filled(0.0, dtype), offsets=s.joint_offsets))
     Hgg = jnp.einsum("n,nki,nkj->ij", w, Jg, Jg) + jnp.diag(b_off * b_off)
-    Hgl = jnp.einsum("n,nki,nkj->inj", w, Jg, Jl).reshape(N_GLOBAL, 5 * m)
+    Hgl = jnp.einsum("n,nki,nkj->nij", w, Jg, Jl)
     Hll = jnp.einsum("n,nki,nkj->nij", w, Jl, Jl) + (w * a * a)[:, None, None] * jax.vmap(jnp.diag)(pl)
-    Hll = (jnp.eye(m, dtype=dtype)[:, None, :, None] * Hll[:, :, None, :]).reshape(5 * m, 5 * m)
-    H = jnp.block([[Hgg, Hgl], [Hgl.T, Hll]])
     gg = jnp.einsum("n,nki,nk->i", w, Jg, r) + b_off * b_off * off_flat
     gl = jnp.einsum("n,nki,nk->ni", w, Jl, r) + (w * a)[:, None] * r_dq * pl
-    return H, jnp.concatenate([gg, gl.ravel()])
+    return Normal(Hgg, Hgl, Hll, gg, gl, pg, pl)
 
 
-def _param_mask(p: Problem) -> jax.Array:
-    """(P,) 1 for every estimated parameter (free globals, then δq of used samples)."""
-    return jnp.concatenate([p.free, jnp.repeat(p.mask * p.use_dq, 5)])
+def _damped_blocks(ne: Normal, lam) -> tuple[jax.Array, jax.Array]:
+    """Hgg and Hll with the LM damping λ·(diag + 1e-9) added, and 1 on the diagonal of fixed parameters."""
+    dg = lam * (jnp.diagonal(ne.Hgg) + 1e-9) + (1.0 - ne.free_g)
+    dl = lam * (jnp.diagonal(ne.Hll, axis1=1, axis2=2) + 1e-9) + (1.0 - ne.free_l)
+    return ne.Hgg + jnp.diag(dg), ne.Hll + jax.vmap(jnp.diag)(dl)
+
+
+def _schur(Agg: jax.Array, Hgl: jax.Array, All: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Schur complement S = Agg − Σ Hgl All⁻¹ Hglᵀ (G, G) of the per-sample blocks, and All⁻¹ (M, 5, 5)."""
+    All_inv = jnp.linalg.inv(All)
+    return Agg - jnp.einsum("nij,njk,nlk->il", Hgl, All_inv, Hgl), All_inv
+
+
+def _solve(ne: Normal, lam) -> tuple[jax.Array, jax.Array]:
+    """Damped step (−x_g (G,), −x_l (M, 5)) by eliminating the per-sample blocks: O(M), not O(M³)."""
+    Agg, All = _damped_blocks(ne, lam)
+    S, All_inv = _schur(Agg, ne.Hgl, All)
+    rhs = ne.gg - jnp.einsum("nij,njk,nk->i", ne.Hgl, All_inv, ne.gl)
+    xg = jnp.linalg.solve(S, rhs)
+    xl = jnp.einsum("nij,nj->ni", All_inv, ne.gl - jnp.einsum("nij,i->nj", ne.Hgl, xg))
+    return -xg * ne.free_g, -xl * ne.free_l
 
 
 def _lm_step(s: State, lam, cost, p: Problem, fk: FkFn, loss: str):
     """One damped, re-weighted Gauss–Newton step; accepted only if the robust cost drops."""
-    pmask = _param_mask(p)
-    H, g = _normal_equations(s, p, fk, loss)
-    d = jnp.diag(H)
-    A = H + jnp.diag(lam * (d + 1e-9) + (1.0 - pmask))
-    step = -jnp.linalg.solve(A, g) * pmask
-    step = jnp.where(jnp.all(jnp.isfinite(step)), step, 0.0)
+    step_g, step_l = _solve(_normal_equations(s, p, fk, loss), lam)
+    ok = jnp.all(jnp.isfinite(step_g)) & jnp.all(jnp.isfinite(step_l))
+    step = jnp.where(ok, jnp.concatenate([step_g, step_l.ravel()]), 0.0)
     cand = _apply(s, step)
     c_new = _cost(cand, p, fk, loss)
     better = jnp.isfinite(c_new) & (c_new < cost)
@@ -251,14 +283,21 @@ def _lm_step(s: State, lam, cost, p: Problem, fk: FkFn, loss: str):
     return s, lam, jnp.where(better, c_new, cost)
 
 
+def _global_information(s: State, p: Problem, fk: FkFn, loss: str) -> jax.Array:
+    """(G, G) information of the globals with the joint corrections marginalised (Schur complement)."""
+    ne = _normal_equations(s, p, fk, loss)
+    Agg, All = _damped_blocks(ne, 0.0)
+    return _schur(Agg, ne.Hgl, All)[0]
+
+
 @functools.lru_cache(maxsize=16)
 def compiled(fk: FkFn, loss: str):
-    """jit-compiled (step, cost, corner_px, residuals, normal matrix) for one FK and loss."""
+    """jit-compiled (step, cost, corner_px, residuals, global information) for one FK and loss."""
     step = jax.jit(lambda s, lam, c, p: _lm_step(s, lam, c, p, fk, loss))
     cost = jax.jit(lambda s, p: _cost(s, p, fk, loss))
     px = jax.jit(lambda s, p: corner_px(s, p, fk))
     res = jax.jit(lambda s, p: residuals(s, p, fk))
-    hess = jax.jit(lambda s, p: _normal_equations(s, p, fk, loss)[0])
+    hess = jax.jit(lambda s, p: _global_information(s, p, fk, loss))
     return step, cost, px, res, hess
 
 
@@ -277,9 +316,9 @@ def levenberg_marquardt(s: State, p: Problem, fk: FkFn, loss: str, iterations: i
 
 
 def information(s: State, p: Problem, fk: FkFn, loss: str) -> tuple[np.ndarray, np.ndarray]:
-    """JᵀWJ (P, P) at s and the (P,) bool mask of estimated parameters."""
-    H = np.asarray(compiled(fk, loss)[4](s, p))
-    return H, np.asarray(_param_mask(p)) > 0
+    """Information (G, G) of the global parameters at s (joint corrections marginalised) and the (G,)
+    bool mask of the estimated ones; its inverse is their covariance under the assumed noise."""
+    return np.asarray(compiled(fk, loss)[4](s, p)), np.asarray(p.free) > 0
 
 
 def pose_jacobians(s: State) -> tuple[np.ndarray, np.ndarray]:

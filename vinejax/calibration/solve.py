@@ -163,7 +163,7 @@ class _Solver:
 
 
 def _rescaled_covariance(f: Fit, fk: FkFn, loss: str, noise: float) -> np.ndarray:
-    """Covariance (P, P) at the fit with the corner noise σ multiplied by ``noise``."""
+    """Covariance (G, G) at the fit with the corner noise σ multiplied by ``noise``."""
     p = jdc.replace(f.problem, pixel_sigma=f.problem.pixel_sigma * noise)
     return tangent_covariance(dataclasses.replace(f, problem=p), fk, loss)
 
