@@ -4,7 +4,7 @@ Two worker processes (one per checkout, each importing its own ``vinejax``) load
 synthetic sample sets and take turns solving them, so both see the same machine load. Prints the
 median time per solve of each and their ratio, and the T_base_cam error of each against the truth.
 
-    python benchmarks/ab_calibration.py --baseline /path/to/other/checkout [--sets 10] [--rounds 5]
+    python benchmarks/ab_calibration.py --baseline /path/to/other/checkout [--sets 10] [--rounds 5] [--poses 15]
 """
 
 from __future__ import annotations
@@ -56,7 +56,8 @@ def _worker(root: Path, paths: list[str]) -> subprocess.Popen:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--baseline", type=Path, required=True, help="root of the other checkout")
-    ap.add_argument("--sets", type=int, default=10, help="synthetic sample sets (15 poses, 0.5 px)")
+    ap.add_argument("--sets", type=int, default=10, help="synthetic sample sets (0.5 px corner noise)")
+    ap.add_argument("--poses", type=int, default=15, help="poses per set")
     ap.add_argument("--rounds", type=int, default=5, help="solves of each set by each side")
     args = ap.parse_args()
 
@@ -70,7 +71,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         paths = []
         for k in range(args.sets):
-            samples, _, _ = synthetic_dataset(1000 + k, fk, n_poses=15)
+            samples, _, _ = synthetic_dataset(1000 + k, fk, n_poses=args.poses)
             paths.append(str(samples.save(Path(tmp) / f"set{k}.json")))
         workers = {"this": _worker(HERE, paths), "baseline": _worker(args.baseline.resolve(), paths)}
         names = {side: json.loads(w.stdout.readline()) for side, w in workers.items()}
@@ -87,7 +88,7 @@ def main() -> None:
             w.stdin.close()
             w.wait()
     base = np.median([g[0] for g in got[("baseline", "default")]])
-    print(f"calibrate, 15 poses, 0.5 px, {args.sets} sets × {args.rounds} rounds, interleaved")
+    print(f"calibrate, {args.poses} poses, 0.5 px, {args.sets} sets × {args.rounds} rounds, interleaved")
     for (side, name), g in got.items():
         g = np.array(g)
         print(f"{side:>8} {name:>8}: median {np.median(g[:, 0]) * 1e3:7.1f} ms per solve "
