@@ -10,22 +10,17 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
-import jax
 import numpy as np
 import pytest
+from jax_compiles import assert_no_recompile
 
 from vinejax.control.planner import STAGES, Planner, plan_grasp_padded
-from vinejax.control.sim import (
-    Reach,
-    check_grasp_on_truth,
-    place_in_reach,
-    project_on_polyline,
-    truss_in_reach,
-)
-from vinejax.drivers.camera import SimTrussCamera
 from vinejax.errors import InputError
+from vinejax.evaluate.truth import check_grasp_on_truth, project_on_polyline
 from vinejax.features import Grasp2D, TrussFeatures
 from vinejax.geometry import plan_grasp
+from vinejax.sim.camera import SimTrussCamera
+from vinejax.sim.scenes import Reach, place_in_reach, truss_in_reach
 
 
 def _frame(setup, seed):
@@ -34,15 +29,26 @@ def _frame(setup, seed):
     return cam.get_frame(), truss
 
 
+#: Sim trusses every one of which the whole pipeline must plan with the grasp on the true peduncle.
+PINNED_SEEDS = tuple(range(8))
+
+
 @pytest.fixture(scope="module")
 def planned(planner, setup):
-    """The first sim truss (seeds 0..) the whole pipeline plans; with its frame and truth."""
-    for seed in range(30):
-        frame, truss = _frame(setup, seed)
-        res = planner.plan(frame.rgb, frame.depth_m)
-        if res.ok:
-            return res, frame, truss
-    pytest.fail("no synthetic truss among seeds 0..29 could be planned")
+    """Sim truss 0, planned (asserted), with its frame and truth."""
+    frame, truss = _frame(setup, 0)
+    res = planner.plan(frame.rgb, frame.depth_m)
+    assert res.ok, f"sim truss 0 was not planned: {res.failure} {res.reason}"
+    return res, frame, truss
+
+
+@pytest.mark.parametrize("seed", PINNED_SEEDS)
+def test_pinned_sim_trusses_plan_on_the_truth(planner, setup, seed):
+    frame, truss = _frame(setup, seed)
+    res = planner.plan(frame.rgb, frame.depth_m)
+    assert res.ok, f"{res.failure}: {res.reason}"
+    check = check_grasp_on_truth(res.grasp, truss.truth)
+    assert check.ok, check.reason
 
 
 def _pinhole_on_plane(setup, xy, height):
@@ -71,7 +77,7 @@ def _fingertip_below_tool():
 def test_plan_pose_and_joint_targets(planned, planner, setup):
     res, frame, truss = planned
     assert res.ok and res.failure == "" and set(res.targets) == set(STAGES)
-    h = setup.extra["peduncle_height_m"]
+    h = setup.peduncle_z_m
     # The grasp pixel's ray meets the stem plane at (x, y); the tool point sits above the stem so
     # the fingertips end finger_depth below its underside (the clearance test's assumption).
     g = planner.gripper
@@ -104,12 +110,6 @@ def test_depth_and_nominal_height_agree(planned, planner):
 
 
 def test_no_recompile_after_warmup(planner, setup):
-    compiles = []
-
-    def listener(event, duration, **kw):
-        if event.endswith("backend_compile_duration"):
-            compiles.append(event)
-
     frames = [_frame(setup, s)[0] for s in (1, 2, 4)]  # different tomato and junction counts
     # A truss with no clear spot: the winners-only pass cannot settle it and re-scores it in
     # full, in the shape the warm-up compiled.
@@ -117,15 +117,11 @@ def test_no_recompile_after_warmup(planner, setup):
     ped = o + np.linspace(0.0, 80.0, 50)[:, None] * ppm * np.array([1.0, 0.0])
     blocked = TrussFeatures(ppm, o + np.array([[35.0, 25.0], [35.0, -25.0]]) * ppm, np.full(2, 50.0), ped,
                             o + np.array([[20.0, 0.0], [50.0, 0.0]]) * ppm)
-    jax.monitoring.register_event_duration_secs_listener(listener)
-    try:
+    with assert_no_recompile("the warm-up"):
         for f in frames:
             planner.plan(f.rgb, f.depth_m)
             planner.plan(f.rgb, None)
         fallback = plan_grasp_padded(blocked)
-    finally:
-        jax.monitoring.unregister_event_duration_listener(listener)
-    assert compiles == []
     full = plan_grasp(blocked)
     assert fallback.found and fallback.extra["clear"] is False and full.extra["clear"] is False
     np.testing.assert_allclose(fallback.xy, full.xy, atol=1e-3)
@@ -191,7 +187,7 @@ def test_projection_on_polyline():
 
 
 def test_place_in_reach_moves_image_and_truth(setup):
-    from vinejax.control.sim import _shift_truss
+    from vinejax.sim.scenes import _shift_truss
     from vinejax.synth import generate_truss
 
     truss = generate_truss(11, px_per_mm=1.7)
@@ -207,7 +203,7 @@ def test_place_in_reach_moves_image_and_truth(setup):
     _, s, _ = project_on_polyline(placed.truth.peduncle, placed.truth.com)
     arc = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(placed.truth.peduncle, axis=0), axis=1))])
     anchor = np.array([np.interp(s, arc, placed.truth.peduncle[:, i]) for i in range(2)])
-    p = _pinhole_on_plane(setup, anchor, setup.extra["peduncle_height_m"])
+    p = _pinhole_on_plane(setup, anchor, setup.peduncle_z_m)
     assert reach.target_m[0] - 0.01 <= math.hypot(p[0], p[1]) <= reach.target_m[1] + 0.01
     on = placed.stem_mask | placed.tomato_mask
     ys, xs = np.nonzero(on)
@@ -216,7 +212,7 @@ def test_place_in_reach_moves_image_and_truth(setup):
 
 
 def test_stored_truss_round_trip(setup, tmp_path):
-    from vinejax.control.sim import load_truss, save_truss
+    from vinejax.sim.scenes import load_truss, save_truss
 
     truss = truss_in_reach(5, setup)
     save_truss(truss, tmp_path / "t")

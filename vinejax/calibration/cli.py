@@ -139,11 +139,11 @@ def _check_distinct(args, samples_out: Path) -> None:
 def _record_real(fk, setup, samples_out: Path, args):
     from vinejax.calibration.routine import record_samples
     from vinejax.drivers.arm import PincherArm
-    from vinejax.drivers.camera import RealSenseCamera
+    from vinejax.drivers.realsense import RealSenseCamera
 
     camera = RealSenseCamera(args.camera or None)
     try:
-        arm = PincherArm.connect(args.arm)
+        arm = PincherArm.connect(args.arm, table_z=setup.table_height_m)  # the set-up's table plane
         try:
             samples = record_samples(arm, camera, fk, setup, samples_out, n_poses=args.poses, seed=args.seed,
                                      progress=not args.quiet)
@@ -162,11 +162,11 @@ def _record_sim(fk, setup, samples_out: Path, args):
     from vinejax.calibration.render import SimMarkerCamera
     from vinejax.calibration.routine import record_samples
     from vinejax.calibration.synthetic import TICK_RAD, random_truth
-    from vinejax.drivers.sim import start_sim_arm
+    from vinejax.sim.arm import start_sim_arm
 
     rng = np.random.default_rng(args.seed)
     truth = random_truth(rng, setup)
-    with start_sim_arm(time_scale=5.0) as (arm, _emu):
+    with start_sim_arm(time_scale=5.0, table_z=setup.table_height_m) as (arm, _emu):
         def marker_link_pose():
             # the true angle differs from the reading by the encoder's resolution
             q = np.asarray(arm.read_state().position, float) + rng.normal(0, TICK_RAD, 5)
