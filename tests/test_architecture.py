@@ -29,8 +29,7 @@ DOC = ROOT / "ARCHITECTURE.md"
 #: failure until they are clean, and fails as soon as they are (remove them from here then). The
 #: coordinator empties this set after merging the hardware / simulation rework.
 KNOWN_VIOLATIONS: dict[str, set[str]] = {
-    "calibration": {"imports", "words"},    # fk/poses import inside functions; reference_fk moves to tests
-    "calibration.cli": {"imports", "words"},
+    "calibration.cli": {"imports"},
     "vision.cli": {"imports"},
     "geometry.cli": {"imports"},
 }
