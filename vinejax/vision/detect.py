@@ -370,13 +370,15 @@ def _detect_at(image_rgb: np.ndarray, ppm: float, p: VisionParams, image_name: s
     for blob in blobs:
         # Touching trusses are separated by their own stems where those do not touch: at once
         # for a blob much larger than the image's typical one, else when the blob's own result
-        # says two trusses touch (tomatoes far from the peduncle, or a second long stem).
+        # says two trusses may touch (tomatoes far from the peduncle, a second long stem, or
+        # fruit enough for two trusses).
         big = len(blobs) >= 3 and blob.area >= 1.6 * typical
         parts = _split_by_stems(blob, wppm, p) if planes and big else []
         res = _detect_parts(parts, work, planes, f, model, ppm, wppm, p, timer, record)
         if res is None:
             t, dbg = _detect_blob(work, planes, f, blob, model, ppm, wppm, p, timer, record())
-            touching = t.status == "several_trusses" or bool(t.extra.get("notes"))
+            touching = (t.status == "several_trusses" or bool(t.extra.get("notes"))
+                        or len(t.radii) >= 2 * p.min_split_tomatoes)
             parts = _split_by_stems(blob, wppm, p) if touching and planes and not parts else []
             res = _detect_parts(parts, work, planes, f, model, ppm, wppm, p, timer, record) or [(t, dbg)]
         for r, d in res:
