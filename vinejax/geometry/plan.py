@@ -9,6 +9,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from vinejax import devices as devs
 from vinejax.features import Grasp2D, TrussFeatures
 from vinejax.geometry.batch import CANDIDATE_BUCKETS, TrussBatch, bucket, pack_features
 from vinejax.geometry.candidates import REASONS, GraspBatch, gripper_vector, plan_batch_jit
@@ -21,23 +22,27 @@ from vinejax.geometry.winners import GraspWinners
 SINGLE_TRUSS_SIZES = {"N": 16, "J": 16, "S": 32, "C": 128}
 
 
-def plan_batch(batch: TrussBatch, gripper: GripperParams | None = None) -> GraspBatch:
+def plan_batch(batch: TrussBatch, gripper: GripperParams | None = None,
+               devices: devs.Devices = None) -> GraspBatch:
     """Score all candidates of all trusses and pick each winner (compiled; a new padded size
     compiles once, a new gripper does not recompile).
 
     Args:
         batch: B trusses (px), from :func:`~vinejax.geometry.batch.pack_features`.
         gripper: mm; default :meth:`GripperParams.default`.
+        devices: the batch is split over these local JAX devices (see
+            :func:`vinejax.devices.local_devices`; default all of them); the same result.
 
     Returns:
         :class:`~vinejax.geometry.candidates.GraspBatch` (px, rad), winners and candidates.
     """
     g = gripper or GripperParams.default()
-    result = plan_batch_jit(batch, gripper_vector(g))
+    mesh = devs.batch_mesh(devices)
+    result = devs.on_rows(plan_batch_jit, (batch,), mesh, gripper_vector(g))
     need = int(np.max(np.asarray(result.needed))) if batch.size else 0
     if need > batch.n_candidates:   # packed for a larger L: sample every window, not a prefix
         batch = dataclasses.replace(batch, n_candidates=bucket(need, CANDIDATE_BUCKETS))
-        result = plan_batch_jit(batch, gripper_vector(g))
+        result = devs.on_rows(plan_batch_jit, (batch,), mesh, gripper_vector(g))
     return result
 
 

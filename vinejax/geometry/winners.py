@@ -33,6 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vinejax import devices as devs
 from vinejax.errors import InputError
 from vinejax.geometry.batch import CANDIDATE_BUCKETS, TrussBatch, bucket
 from vinejax.geometry.candidates import (caging_and_space, candidate_positions, clearance, distance_to,
@@ -183,13 +184,14 @@ def _padded_chunks(n: int, sizes: tuple[int, ...]) -> list[tuple[int, int, int]]
 CHUNK_QUANTUM = 512
 
 
-def _score_chunked(batch: TrussBatch, gv: np.ndarray, n_nearest: int) -> GraspWinners:
+def _score_chunked(batch: TrussBatch, gv: np.ndarray, n_nearest: int, mesh=None) -> GraspWinners:
     """:data:`score_winners_jit` over equal chunks of at most CHUNK rows (a multiple of
     CHUNK_QUANTUM, the last one padded by repeating a truss), dispatched asynchronously, then
     gathered as NumPy."""
     b = batch.size
     if b <= CHUNK:
-        return jax.device_get(score_winners_jit(batch, gv, n_nearest=n_nearest))
+        return jax.device_get(devs.on_rows(score_winners_jit, (batch,), mesh, gv, n_nearest=n_nearest,
+                                           sizes=RESCORE_BUCKETS))
     n_chunks = -(-b // CHUNK)
     size = -(-b // n_chunks)
     size = min(CHUNK, -(-size // CHUNK_QUANTUM) * CHUNK_QUANTUM)
@@ -200,13 +202,14 @@ def _score_chunked(batch: TrussBatch, gv: np.ndarray, n_nearest: int) -> GraspWi
             sub = jax.tree.map(lambda a: np.asarray(a)[lo:hi], batch)
         else:
             sub = _take_rows(batch, np.concatenate([np.arange(lo, hi), np.full(size - (hi - lo), lo)]))
-        parts.append(score_winners_jit(sub, gv, n_nearest=n_nearest))
+        parts.append(devs.on_rows(score_winners_jit, (sub,), mesh, gv, n_nearest=n_nearest))
     parts = jax.device_get(parts)
     return GraspWinners(**{f: np.concatenate([getattr(p, f)[:hi - lo] for p, (lo, hi) in zip(parts, bounds)])
                            for f in GraspWinners.__dataclass_fields__})
 
 
-def _on_rows(batch: TrussBatch, rows: np.ndarray, n_candidates: int, score) -> list[tuple[np.ndarray, object]]:
+def _on_rows(batch: TrussBatch, rows: np.ndarray, n_candidates: int, score,
+             mesh=None) -> list[tuple[np.ndarray, object]]:
     """``score(sub_batch)`` on trusses ``rows`` in chunks padded to a bucket of
     :data:`RESCORE_BUCKETS` rows (repeating a real truss), with ``n_candidates`` slots; returns
     ``(rows of the chunk, its result as NumPy, padded rows included)`` per chunk."""
@@ -214,12 +217,13 @@ def _on_rows(batch: TrussBatch, rows: np.ndarray, n_candidates: int, score) -> l
     for lo, hi, size in _padded_chunks(rows.size, RESCORE_BUCKETS):
         part = rows[lo:hi]
         padded = np.concatenate([part, np.full(size - part.size, part[0])])
-        out.append((part, score(_take_rows(batch, padded, n_candidates))))
+        out.append((part, devs.on_rows(score, (_take_rows(batch, padded, n_candidates),), mesh)))
     return [(part, jax.device_get(res)) for part, res in out]
 
 
 def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
-                 schedule: tuple[int, ...] = SCHEDULE, rescore_full_size: bool = False) -> GraspWinners:
+                 schedule: tuple[int, ...] = SCHEDULE, rescore_full_size: bool = False,
+                 devices: devs.Devices = None) -> GraspWinners:
     """The winning grasp of every truss: the winners of :func:`~vinejax.geometry.plan_batch`
     (same rule, same numbers) without scoring the clearance of every candidate. Use it to plan
     many trusses; use ``plan_batch`` when the scored candidate set is wanted (plots).
@@ -238,6 +242,8 @@ def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
             candidate count, not the fewest that do: for a control loop, where a one-truss
             batch then runs in the shapes :func:`warm_winners` compiles, and nothing compiles
             later.
+        devices: every pass splits its trusses over these local JAX devices (see
+            :func:`vinejax.devices.local_devices`; default all of them); the same winners.
 
     Returns:
         :class:`GraspWinners` of NumPy arrays; ``resolved`` tells which trusses a nearest-first
@@ -246,11 +252,12 @@ def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
     if not schedule or any(int(n) < 1 for n in schedule):
         raise InputError(f"schedule must be one or more positive candidate counts, got {schedule}")
     gv = gripper_vector(gripper or GripperParams.default())
-    host = _score_chunked(batch, gv, int(schedule[0]))
+    mesh = devs.batch_mesh(devices)
+    host = _score_chunked(batch, gv, int(schedule[0]), mesh)
     need = int(np.max(host.needed)) if batch.size else 0
     if need > batch.n_candidates:   # packed for a larger L: sample every window, not a prefix
         batch = dataclasses.replace(batch, n_candidates=bucket(need, CANDIDATE_BUCKETS))
-        host = _score_chunked(batch, gv, int(schedule[0]))
+        host = _score_chunked(batch, gv, int(schedule[0]), mesh)
     merged = {f: np.array(getattr(host, f)) for f in WINNER_FIELDS}
     resolved = np.array(host.resolved)
 
@@ -264,7 +271,7 @@ def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
         rows = np.flatnonzero(~resolved)
         if rows.size == 0:
             break
-        for part, res in _on_rows(batch, rows, slots(rows), score):
+        for part, res in _on_rows(batch, rows, slots(rows), score, mesh):
             settled = res.resolved[:part.size] if score is not full else np.ones(part.size, bool)
             for f in WINNER_FIELDS:
                 merged[f][part[settled]] = getattr(res, f)[:part.size][settled]

@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vinejax import devices as devs
 from vinejax.errors import InputError
 from vinejax.kinematics import _lm
 from vinejax.kinematics.robot import Chain
@@ -132,8 +133,9 @@ def _chunk_size(M: int) -> int:
     return 16 if M <= 16 else 256 if M <= 256 else 2048
 
 
-def _chunked(fn, arrays, *extra):
-    """Apply ``fn`` to row chunks of fixed sizes (the last one padded by repeating row 0); NumPy out."""
+def _chunked(fn, arrays, *extra, mesh=None):
+    """Apply ``fn`` to row chunks of fixed sizes (the last one padded by repeating row 0), each
+    chunk split over ``mesh``'s devices when given; NumPy out."""
     M = len(arrays[0])
     C = _chunk_size(M)
     outs = []
@@ -143,7 +145,7 @@ def _chunked(fn, arrays, *extra):
         if n < C:
             pad = np.zeros(C - n, dtype=np.int64)
             part = [np.concatenate([a, a[pad]]) for a in part]
-        res = fn(*part, *extra)
+        res = devs.on_rows(fn, tuple(part), mesh, *extra)
         res = res if isinstance(res, tuple) else (res,)
         outs.append([np.asarray(r)[:n] for r in res])
     cat = tuple(np.concatenate(col) for col in zip(*outs))
@@ -173,10 +175,11 @@ class _Solver:
         if self.arm is not None:
             self.pass1 = jax.jit(partial(_pass1, chain, self.arm, tuple(weights), tool_frame))
 
-    def __call__(self, p, R, q_seed, has_seed, pos_tol, rot_tol):
+    def __call__(self, p, R, q_seed, has_seed, pos_tol, rot_tol, mesh=None):
         n, B = self.chain.n, len(p)
         if self.arm is not None:
-            q, cost, pe, re = _chunked(self.pass1, [p, R, q_seed], np.bool_(has_seed), np.int32(self.iterations[0]))
+            q, cost, pe, re = _chunked(self.pass1, [p, R, q_seed], np.bool_(has_seed), np.int32(self.iterations[0]),
+                                      mesh=mesh)
             todo = np.flatnonzero(~((pe <= pos_tol) & (re <= rot_tol)))
         else:
             q = np.zeros((B, n), p.dtype)
@@ -184,14 +187,14 @@ class _Solver:
             pe, re = cost.copy(), cost.copy()
             todo = np.arange(B)
         if len(todo):
-            Q = _chunked(self.seeds, [p[todo], R[todo], q_seed[todo]])  # (T, S, n)
+            Q = _chunked(self.seeds, [p[todo], R[todo], q_seed[todo]], mesh=mesh)  # (T, S, n)
             if not has_seed:  # drop the caller's (zero) slot
                 k = 4 if self.arm is not None else 1
                 Q = np.concatenate([Q[:, :k], Q[:, k + 1:]], axis=1)
             S = Q.shape[1]
             rows = np.repeat(todo, S)
             q2, c2, pe2, re2 = _chunked(self.lm, [p[rows], R[rows], Q.reshape(-1, n)],
-                                        np.int32(self.iterations[1]))
+                                        np.int32(self.iterations[1]), mesh=mesh)
             best = np.argmin(c2.reshape(-1, S), axis=1)
             pick = np.arange(len(todo)) * S + best
             better = c2[pick] < cost[todo]
@@ -247,14 +250,15 @@ def _dtype(dtype):
 def solve_ik_pose(chain: Chain, T_target, *, weights=DEFAULT_WEIGHTS, frame: str = "base",
                   q_seed=None, pos_tol: float = 1e-4, rot_tol: float = 1e-3,
                   iterations: tuple[int, int] = (3, 40), n_random: int = 8,
-                  geometric_seeds: bool = True, dtype=np.float32) -> IKResult:
+                  geometric_seeds: bool = True, dtype=np.float32, devices: devs.Devices = None) -> IKResult:
     """Full-pose IK: ``T_target`` (B, 4, 4) or (4, 4) base-frame poses of ``chain.tip``.
 
     ``weights`` (6,): x, y, z (per m) and rotation about x, y, z (per rad) in ``frame`` ("base" or
     "tool"); a zero weight leaves that axis free and out of the errors. ``q_seed`` (n,) or (B, n)
     adds a seed (e.g. the current joint angles). ``iterations`` = (pass 1, pass 2) LM iterations;
     ``n_random`` fixed random seeds in pass 2; ``geometric_seeds=False`` turns the closed-form seeds
-    of PincherX-type arms off (the plain multi-start LM, for comparison).
+    of PincherX-type arms off (the plain multi-start LM, for comparison). ``devices``: the targets
+    are split over these local JAX devices (:func:`vinejax.devices.local_devices`; default all).
     Returns an :class:`IKResult` (a (4, 4) input gives unbatched arrays).
     """
     _check_chain(chain)
@@ -273,13 +277,14 @@ def solve_ik_pose(chain: Chain, T_target, *, weights=DEFAULT_WEIGHTS, frame: str
     if frame not in ("base", "tool"):
         raise InputError(f"frame must be 'base' or 'tool', got {frame!r}")
     res = _solve(chain, T[:, :3, 3], T[:, :3, :3], w, frame == "tool", q_seed, pos_tol, rot_tol,
-                 iterations, n_random, geometric_seeds, dtype)
+                 iterations, n_random, geometric_seeds, dtype, devs.batch_mesh(devices))
     return _unbatch(res) if single else res
 
 
 def solve_ik(chain: Chain, position, pitch, roll, *, yaw=None, q_seed=None, pos_tol: float = 1e-4,
              rot_tol: float = 1e-3, rot_weight: float = 0.1, iterations: tuple[int, int] = (3, 40),
-             n_random: int = 8, geometric_seeds: bool = True, dtype=np.float32) -> IKResult:
+             n_random: int = 8, geometric_seeds: bool = True, dtype=np.float32,
+             devices: devs.Devices = None) -> IKResult:
     """IK of a 5-DoF arm's tool: ``position`` (B, 3) m in the base frame, ``pitch``, ``roll`` (B,) rad.
 
     The target orientation is R = Rz(yaw)·Ry(pitch)·Rx(roll) with yaw = atan2(y, x) of the target
@@ -288,7 +293,8 @@ def solve_ik(chain: Chain, position, pitch, roll, *, yaw=None, q_seed=None, pos_
     adds a seed. ``rot_weight`` (m/rad) trades orientation against position for unreachable
     targets. Success: position error ≤ ``pos_tol`` m and rotation error ≤ ``rot_tol`` rad, with
     every joint inside its limits (always). ``iterations``, ``n_random``, ``geometric_seeds``: as
-    in :func:`solve_ik_pose`. Returns :class:`IKResult` (NumPy arrays).
+    in :func:`solve_ik_pose`. ``devices``: the targets are split over these local JAX devices
+    (:func:`vinejax.devices.local_devices`; default all). Returns :class:`IKResult` (NumPy arrays).
     """
     _check_chain(chain)
     p = float_array(position, "position")
@@ -313,18 +319,19 @@ def solve_ik(chain: Chain, position, pitch, roll, *, yaw=None, q_seed=None, pos_
     w = np.array([1.0, 1.0, 1.0, rot_weight, rot_weight, rot_weight])
     if not (np.isfinite(rot_weight) and rot_weight > 0):
         raise InputError(f"rot_weight must be a positive number, got {rot_weight}")
-    res = _solve(chain, p, R, w, False, q_seed, pos_tol, rot_tol, iterations, n_random, geometric_seeds, dtype)
+    res = _solve(chain, p, R, w, False, q_seed, pos_tol, rot_tol, iterations, n_random, geometric_seeds, dtype,
+                 devs.batch_mesh(devices))
     return _unbatch(res) if single else res
 
 
 def _solve(chain, p, R, w, tool_frame, q_seed, pos_tol, rot_tol, iterations, n_random, geometric,
-           dtype) -> IKResult:
+           dtype, mesh=None) -> IKResult:
     dt = _dtype(dtype)
     B = len(p)
     qs, has_seed = _seed_array(chain, q_seed, B, dt)
     solver = _solver(chain, w, tool_frame, iterations, n_random, geometric)
     q, ok, pe, re = solver(np.ascontiguousarray(p, dt), np.ascontiguousarray(R, dt), qs,
-                           np.bool_(has_seed), pos_tol, rot_tol)
+                           np.bool_(has_seed), pos_tol, rot_tol, mesh)
     q = np.clip(q, chain.lower, chain.upper)  # already inside; guards float rounding at the bounds
     return IKResult(q=q, success=ok, pos_err_m=pe, rot_err_rad=re, joint_names=chain.joint_names)
 

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vinejax import devices as devs
 from vinejax import paths
 from vinejax.errors import InputError
 from vinejax.kinematics import _entries as E
@@ -27,6 +28,10 @@ def _as_q(q, n: int, what: str) -> jax.Array:
     if not jnp.issubdtype(q.dtype, jnp.floating):
         q = q.astype(jnp.float32)
     return q
+
+
+#: Row counts a sharded :meth:`Chain.fk` pads its configurations to (powers of two beyond).
+FK_ROW_SIZES = (16, 256, 2048)
 
 
 def _joint_frame(spec: JointSpec, value: jax.Array | None) -> E.Frame:
@@ -141,9 +146,17 @@ class Chain:
                        for col in cols], axis=-1)
         return J
 
-    def fk(self, q) -> jax.Array:
-        """Pose of the tip, ``T_base_tip`` (..., 4, 4), for ``q`` (..., n) in rad / m."""
-        return self._fk(_as_q(q, self.n, f"chain to {self.tip}"))
+    def fk(self, q, devices: devs.Devices = None) -> jax.Array:
+        """Pose of the tip, ``T_base_tip`` (..., 4, 4), for ``q`` (..., n) in rad / m. Outside a
+        trace the configurations are split over ``devices`` (:func:`vinejax.devices.local_devices`;
+        default all local devices), padded to a few bucketed row counts."""
+        q = _as_q(q, self.n, f"chain to {self.tip}")
+        mesh = None if isinstance(q, jax.core.Tracer) else devs.batch_mesh(devices)
+        if mesh is None or q.ndim < 2:
+            return self._fk(q)
+        rows = np.asarray(q).reshape(-1, self.n)
+        T = devs.on_rows(self._fk, (rows,), mesh, sizes=FK_ROW_SIZES)   # NumPy: reshaped on the host
+        return jnp.asarray(T.reshape(q.shape[:-1] + (4, 4)))
 
     def jacobian(self, q) -> jax.Array:
         """Geometric Jacobian of the tip (..., 6, n): rows vx, vy, vz, wx, wy, wz in the base frame,

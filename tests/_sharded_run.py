@@ -1,0 +1,61 @@
+"""Run by tests/test_scale_shard.py in a subprocess with 4 forced CPU devices (the XLA flag must
+be set before jax is imported): the same inputs on 1 device and sharded over 4, saved as .npz."""
+
+import os
+import sys
+
+os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+from vinejax.geometry import pack_features, plan_batch, plan_winners  # noqa: E402
+from vinejax.geometry.toy import random_truss  # noqa: E402
+from vinejax.geometry.winners import WINNER_FIELDS  # noqa: E402
+from vinejax.kinematics import load_robot, solve_ik, solve_ik_pose  # noqa: E402
+
+out: dict[str, np.ndarray] = {"n_devices": np.array(len(jax.local_devices()))}
+batch = pack_features([random_truss(i) for i in range(203)])       # 203: not a multiple of 4
+for devs in (1, 4):
+    w = plan_winners(batch, devices=devs)
+    for f in WINNER_FIELDS:
+        out[f"winners{devs}_{f}"] = np.asarray(getattr(w, f))
+    full = plan_batch(batch, devices=devs)
+    for f in ("index", "found", "reason", "cand_valid", "feasible", "xy"):
+        out[f"batch{devs}_{f}"] = np.asarray(getattr(full, f))
+
+chain = load_robot().chain("px150/ee_gripper_link")
+rng = np.random.default_rng(7)
+q = rng.uniform(chain.lower, chain.upper, (601, chain.n))
+for devs in (1, 4):
+    T = np.asarray(chain.fk(q, devices=devs))
+    out[f"fk{devs}"] = T
+    r = solve_ik(chain, T[:, :3, 3], np.pi / 2, 0.0, dtype=np.float64, devices=devs)
+    rp = solve_ik_pose(chain, T, dtype=np.float64, devices=devs)
+    for name, res in (("ik", r), ("pose", rp)):
+        out[f"{name}{devs}_q"] = res.q
+        out[f"{name}{devs}_success"] = res.success
+        out[f"{name}{devs}_pos_err"] = res.pos_err_m
+        out[f"{name}{devs}_rot_err"] = res.rot_err_rad
+        out[f"{name}{devs}_tip"] = np.asarray(chain.fk(res.q, devices=1))
+
+# Compile count against the batch size: a first sweep warms the bucketed shapes; a second sweep
+# over other sizes in the same buckets must compile none of the kernels again.
+from vinejax.geometry.candidates import plan_batch_jit  # noqa: E402
+from vinejax.geometry.winners import score_winners_jit  # noqa: E402
+from vinejax.kinematics.ik import _solver  # noqa: E402
+
+solver = _solver(chain, (1.0, 1.0, 1.0, 0.1, 0.1, 0.1), False, (3, 40), 8)
+kernels = (score_winners_jit, plan_batch_jit, chain._fk, solver.pass1, solver.seeds, solver.lm)
+pool = [random_truss(i) for i in range(500)]
+for label, sizes in (("warm", (300, 500)), ("again", (260, 350, 470))):
+    before = sum(k._cache_size() for k in kernels)
+    for b in sizes:
+        plan_winners(pack_features(pool[:b], n_candidates=batch.n_candidates), devices=4)
+        solve_ik(chain, out["fk1"][:b, :3, 3], np.pi / 2, 0.0, dtype=np.float64, devices=4)
+        chain.fk(q[:b], devices=4).block_until_ready()
+    out[f"compiles_{label}"] = np.array(sum(k._cache_size() for k in kernels) - before)
+
+np.savez(sys.argv[1], **out)

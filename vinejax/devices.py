@@ -1,0 +1,99 @@
+"""Spread the batch axis of a compiled function over several local JAX devices.
+
+``batch_mesh(devices)`` gives a one-axis :class:`jax.sharding.Mesh` (axis ``"batch"``), or None
+when there is one device and nothing to spread. ``on_rows(fn, rows, mesh, *args)`` pads the leading
+axis of the ``rows`` arrays (by repeating row 0, a real row: no NaN from the padding) to a multiple
+of the device count, places them with ``NamedSharding(mesh, P("batch"))`` so each device holds a
+contiguous slice, calls ``fn`` (a ``jax.jit`` function: XLA partitions it along the batch axis) and
+cuts the padding off its per-row outputs. With ``mesh=None`` it is a plain call. The functions
+sharded this way (the grasp scorers, FK, IK) are row-independent, so every row's result is the
+one-device result.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any, Callable
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from vinejax.errors import InputError
+
+#: Name of the mesh axis the batch is split over.
+BATCH_AXIS = "batch"
+
+#: What a ``devices=`` argument accepts: None (all local devices), a count of local devices,
+#: explicit devices, or a one-axis mesh.
+Devices = None | int | Sequence[Any] | Mesh
+
+
+def local_devices(devices: Devices = None) -> tuple[Any, ...]:
+    """The devices ``devices`` names: None → every local device of the default backend; ``n`` →
+    the first ``n`` of them; a sequence of devices or a mesh → those devices."""
+    if isinstance(devices, Mesh):
+        return tuple(devices.devices.flat)
+    local = jax.local_devices()
+    if devices is None:
+        return tuple(local)
+    if isinstance(devices, (int, np.integer)) and not isinstance(devices, bool):
+        if not 1 <= int(devices) <= len(local):
+            raise InputError(f"devices={devices}: this process has {len(local)} local JAX device(s)")
+        return tuple(local[:int(devices)])
+    out = tuple(devices)
+    if not out:
+        raise InputError("devices is an empty list")
+    return out
+
+
+def batch_mesh(devices: Devices = None) -> Mesh | None:
+    """A one-axis mesh ``("batch",)`` over ``devices`` (see :func:`local_devices`), or None for one
+    device (the plain, unsharded call)."""
+    if isinstance(devices, Mesh):
+        if devices.devices.ndim != 1:
+            raise InputError(f"a mesh for the batch axis must be one-dimensional, got axes {devices.axis_names}")
+        return devices if devices.size > 1 else None
+    devs = local_devices(devices)
+    return Mesh(np.array(devs), (BATCH_AXIS,)) if len(devs) > 1 else None
+
+
+def padded_rows(n: int, mesh: Mesh | None, sizes: Sequence[int] = ()) -> int:
+    """Rows ``n`` is padded to: the smallest of ``sizes`` holding it (next power of two beyond the
+    last; ``n`` itself when ``sizes`` is empty), rounded up to a multiple of the device count."""
+    m = n
+    if sizes:
+        m = next((int(s) for s in sizes if n <= s), 2 ** math.ceil(math.log2(max(n, 1))))
+    k = 1 if mesh is None else mesh.size
+    return max(k, -(-m // k) * k)
+
+
+def put_rows(tree: Any, mesh: Mesh, rows: int) -> Any:
+    """Every array leaf of ``tree`` (same leading size n ≤ ``rows``) padded to ``rows`` by
+    repeating row 0 and placed on ``mesh`` split along its leading axis."""
+    sharding = NamedSharding(mesh, PartitionSpec(BATCH_AXIS))
+
+    def place(a):
+        a = np.asarray(a)
+        if len(a) < rows:
+            a = np.concatenate([a, np.repeat(a[:1], rows - len(a), axis=0)])
+        return jax.device_put(a, sharding)
+
+    return jax.tree.map(place, tree)
+
+
+def on_rows(fn: Callable[..., Any], rows: tuple, mesh: Mesh | None, *args: Any,
+            sizes: Sequence[int] = (), **kwargs: Any) -> Any:
+    """``fn(*rows, *args, **kwargs)`` with the ``rows`` pytrees' leading axis (n rows) split over
+    ``mesh``; ``args``/``kwargs`` are passed as they are (replicated). Rows are padded to
+    :func:`padded_rows` ``(n, mesh, sizes)`` (a few bucketed sizes: a new n rarely compiles) and
+    every output leaf is cut back to n rows (NumPy arrays). ``mesh=None``, or fewer rows than devices: exactly
+    ``fn(*rows, *args, **kwargs)`` (one row is not worth spreading)."""
+    n = len(jax.tree.leaves(rows)[0]) if mesh is not None else 0
+    if mesh is None or n < mesh.size:
+        return fn(*rows, *args, **kwargs)
+    m = padded_rows(n, mesh, sizes)
+    out = jax.device_get(fn(*put_rows(rows, mesh, m), *args, **kwargs))   # cut on the host: no
+    cut = lambda a: a[:n] if getattr(a, "ndim", 0) and a.shape[0] == m else a  # noqa: E731  # compile per n
+    return out if m == n else jax.tree.map(cut, out)
