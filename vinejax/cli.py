@@ -25,6 +25,7 @@ COMMAND_MODULES = (
     "vinejax.calibration.cli",
     "vinejax.drivers.cli",
     "vinejax.control.cli",
+    "vinejax.scale.cli",
 )
 
 
