@@ -1,0 +1,124 @@
+"""Scaling figures, each beside its baseline measured in the same run.
+
+1. ``vinejax batch pipeline`` (vinejax.scale on a local Ray instance): images/s on 1 and on 2
+   workers over the same synthetic images (warm workers: Ray start-up and compiles excluded,
+   reported apart).
+2. Sharded ``plan_winners`` (trusses/s) and ``solve_ik`` (solves/s) on 1, 2 and 4 forced CPU
+   devices, each beside devices=1 in the same process. Forced host devices share this machine's
+   cores, so this checks correctness and the overhead of sharding, not a speed-up.
+
+    python3 benchmarks/bench_scale.py [--images 32] [--size 640x360] [--trusses 10000] [--skip-ray]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+SHARD_CHILD = r"""
+import os, sys, json, time
+n = int(sys.argv[1]); B = int(sys.argv[2])
+os.environ["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={n}"
+import numpy as np, jax
+from vinejax.geometry import pack_features, plan_winners
+from vinejax.geometry.toy import random_truss
+from vinejax.kinematics import load_robot, solve_ik
+batch = pack_features([random_truss(i) for i in range(B)])
+chain = load_robot().chain("px150/ee_gripper_link")
+rng = np.random.default_rng(0)
+q = rng.uniform(chain.lower, chain.upper, (B, chain.n)) * 0.6
+T = np.asarray(chain.fk(q, devices=1))
+pitch = np.arcsin(np.clip(-T[:, 2, 0], -1, 1))
+def best(f, reps=3):
+    f(); ts = []
+    for _ in range(reps):
+        t = time.perf_counter(); f(); ts.append(time.perf_counter() - t)
+    return min(ts)
+out = {"devices": len(jax.local_devices())}
+for d in sorted({1, n}):
+    w = {}
+    out[f"plan_{d}"] = B / best(lambda: w.setdefault("r", plan_winners(batch, devices=d)))
+    out[f"ik_{d}"] = B / best(lambda: solve_ik(chain, T[:, :3, 3], pitch, 0.0, devices=d))
+    out[f"winners_{d}"] = np.asarray(plan_winners(batch, devices=d).index).tolist()
+out["same_winners"] = out[f"winners_{n}"] == out["winners_1"]
+out.pop("winners_1"); out.pop(f"winners_{n}", None)
+print(json.dumps(out))
+"""
+
+
+def bench_ray(n_images: int, width: int, height: int) -> dict:
+    import ray
+
+    from vinejax.scale import DatasetRun, collect_items, connect
+    from vinejax.synth.dataset import write_dataset
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench_scale_"))
+    write_dataset(tmp / "images", n_images, seed0=5000, progress=False, width=width, height=height)
+    items = collect_items(tmp / "images", "image")
+    connect(None, workers=2)
+    res = {}
+    try:
+        for workers in (1, 2):
+            s = DatasetRun("pipeline", items, tmp / f"out{workers}", workers=workers, batch_size=8,
+                           progress=False).run()
+            res[workers] = s
+            print(f"  {workers} worker(s): {s.line()}", flush=True)
+    finally:
+        ray.shutdown()
+    return {w: {"images_per_s": s.items_per_s, "wall_s": s.wall_s, "startup_s": s.startup_s,
+                "ms_per_image": {k: v / max(s.done, 1) for k, v in s.stage_ms.items()}} for w, s in res.items()}
+
+
+def bench_shard(n_trusses: int) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "JAX_PLATFORMS": "cpu"}
+    out = {}
+    for n in (1, 2, 4):
+        p = subprocess.run([sys.executable, "-c", SHARD_CHILD, str(n), str(n_trusses)], env=env,
+                           capture_output=True, text=True, timeout=1200)
+        if p.returncode:
+            raise SystemExit(p.stderr[-2000:])
+        out[n] = json.loads(p.stdout.strip().splitlines()[-1])
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--images", type=int, default=32)
+    ap.add_argument("--size", default="640x360", help="WIDTHxHEIGHT of the synthetic images")
+    ap.add_argument("--trusses", type=int, default=10000, help="batch size for the sharding figures")
+    ap.add_argument("--skip-ray", action="store_true")
+    ap.add_argument("--skip-shard", action="store_true")
+    args = ap.parse_args()
+    w, h = (int(v) for v in args.size.split("x"))
+    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at start")
+    report = {"load_start": os.getloadavg()[0]}
+    if not args.skip_ray:
+        print(f"batch pipeline, {args.images} synthetic {w}x{h} images:")
+        r = bench_ray(args.images, w, h)
+        report["ray"] = r
+        print(f"  images/s: 1 worker {r[1]['images_per_s']:.2f}, 2 workers {r[2]['images_per_s']:.2f} "
+              f"({r[2]['images_per_s'] / r[1]['images_per_s']:.2f}x; target >= 1.7x)")
+    if not args.skip_shard:
+        print(f"sharded plan_winners / solve_ik, B = {args.trusses}, forced CPU devices:")
+        s = bench_shard(args.trusses)
+        report["shard"] = s
+        for n, d in s.items():
+            print(f"  {n} device(s): plan_winners {d[f'plan_{n}']:.0f} trusses/s (devices=1 same run: "
+                  f"{d['plan_1']:.0f}, {d[f'plan_{n}'] / d['plan_1']:.2f}x), solve_ik {d[f'ik_{n}']:.0f} "
+                  f"solves/s (devices=1: {d['ik_1']:.0f}, {d[f'ik_{n}'] / d['ik_1']:.2f}x); "
+                  f"same winners: {d['same_winners']}")
+    report["load_end"] = os.getloadavg()[0]
+    print(f"load average {report['load_end']:.1f} at the end")
+    print(json.dumps(report, default=str))
+
+
+if __name__ == "__main__":
+    main()
