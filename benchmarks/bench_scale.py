@@ -1,8 +1,8 @@
 """Scaling figures, each beside its baseline measured in the same run.
 
 1. ``vinejax batch pipeline`` (vinejax.scale on a local Ray instance): images/s on 1 and on 2
-   workers over the same synthetic images (warm workers: Ray start-up and compiles excluded,
-   reported apart).
+   workers over the same synthetic images, after an untimed pass that fills the XLA cache (actor
+   start-up excluded, reported apart).
 2. Sharded ``plan_winners`` (trusses/s) and ``solve_ik`` (solves/s) on 1, 2 and 4 forced CPU
    devices, each beside devices=1 in the same process. Forced host devices share this machine's
    cores, so this checks correctness and the overhead of sharding, not a speed-up.
@@ -66,6 +66,9 @@ def bench_ray(n_images: int, width: int, height: int) -> dict:
     connect(None, workers=2)
     res = {}
     try:
+        # Untimed pass first: it compiles every planner shape these images need into the XLA
+        # cache, so both timed runs start from the same warm cache.
+        DatasetRun("pipeline", items, tmp / "warmup", workers=2, batch_size=8, progress=False).run()
         for workers in (1, 2):
             s = DatasetRun("pipeline", items, tmp / f"out{workers}", workers=workers, batch_size=8,
                            progress=False).run()

@@ -7,6 +7,8 @@ import math
 from pathlib import Path
 
 from vinejax.errors import InputError
+from vinejax.scale.cluster import DatasetRun, connect
+from vinejax.scale.items import collect_items
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -31,9 +33,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_batch(args: argparse.Namespace) -> int:
-    from vinejax.scale.cluster import DatasetRun, connect
-    from vinejax.scale.items import collect_items
-
     if args.workers is not None and args.workers < 1:
         raise InputError(f"--workers must be at least 1, got {args.workers}")
     if args.batch_size < 1:
@@ -42,7 +41,7 @@ def run_batch(args: argparse.Namespace) -> int:
         raise InputError(f"--px-per-mm must be a positive number, got {args.px_per_mm}")
     items = collect_items(args.input, "features" if args.mode == "plan" else "image")
     connect(args.ray, args.workers)
-    import ray
+    import ray   # connect() has checked that it is installed
 
     workers = args.workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
     run = DatasetRun(args.mode, items, args.out, workers=workers, batch_size=args.batch_size,
