@@ -20,7 +20,11 @@ from typing import Any
 import cv2
 import numpy as np
 
+from vinejax.camera_model import CameraSetup
+from vinejax.control.planner import Planner, features_for_grasp, grasp_candidates
 from vinejax.errors import InputError
+from vinejax.sim.scenes import default_scene
+from vinejax.vision.plot import draw_features
 
 #: Files the demo writes into its output folder.
 OUTPUTS = ("demo.png", "features.json", "plan.json")
@@ -73,10 +77,6 @@ def run(seed: int | None = None, setup_path: str | Path | None = None) -> DemoRe
     """Plan the built-in truss (or the one of ``seed``): a cold call, then a warm one (reported)."""
     import time
 
-    from vinejax.camera_model import CameraSetup
-    from vinejax.control.planner import Planner
-    from vinejax.control.sim import default_scene
-
     setup = CameraSetup.load(setup_path)
     frame, truss = default_scene(setup, seed)
     planner = Planner(setup=setup)
@@ -88,16 +88,13 @@ def run(seed: int | None = None, setup_path: str | Path | None = None) -> DemoRe
 
 
 def annotate(rgb: np.ndarray, plan: Any, planner: Any) -> np.ndarray:
-    """The paper-style picture: VISION's drawing of the features and the chosen grasp, with the
-    grasp core's feasible candidates as black closing segments, and a caption strip with the
-    joint angles.
+    """The paper-style picture: the features and the chosen grasp as ``vinejax.vision.plot`` draws
+    them, the grasp core's feasible candidates as black closing segments, and a caption strip with
+    the joint angles.
 
     Returns:
         RGB uint8 ``(H + strip, W, 3)``.
     """
-    from vinejax.control.planner import features_for_grasp, grasp_candidates
-    from vinejax.vision.plot import draw_features
-
     feats = plan.features
     img = np.ascontiguousarray(rgb, np.uint8)
     if feats is not None:
@@ -153,20 +150,21 @@ def summary(res: DemoResult) -> str:
     if plan.pose is not None:
         p = plan.pose.position
         lines.append(f"grasp pose (base frame): ({p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f}) m, closing angle "
-                     f"{math.degrees(plan.pose.closing_angle):+.1f} deg, wrist roll {math.degrees(plan.roll):+.1f} deg, "
-                     f"height from {plan.depth_source}")
+                     f"{math.degrees(plan.pose.closing_angle):+.1f} deg, "
+                     f"wrist roll {math.degrees(plan.roll):+.1f} deg, height from {plan.depth_source}")
     if plan.targets:
         names = ("waist", "shoulder", "elbow", "wrist_angle", "wrist_rotate")
         lines.append("joint targets     " + " ".join(f"{n:>12}" for n in names) + "   IK pos / rot error")
         for stage, q in plan.targets.items():
-            lines.append(f"  {stage:<9} rad " + " ".join(f"{v:>+12.4f}" for v in q)
-                         + f"   {plan.ik_pos_err_m[stage] * 1e3:.3f} mm / {math.degrees(plan.ik_rot_err_rad[stage]):.3f} deg")
+            err = f"{plan.ik_pos_err_m[stage] * 1e3:.3f} mm / {math.degrees(plan.ik_rot_err_rad[stage]):.3f} deg"
+            lines.append(f"  {stage:<9} rad " + " ".join(f"{v:>+12.4f}" for v in q) + f"   {err}")
             lines.append(f"  {'':<9} deg " + " ".join(f"{math.degrees(v):>+12.2f}" for v in q))
     if not plan.ok:
         lines.append(f"NO PLAN ({plan.failure}): {plan.reason}")
     t = plan.timing_ms
     stages = " + ".join(f"{k} {t[k]:.1f}" for k in ("detect", "grasp", "lift", "ik") if k in t)
-    lines.append(f"time (warm): {stages} = {t.get('total', float('nan')):.1f} ms; first (cold) call {res.cold_ms:.0f} ms")
+    lines.append(f"time (warm): {stages} = {t.get('total', float('nan')):.1f} ms; "
+                 f"first (cold) call {res.cold_ms:.0f} ms")
     return "\n".join(lines)
 
 

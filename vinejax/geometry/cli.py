@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from vinejax.errors import InputError
-from vinejax.features import TrussFeatures
+from vinejax.features import NO_TRUSS_STATUSES, TrussFeatures
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -96,6 +96,8 @@ def run_plan(args: argparse.Namespace) -> int:
     for src, dst in zip(files, targets):
         try:
             f = TrussFeatures.load(src)
+            if f.status in NO_TRUSS_STATUSES:
+                raise InputError(f"status is {f.status!r}: there is no truss to plan")
             pack_features([f])  # validates radii, coordinates, scale
             features.append(f)
             good.append((src, dst))
@@ -121,15 +123,17 @@ def run_plan(args: argparse.Namespace) -> int:
         f.timing_ms["grasp"] = ms
         if grasp.found:
             n_found += 1
-            line = f"{src.name}: grasp at ({grasp.xy[0]:.1f}, {grasp.xy[1]:.1f}) px, closing angle {grasp.angle:.3f} rad"
+            line = (f"{src.name}: grasp at ({grasp.xy[0]:.1f}, {grasp.xy[1]:.1f}) px, "
+                    f"closing angle {grasp.angle:.3f} rad")
         else:
             line = f"{src.name}: no grasp ({grasp.reason})"
         print(line)
         if dst is not None:
             f.save(dst)
         if args.plot:
-            from vinejax.geometry.plot import draw_grasp
             import cv2
+
+            from vinejax.geometry.plot import draw_grasp
             feas = np.asarray(result.feasible[i])
             cands = (np.asarray(result.cand_xy[i])[feas], np.asarray(result.cand_angle[i])[feas])
             img = draw_grasp(_find_image(f, src, args.images), f, grasp, candidates=cands, gripper=gripper)
