@@ -41,7 +41,7 @@ def run_batch(args: argparse.Namespace) -> int:
         raise InputError(f"--px-per-mm must be a positive number, got {args.px_per_mm}")
     items = collect_items(args.input, "features" if args.mode == "plan" else "image")
     connect(args.ray, args.workers)
-    import ray   # connect() has checked that it is installed
+    import ray  # connect() has checked that it is installed
 
     workers = args.workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
     run = DatasetRun(args.mode, items, args.out, workers=workers, batch_size=args.batch_size,

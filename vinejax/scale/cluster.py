@@ -20,14 +20,14 @@ import os
 import sys
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import vinejax
 from vinejax.errors import InputError
-from vinejax.scale.items import (SUMMARY, Item, Manifest, collect_items, remove_stale_temporaries,
-                                 write_atomic)
+from vinejax.scale.items import SUMMARY, Item, Manifest, collect_items, remove_stale_temporaries, write_atomic
 from vinejax.scale.work import MODES, Worker
 
 
