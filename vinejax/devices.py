@@ -38,11 +38,13 @@ def local_devices(devices: Devices = None) -> tuple[Any, ...]:
     local = jax.local_devices()
     if devices is None:
         return tuple(local)
-    if isinstance(devices, (int, np.integer)) and not isinstance(devices, bool):
+    if isinstance(devices, bool):
+        raise InputError(f"devices={devices}: give a device count, a list of devices or a mesh")
+    if isinstance(devices, (int, np.integer)):
         if not 1 <= int(devices) <= len(local):
             raise InputError(f"devices={devices}: this process has {len(local)} local JAX device(s)")
         return tuple(local[:int(devices)])
-    out = tuple(devices)
+    out = tuple(devices)   # type: ignore[arg-type]  # a sequence of devices here
     if not out:
         raise InputError("devices is an empty list")
     return out

@@ -63,7 +63,8 @@ def collect_items(source: str | Path, kind: str) -> list[Item]:
         raise InputError(f"{src}: no such folder or list file")
     if not paths:
         raise InputError(f"{src}: no {'images' if kind == 'image' else 'features JSON files'} found")
-    items, seen = [], {}
+    items: list[Item] = []
+    seen: dict[str, str] = {}
     for p in paths:
         item = Item(str(p.resolve()), p.stem)
         if item.name in seen and seen[item.name] != item.path:

@@ -141,29 +141,29 @@ class Worker:
                 feats.append(None)
                 entries.append({"name": item.name, "path": item.path, "status": "failed", "error": str(e)})
         if self.mode != "detect":
-            todo = [i for i, f in enumerate(feats) if f is not None and f.status == "ok"]
+            todo = {i: f for i, f in enumerate(feats) if f is not None and f.status == "ok"}
             t0 = time.perf_counter()
-            grasps = self.plan([feats[i] for i in todo])
+            grasps = self.plan(list(todo.values()))
             each = 1e3 * (time.perf_counter() - t0) / max(len(todo), 1)
-            for i, g in zip(todo, grasps):
+            for (i, f), g in zip(todo.items(), grasps):
                 if isinstance(g, str):
                     feats[i] = None
                     entries[i].update(status="failed", error=g)
                     continue
-                feats[i].grasp = g
-                feats[i].timing_ms["grasp"] = each
+                f.grasp = g
+                f.timing_ms["grasp"] = each
                 entries[i]["stage_ms"]["plan"] = each
                 if not g.found:
-                    feats[i].status = "no_grasp"
-        for f, e in zip(feats, entries):
-            if f is None:
+                    f.status = "no_grasp"
+        for feat, entry in zip(feats, entries):
+            if feat is None:
                 continue
             t0 = time.perf_counter()
             try:
-                write_atomic(self.out_dir / f"{e['name']}.json", json.dumps(f.to_json(), indent=1))
+                write_atomic(self.out_dir / f"{entry['name']}.json", json.dumps(feat.to_json(), indent=1))
             except OSError as err:
-                e.update(status="failed", error=f"cannot write the result ({err})")
+                entry.update(status="failed", error=f"cannot write the result ({err})")
                 continue
-            e["stage_ms"]["write"] = 1e3 * (time.perf_counter() - t0)
-            e["result"] = f.status
+            entry["stage_ms"]["write"] = 1e3 * (time.perf_counter() - t0)
+            entry["result"] = feat.status
         return entries
