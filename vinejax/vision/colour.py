@@ -145,7 +145,7 @@ def white_balance_gains(rgb_small: np.ndarray, max_saturation: int = 50, min_sha
     return np.clip(gains, 1.0 / max_gain, max_gain)
 
 
-def _hue_deg(h_units: np.ndarray) -> np.ndarray:
+def _hue_deg(h_units: np.ndarray | float) -> np.ndarray:
     return np.asarray(h_units, float) / _HUE_UNIT
 
 

@@ -175,7 +175,7 @@ class _Blob:
 
 
 def _colour_blobs(work: np.ndarray, ppm: float,
-                  p: VisionParams) -> tuple[list[_Blob], ColourModel, np.ndarray, np.ndarray]:
+                  p: VisionParams) -> tuple[list[_Blob], ColourModel, np.ndarray, np.ndarray | None]:
     """Truss blobs of the working image by the colour classes, largest first (at most
     ``max_trusses``; a blob needs at least one small tomato's worth of tomato pixels), the
     model, and the working image's class map and redness (both uint8 ``(H, W)``)."""

@@ -228,7 +228,8 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
             if ahead_len < tangent_px:
                 nxt = (ahead, heading)
             else:
-                bend = 0.0 if heading is None else float(np.mod(out_dir - heading + np.pi, 2.0 * np.pi) - np.pi)
+                bend = (0.0 if heading is None or out_dir is None
+                        else float(np.mod(out_dir - heading + np.pi, 2.0 * np.pi) - np.pi))
                 new_turn = turn + bend + (inner[(k, n)] if d["weight"] >= tangent_px else 0.0)
                 if abs(bend) >= max_bend or abs(new_turn) > max_turn:
                     continue
@@ -255,16 +256,18 @@ def score_by_width(G: nx.MultiGraph, dist: np.ndarray, power: float) -> None:
     if power <= 0 or G.number_of_edges() == 0:
         return
     H, W = dist.shape
-    keys, widths, lengths = [], [], []
+    keys: list[tuple] = []
+    width_list: list[float] = []
+    length_list: list[float] = []
     for u, v, k, d in G.edges(keys=True, data=True):
         q = np.clip(np.round(d["pts"]).astype(int), 0, [W - 1, H - 1])
         keys.append((u, v, k))
-        widths.append(2.0 * float(np.median(dist[q[:, 1], q[:, 0]])))
-        lengths.append(d["weight"])
-    widths, lengths = np.asarray(widths), np.asarray(lengths)
+        width_list.append(2.0 * float(np.median(dist[q[:, 1], q[:, 0]])))
+        length_list.append(d["weight"])
+    widths, lengths = np.asarray(width_list), np.asarray(length_list)
     order = np.argsort(widths)
     cum = np.cumsum(lengths[order]) / max(lengths.sum(), 1e-9)
-    w_ref = max(float(widths[order][min(np.searchsorted(cum, 0.75), len(order) - 1)]), 1e-9)
+    w_ref = max(float(widths[order][min(int(np.searchsorted(cum, 0.75)), len(order) - 1)]), 1e-9)
     factor = np.minimum(1.0, widths / w_ref) ** power
     for (u, v, k), f, ln in zip(keys, factor, lengths):
         G.edges[u, v, k]["score"] = float(ln * f)
