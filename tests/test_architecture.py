@@ -25,14 +25,9 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGE = ROOT / "vinejax"
 DOC = ROOT / "ARCHITECTURE.md"
 
-#: Units whose violations are known and being fixed on another branch: their test is an expected
-#: failure until they are clean, and fails as soon as they are (remove them from here then). The
-#: coordinator empties this set after merging the hardware / simulation rework.
-KNOWN_VIOLATIONS: dict[str, set[str]] = {
-    "calibration.cli": {"imports"},
-    "vision.cli": {"imports"},
-    "geometry.cli": {"imports"},
-}
+#: Units whose violations are known and being fixed: their test is an expected failure until they
+#: are clean, and fails as soon as they are (remove them from here then). Empty: every unit is clean.
+KNOWN_VIOLATIONS: dict[str, set[str]] = {}
 
 #: The trailing comment that allows a function-local vinejax import (it keeps an optional
 #: dependency optional), e.g. ``from vinejax.scale import ray_map  # optional: ray``.

@@ -13,7 +13,19 @@ from pathlib import Path
 
 import numpy as np
 
+from vinejax.calibration.fk import marker_link_fk, marker_link_limits
+from vinejax.calibration.lie import transform_error
+from vinejax.calibration.render import SimMarkerCamera
+from vinejax.calibration.result import check_writable, save_result
+from vinejax.calibration.routine import record_samples
+from vinejax.calibration.samples import CalibrationSamples
+from vinejax.calibration.solve import SolveOptions, calibrate
+from vinejax.calibration.synthetic import TICK_RAD, random_truth
+from vinejax.camera_model import CameraSetup
+from vinejax.drivers.arm import PincherArm
+from vinejax.drivers.realsense import RealSenseCamera
 from vinejax.errors import CalibrationError, InputError
+from vinejax.sim.arm import start_sim_arm
 
 
 def register(sub) -> None:
@@ -65,11 +77,6 @@ def _summary(result) -> str:
 
 
 def run_calibrate(args: argparse.Namespace) -> int:
-    from vinejax.calibration.fk import marker_link_fk, marker_link_limits
-    from vinejax.calibration.result import check_writable, save_result
-    from vinejax.calibration.samples import CalibrationSamples
-    from vinejax.calibration.solve import SolveOptions, calibrate
-
     if args.poses < 6:
         raise InputError("--poses must be at least 6 (15 recommended)")
     if args.camera is not None and not args.arm:
@@ -92,8 +99,6 @@ def run_calibrate(args: argparse.Namespace) -> int:
         samples = CalibrationSamples.load(args.samples)
         source = str(args.samples)
     else:
-        from vinejax.camera_model import CameraSetup
-
         setup = CameraSetup.load(args.setup)
         if args.sim:
             samples, truth = _record_sim(fk, setup, samples_out, args)
@@ -114,8 +119,6 @@ def run_calibrate(args: argparse.Namespace) -> int:
     for w in result.warnings:
         print(f"vinejax: warning: {w}", file=sys.stderr)
     if args.sim:
-        from vinejax.calibration.lie import transform_error
-
         dt, dr = transform_error(result.T_base_cam, truth.T_base_cam)
         print(f"error against the simulated truth: {dt * 1e3:.2f} mm, {np.degrees(dr):.3f} deg")
     print(f"wrote {args.out}" + (f" and {args.yaml}" if args.yaml else ""))
@@ -137,10 +140,6 @@ def _check_distinct(args, samples_out: Path) -> None:
 
 
 def _record_real(fk, setup, samples_out: Path, args):
-    from vinejax.calibration.routine import record_samples
-    from vinejax.drivers.arm import PincherArm
-    from vinejax.drivers.realsense import RealSenseCamera
-
     camera = RealSenseCamera(args.camera or None)
     try:
         arm = PincherArm.connect(args.arm, table_z=setup.table_height_m)  # the set-up's table plane
@@ -159,10 +158,6 @@ def _record_sim(fk, setup, samples_out: Path, args):
     """Emulated arm (servo emulator over a pty) and frames rendered from a perturbed known truth."""
     import jax.numpy as jnp
 
-    from vinejax.calibration.render import SimMarkerCamera
-    from vinejax.calibration.routine import record_samples
-    from vinejax.calibration.synthetic import TICK_RAD, random_truth
-    from vinejax.sim.arm import start_sim_arm
 
     rng = np.random.default_rng(args.seed)
     truth = random_truth(rng, setup)

@@ -11,6 +11,10 @@ import numpy as np
 
 from vinejax.errors import InputError
 from vinejax.features import NO_TRUSS_STATUSES, TrussFeatures, with_chosen_truss
+from vinejax.geometry.batch import pack_features
+from vinejax.geometry.gripper import GripperParams
+from vinejax.geometry.plan import grasp_from_batch, plan_batch
+from vinejax.geometry.plot import draw_grasp
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -80,9 +84,6 @@ def _find_image(f: TrussFeatures, json_path: Path, images: Path | None) -> np.nd
 def run_plan(args: argparse.Namespace) -> int:
     import time
 
-    from vinejax.geometry.batch import pack_features
-    from vinejax.geometry.gripper import GripperParams
-    from vinejax.geometry.plan import grasp_from_batch, plan_batch
 
     files = _collect(args.inputs)
     gripper = GripperParams.load(args.gripper) if args.gripper else GripperParams.default()
@@ -160,7 +161,6 @@ def run_plan(args: argparse.Namespace) -> int:
         if args.plot:
             import cv2
 
-            from vinejax.geometry.plot import draw_grasp
             img = _find_image(f, src, args.images)
             for t in f.trusses:  # the other trusses and their grasps first, the chosen one on top
                 if t.grasp is not None and t.grasp.found and index.get(id(t)) != i:

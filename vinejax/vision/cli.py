@@ -13,6 +13,11 @@ import cv2
 
 from vinejax.errors import InputError, VinejaxError
 from vinejax.features import choose_planned
+from vinejax.geometry import plan_grasp
+from vinejax.vision.detect import check_px_per_mm, detect, load_image
+from vinejax.vision.params import VisionParams
+from vinejax.vision.plot import draw_features
+from vinejax.vision.scale import scale_from_camera
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
 
@@ -81,9 +86,6 @@ def px_per_mm_for(image: Path, flag: float | None, camera: float | None = None) 
 def run_detect(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from vinejax.vision.detect import check_px_per_mm, detect, load_image
-    from vinejax.vision.params import VisionParams
-    from vinejax.vision.scale import scale_from_camera
 
     if args.px_per_mm is not None:
         check_px_per_mm(args.px_per_mm, (10**6, 10**6), VisionParams())
@@ -121,10 +123,7 @@ def run_detect(args: argparse.Namespace) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     plan = None
     if args.plan:
-        try:
-            from vinejax.geometry import plan_grasp as plan
-        except ImportError as e:
-            raise InputError(f"--plan needs vinejax.geometry.plan_grasp ({e})") from None
+        plan = plan_grasp
 
     n_ok, failures, total_ms = 0, [], 0.0
     bar = tqdm(images, unit="img", disable=len(images) < 3 or not sys.stderr.isatty(), file=sys.stderr)
@@ -147,8 +146,6 @@ def run_detect(args: argparse.Namespace) -> int:
             total_ms += 1e3 * (time.perf_counter() - t0)
             feats.save(target)
             if args.plot:
-                from vinejax.vision.plot import draw_features
-
                 img = rgb
                 for t in feats.trusses or [feats]:
                     img = draw_features(img, t)
