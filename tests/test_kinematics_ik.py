@@ -213,7 +213,8 @@ def test_no_recompilation_for_the_same_batch_size(chain):
         solve_ik(chain, p, q[:, 1] + q[:, 2] + q[:, 3], q[:, 4], yaw=q[:, 0])
         sizes.append((solver.pass1._cache_size(), solver.seeds._cache_size(), solver.lm._cache_size()))
     assert sizes[0] == sizes[1] == sizes[2]
+    import jax.numpy as jnp
     n_fk = chain._fk._cache_size()
-    chain.fk(rng.uniform(size=(7, 5)))
-    chain.fk(rng.uniform(size=(7, 5)))
+    chain.fk(jnp.asarray(rng.uniform(size=(7, 5)), jnp.float32))   # a jax.Array runs the JAX kernel
+    chain.fk(jnp.asarray(rng.uniform(size=(7, 5)), jnp.float32))
     assert chain._fk._cache_size() == n_fk + 1

@@ -150,10 +150,16 @@ def barrier(x):
 
 def rotation_about(axis: np.ndarray, angle: jax.Array, boundary: bool = True) -> Frame:
     """Rotation by ``angle`` (rad, array) about a constant unit ``axis`` (3,)."""
-    axis = np.asarray(axis, dtype=np.float64)
     c, s = jnp.cos(angle), jnp.sin(angle)
     if boundary:
         c, s = barrier((c, s))
+    return rotation_cos_sin(axis, c, s)
+
+
+def rotation_cos_sin(axis: np.ndarray, c, s) -> Frame:
+    """Rotation about a constant unit ``axis`` (3,) given the cosine ``c`` and sine ``s`` of the
+    angle (entries of any kind that support ``*``, ``+``, ``-``)."""
+    axis = np.asarray(axis, dtype=np.float64)
     k = int(np.argmax(np.abs(axis)))
     if abs(abs(axis[k]) - 1.0) < 1e-12:  # a principal axis (the common case): no Rodrigues terms
         sgn = float(np.sign(axis[k]))

@@ -21,6 +21,7 @@ and nothing is NaN.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import partial
 
@@ -29,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vinejax.errors import InputError
-from vinejax.kinematics import _lm
+from vinejax.kinematics import _lm, host
 from vinejax.kinematics.robot import Chain
 from vinejax.kinematics.seeds import detect_planar_arm, planar_arm_seeds
 from vinejax.checks import float_array
@@ -57,15 +58,18 @@ class IKResult:
         return len(self.q)
 
 
+def _rzyx(cy, sy, cp, sp, cr, sr) -> tuple:
+    """The 9 entries (row-major) of Rz·Ry·Rx from the angles' cosines and sines (floats or arrays)."""
+    return (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr,
+            sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr,
+            -sp, cp * sr, cp * cr)
+
+
 def tool_rotation(yaw, pitch, roll) -> np.ndarray:
     """R = Rz(yaw)·Ry(pitch)·Rx(roll), (..., 3, 3), from angles (...,) in rad (float64 NumPy)."""
     yaw, pitch, roll = np.broadcast_arrays(*(float_array(a, n) for a, n in ((yaw, "yaw"), (pitch, "pitch"), (roll, "roll"))))
-    cy, sy, cp, sp, cr, sr = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch), np.cos(roll), np.sin(roll)
-    R = np.empty(yaw.shape + (3, 3))
-    R[..., 0, 0], R[..., 0, 1], R[..., 0, 2] = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
-    R[..., 1, 0], R[..., 1, 1], R[..., 1, 2] = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
-    R[..., 2, 0], R[..., 2, 1], R[..., 2, 2] = -sp, cp * sr, cp * cr
-    return R
+    c, s = np.cos, np.sin
+    return np.stack(_rzyx(c(yaw), s(yaw), c(pitch), s(pitch), c(roll), s(roll)), axis=-1).reshape(yaw.shape + (3, 3))
 
 
 # --- the jitted core ---------------------------------------------------------------------------------
@@ -97,11 +101,12 @@ def _targets(p, R, lead):
 
 
 def _rank(chain: Chain, weights, p, R, Q):
-    """The candidate (B, S, n) → (B, n) with the lowest weighted pose cost once projected on the limits."""
+    """The candidate (B, S, n) → (B, n) with the lowest weighted pose cost once projected on the
+    limits; costs below ``host.RANK_TIE`` tie, and the first of them wins (as on the host path)."""
     p_t, R_t = _targets(p, R, 1)
     qs = _lm.project([Q[..., i] for i in range(chain.n)], chain.lower, chain.upper, _lm.full_turn(chain))
     cost = _lm.pose_cost(chain, qs, p_t, R_t, np.asarray(weights))
-    best = jnp.argmin(cost, axis=1)
+    best = jnp.argmin(jnp.where(cost < host.RANK_TIE, 0.0, cost), axis=1)
     return jnp.take_along_axis(jnp.stack(qs, axis=-1), best[:, None, None], axis=1)[:, 0, :]
 
 
@@ -202,10 +207,11 @@ class _Solver:
 
 def _solver(chain: Chain, weights, tool_frame, iterations, n_random, geometric=True) -> _Solver:
     cache = chain.__dict__.setdefault("_ik_solvers", {})
-    key = (tuple(float(w) for w in weights), bool(tool_frame), tuple(iterations), int(n_random), bool(geometric))
-    if key not in cache:
-        cache[key] = _Solver(chain, *key)
-    return cache[key]
+    key = (tuple(np.asarray(weights, np.float64).tolist()), bool(tool_frame), tuple(iterations), int(n_random), bool(geometric))
+    solver = cache.get(key)
+    if solver is None:
+        solver = cache[key] = _Solver(chain, *key)
+    return solver
 
 
 # --- input checks ------------------------------------------------------------------------------------
@@ -304,17 +310,33 @@ def solve_ik(chain: Chain, position, pitch, roll, *, yaw=None, q_seed=None, pos_
         a = float_array(a, name)
         if a.ndim > 1 or (a.ndim == 1 and len(a) != B):
             raise InputError(f"{name} must be a scalar or have shape ({B},), got {a.shape}")
-        angles[name] = np.broadcast_to(a, (B,))
-    _finite("position", p)
-    for name, a in angles.items():
-        _finite(name, a)
-    yaw_v = angles.get("yaw", np.arctan2(p[:, 1], p[:, 0]))
-    R = tool_rotation(yaw_v, angles["pitch"], angles["roll"])
-    w = np.array([1.0, 1.0, 1.0, rot_weight, rot_weight, rot_weight])
-    if not (np.isfinite(rot_weight) and rot_weight > 0):
+        angles[name] = a
+    if not math.isfinite(float(p.sum()) + sum(float(a.sum()) for a in angles.values())):
+        _finite("position", p)   # one sum checks everything; these name the culprit
+        for name, a in angles.items():
+            _finite(name, np.broadcast_to(a, (B,)))
+    if B <= host.HOST_MAX_ROWS:   # a few targets: scalar maths beats a dozen ufunc calls
+        R = _few_rotations(p, angles, B)
+    else:
+        yaw_v = angles["yaw"] if "yaw" in angles else np.arctan2(p[:, 1], p[:, 0])
+        R = tool_rotation(yaw_v, np.broadcast_to(angles["pitch"], (B,)), angles["roll"])
+    if not (math.isfinite(rot_weight) and rot_weight > 0):
         raise InputError(f"rot_weight must be a positive number, got {rot_weight}")
+    w = np.array([1.0, 1.0, 1.0, rot_weight, rot_weight, rot_weight])
     res = _solve(chain, p, R, w, False, q_seed, pos_tol, rot_tol, iterations, n_random, geometric_seeds, dtype)
     return _unbatch(res) if single else res
+
+
+def _few_rotations(p: np.ndarray, angles: dict, B: int) -> np.ndarray:
+    """:func:`tool_rotation` (B, 3, 3) of B targets ``p`` (B, 3) with ``angles`` (each () or
+    (B,)), the yaw atan2(y, x) unless given, in scalar maths."""
+    cols = [a.tolist() if a.ndim else [float(a)] * B for a in (angles.get("yaw"), angles["pitch"], angles["roll"])
+            if a is not None]
+    if "yaw" not in angles:
+        cols.insert(0, [math.atan2(y, x) for x, y, _ in p.tolist()])
+    rows = [_rzyx(math.cos(y), math.sin(y), math.cos(pt), math.sin(pt), math.cos(r), math.sin(r))
+            for y, pt, r in zip(*cols)]
+    return np.array(rows).reshape(B, 3, 3)
 
 
 def _solve(chain, p, R, w, tool_frame, q_seed, pos_tol, rot_tol, iterations, n_random, geometric,
@@ -323,9 +345,37 @@ def _solve(chain, p, R, w, tool_frame, q_seed, pos_tol, rot_tol, iterations, n_r
     B = len(p)
     qs, has_seed = _seed_array(chain, q_seed, B, dt)
     solver = _solver(chain, w, tool_frame, iterations, n_random, geometric)
+    if B <= host.HOST_MAX_ROWS and solver.arm is not None and not tool_frame and np.all(w > 0):
+        return _solve_on_host(solver, p, R, w, q_seed if has_seed else None, qs, pos_tol, rot_tol, dt)
     q, ok, pe, re = solver(np.ascontiguousarray(p, dt), np.ascontiguousarray(R, dt), qs,
                            np.bool_(has_seed), pos_tol, rot_tol)
     q = np.clip(q, chain.lower, chain.upper)  # already inside; guards float rounding at the bounds
+    return IKResult(q=q, success=ok, pos_err_m=pe, rot_err_rad=re, joint_names=chain.joint_names)
+
+
+def _solve_on_host(solver: _Solver, p, R, w, q_seed, qs, pos_tol, rot_tol, dt) -> IKResult:
+    """A few targets: the closed-form seeds checked in float64 on the host
+    (:func:`host.solve_closed_form`); the targets no seed meets exactly go to the batched solver
+    (``qs`` the seeds in ``dt``). Same result fields and dtypes as the batched path."""
+    chain = solver.chain
+    seeds = None if q_seed is None else np.broadcast_to(np.asarray(q_seed, np.float64), qs.shape).tolist()
+    found = host.solve_closed_form(chain, solver.arm, w, p.tolist(), R.tolist(), seeds, pos_tol, rot_tol)
+    rest = [i for i, f in enumerate(found) if f is None]
+    if not rest:
+        q = np.array([f[0] for f in found])
+        pe = np.array([f[1] for f in found], dt)
+        re = np.array([f[2] for f in found], dt)
+        return IKResult(q=q, success=np.ones(len(q), bool), pos_err_m=pe, rot_err_rad=re,
+                        joint_names=chain.joint_names)
+    q2, ok2, pe2, re2 = solver(np.ascontiguousarray(p[rest], dt), np.ascontiguousarray(R[rest], dt),
+                               np.ascontiguousarray(qs[rest]), np.bool_(q_seed is not None), pos_tol, rot_tol)
+    B = len(p)
+    q, ok = np.zeros((B, chain.n)), np.ones(B, bool)
+    pe, re = np.zeros(B, dt), np.zeros(B, dt)
+    for i, f in enumerate(found):
+        if f is not None:
+            q[i], pe[i], re[i] = f
+    q[rest], ok[rest], pe[rest], re[rest] = np.clip(q2, chain.lower, chain.upper), ok2, pe2, re2
     return IKResult(q=q, success=ok, pos_err_m=pe, rot_err_rad=re, joint_names=chain.joint_names)
 
 

@@ -17,6 +17,7 @@ import numpy as np
 from vinejax import paths
 from vinejax.errors import InputError
 from vinejax.kinematics import _entries as E
+from vinejax.kinematics import host
 from vinejax.kinematics.urdf import JointSpec, KinematicTree, load_tree
 
 
@@ -27,6 +28,13 @@ def _as_q(q, n: int, what: str) -> jax.Array:
     if not jnp.issubdtype(q.dtype, jnp.floating):
         q = q.astype(jnp.float32)
     return q
+
+
+def _result_dtype(dtype: np.dtype) -> np.dtype:
+    """The dtype :func:`_as_q` gives an array of ``dtype`` (float64 only with x64 enabled)."""
+    if dtype.kind != "f":
+        return np.dtype(np.float32)
+    return np.dtype(jax.dtypes.canonicalize_dtype(dtype))
 
 
 def _joint_frame(spec: JointSpec, value: jax.Array | None) -> E.Frame:
@@ -141,8 +149,19 @@ class Chain:
                        for col in cols], axis=-1)
         return J
 
-    def fk(self, q) -> jax.Array:
-        """Pose of the tip, ``T_base_tip`` (..., 4, 4), for ``q`` (..., n) in rad / m."""
+    def fk(self, q) -> jax.Array | np.ndarray:
+        """Pose of the tip, ``T_base_tip`` (..., 4, 4), for ``q`` (..., n) in rad / m.
+
+        A NumPy array or list of at most :data:`host.HOST_MAX_ROWS` configurations is computed on
+        the host in float64 (no JAX dispatch) and returned as NumPy in the dtype JAX would give;
+        a ``jax.Array`` (or tracer), or a larger batch, runs the compiled JAX kernel.
+        """
+        if not isinstance(q, jax.Array):
+            qn = np.asarray(q)
+            if (qn.ndim >= 1 and qn.shape[-1] == self.n and qn.size <= host.HOST_MAX_ROWS * self.n
+                    and qn.dtype.kind in "fiub" and qn.size):
+                T = host.fk_rows(self, qn.reshape(-1, self.n).astype(np.float64))
+                return T.reshape(qn.shape[:-1] + (4, 4)).astype(_result_dtype(qn.dtype), copy=False)
         return self._fk(_as_q(q, self.n, f"chain to {self.tip}"))
 
     def jacobian(self, q) -> jax.Array:
