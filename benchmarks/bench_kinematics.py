@@ -1,4 +1,5 @@
-"""Kinematics benchmark: vinejax (JAX, CPU) beside pytorch-kinematics in the same run.
+"""Kinematics benchmark: vinejax (JAX, CPU) beside pytorch-kinematics, roboticstoolbox-python and
+Pinocchio in the same run.
 
     python benchmarks/bench_kinematics.py [--quick]
 
@@ -6,10 +7,16 @@ FK and Jacobian throughput of the PincherX 150 tool chain for batch 1, 100 and 1
 made by FK of random in-limit configurations (tool in front of the waist axis, so Interbotix's
 yaw = atan2(y, x) convention can express them): vinejax's ``solve_ik`` against
 pytorch-kinematics' ``PseudoInverseIK`` on the same targets and tolerances (0.1 mm, 1 mrad), with
-success rates and error percentiles — errors of both recomputed the same way (float64 FK of the
-returned joints, with joint limits checked). Medians of repeated runs after a warm-up; float32
-for both libraries. ``--quick`` uses fewer repeats and at most 1 000 targets for
-pytorch-kinematics' IK (its 10 000-target solve takes minutes).
+success rates and error percentiles. Then the control-loop view: one configuration or target per
+call (vinejax's host path, its JAX kernel forced, roboticstoolbox's C++ ``fkine`` / ``ik_LM`` /
+``ik_GN`` with the 5-DoF weights as its mask, its own restarts and ``joint_limits=True``,
+Pinocchio's FK with a Levenberg–Marquardt loop in NumPy), and small batches on vinejax's host
+path against its JAX kernel (where the threshold ``host.HOST_MAX_ROWS`` comes from). Every
+solver's errors are recomputed the same way: vinejax's float64 FK of the returned joints (checked
+against pytorch-kinematics and yourdfpy in the tests), with joint limits checked. A peer that is
+not installed is skipped with a line saying so. Medians of repeated runs after a warm-up; float32
+for the batched libraries. ``--quick`` uses fewer repeats and at most 1 000 targets for
+pytorch-kinematics' IK (its 10 000-target solve takes minutes) and 300 for the per-call peers.
 """
 
 from __future__ import annotations
@@ -27,10 +34,21 @@ import torch  # noqa: E402
 import pytorch_kinematics as pk  # noqa: E402
 
 from vinejax import paths  # noqa: E402
-from vinejax.kinematics import load_robot, solve_ik, tool_rotation  # noqa: E402
+from vinejax.kinematics import host, load_robot, solve_ik, tool_rotation  # noqa: E402
+
+try:
+    import roboticstoolbox as rtb  # noqa: E402
+except ImportError:
+    rtb = None
+try:
+    import pinocchio as pin  # noqa: E402
+except ImportError:
+    pin = None
 
 TOOL = "px150/ee_gripper_link"
 POS_TOL, ROT_TOL = 1e-4, 1e-3
+#: vinejax's default IK residual weights (m, and m per rad): the peers' mask / weights too.
+WEIGHTS = np.array([1.0, 1.0, 1.0, 0.1, 0.1, 0.1])
 
 
 def median_time(fn, repeats: int) -> float:
@@ -82,6 +100,158 @@ def pk_solve(solver, p, R):
     err = (sol.err_pos + sol.err_rot).numpy()
     pick = np.where(conv.any(1), conv.argmax(1), err.argmin(1))
     return sol.solutions.numpy()[np.arange(len(p)), pick].astype(np.float64)
+
+
+class PinocchioLM:
+    """Pinocchio's FK and frame Jacobian with a projected Levenberg–Marquardt loop in NumPy: the
+    same weights and tolerances as vinejax, the limits' mid-point then random restarts."""
+
+    def __init__(self, restarts: int = 10, iterations: int = 40):
+        full = pin.buildModelFromUrdf(str(paths.PX150_URDF))
+        arm = [full.getJointId(n) for n in ("waist", "shoulder", "elbow", "wrist_angle", "wrist_rotate")]
+        lock = [j for j in range(1, full.njoints) if j not in arm]
+        self.model = pin.buildReducedModel(full, lock, pin.neutral(full))
+        self.data = self.model.createData()
+        self.fid = self.model.getFrameId(TOOL)
+        self.lo, self.hi = self.model.lowerPositionLimit.copy(), self.model.upperPositionLimit.copy()
+        self.restarts, self.iterations = restarts, iterations
+        self.rng = np.random.default_rng(0)
+
+    def fk(self, q):
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return self.data.oMf[self.fid].homogeneous
+
+    def _residual(self, q, target):
+        pin.framesForwardKinematics(self.model, self.data, q)
+        M = self.data.oMf[self.fid]
+        return np.concatenate([target.translation - M.translation, pin.log3(target.rotation @ M.rotation.T)])
+
+    def solve(self, T):
+        target = pin.SE3(T[:3, :3], T[:3, 3])
+        best, best_c = None, np.inf
+        for r in range(self.restarts):
+            q = self.rng.uniform(self.lo, self.hi) if r else 0.5 * (self.lo + self.hi)
+            e = self._residual(q, target)
+            c, mu = float((WEIGHTS * e) @ (WEIGHTS * e)), 1.0
+            for _ in range(self.iterations):
+                if np.linalg.norm(e[:3]) <= POS_TOL and np.linalg.norm(e[3:]) <= ROT_TOL:
+                    return q
+                J = pin.computeFrameJacobian(self.model, self.data, q, self.fid, pin.LOCAL_WORLD_ALIGNED)
+                Jw, ew = J * WEIGHTS[:, None], e * WEIGHTS
+                dq = np.linalg.solve(Jw.T @ Jw + (mu * c + 1e-9) * np.eye(5), Jw.T @ ew)
+                qn = np.clip(q + dq, self.lo, self.hi)
+                en = self._residual(qn, target)
+                cn = float((WEIGHTS * en) @ (WEIGHTS * en))
+                if cn < c:
+                    q, e, c, mu = qn, en, cn, max(mu / 3, 1e-6)
+                else:
+                    mu = min(mu * 4, 1e6)
+                    self._residual(q, target)   # the data back at q for the next Jacobian
+            if c < best_c:
+                best, best_c = q, c
+        return best
+
+
+def per_call_latency(fn, args, repeats: int = 1) -> float:
+    """Median seconds of ``fn(a)`` over the items of ``args`` (after one warm-up call)."""
+    fn(args[0])
+    ts = []
+    for a in args:
+        for _ in range(repeats):
+            t = time.perf_counter()
+            fn(a)
+            ts.append(time.perf_counter() - t)
+    return float(np.median(ts))
+
+
+def poses(p, R):
+    M = np.tile(np.eye(4), (len(p), 1, 1))
+    M[:, :3, :3], M[:, :3, 3] = R, p
+    return M
+
+
+def control_loop_section(chain, pk_chain, n_targets: int) -> None:
+    """One configuration / target per call, then small batches: host path against JAX kernel."""
+    peers = []
+    if rtb is None:
+        print("# skipped roboticstoolbox-python: not installed (python3 -m pip install roboticstoolbox-python)")
+    else:
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            ets = rtb.Robot.URDF(str(paths.PX150_URDF)).ets(end=TOOL)
+        # its stopping rule E = ½ eᵀ diag(mask) e: mask = weights², tol below ½ (0.1 mm)²
+        mask, tol = WEIGHTS ** 2, 0.05 * POS_TOL ** 2
+        peers.append(("roboticstoolbox ets.ik_LM (C++)", ("roboticstoolbox ets.fkine (C++)", ets.fkine),
+                      lambda T: ets.ik_LM(T, mask=mask, tol=tol, joint_limits=True).q))
+        peers.append(("roboticstoolbox ets.ik_GN (C++)", None,
+                      lambda T: ets.ik_GN(T, mask=mask, tol=tol, joint_limits=True, pinv=True).q))
+    if pin is None:
+        print("# skipped Pinocchio: not installed (python3 -m pip install pin)")
+    else:
+        pl = PinocchioLM()
+        peers.append(("Pinocchio FK + LM loop (NumPy)", ("Pinocchio framesForwardKinematics", pl.fk), pl.solve))
+
+    q, p, pitch, roll, R = fk_targets(chain, n_targets, seed=5)
+    q32 = q.astype(np.float32)
+    print(f"\n## One configuration per call (control loop): FK latency, median over {min(len(q), 200)} calls")
+    w = (34, 12)
+    print(row(["FK of the tool", "latency"], w))
+    fks = [("vinejax chain.fk, NumPy in (host)", lambda x: chain.fk(x), q),
+           ("vinejax chain.fk, jax.Array in", lambda x: chain.fk(x).block_until_ready(),
+            [jax.numpy.asarray(x) for x in q32[:200]]),
+           ("pytorch-kinematics", lambda x: pk_chain.forward_kinematics(x).get_matrix(),
+            [torch.from_numpy(x) for x in q32[:200]])]
+    fks += [(fk[0], fk[1], q) for _, fk, _ in peers if fk is not None]
+    for name, fn, args in fks:
+        print(row([name, f"{per_call_latency(fn, args[:200], 3) * 1e6:.1f} us"], w))
+
+    print(f"\n## One target per call: {len(p)} FK-generated targets, errors by vinejax's float64 FK, "
+          f"success = {POS_TOL * 1e3:g} mm / {ROT_TOL * 1e3:g} mrad and in limits")
+    w = (34, 10, 12, 9, 11, 11)
+    print(row(["solver", "solves/s", "single p50", "success", "pos p99", "rot p99"], w))
+    T = poses(p, R)
+    saved = host.HOST_MAX_ROWS
+    solvers = [("vinejax solve_ik (host path)", lambda i: solve_ik(chain, p[i], pitch[i], roll[i]).q)]
+
+    def jax_kernel(i):
+        host.HOST_MAX_ROWS = 0
+        try:
+            return solve_ik(chain, p[i], pitch[i], roll[i]).q
+        finally:
+            host.HOST_MAX_ROWS = saved
+    solvers.append(("vinejax solve_ik (JAX kernel forced)", jax_kernel))
+    solvers += [(name, (lambda i, f=solve: f(T[i]))) for name, _, solve in peers]
+    idx = list(range(len(p)))
+    for name, fn in solvers:
+        fn(0)   # warm-up (compiles)
+        t0 = time.perf_counter()
+        qs = np.array([fn(i) for i in idx])
+        rate = len(idx) / (time.perf_counter() - t0)
+        lat = per_call_latency(fn, idx[:200])
+        pos, rot, inside = errors(chain, qs, p, R)
+        ok = (pos <= POS_TOL) & (rot <= ROT_TOL) & inside
+        print(row([name, f"{rate:,.0f}", f"{lat * 1e3:.3f} ms", f"{100 * ok.mean():.1f}%",
+                   f"{np.percentile(pos, 99) * 1e3:.4f}mm", f"{np.percentile(rot, 99) * 1e3:.4f}mr"], w))
+
+    print("\n## Small batches, NumPy in and out: vinejax's host path against its JAX kernel (median per call)")
+    w = (6, 13, 13, 13, 13)
+    print(row(["batch", "FK host", "FK JAX", "IK host", "IK JAX"], w))
+    saved_fk = host.FK_HOST_MAX_ROWS
+    for B in (1, 2, 4, 8, 16, 32):
+        qb, pb, tb, rb = q32[:B], p[:B], pitch[:B], roll[:B]
+        out = []
+        for what, fn in (("FK", lambda: np.asarray(chain.fk(qb))), ("IK", lambda: solve_ik(chain, pb, tb, rb))):
+            for forced in (False, True):
+                host.HOST_MAX_ROWS, host.FK_HOST_MAX_ROWS = (0, 0) if forced else (64, 64)
+                try:
+                    out.append(f"{median_time(fn, 50 if what == 'FK' else 30) * 1e6:.1f} us")
+                finally:
+                    host.HOST_MAX_ROWS, host.FK_HOST_MAX_ROWS = saved, saved_fk
+        print(row([B, *out], w))
+    print(f"the host path is taken up to host.FK_HOST_MAX_ROWS = {saved_fk} configurations (FK, "
+          f"NumPy input) and host.HOST_MAX_ROWS = {saved} targets (IK)")
 
 
 def row(cols, widths):
@@ -159,16 +329,7 @@ def main() -> None:
     print("\nvinejax / pytorch-kinematics IK throughput: "
           + ", ".join(f"batch {B}: {r:,.0f}×" for B, r in ratios.items()))
 
-    # Control-loop use: one target per call, after warm-up.
-    q, p, pitch, roll, R = fk_targets(chain, 200, seed=3)
-    solve_ik(chain, p[0], pitch[0], roll[0])
-    ts = []
-    for i in range(len(p)):
-        t = time.perf_counter()
-        solve_ik(chain, p[i], pitch[i], roll[i])
-        ts.append(time.perf_counter() - t)
-    print(f"vinejax single-target latency after warm-up ({len(ts)} calls): median {np.median(ts) * 1e3:.3f} ms, "
-          f"p90 {np.percentile(ts, 90) * 1e3:.3f} ms")
+    control_loop_section(chain, pk_chain, 300 if args.quick else 2000)
 
     # Every in-limit configuration, also reaching over the top, with the yaw given explicitly.
     rng = np.random.default_rng(7)

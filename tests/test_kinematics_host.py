@@ -32,7 +32,7 @@ def test_host_fk_equals_jax_fk_px150(tip):
     rng = np.random.default_rng(21)
     q = rng.uniform(ch.lower, ch.upper, size=(500, ch.n))
     with jax.enable_x64(True):
-        T_host = np.concatenate([ch.fk(q[i:i + 10]) for i in range(0, 500, 10)])   # ≤ 16 rows: host
+        T_host = np.concatenate([ch.fk(q[i:i + 5]) for i in range(0, 500, 5)])   # few rows: host
         assert isinstance(ch.fk(q[0]), np.ndarray) and ch.fk(q[0]).dtype == np.float64
     assert np.max(np.abs(T_host - _jax_fk64(ch, q))) < 1e-13
 
@@ -54,7 +54,7 @@ def test_host_fk_shapes_and_dtypes(chain):
     T = chain.fk(q)                          # 6 configurations, float64 without x64: float32 as JAX
     assert isinstance(T, np.ndarray) and T.shape == (2, 3, 4, 4) and T.dtype == np.float32
     assert chain.fk([0.0] * 5).shape == (4, 4)
-    assert isinstance(chain.fk(np.zeros((host.HOST_MAX_ROWS + 1, 5))), jax.Array)   # larger: JAX
+    assert isinstance(chain.fk(np.zeros((host.FK_HOST_MAX_ROWS + 1, 5))), jax.Array)   # larger: JAX
     assert isinstance(chain.fk(jnp.zeros(5)), jax.Array)                             # a jax.Array: JAX
     np.testing.assert_allclose(chain.fk(np.zeros(5)), np.asarray(chain.fk(jnp.zeros(5))), atol=1e-6)
 

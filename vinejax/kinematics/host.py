@@ -15,6 +15,7 @@ dropped), so one FK is a few dozen float operations. On it:
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from typing import TYPE_CHECKING, Callable
@@ -31,9 +32,11 @@ if TYPE_CHECKING:
 #: exact; among them the first in seed order wins, here and in the batched solver's ranking.
 #: 1e-12 is 1 µm, or 10 µrad at the default rotation weight of 0.1 m/rad.
 RANK_TIE = 1e-12
-#: Calls with at most this many configurations / targets take the host path (chosen by
-#: ``benchmarks/bench_kinematics.py``: below it a JAX call's fixed cost dominates).
+#: IK calls with at most this many targets take the host path, FK calls with at most
+#: FK_HOST_MAX_ROWS configurations (chosen with ``benchmarks/bench_kinematics.py``'s small-batch
+#: table: up to there the host path beats the JAX call's fixed cost).
 HOST_MAX_ROWS = 16
+FK_HOST_MAX_ROWS = 16
 
 
 class _Program:
@@ -128,13 +131,20 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
+@functools.lru_cache(maxsize=16)
+def _arm_constants(arm: PlanarArm) -> tuple[float, ...]:
+    """Link angles and lengths of the planar 2-link part (rad, m), and the upper arm's (x, z)."""
+    a_arg, b_arg = math.atan2(-arm.upper[1], arm.upper[0]), math.atan2(-arm.fore[1], arm.fore[0])
+    la, lb = math.hypot(*arm.upper), math.hypot(*arm.fore)
+    return a_arg, b_arg, la, lb, la * math.cos(a_arg), la * math.sin(a_arg)
+
+
 def planar_seeds(arm: PlanarArm, p, x_axis, y_axis):
     """The four closed-form configurations of ``seeds.planar_arm_seeds`` for one target, in the
     same order, made one at a time (a generator): ``p``, the tool's ``x_axis`` and ``y_axis`` (3
     floats each, base frame) → lists of 5 angles (rad): (waist toward the target, elbow up /
     down), (waist turned by π, up / down)."""
-    a_arg, b_arg = math.atan2(-arm.upper[1], arm.upper[0]), math.atan2(-arm.fore[1], arm.fore[0])
-    la, lb = math.hypot(*arm.upper), math.hypot(*arm.fore)
+    a_arg, b_arg, la, lb, ca, sa = _arm_constants(arm)
     tx, tz = arm.tool
     psi0 = math.atan2(p[1], p[0])
     for psi in (psi0, _wrap(psi0 + math.pi)):
@@ -148,8 +158,8 @@ def planar_seeds(arm: PlanarArm, p, x_axis, y_axis):
         cos_g = min(max((dx * dx + dz * dz - la * la - lb * lb) / (2 * la * lb), -1.0), 1.0)
         for branch in (1.0, -1.0):
             phi2 = branch * math.acos(cos_g) + a_arg - b_arg
-            cx = la * math.cos(a_arg) + lb * math.cos(b_arg + phi2)
-            cy = la * math.sin(a_arg) + lb * math.sin(b_arg + phi2)
+            cx = ca + lb * math.cos(b_arg + phi2)
+            cy = sa + lb * math.sin(b_arg + phi2)
             phi1 = math.atan2(-dz, dx) - math.atan2(cy, cx)
             q = (psi, _wrap(phi1), _wrap(phi2), _wrap(pitch - phi1 - phi2), roll)
             yield [v * sg for v, sg in zip(q, arm.sign)]
@@ -205,7 +215,7 @@ def solve_closed_form(chain, arm: PlanarArm, weights, p, R, q_seed, pos_tol: flo
     """
     fk = fk_function(chain)
     project = chain.__dict__.get("_host_project") or chain.__dict__.setdefault("_host_project", _projector(chain))
-    w2 = [float(w) ** 2 for w in weights]
+    w0, w1, w2, w3, w4, w5 = (float(w) ** 2 for w in weights)
     out = []
     for b in range(len(p)):
         pb, Rb = p[b], R[b]
@@ -215,9 +225,10 @@ def solve_closed_form(chain, arm: PlanarArm, weights, p, R, q_seed, pos_tol: flo
         found = None
         for q in cands:
             q = project(q)
-            e, angle = pose_errors(fk(*q), pb, Rb)
-            if sum(wi * ei * ei for wi, ei in zip(w2, e)) < RANK_TIE:
-                pos = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+            (e0, e1, e2, e3, e4, e5), angle = pose_errors(fk(*q), pb, Rb)
+            if (w0 * e0 * e0 + w1 * e1 * e1 + w2 * e2 * e2 + w3 * e3 * e3 + w4 * e4 * e4
+                    + w5 * e5 * e5) < RANK_TIE:
+                pos = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
                 if pos <= pos_tol and angle <= rot_tol:
                     found = (q, pos, angle)
                 break   # the batched ranking takes this seed too: its polish decides

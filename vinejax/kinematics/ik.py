@@ -345,7 +345,7 @@ def _solve(chain, p, R, w, tool_frame, q_seed, pos_tol, rot_tol, iterations, n_r
     B = len(p)
     qs, has_seed = _seed_array(chain, q_seed, B, dt)
     solver = _solver(chain, w, tool_frame, iterations, n_random, geometric)
-    if B <= host.HOST_MAX_ROWS and solver.arm is not None and not tool_frame and np.all(w > 0):
+    if B <= host.HOST_MAX_ROWS and solver.arm is not None and not tool_frame and min(w.tolist()) > 0:
         return _solve_on_host(solver, p, R, w, q_seed if has_seed else None, qs, pos_tol, rot_tol, dt)
     q, ok, pe, re = solver(np.ascontiguousarray(p, dt), np.ascontiguousarray(R, dt), qs,
                            np.bool_(has_seed), pos_tol, rot_tol)
@@ -365,7 +365,7 @@ def _solve_on_host(solver: _Solver, p, R, w, q_seed, qs, pos_tol, rot_tol, dt) -
         q = np.array([f[0] for f in found])
         pe = np.array([f[1] for f in found], dt)
         re = np.array([f[2] for f in found], dt)
-        return IKResult(q=q, success=np.ones(len(q), bool), pos_err_m=pe, rot_err_rad=re,
+        return IKResult(q=q, success=np.array([True] * len(q)), pos_err_m=pe, rot_err_rad=re,
                         joint_names=chain.joint_names)
     q2, ok2, pe2, re2 = solver(np.ascontiguousarray(p[rest], dt), np.ascontiguousarray(R[rest], dt),
                                np.ascontiguousarray(qs[rest]), np.bool_(q_seed is not None), pos_tol, rot_tol)

@@ -152,13 +152,13 @@ class Chain:
     def fk(self, q) -> jax.Array | np.ndarray:
         """Pose of the tip, ``T_base_tip`` (..., 4, 4), for ``q`` (..., n) in rad / m.
 
-        A NumPy array or list of at most :data:`host.HOST_MAX_ROWS` configurations is computed on
+        A NumPy array or list of at most :data:`host.FK_HOST_MAX_ROWS` configurations is computed on
         the host in float64 (no JAX dispatch) and returned as NumPy in the dtype JAX would give;
         a ``jax.Array`` (or tracer), or a larger batch, runs the compiled JAX kernel.
         """
         if not isinstance(q, jax.Array):
             qn = np.asarray(q)
-            if (qn.ndim >= 1 and qn.shape[-1] == self.n and qn.size <= host.HOST_MAX_ROWS * self.n
+            if (qn.ndim >= 1 and qn.shape[-1] == self.n and qn.size <= host.FK_HOST_MAX_ROWS * self.n
                     and qn.dtype.kind in "fiub" and qn.size):
                 T = host.fk_rows(self, qn.reshape(-1, self.n).astype(np.float64))
                 return T.reshape(qn.shape[:-1] + (4, 4)).astype(_result_dtype(qn.dtype), copy=False)
