@@ -28,7 +28,7 @@ import numpy as np
 from tqdm import tqdm
 
 from vinejax.geometry import GripperParams, pack_features, plan_winners
-from vinejax.geometry.candidates import gripper_vector, plan_batch_jit
+from vinejax.geometry.candidates import plan_batch_jit
 from vinejax.geometry.reference import reference_plan
 from vinejax.geometry.toy import random_truss
 from vinejax.geometry.winners import SCHEDULE, score_winners_jit
@@ -63,7 +63,7 @@ def timed(fn, reps: int) -> tuple[float, float]:
 
 
 def run_set(name: str, base, sizes, repeats: int, ref_rate: float, g) -> None:
-    gv = gripper_vector(g)
+    gv = g
     sh = base.shapes
     print(f"\n{name}: {base.size} distinct trusses; padded N={sh['N']} tomatoes, K={sh['K']} stem samples, "
           f"J={sh['J']} junctions, S={sh['S']} stem segments, C={sh['C']} candidates (1 mm apart); "
@@ -113,7 +113,7 @@ def main() -> None:
     run_set("synth", synth, sizes, repeats, reference_rate(synth, g, n_ref), g)
 
     # Recompilation: different tomato counts in one padding bucket must reuse the compiled code.
-    sh, gv = toy.shapes, gripper_vector(g)
+    sh, gv = toy.shapes, g
     plan_batch_jit(tile(toy, 100), gv).found.block_until_ready()
     score_winners_jit(tile(toy, 100), gv, n_nearest=SCHEDULE[0]).found.block_until_ready()
     others = [pack_features([random_truss(10_000 + k, n_tomatoes=n) for k in range(100)],

@@ -12,7 +12,7 @@ from hypothesis import given, settings, strategies as st
 
 from vinejax.features import TrussFeatures
 from vinejax.geometry import GripperParams, pack_features, plan_batch, plan_grasp
-from vinejax.geometry.candidates import REASONS, gripper_vector, plan_batch_jit
+from vinejax.geometry.candidates import REASONS, plan_batch_jit
 from vinejax.geometry.gripper import effective_tomato_radius
 from vinejax.geometry.reference import reference_plan
 from vinejax.geometry.toy import random_truss
@@ -39,7 +39,7 @@ def test_agrees_with_numpy_reference_float64():
     g = GRIPPERS[1]
     with jax.enable_x64(True):
         batch = _pack(feats, dtype=np.float64)
-        res = plan_batch_jit(batch, np.asarray(gripper_vector(g), np.float64))
+        res = plan_batch_jit(batch, g)
         for i in range(batch.size):
             ref = reference_plan(batch.truss(i), g)
             for k in ("cand_valid", "caged", "spaced", "clear", "feasible"):
@@ -62,7 +62,7 @@ def test_float32_matches_float64_winner():
     g = GRIPPERS[1]
     res32 = plan_batch(_pack(feats), g)
     with jax.enable_x64(True):
-        res64 = plan_batch_jit(_pack(feats, dtype=np.float64), np.asarray(gripper_vector(g), np.float64))
+        res64 = plan_batch_jit(_pack(feats, dtype=np.float64), g)
         found64, xy64 = np.asarray(res64.found), np.asarray(res64.xy)
     found32 = np.asarray(res32.found)
     assert (found32 == found64).mean() >= 0.95
@@ -249,13 +249,13 @@ def test_candidates_cover_every_space_window_1mm_apart_and_batch_independent():
 
 
 def test_no_recompile_when_tomato_count_changes():
-    g = gripper_vector(GripperParams.default())
+    g = GripperParams.default()
     plan_batch_jit(_pack([random_truss(0, n_tomatoes=3)] * 2), g).found.block_until_ready()
     before = plan_batch_jit._cache_size()
     for n in (4, 7, 10):
         plan_batch_jit(_pack([random_truss(n, n_tomatoes=n)] * 2), g).found.block_until_ready()
     # a different gripper is data, not a new shape
-    plan_batch_jit(_pack([random_truss(1)] * 2), gripper_vector(GRIPPERS[2])).found.block_until_ready()
+    plan_batch_jit(_pack([random_truss(1)] * 2), GRIPPERS[2]).found.block_until_ready()
     assert plan_batch_jit._cache_size() == before
 
 

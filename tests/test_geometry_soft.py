@@ -11,7 +11,7 @@ import numpy as np
 
 from vinejax.features import TrussFeatures
 from vinejax.geometry import GripperParams, pack_features, plan_batch
-from vinejax.geometry.candidates import evaluate_positions, gripper_vector
+from vinejax.geometry.candidates import evaluate_positions
 from vinejax.geometry.soft import SoftParams, refine_and_report, refine_batch, soft_cost, soft_score, truss_at
 from vinejax.geometry.toy import random_truss
 
@@ -33,7 +33,7 @@ def test_soft_cost_gradient_matches_finite_differences():
     with jax.enable_x64(True):
         feats = [random_truss(i) for i in range(4)]
         batch = pack_features(feats, dtype=np.float64)
-        g = jnp.asarray(gripper_vector(G), jnp.float64)
+        g = G
         cost = jax.jit(soft_cost)
         grad = jax.jit(jax.grad(soft_cost))
         score = jax.jit(lambda c, t: soft_score(dataclasses.replace(t, centers=c), g))
@@ -82,12 +82,12 @@ def test_refinement_reaches_the_continuous_optimum_and_sensitivity_matches_close
 
 def test_refined_grasps_stay_feasible_on_random_trusses():
     gp = G.with_(opening_mm=20.0, finger_depth_mm=4.0)
-    g = gripper_vector(gp)
+    g = gp
     batch = pack_features([random_truss(i) for i in range(16)])
     res = plan_batch(batch, gp)
     found = np.asarray(res.found)
     assert found.sum() >= 8
-    s, hist = refine_batch(batch, jnp.asarray(g), res.s, 60, SoftParams())
+    s, hist = refine_batch(batch, g, res.s, 60, SoftParams())
     s, hist = np.asarray(s), np.asarray(hist)
     assert np.all(np.isfinite(s)) and np.all(np.isfinite(hist))
     assert np.all(hist[found, -1] <= hist[found, 0] + 1e-4)

@@ -100,7 +100,7 @@ def test_grasps_on_true_features_of_synthetic_trusses():
         assert np.min(np.abs(sj - s)) >= (G.space_mm - TOL_MM) * ppm            # L away from them
         n = np.array([math.cos(g.angle), math.sin(g.angle)])
         tangent = np.array([n[1], -n[0]])
-        fingers = _fingers(g.xy, tangent, ppm, g.extra["opening_mm"])
+        fingers = _fingers(g.xy, tangent, ppm, g.opening_mm)
         if g.extra["clear"]:
             assert _clear(fingers, t, ppm, -TOL_MM)                              # fingers clear
         else:

@@ -10,7 +10,7 @@ import pytest
 
 from vinejax.features import TrussFeatures
 from vinejax.geometry import GripperParams, pack_features, plan_batch
-from vinejax.geometry.candidates import gripper_vector, plan_batch_jit
+from vinejax.geometry.candidates import plan_batch_jit
 from vinejax.geometry.reference import reference_plan
 from vinejax.geometry.toy import random_truss
 from vinejax.errors import InputError
@@ -48,7 +48,7 @@ def test_same_winners_as_the_full_scorer(trusses, gi, schedule):
     if schedule == (1,):   # the full scorer ran, and was needed
         assert 0 < (~fast.resolved).sum() < 0.2 * trusses.size
     if schedule == (1, 2):  # the second pass settled some of what the first left
-        first = score_winners_jit(trusses, gripper_vector(g), n_nearest=1)
+        first = score_winners_jit(trusses, g, n_nearest=1)
         assert fast.resolved.sum() > np.asarray(first.resolved).sum()
     assert all(isinstance(getattr(fast, f), np.ndarray) for f in WINNER_FIELDS)
 
@@ -56,7 +56,7 @@ def test_same_winners_as_the_full_scorer(trusses, gi, schedule):
 def test_resolved_trusses_need_no_rescoring_with_penetration(trusses):
     # With the graded penetration, trusses whose every candidate was scored settle their
     # least-obstructed fallback without the full scorer; what is resolved is already exact.
-    gv = gripper_vector(GRIPPERS[0])
+    gv = GRIPPERS[0]
     full = plan_batch_jit(trusses, gv)
     for wp in (False, True):
         fast = score_winners_jit(trusses, gv, n_nearest=4, with_penetration=wp)
@@ -121,14 +121,14 @@ def test_nearest_first_orders_by_key_then_index():
 
 
 def test_no_recompile_when_tomato_count_changes():
-    g = gripper_vector(GripperParams.default())
+    g = GripperParams.default()
     sizes = {"N": 16, "J": 16, "S": 32}
     pack = lambda fs: pack_features(fs, min_sizes=sizes, n_candidates=128)  # noqa: E731
     score_winners_jit(pack([random_truss(0, n_tomatoes=3)] * 4), g).found.block_until_ready()
     before = score_winners_jit._cache_size()
     for n in (4, 7, 10):
         score_winners_jit(pack([random_truss(n, n_tomatoes=n)] * 4), g).found.block_until_ready()
-    score_winners_jit(pack([random_truss(1)] * 4), gripper_vector(GRIPPERS[1])).found.block_until_ready()
+    score_winners_jit(pack([random_truss(1)] * 4), GRIPPERS[1]).found.block_until_ready()
     assert score_winners_jit._cache_size() == before
 
 
@@ -156,7 +156,7 @@ def test_rendered_synthetic_trusses_need_the_second_pass_and_get_the_same_winner
     feats = [generate_truss(s).truth for s in range(24)]
     batch = pack_features(feats)
     full = plan_batch(batch)
-    first = jax.device_get(score_winners_jit(batch, gripper_vector(GripperParams.default()), n_nearest=8))
+    first = jax.device_get(score_winners_jit(batch, GripperParams.default(), n_nearest=8))
     fast = plan_winners(batch)
     _assert_same_winners(full, fast)
     assert first.resolved.mean() < 0.95 and fast.resolved.mean() > first.resolved.mean()

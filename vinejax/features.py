@@ -33,6 +33,8 @@ class Grasp2D:
             (the fingers close across the stem, so this is the stem direction + pi/2).
         reason: why no grasp was found (``""`` when found).
         extra: anything else a planner wants to report (score, arc-length position, ...).
+        opening_mm: finger opening the planner chose (distance between the inner faces, mm),
+            or None when it does not say (open fully). JSON key ``opening_mm``.
     """
 
     found: bool
@@ -40,6 +42,7 @@ class Grasp2D:
     angle: float = 0.0
     reason: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
+    opening_mm: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {"found": bool(self.found)}
@@ -48,16 +51,21 @@ class Grasp2D:
             out["angle"] = float(self.angle)
         else:
             out["reason"] = self.reason
+        if self.opening_mm is not None:
+            out["opening_mm"] = float(self.opening_mm)
         out.update(self.extra)
         return out
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> "Grasp2D":
         found = bool(d.get("found", False))
-        extra = {k: v for k, v in d.items() if k not in ("found", "xy", "angle", "reason")}
+        keys = ("found", "xy", "angle", "reason", "opening_mm")
+        extra = {k: v for k, v in d.items() if k not in keys}
+        opening = d.get("opening_mm")
+        opening = None if opening is None else float(_arr(opening, (), "grasp.opening_mm"))
         if not found:
-            return cls(False, reason=str(d.get("reason", "")), extra=extra)
-        return cls(True, _arr(d["xy"], (2,), "grasp.xy"), float(d["angle"]), "", extra)
+            return cls(False, reason=str(d.get("reason", "")), extra=extra, opening_mm=opening)
+        return cls(True, _arr(d["xy"], (2,), "grasp.xy"), float(d["angle"]), "", extra, opening)
 
 
 @dataclass

@@ -43,8 +43,8 @@ FINGER_INNER_OFFSET_M = 0.0195
 
 def grasp_finger_m(grasp: Any) -> float | None:
     """Finger position (m) that opens the pads to the opening the grasp core chose
-    (``extra["opening_mm"]``), or None (fully open) when the grasp does not say."""
-    opening_mm = (getattr(grasp, "extra", None) or {}).get("opening_mm")
+    (``grasp.opening_mm``), or None (fully open) when the grasp does not say."""
+    opening_mm = getattr(grasp, "opening_mm", None)
     if opening_mm is None or not math.isfinite(float(opening_mm)):
         return None
     return FINGER_INNER_OFFSET_M + float(opening_mm) / 2000.0

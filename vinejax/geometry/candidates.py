@@ -52,30 +52,22 @@ REASONS = ("", "no_tomatoes", "no_peduncle", "no_junction_pair", "no_space", "no
 OPENING_FRACTIONS = (0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0)
 #: Approach-angle offsets tried, in multiples of ``angle_step_deg``, in order of preference.
 OFFSET_STEPS = (0.0, 1.0, -1.0, 2.0, -2.0)
-#: Obstacle loops inside the per-variant body are unrolled this far (bounded compile time).
-_VARIANT_UNROLL = 4
+#: Obstacle loops inside the per-variant body are unrolled this far (bounded compile time), by
+#: layout: trusses on the minor axis (few points each) / on the major axis (many points each).
+_VARIANT_UNROLL = {0: 16, 1: 4}
+#: Clearance of at most this many points per truss runs with the trusses on the minor axis.
+SMALL_X = 16
 #: Number of gripper variants (opening, offset) scored at every candidate position.
 N_VARIANTS = len(OPENING_FRACTIONS) * len(OFFSET_STEPS)
 
 
-def gripper_vector(g: GripperParams) -> np.ndarray:
-    """The gripper as an ``(11,)`` float32 vector (mm, deg) so that changing it does not
-    recompile: finger width, thickness, opening, space L, stem margin, tomato margin, finger
-    depth, stem width, position error, angle step (deg), max penetration."""
-    return np.array([g.finger_width_mm, g.finger_thickness_mm, g.opening_mm, g.space_mm,
-                     g.stem_margin_mm, g.tomato_margin_mm, g.finger_depth_mm, g.stem_width_mm,
-                     g.position_error_mm, g.angle_step_deg, g.max_penetration_mm], np.float32)
-
-
-def variant_table(gripper: jax.Array) -> tuple[jax.Array, jax.Array]:
+def variant_table(gripper: GripperParams, dtype) -> tuple[jax.Array, jax.Array]:
     """Openings ``(NO,)`` mm (widest first) and approach-angle offsets ``(NA,)`` rad (0 first)
-    of the gripper variants; variant ``v = k * NA + a`` is opening k with offset a."""
-    g = jnp.asarray(gripper)
-    if g.shape[0] < 11:   # a 7-vector of an older caller: the single stem-aligned variant
-        g = jnp.concatenate([g, jnp.stack([g[2], 0.0 * g[2], 0.0 * g[2], 0.0 * g[2]])])
-    o_min = jnp.minimum(g[2], g[7] + 2.0 * g[8])
-    openings = g[2] - jnp.asarray(OPENING_FRACTIONS, g.dtype) * (g[2] - o_min)
-    offsets = jnp.deg2rad(g[9]) * jnp.asarray(OFFSET_STEPS, g.dtype)
+    of the gripper variants, in ``dtype``; variant ``v = k * NA + a`` is opening k with offset a."""
+    g = gripper
+    o_min = jnp.minimum(g.opening_mm, g.stem_width_mm + 2.0 * g.position_error_mm)
+    openings = g.opening_mm - jnp.asarray(OPENING_FRACTIONS, dtype) * (g.opening_mm - o_min)
+    offsets = jnp.deg2rad(g.angle_step_deg) * jnp.asarray(OFFSET_STEPS, dtype)
     return openings, offsets
 
 
@@ -168,22 +160,33 @@ def distance_to(p: jax.Array, q: jax.Array) -> jax.Array:
     return jnp.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
 
 
-def _fold(step, init, xs, unroll_max: int = 64, unroll: int = 16):
-    """``acc = step(acc, (x[:, k:k+1] for x in xs))`` for k over the second axis of the ``(B, M)``
-    arrays ``xs``: unrolled in Python when M <= ``unroll_max`` (fastest), else a ``lax.scan``
-    unrolled ``unroll`` steps at a time (bounded compile time for large padded counts)."""
-    m = xs[0].shape[1]
+def _fold(step, init, xs, axis: int = 1, unroll_max: int = 64, unroll: int = 16):
+    """``acc = step(acc, (x[:, k:k+1] for x in xs))`` for k over axis 1 of the ``(B, M)`` arrays
+    ``xs`` (``axis=0``: ``x[k:k+1]`` over the rows of ``(M, B)`` arrays): unrolled in Python when
+    M <= ``unroll_max`` (fastest), else a ``lax.scan`` unrolled ``unroll`` steps at a time
+    (bounded compile time for large padded counts)."""
+    m = xs[0].shape[axis]
     if m <= unroll_max:
         acc = init
         for k in range(m):
-            acc = step(acc, tuple(x[:, k:k + 1] for x in xs))
+            acc = step(acc, tuple(x[k:k + 1] if axis == 0 else x[:, k:k + 1] for x in xs))
         return acc
-    major = tuple(jnp.moveaxis(x, 1, 0)[..., None] for x in xs)     # (M, B, 1)
+    major = tuple(x[:, None, :] if axis == 0 else jnp.moveaxis(x, 1, 0)[..., None] for x in xs)
     acc, _ = jax.lax.scan(lambda a, x: (step(a, x), None), init, major, unroll=unroll)
     return acc
 
 
-def candidate_positions(batch: TrussBatch, gripper: jax.Array
+def materialize(*arrays: jax.Array) -> tuple[jax.Array, ...]:
+    """The arrays, computed once before their consumers use them. XLA's CPU fusion otherwise
+    copies a cheap-looking producer (the candidate positions' select chain over the windows)
+    into every consumer, gathers included, and recomputes it there (several times the time of
+    the first pass); a ``lax.cond`` is a fusion boundary. Both branches return the same values."""
+    first = jnp.ravel(arrays[0])[0]
+    return tuple(jax.lax.cond(first == first, lambda a: list(a), lambda a: [jnp.copy(x) for x in a],
+                              list(arrays)))
+
+
+def candidate_positions(batch: TrussBatch, gripper: GripperParams
                         ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """Candidate arc lengths along the peduncle, ``candidate_spacing_mm`` apart, in the *space
     windows* ``[s_j + L, s_{j+1} - L]`` between consecutive junctions, centred in each window so
@@ -192,7 +195,7 @@ def candidate_positions(batch: TrussBatch, gripper: jax.Array
 
     Args:
         batch: B trusses; ``junction_s`` sorted with ``junction_mask`` a prefix (as packed).
-        gripper: ``(7,)`` mm.
+        gripper: the gripper (mm).
 
     Returns:
         ``s (B, C)`` px, ``valid (B, C)`` (a real candidate; padding sits at the first junction),
@@ -200,11 +203,11 @@ def candidate_positions(batch: TrussBatch, gripper: jax.Array
         candidates the windows hold; more than C means the last ones were not sampled).
     """
     dt = batch.centers.dtype
-    g = jnp.asarray(gripper, dt)
+    g = gripper
     jm, js = batch.junction_mask, batch.junction_s
     has_pair = (jnp.sum(jm, axis=1) >= 2) & batch.peduncle_valid
     step = (batch.candidate_spacing_mm * batch.px_per_mm)[:, None]
-    space = (g[3] * batch.px_per_mm)[:, None]
+    space = (g.space_mm * batch.px_per_mm)[:, None]
     lo = js[:, :-1] + space                                            # (B, J-1) window starts
     hi = js[:, 1:] - space
     ok = jm[:, :-1] & jm[:, 1:] & has_pair[:, None]
@@ -221,14 +224,15 @@ def candidate_positions(batch: TrussBatch, gripper: jax.Array
         s = jnp.where(inside, first[:, j:j + 1] + (c - start[:, j:j + 1]) * step, s)
     needed = end[:, -1] if lo.shape[1] else jnp.zeros(js.shape[0], dt)
     valid = c < needed[:, None]
+    s, valid = materialize(s, valid) if s.size else (s, valid)
     return s, valid, has_pair, needed.astype(jnp.int32)
 
 
-def stem_tangent(batch: TrussBatch, gripper: jax.Array, s: jax.Array) -> tuple[jax.Array, jax.Array]:
+def stem_tangent(batch: TrussBatch, gripper: GripperParams, s: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Unit stem tangent ``(tx, ty)``, each ``(B, X)``, at arc lengths ``s (B, X)`` px: the chord
     of the peduncle over the finger width (the gripper aligns with it)."""
-    g = jnp.asarray(gripper, batch.centers.dtype)
-    half_w = 0.5 * g[0] * batch.px_per_mm[:, None]
+    g = gripper
+    half_w = 0.5 * g.finger_width_mm * batch.px_per_mm[:, None]
     step = batch.peduncle_step
     length = step * (batch.peduncle.shape[1] - 1)
     ahead = interp_polyline(batch.peduncle, step, jnp.minimum(s + half_w, length[:, None]))
@@ -241,11 +245,11 @@ def stem_tangent(batch: TrussBatch, gripper: jax.Array, s: jax.Array) -> tuple[j
     return tx, ty
 
 
-def caging_and_space(batch: TrussBatch, gripper: jax.Array, s: jax.Array) -> tuple[jax.Array, jax.Array]:
+def caging_and_space(batch: TrussBatch, gripper: GripperParams, s: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Conditions (a) caging (a junction strictly before and after) and (b) space (at least L
     from every junction) at arc lengths ``s (B, X)`` px; two ``(B, X)`` bool arrays."""
-    g = jnp.asarray(gripper, batch.centers.dtype)
-    space = g[3] * batch.px_per_mm[:, None]
+    g = gripper
+    space = g.space_mm * batch.px_per_mm[:, None]
     jm, js = batch.junction_mask, batch.junction_s                   # (B, J)
     has_pair = (jnp.sum(jm, axis=1) >= 2) & batch.peduncle_valid
 
@@ -264,7 +268,7 @@ def caging_and_space(batch: TrussBatch, gripper: jax.Array, s: jax.Array) -> tup
     return before & after & has_pair[:, None], (gap >= space) & has_pair[:, None]
 
 
-def stem_geometry(batch: TrussBatch, gripper: jax.Array, s: jax.Array) -> dict[str, jax.Array]:
+def stem_geometry(batch: TrussBatch, gripper: GripperParams, s: jax.Array) -> dict[str, jax.Array]:
     """Grasp geometry and conditions (a), (b) at arc lengths ``s (B, C)`` px: everything but the
     clearance, which costs most.
 
@@ -288,21 +292,27 @@ def _to_frame(x, y, px, py, tax, tay):
     return ex * tax + ey * tay, ey * tax - ex * tay
 
 
-def _tomato_columns(batch: TrussBatch, reach: jax.Array) -> tuple[jax.Array, ...]:
-    """``(x, y, effective radius, mask)``, each ``(B, N)``: what the tomato folds step over."""
-    return batch.centers[..., 0], batch.centers[..., 1], reach, batch.tomato_mask
+def _tomato_lanes(batch: TrussBatch, reach: jax.Array, axis: int) -> tuple[jax.Array, ...]:
+    """``(x, y, effective radius, mask)``, each ``(B, N)`` (``axis=0``: ``(N, B)``): what the
+    tomato folds step over; ``reach`` is ``(B, N)``."""
+    cols = batch.centers[..., 0], batch.centers[..., 1], reach, batch.tomato_mask
+    return tuple(c.T for c in cols) if axis == 0 else cols
 
 
-def _segment_columns(batch: TrussBatch) -> tuple[jax.Array, ...]:
-    """``(x0, y0, x1, y1, mask)``, each ``(B, S)``: what the stem-segment folds step over."""
+def _segment_lanes(batch: TrussBatch, axis: int) -> tuple[jax.Array, ...]:
+    """``(x0, y0, x1, y1, mask)``, each ``(B, S)`` (``axis=0``: ``(S, B)``): what the
+    stem-segment folds step over."""
     seg = batch.segments
-    return seg[:, :, 0, 0], seg[:, :, 0, 1], seg[:, :, 1, 0], seg[:, :, 1, 1], batch.segment_mask
+    cols = seg[:, :, 0, 0], seg[:, :, 0, 1], seg[:, :, 1, 0], seg[:, :, 1, 1], batch.segment_mask
+    return tuple(c.T for c in cols) if axis == 0 else cols
 
 
-def _blocked_openings(batch: TrussBatch, px, py, tax, tay, inner, outer, half_w, reach,
+def _blocked_openings(tomatoes, segments, axis, px, py, tax, tay, inner, outer, half_w,
                       m_stem) -> tuple[jax.Array, ...]:
     """Which openings of one approach angle are blocked, at points ``(px, py) (B, X)`` with the
-    (rotated) stem tangent ``(tax, tay)``; ``inner``, ``outer`` ``(NO,)`` lists of ``(B, 1)`` px.
+    (rotated) stem tangent ``(tax, tay)``; ``inner``, ``outer`` ``(NO,)`` lists of ``(B, 1)``
+    px; obstacles from :func:`_tomato_lanes`, :func:`_segment_lanes` (``axis=0``: everything
+    transposed, points ``(X, B)``, per-truss values ``(1, B)``).
 
     A tomato of effective radius r at local ``(u, |v|)`` blocks the finger box
     ``[-w/2, w/2] x [in, out]`` iff it lies closer than r to it: with ``du = |u| - w/2`` and
@@ -311,7 +321,7 @@ def _blocked_openings(batch: TrussBatch, px, py, tax, tay, inner, outer, half_w,
     ``[-H, H] x [-V, V]`` (H, V grown by the stem margin) iff the boxes overlap along u and
     ``V >= v*``, ``v* = max(min(v0, v1), -max(v0, v1), (|w| - H |dv|) / |du|)`` (separating axes
     v and the segment normal, ``w = u0 dv - v0 du``): ``v*`` is reduced over the segments once
-    and compared with every opening's V. Returns one ``(B, X)`` bool per opening.
+    and compared with every opening's V. Returns one ``(B, X)`` (or ``(X, B)``) bool per opening.
     """
     n_open = len(inner)
     false = jnp.zeros(px.shape, bool)
@@ -326,8 +336,7 @@ def _blocked_openings(batch: TrussBatch, px, py, tax, tay, inner, outer, half_w,
         near = m & (e2 > 0)
         return tuple(acc[k] | (near & (v > inner[k] - e) & (v < outer[k] + e)) for k in range(n_open))
 
-    tomato_hit = _fold(tomato_step, (false,) * n_open, _tomato_columns(batch, reach),
-                       unroll_max=_VARIANT_UNROLL, unroll=_VARIANT_UNROLL)
+    tomato_hit = _fold(tomato_step, (false,) * n_open, tomatoes, axis, _VARIANT_UNROLL[axis], _VARIANT_UNROLL[axis])
 
     big_h = half_w + m_stem
 
@@ -344,13 +353,14 @@ def _blocked_openings(batch: TrussBatch, px, py, tax, tay, inner, outer, half_w,
         vstar = jnp.maximum(jnp.maximum(jnp.minimum(v0, v1), -jnp.maximum(v0, v1)), normal)
         return jnp.minimum(vmin, jnp.where(m & u_overlap, vstar, jnp.inf))
 
-    vmin = _fold(segment_step, jnp.full(px.shape, jnp.inf, px.dtype), _segment_columns(batch),
-                 unroll_max=_VARIANT_UNROLL, unroll=_VARIANT_UNROLL)
+    vmin = _fold(segment_step, jnp.full(px.shape, jnp.inf, px.dtype), segments, axis, _VARIANT_UNROLL[axis],
+                 _VARIANT_UNROLL[axis])
     return tuple(tomato_hit[k] | (outer[k] + m_stem >= vmin) for k in range(n_open))
 
 
-def _penetration(batch: TrussBatch, px, py, tax, tay, inner, outer, half_w, reach, m_stem) -> jax.Array:
-    """How deep one gripper variant is obstructed at points ``(B, X)``, px (<= 0: not at all by
+def _penetration(tomatoes, segments, axis, px, py, tax, tay, inner, outer, half_w, m_stem) -> jax.Array:
+    """How deep one gripper variant is obstructed at points ``(B, X)`` (or transposed, as in
+    :func:`_blocked_openings`), px (<= 0: not at all by
     tomatoes): the deepest of the tomato discs into the finger boxes (``r - sdf``) and of the stem
     segments' ends and midpoints into the swept region grown by the stem margin."""
     dt = px.dtype
@@ -368,8 +378,7 @@ def _penetration(batch: TrussBatch, px, py, tax, tay, inner, outer, half_w, reac
         u, v = _to_frame(cx, cy, px, py, tax, tay)
         return jnp.maximum(pen, jnp.where(m, r - sdf(u, jnp.abs(v), inner, outer), -jnp.inf))
 
-    tomato_pen = _fold(tomato_step, neg, _tomato_columns(batch, reach),
-                       unroll_max=_VARIANT_UNROLL, unroll=_VARIANT_UNROLL)
+    tomato_pen = _fold(tomato_step, neg, tomatoes, axis, _VARIANT_UNROLL[axis], _VARIANT_UNROLL[axis])
     zero = jnp.zeros((), dt)
 
     def segment_step(pen, x):
@@ -381,12 +390,11 @@ def _penetration(batch: TrussBatch, px, py, tax, tay, inner, outer, half_w, reac
             sdf(0.5 * (u0 + u1), jnp.abs(0.5 * (v0 + v1)), zero, outer))
         return jnp.maximum(pen, jnp.where(m, depth, -jnp.inf))
 
-    seg_pen = _fold(segment_step, neg, _segment_columns(batch),
-                    unroll_max=_VARIANT_UNROLL, unroll=_VARIANT_UNROLL)
+    seg_pen = _fold(segment_step, neg, segments, axis, _VARIANT_UNROLL[axis], _VARIANT_UNROLL[axis])
     return jnp.maximum(tomato_pen, seg_pen)
 
 
-def clearance(batch: TrussBatch, gripper: jax.Array, p: jax.Array, tx: jax.Array, ty: jax.Array,
+def clearance(batch: TrussBatch, gripper: GripperParams, p: jax.Array, tx: jax.Array, ty: jax.Array,
               with_penetration: bool = True) -> dict[str, jax.Array]:
     """Condition (c) for every gripper variant at grasp points ``p (B, X, 2)`` px with unit stem
     tangents ``tx, ty (B, X)`` (any X: all candidates, or a few chosen ones).
@@ -402,17 +410,24 @@ def clearance(batch: TrussBatch, gripper: jax.Array, p: jax.Array, tx: jax.Array
     stem-aligned closing direction ``stem_angle``.
     """
     dt = batch.centers.dtype
-    g = jnp.asarray(gripper, dt)
-    ppm = batch.px_per_mm[:, None]                                   # (B, 1)
-    half_w = 0.5 * g[0] * ppm
-    m_stem, m_tom = g[4] * ppm, g[5] * ppm
+    g = gripper
     nx, ny = -ty, tx                                                  # closing direction
-    openings, offsets = variant_table(g)
+    ppm_col = batch.px_per_mm[:, None]                               # (B, 1)
+    reach = effective_tomato_radius(batch.radii, g.finger_depth_mm * ppm_col, jnp) + g.tomato_margin_mm * ppm_col   # (B, N)
+    # A few chosen points (X <= SMALL_X): the obstacle passes run on transposed (X, B) planes,
+    # the trusses on the minor axis where the CPU vectorises; many points: on (B, X).
+    axis = 0 if p.shape[1] <= SMALL_X else 1
+    tomatoes, segments = _tomato_lanes(batch, reach, axis), _segment_lanes(batch, axis)
+    ppm = batch.px_per_mm[None, :] if axis == 0 else ppm_col       # (1, B) or (B, 1)
+    half_w = 0.5 * g.finger_width_mm * ppm
+    m_stem = g.stem_margin_mm * ppm
+    openings, offsets = variant_table(g, dt)
     n_open, n_off = len(OPENING_FRACTIONS), len(OFFSET_STEPS)
     inner = [0.5 * openings[k] * ppm for k in range(n_open)]
-    outer = [i + g[1] * ppm for i in inner]
+    outer = [i + g.finger_thickness_mm * ppm for i in inner]
     px, py = p[..., 0], p[..., 1]
-    reach = effective_tomato_radius(batch.radii, g[6] * ppm, jnp) + m_tom          # (B, N)
+    if axis == 0:
+        px, py, tx, ty = px.T, py.T, tx.T, ty.T                       # (X, B)
 
     # One approach angle at a time (lax.map: one small compiled body, fused loops inside); the
     # finger pair is a box and its mirror in the stem frame rotated by the offset.
@@ -422,8 +437,8 @@ def clearance(batch: TrussBatch, gripper: jax.Array, p: jax.Array, tx: jax.Array
 
     def angle_blocked(off):
         tax, tay = rotated(off)
-        return jnp.stack(_blocked_openings(batch, px, py, tax, tay, inner, outer, half_w, reach,
-                                           m_stem))                      # (NO, B, X)
+        return jnp.stack(_blocked_openings(tomatoes, segments, axis, px, py, tax, tay, inner, outer,
+                                           half_w, m_stem))              # (NO, B, X)
 
     blocked = jax.lax.map(angle_blocked, offsets)                      # (NA, NO, B, X)
     variant_clear = ~jnp.swapaxes(blocked, 0, 1).reshape((n_open * n_off,) + px.shape)  # (V, B, X)
@@ -437,7 +452,8 @@ def clearance(batch: TrussBatch, gripper: jax.Array, p: jax.Array, tx: jax.Array
             opening, off = ov
             tax, tay = rotated(off)
             i = 0.5 * opening * ppm
-            return _penetration(batch, px, py, tax, tay, i, i + g[1] * ppm, half_w, reach, m_stem)
+            return _penetration(tomatoes, segments, axis, px, py, tax, tay, i, i + g.finger_thickness_mm * ppm, half_w,
+                                m_stem)
 
         variant_pen = jnp.maximum(jax.lax.map(variant_pen, (var_open, var_off)), 0.0) / ppm
         best = jnp.where(any_clear, first_clear, jnp.argmin(variant_pen, axis=0)).astype(jnp.int32)
@@ -446,6 +462,8 @@ def clearance(batch: TrussBatch, gripper: jax.Array, p: jax.Array, tx: jax.Array
     else:
         best = jnp.where(any_clear, first_clear, 0).astype(jnp.int32)
         penetration = jnp.where(any_clear, 0.0, jnp.inf).astype(dt)
+    if axis == 0:
+        any_clear, best, penetration = any_clear.T, best.T, penetration.T     # back to (B, X)
     k_open, a_off = best // n_off, best % n_off
     offset = offsets[a_off]
     stem_angle = jnp.arctan2(ny, nx)
@@ -454,7 +472,7 @@ def clearance(batch: TrussBatch, gripper: jax.Array, p: jax.Array, tx: jax.Array
             "angle": wrap_half_pi(stem_angle + offset), "stem_angle": wrap_half_pi(stem_angle)}
 
 
-def evaluate_positions(batch: TrussBatch, gripper: jax.Array, s: jax.Array) -> dict[str, jax.Array]:
+def evaluate_positions(batch: TrussBatch, gripper: GripperParams, s: jax.Array) -> dict[str, jax.Array]:
     """Grasp geometry and conditions (a), (b), (c) at arc lengths ``s (B, C)`` px.
 
     Returns a dict of ``(B, C)`` arrays: ``xy (B, C, 2)`` px, ``tangent (B, C, 2)``, ``angle``
@@ -467,10 +485,9 @@ def evaluate_positions(batch: TrussBatch, gripper: jax.Array, s: jax.Array) -> d
     return {**e, **c, "tangent": jnp.stack([e["tx"], e["ty"]], -1)}
 
 
-def penetration_cap(gripper: jax.Array) -> jax.Array:
-    """``max_penetration_mm`` of a gripper vector (0, the strict rule, for an older 7-vector)."""
-    g = jnp.asarray(gripper)
-    return g[10] if g.shape[0] > 10 else jnp.zeros((), g.dtype)
+def penetration_cap(gripper: GripperParams) -> jax.Array:
+    """``max_penetration_mm`` of the gripper as an array (0: only clear grasps)."""
+    return jnp.asarray(gripper.max_penetration_mm)
 
 
 def least_obstructed(usable: jax.Array, clear: jax.Array, penetration: jax.Array, cap: jax.Array
@@ -491,17 +508,17 @@ def reason_code(batch: TrussBatch, has_tomatoes: jax.Array, has_pair: jax.Array,
                       [1, 2, 3, 4, 5], 0).astype(jnp.int32)
 
 
-def score_candidates(batch: TrussBatch, gripper: jax.Array) -> GraspBatch:
+def score_candidates(batch: TrussBatch, gripper: GripperParams) -> GraspBatch:
     """Score the candidates of every truss and pick the winners (pure; jit it or use
     :data:`plan_batch_jit`).
 
     Args:
         batch: B trusses, px.
-        gripper: ``(7,)`` mm, from :func:`gripper_vector`.
+        gripper: the gripper (mm; a pytree: new values do not recompile).
     """
     s, valid, has_pair, needed = candidate_positions(batch, gripper)
     e = evaluate_positions(batch, gripper, s)
-    cap = penetration_cap(jnp.asarray(gripper, batch.centers.dtype))
+    cap = penetration_cap(gripper)
     caged, spaced, clear, dist = (e["caged"] & valid, e["spaced"] & valid, e["clear"] & valid,
                                   e["distance"])
     usable = caged & spaced & e["has_tomatoes"][:, None]

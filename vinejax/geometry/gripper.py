@@ -15,10 +15,12 @@ where the ball is higher than the fingertip, d < sqrt(D (2R - D)) (D = depth, R 
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import jax
 import numpy as np
 
 from vinejax.errors import InputError
@@ -35,7 +37,8 @@ _FIELDS = ("finger_width_mm", "finger_thickness_mm", "opening_mm", "space_mm",
 
 @dataclass(frozen=True)
 class GripperParams:
-    """Finger footprint and grasp-spacing parameters, all in millimetres.
+    """Finger footprint and grasp-spacing parameters, all in millimetres (a JAX pytree of 11
+    scalars: pass it to compiled functions as it is; numbers are validated on construction).
 
     Attributes:
         finger_width_mm: finger extent along the stem (the paper's w).
@@ -70,9 +73,11 @@ class GripperParams:
     max_penetration_mm: float = 1000.0
 
     def __post_init__(self) -> None:
+        if not all(isinstance(getattr(self, n), numbers.Real) for n in _FIELDS):
+            return   # a copy JAX rebuilds with traced or array leaves inside a compiled function
         for name in _FIELDS:
             v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v):
+            if not math.isfinite(v):
                 raise InputError(f"gripper: {name} must be a finite number, got {v!r}")
         for name in ("finger_width_mm", "finger_thickness_mm", "opening_mm", "space_mm",
                      "finger_depth_mm"):
@@ -117,6 +122,11 @@ class GripperParams:
     def to_json(self) -> dict[str, float]:
         return {k: float(v) for k, v in asdict(self).items()}
 
+
+
+# A pytree: compiled functions read ``g.finger_width_mm`` etc. as traced scalars, so a gripper
+# with other values runs the same executable.
+jax.tree_util.register_dataclass(GripperParams, data_fields=list(_FIELDS), meta_fields=[])
 
 
 def effective_tomato_radius(radius: Any, depth: Any, xp: Any = np) -> Any:

@@ -11,7 +11,7 @@ import numpy as np
 
 from vinejax.features import Grasp2D, TrussFeatures
 from vinejax.geometry.batch import CANDIDATE_BUCKETS, TrussBatch, bucket, pack_features
-from vinejax.geometry.candidates import REASONS, GraspBatch, gripper_vector, plan_batch_jit
+from vinejax.geometry.candidates import REASONS, GraspBatch, plan_batch_jit
 from vinejax.geometry.gripper import GripperParams
 from vinejax.geometry.lift import wrap_half_pi
 from vinejax.geometry.winners import GraspWinners
@@ -33,11 +33,11 @@ def plan_batch(batch: TrussBatch, gripper: GripperParams | None = None) -> Grasp
         :class:`~vinejax.geometry.candidates.GraspBatch` (px, rad), winners and candidates.
     """
     g = gripper or GripperParams.default()
-    result = plan_batch_jit(batch, gripper_vector(g))
+    result = plan_batch_jit(batch, g)
     need = int(np.max(np.asarray(result.needed))) if batch.size else 0
     if need > batch.n_candidates:   # packed for a larger L: sample every window, not a prefix
         batch = dataclasses.replace(batch, n_candidates=bucket(need, CANDIDATE_BUCKETS))
-        result = plan_batch_jit(batch, gripper_vector(g))
+        result = plan_batch_jit(batch, g)
     return result
 
 
@@ -52,12 +52,12 @@ def _winner_grasp(result: Any, i: int, px_per_mm: float, extra: dict[str, Any]) 
     extra["com_distance_mm"] = float(result.distance[i]) / px_per_mm
     extra["clear"] = clear
     extra["penetration_mm"] = float(result.penetration[i])
-    extra["opening_mm"] = float(result.opening[i])
     extra["angle_offset_deg"] = math.degrees(float(result.offset[i]))
     if not clear:
         extra["note"] = ("no clear candidate: the least-obstructed grasp satisfying caging (a) "
                          "and space (b); the fingers penetrate tomatoes/pedicels by penetration_mm")
-    return Grasp2D(True, np.asarray(result.xy[i], np.float64), wrap_half_pi(float(result.angle[i])), "", extra)
+    return Grasp2D(True, np.asarray(result.xy[i], np.float64), wrap_half_pi(float(result.angle[i])), "", extra,
+                   opening_mm=float(result.opening[i]))
 
 
 def grasp_from_batch(result: GraspBatch, i: int, px_per_mm: float) -> Grasp2D:
@@ -99,7 +99,7 @@ def plan_grasp(features: TrussFeatures, gripper: GripperParams | None = None) ->
         ``no_space`` (no place L from the junctions) or ``no_clear_candidate`` (fingers blocked
         beyond ``gripper.max_penetration_mm``). ``extra["clear"]`` says whether the grasp satisfies
         the clearance rule (c); when False it is the least-obstructed grasp satisfying (a) and (b),
-        with ``extra["penetration_mm"]``; ``extra["opening_mm"]`` and ``extra["angle_offset_deg"]``
+        with ``extra["penetration_mm"]``; ``opening_mm`` and ``extra["angle_offset_deg"]``
         give the finger opening and the approach-angle offset from the stem-aligned direction.
 
     Raises:

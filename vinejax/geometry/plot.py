@@ -82,7 +82,7 @@ def draw_grasp(image_rgb: np.ndarray | None, features: TrussFeatures, grasp: Gra
             d = half * np.array([math.cos(a), math.sin(a)])
             cv2.line(img, _pt(p - d), _pt(p + d), _BLACK, 1, cv2.LINE_AA)
     if grasp is not None and grasp.found:
-        opening = grasp.extra.get("opening_mm")
+        opening = grasp.opening_mm
         if isinstance(opening, (int, float)) and 0 < opening <= g.opening_mm:
             g = g.with_(opening_mm=float(opening))      # the variant the planner chose
         xy = np.asarray(grasp.xy, float)

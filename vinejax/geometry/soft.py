@@ -23,7 +23,7 @@ import numpy as np
 import optax
 
 from vinejax.geometry.batch import TrussBatch
-from vinejax.geometry.candidates import gripper_vector, wrap_half_pi
+from vinejax.geometry.candidates import wrap_half_pi
 from vinejax.geometry.com import center_of_mass
 from vinejax.geometry.gripper import GripperParams, effective_tomato_radius
 
@@ -66,16 +66,16 @@ def _box_distance(u: jax.Array, v: jax.Array, hw, a, b, eps) -> jax.Array:
     return jnp.sqrt(dx * dx + dy * dy + eps * eps) - eps
 
 
-def soft_margins(s: jax.Array, truss: TrussBatch, gripper: jax.Array, smooth_mm: float = 0.05
+def soft_margins(s: jax.Array, truss: TrussBatch, gripper: GripperParams, smooth_mm: float = 0.05
                  ) -> dict[str, jax.Array]:
     """Constraint margins (mm, > 0 satisfied; masked entries are +large) and the CoM distance
     (mm) of a grasp at arc length ``s`` (px, scalar) on one truss."""
-    g = jnp.asarray(gripper, truss.centers.dtype)
+    g = gripper
     ppm = truss.px_per_mm
     eps = smooth_mm * ppm
     big = 1e3
-    half_w, inner = 0.5 * g[0] * ppm, 0.5 * g[2] * ppm
-    outer = inner + g[1] * ppm
+    half_w, inner = 0.5 * g.finger_width_mm * ppm, 0.5 * g.opening_mm * ppm
+    outer = inner + g.finger_thickness_mm * ppm
     length = truss.peduncle_step * (truss.peduncle.shape[0] - 1)
     p = _point(truss.peduncle, truss.peduncle_step, s)
     chord = (_point(truss.peduncle, truss.peduncle_step, jnp.minimum(s + half_w, length))
@@ -85,14 +85,14 @@ def soft_margins(s: jax.Array, truss: TrussBatch, gripper: jax.Array, smooth_mm:
 
     jm, js = truss.junction_mask, truss.junction_s
     gap = jnp.sqrt((s - js) ** 2 + eps * eps)
-    space = jnp.where(jm, (gap - g[3] * ppm) / ppm, big)
+    space = jnp.where(jm, (gap - g.space_mm * ppm) / ppm, big)
     first = jnp.min(jnp.where(jm, js, jnp.inf))
     last = jnp.max(jnp.where(jm, js, -jnp.inf))
     cage = jnp.stack([(s - first) / ppm, (last - s) / ppm])
 
     rel = truss.centers - p
     u, v = rel @ tangent, jnp.abs(rel @ normal)
-    reach = effective_tomato_radius(truss.radii, g[6] * ppm, jnp) + g[5] * ppm
+    reach = effective_tomato_radius(truss.radii, g.finger_depth_mm * ppm, jnp) + g.tomato_margin_mm * ppm
     tomato = jnp.where(truss.tomato_mask,
                        (_box_distance(u, v, half_w, inner, outer, eps) - reach) / ppm, big)
 
@@ -100,7 +100,7 @@ def soft_margins(s: jax.Array, truss: TrussBatch, gripper: jax.Array, smooth_mm:
     pts = truss.segments[:, None, 0] * (1 - w[:, None]) + truss.segments[:, None, 1] * w[:, None]
     rel = pts - p                                                     # (S, M, 2)
     u, v = rel @ tangent, jnp.abs(rel @ normal)
-    seg = (_box_distance(u, v, half_w, inner, outer, eps) - g[4] * ppm) / ppm
+    seg = (_box_distance(u, v, half_w, inner, outer, eps) - g.stem_margin_mm * ppm) / ppm
     seg = jnp.where(truss.segment_mask[:, None], seg, big).reshape(-1)
 
     com, _ = center_of_mass(truss.centers, truss.radii, truss.tomato_mask)
@@ -109,7 +109,7 @@ def soft_margins(s: jax.Array, truss: TrussBatch, gripper: jax.Array, smooth_mm:
             "xy": p, "angle": wrap_half_pi(jnp.arctan2(normal[1], normal[0]))}
 
 
-def soft_cost(s: jax.Array, truss: TrussBatch, gripper: jax.Array,
+def soft_cost(s: jax.Array, truss: TrussBatch, gripper: GripperParams,
               params: SoftParams = SoftParams()) -> jax.Array:
     """Smooth cost (mm) of a grasp at arc length ``s`` px on one truss; differentiable in ``s``
     and in every array of ``truss`` (centres, radii, peduncle, junctions, segments)."""
@@ -119,7 +119,7 @@ def soft_cost(s: jax.Array, truss: TrussBatch, gripper: jax.Array,
     return m["com_mm"] + params.weight * pen
 
 
-def soft_score(truss: TrussBatch, gripper: jax.Array, params: SoftParams = SoftParams()) -> jax.Array:
+def soft_score(truss: TrussBatch, gripper: GripperParams, params: SoftParams = SoftParams()) -> jax.Array:
     """Soft-min (temperature τ, mm) of :func:`soft_cost` over the truss's candidates: a smooth
     stand-in for the hard winner's distance to the centre of mass, differentiable in the features."""
     jm, js = truss.junction_mask, truss.junction_s
@@ -131,7 +131,7 @@ def soft_score(truss: TrussBatch, gripper: jax.Array, params: SoftParams = SoftP
     return -tau * jax.nn.logsumexp(-costs / tau) + tau * jnp.log(costs.shape[0])
 
 
-def refine_grasp(truss: TrussBatch, gripper: jax.Array, s0: jax.Array, *, steps: int = 100,
+def refine_grasp(truss: TrussBatch, gripper: GripperParams, s0: jax.Array, *, steps: int = 100,
                  learning_rate_mm: float = 0.3, params: SoftParams = SoftParams()
                  ) -> tuple[jax.Array, jax.Array]:
     """Move a grasp along the stem by Adam steps on :func:`soft_cost`, kept between the first and
@@ -154,7 +154,7 @@ def refine_grasp(truss: TrussBatch, gripper: jax.Array, s0: jax.Array, *, steps:
     return s, hist
 
 
-def sensitivity(truss: TrussBatch, gripper: jax.Array, s_star: jax.Array,
+def sensitivity(truss: TrussBatch, gripper: GripperParams, s_star: jax.Array,
                 params: SoftParams = SoftParams()) -> dict[str, jax.Array]:
     """How far the refined grasp moves per mm of error in each tomato centre and radius.
 
@@ -196,7 +196,7 @@ def refine_and_report(batch: TrussBatch, i: int, s0: float, gripper: GripperPara
                       *, steps: int = 100, params: SoftParams = SoftParams()) -> dict[str, Any]:
     """Refine truss ``i``'s grasp from ``s0`` (px) and report it (NumPy, mm): refined xy/angle,
     how far it moved, cost before/after, and the sensitivity norms per tomato."""
-    g = jnp.asarray(gripper_vector(gripper or GripperParams.default()))
+    g = gripper or GripperParams.default()
     t = truss_at(batch, i)
     s, hist = _refine_jit(t, g, jnp.asarray(s0, t.centers.dtype), steps, params)
     sens = _sens_jit(t, g, s, params)
@@ -225,11 +225,11 @@ _margins_cost_jit = jax.jit(
     static_argnums=(3,))
 
 
-def _refine_batch(batch: TrussBatch, gripper: jax.Array, s0: jax.Array, steps: int,
+def _refine_batch(batch: TrussBatch, gripper: GripperParams, s0: jax.Array, steps: int,
                   params: SoftParams) -> tuple[jax.Array, jax.Array]:
     return jax.vmap(lambda t, s: refine_grasp(t, gripper, s, steps=steps, params=params))(batch, s0)
 
 
-#: ``refine_batch(batch, gripper (7,), s0 (B,), steps, params) -> (s (B,), cost history (B, steps))``:
+#: ``refine_batch(batch, gripper, s0 (B,), steps, params) -> (s (B,), cost history (B, steps))``:
 #: :func:`refine_grasp` over a whole batch, compiled.
 refine_batch = jax.jit(_refine_batch, static_argnums=(3, 4))

@@ -36,7 +36,8 @@ import numpy as np
 from vinejax.errors import InputError
 from vinejax.geometry.batch import CANDIDATE_BUCKETS, TrussBatch, bucket
 from vinejax.geometry.candidates import (caging_and_space, candidate_positions, clearance, distance_to,
-                                         gripper_vector, interp_polyline, least_obstructed,
+                                         materialize,
+                                         interp_polyline, least_obstructed,
                                          penetration_cap, plan_batch_jit, reason_code, stem_tangent)
 from vinejax.geometry.com import center_of_mass
 from vinejax.geometry.gripper import GripperParams
@@ -92,19 +93,13 @@ WINNER_FIELDS = tuple(f for f in GraspWinners.__dataclass_fields__ if f != "reso
 
 def nearest_first(key: jax.Array, n: int) -> jax.Array:
     """Indices ``(B, n)`` of the ``n`` smallest entries of ``key (B, C)`` in increasing order,
-    ties by lower index (``n`` rounds of ``argmin``: cheaper than a sort for small ``n``, and the
-    same tie-break as the full scorer's ``argmin``). Entries past the finite ones are arbitrary
-    indices whose key is ``inf``."""
-    cols = jnp.arange(key.shape[1])[None, :]
-    out = []
-    for _ in range(n):
-        i = jnp.argmin(key, axis=1)
-        out.append(i)
-        key = jnp.where(cols == i[:, None], jnp.inf, key)
-    return jnp.stack(out, axis=1).astype(jnp.int32)
+    ties by lower index (the same tie-break as the full scorer's ``argmin``; ``lax.top_k`` keeps
+    equal entries in index order, and is several times faster on CPU than ``n`` rounds of
+    ``argmin``). Entries past the finite ones are indices whose key is ``inf``."""
+    return jax.lax.top_k(-key, n)[1].astype(jnp.int32)
 
 
-def score_winners(batch: TrussBatch, gripper: jax.Array, n_nearest: int = SCHEDULE[0],
+def score_winners(batch: TrussBatch, gripper: GripperParams, n_nearest: int = SCHEDULE[0],
                   with_penetration: bool = False) -> GraspWinners:
     """Winners by nearest-first clearance (pure; jit it or use :data:`score_winners_jit`).
     Unresolved trusses (``resolved`` False) carry no winner yet: :func:`plan_winners` scores
@@ -112,23 +107,23 @@ def score_winners(batch: TrussBatch, gripper: jax.Array, n_nearest: int = SCHEDU
 
     Args:
         batch: B trusses, px.
-        gripper: ``(11,)`` mm/deg, from :func:`~vinejax.geometry.candidates.gripper_vector`.
+        gripper: the gripper (mm, deg; a pytree: new values do not recompile).
         n_nearest: static, usable candidates scored for clearance per truss.
         with_penetration: static; also grade blocked candidates (a pass per gripper variant), so
             that a truss with no clear candidate and at most ``n_nearest`` candidates gets its
             least-obstructed fallback here rather than from the full scorer.
     """
     s, valid, has_pair, needed = candidate_positions(batch, gripper)
-    g = jnp.asarray(gripper, batch.centers.dtype)
+    g = gripper
     cap = penetration_cap(g)
     p = interp_polyline(batch.peduncle, batch.peduncle_step, s)                 # (B, C, 2)
     com, has_tomatoes = center_of_mass(batch.centers, batch.radii, batch.tomato_mask)
-    dist = distance_to(p, com[:, None, :])
+    p, dist = materialize(p, distance_to(p, com[:, None, :]))
     # Order the candidates in the space windows (valid) by distance; (a) and (b) hold there by
     # construction and are checked on the chosen ones only: the first clear *usable* one in this
     # order is the winner as long as every valid candidate before it was scored.
     n = min(n_nearest, s.shape[1])
-    order = nearest_first(jnp.where(valid & has_tomatoes[:, None], dist, jnp.inf), n)   # (B, n)
+    order, = materialize(nearest_first(jnp.where(valid & has_tomatoes[:, None], dist, jnp.inf), n))  # (B, n)
     take = lambda a: jnp.take_along_axis(a, order, axis=1)                   # noqa: E731
     s_n, dist_n = take(s), take(dist)
     caged, spaced = caging_and_space(batch, g, s_n)
@@ -183,7 +178,7 @@ def _padded_chunks(n: int, sizes: tuple[int, ...]) -> list[tuple[int, int, int]]
 CHUNK_QUANTUM = 512
 
 
-def _score_chunked(batch: TrussBatch, gv: np.ndarray, n_nearest: int) -> GraspWinners:
+def _score_chunked(batch: TrussBatch, gv: GripperParams, n_nearest: int) -> GraspWinners:
     """:data:`score_winners_jit` over equal chunks of at most CHUNK rows (a multiple of
     CHUNK_QUANTUM, the last one padded by repeating a truss), dispatched asynchronously, then
     gathered as NumPy."""
@@ -245,7 +240,7 @@ def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
     """
     if not schedule or any(int(n) < 1 for n in schedule):
         raise InputError(f"schedule must be one or more positive candidate counts, got {schedule}")
-    gv = gripper_vector(gripper or GripperParams.default())
+    gv = gripper if gripper is not None else GripperParams.default()
     host = _score_chunked(batch, gv, int(schedule[0]))
     need = int(np.max(host.needed)) if batch.size else 0
     if need > batch.n_candidates:   # packed for a larger L: sample every window, not a prefix
@@ -273,7 +268,7 @@ def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
     return GraspWinners(**merged, resolved=resolved)
 
 
-def _later_scorers(gv: np.ndarray, schedule: tuple[int, ...]) -> list:
+def _later_scorers(gv: GripperParams, schedule: tuple[int, ...]) -> list:
     """What :func:`plan_winners` runs, in order, on the trusses the first pass leaves: the later
     nearest-first passes, then the full scorer (one sub-batch in, its result out)."""
     passes = [lambda sub, n=int(n): score_winners_jit(sub, gv, n_nearest=n, with_penetration=False)
@@ -286,7 +281,7 @@ def warm_winners(batch: TrussBatch, gripper: GripperParams | None = None,
     """Compile every shape :func:`plan_winners` ``(batch, rescore_full_size=True)`` can run for
     a batch of this size and padding (each pass, the full scorer), so that a control loop
     compiles nothing later."""
-    gv = gripper_vector(gripper or GripperParams.default())
+    gv = gripper if gripper is not None else GripperParams.default()
     score_winners_jit(batch, gv, n_nearest=int(schedule[0])).found.block_until_ready()
     for score in _later_scorers(gv, schedule):
         _on_rows(batch, np.arange(batch.size), batch.n_candidates, score)
