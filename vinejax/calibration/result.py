@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +14,7 @@ from vinejax.calibration.samples import CalibrationSamples
 from vinejax.calibration.solve import CalibrationResult
 from vinejax.camera_model import DEFAULT_SETUP
 from vinejax.errors import InputError
+from vinejax.jsonio import atomic_write
 
 #: Keys of the default set-up copied into a result so it can replace ``calib/default.json``.
 _SETUP_KEYS = ("peduncle_height_m", "table_height_m")
@@ -26,8 +26,9 @@ def result_to_json(result: CalibrationResult, samples: CalibrationSamples, *, so
 
     Keys: intrinsics, T_base_cam (4×4), T_ee_marker (4×4), rms_px, residuals_px ({name: px}),
     rejected (names), std (translation_mm / rotation_deg per transform), joint_offsets_rad,
-    marker, n_samples, initial_estimate, samples (path), created (UTC ISO time), plus the
-    table/peduncle heights of the default set-up.
+    reduced_chi2, noise_scale (factor on the std), warnings (lines), mismatch_tests (one per
+    cause tried), repeats ({kept: [merged]}), marker, n_samples, initial_estimate, samples (path),
+    created (UTC ISO time), plus the table/peduncle heights of the default set-up.
     """
     out: dict[str, Any] = {
         "description": "Eye-on-base calibration by 'vinejax calibrate' (reprojection refinement against the URDF).",
@@ -39,6 +40,11 @@ def result_to_json(result: CalibrationResult, samples: CalibrationSamples, *, so
         "rejected": list(result.rejected),
         "std": result.std,
         "joint_offsets_rad": [float(v) for v in result.joint_offsets],
+        "reduced_chi2": float(result.reduced_chi2),
+        "noise_scale": float(result.noise_scale),
+        "warnings": list(result.warnings),
+        "mismatch_tests": [f.to_json() for f in result.findings],
+        "repeats": dict(result.repeats),
         "marker": samples.marker.to_json(),
         "n_samples": int(np.sum(result.inliers)),
         "initial_estimate": result.initial,
@@ -96,9 +102,8 @@ def check_writable(path: str | Path, force: bool) -> Path:
 
 def write_text_atomic(path: Path, text: str) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    with atomic_write(path) as fh:  # a unique temporary name beside the file
+        fh.write(text)
     return path
 
 

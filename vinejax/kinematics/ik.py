@@ -29,11 +29,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vinejax.checks import float_array
 from vinejax.errors import InputError
 from vinejax.kinematics import _lm, host
 from vinejax.kinematics.robot import Chain
 from vinejax.kinematics.seeds import detect_planar_arm, planar_arm_seeds
-from vinejax.checks import float_array
 
 #: Default residual weights: metres for position, and 0.1 m per rad for orientation (1 mrad ≈ 0.1 mm).
 DEFAULT_WEIGHTS = (1.0, 1.0, 1.0, 0.1, 0.1, 0.1)
@@ -67,7 +67,8 @@ def _rzyx(cy, sy, cp, sp, cr, sr) -> tuple:
 
 def tool_rotation(yaw, pitch, roll) -> np.ndarray:
     """R = Rz(yaw)·Ry(pitch)·Rx(roll), (..., 3, 3), from angles (...,) in rad (float64 NumPy)."""
-    yaw, pitch, roll = np.broadcast_arrays(*(float_array(a, n) for a, n in ((yaw, "yaw"), (pitch, "pitch"), (roll, "roll"))))
+    yaw, pitch, roll = np.broadcast_arrays(
+        *(float_array(a, n) for a, n in ((yaw, "yaw"), (pitch, "pitch"), (roll, "roll"))))
     c, s = np.cos, np.sin
     return np.stack(_rzyx(c(yaw), s(yaw), c(pitch), s(pitch), c(roll), s(roll)), axis=-1).reshape(yaw.shape + (3, 3))
 

@@ -1,6 +1,6 @@
 """The emulated PincherX 150: an arm driver connected to a servo-chain emulator on a pty.
 
-    from vinejax.drivers.sim import start_sim_arm
+    from vinejax.sim.arm import start_sim_arm
     with start_sim_arm() as (arm, emu):
         arm.home()
         emu.inject_overload(4)
@@ -10,11 +10,11 @@ Everything goes through the real dynamixel-sdk and the emulator's bytes; nothing
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Iterator
 
 from vinejax.drivers.arm import PincherArm
-from vinejax.drivers.emulator import ServoChainEmulator
+from vinejax.sim.emulator import ServoChainEmulator
 
 
 @contextmanager
