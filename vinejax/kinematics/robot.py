@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vinejax import devices as devs
 from vinejax import paths
 from vinejax.errors import InputError
 from vinejax.kinematics import _entries as E
@@ -35,6 +36,10 @@ def _result_dtype(dtype: np.dtype) -> np.dtype:
     if dtype.kind != "f":
         return np.dtype(np.float32)
     return np.dtype(jax.dtypes.canonicalize_dtype(dtype))
+
+
+#: Row counts a sharded :meth:`Chain.fk` pads its configurations to (powers of two beyond).
+FK_ROW_SIZES = (16, 256, 2048)
 
 
 def _joint_frame(spec: JointSpec, value: jax.Array | None) -> E.Frame:
@@ -149,12 +154,14 @@ class Chain:
                        for col in cols], axis=-1)
         return J
 
-    def fk(self, q) -> jax.Array | np.ndarray:
+    def fk(self, q, devices: devs.Devices = None) -> jax.Array | np.ndarray:
         """Pose of the tip, ``T_base_tip`` (..., 4, 4), for ``q`` (..., n) in rad / m.
 
         A NumPy array or list of at most :data:`host.FK_HOST_MAX_ROWS` configurations is computed on
-        the host in float64 (no JAX dispatch) and returned as NumPy in the dtype JAX would give;
-        a ``jax.Array`` (or tracer), or a larger batch, runs the compiled JAX kernel.
+        the host in float64 (no JAX dispatch) and returned as NumPy in the dtype JAX would give.
+        Otherwise, outside a trace, the configurations are split over ``devices``
+        (:func:`vinejax.devices.local_devices`; default all local devices), padded to a few
+        bucketed row counts.
         """
         if not isinstance(q, jax.Array):
             qn = np.asarray(q)
@@ -162,7 +169,13 @@ class Chain:
                     and qn.dtype.kind in "fiub" and qn.size):
                 T = host.fk_rows(self, qn.reshape(-1, self.n).astype(np.float64))
                 return T.reshape(qn.shape[:-1] + (4, 4)).astype(_result_dtype(qn.dtype), copy=False)
-        return self._fk(_as_q(q, self.n, f"chain to {self.tip}"))
+        q = _as_q(q, self.n, f"chain to {self.tip}")
+        mesh = None if isinstance(q, jax.core.Tracer) else devs.batch_mesh(devices)
+        if mesh is None or q.ndim < 2:
+            return self._fk(q)
+        rows = np.asarray(q).reshape(-1, self.n)
+        T = devs.on_rows(self._fk, (rows,), mesh, sizes=FK_ROW_SIZES)   # NumPy: reshaped on the host
+        return jnp.asarray(T.reshape(q.shape[:-1] + (4, 4)))
 
     def jacobian(self, q) -> jax.Array:
         """Geometric Jacobian of the tip (..., 6, n): rows vx, vy, vz, wx, wy, wz in the base frame,
