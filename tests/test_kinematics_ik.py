@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import jax.numpy as jnp
 from jax_compiles import assert_no_recompile, count_compiles
 
 from vinejax.errors import InputError, RobotModelError
@@ -213,7 +214,7 @@ def test_no_recompilation_for_the_same_batch_size(chain):
             solve_ik(chain, p, q[:, 1] + q[:, 2] + q[:, 3], q[:, 4], yaw=q[:, 0])
         assert k == 0 or not seen, f"solve_ik recompiled for new targets of the same shape ({len(seen)})"
     with count_compiles() as seen:
-        chain.fk(rng.uniform(size=(7, 5)))
+        chain.fk(jnp.asarray(rng.uniform(size=(7, 5)), jnp.float32))  # a jax.Array: JAX kernel
     assert len(seen) >= 1  # a new batch shape compiles FK once ...
     with assert_no_recompile("the same batch shape"):
-        chain.fk(rng.uniform(size=(7, 5)))  # ... and only once
+        chain.fk(jnp.asarray(rng.uniform(size=(7, 5)), jnp.float32))  # ... and only once

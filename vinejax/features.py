@@ -40,6 +40,8 @@ class Grasp2D:
             (the fingers close across the stem, so this is the stem direction + pi/2).
         reason: why no grasp was found (``""`` when found).
         extra: anything else a planner wants to report (score, arc-length position, ...).
+        opening_mm: finger opening the planner chose (distance between the inner faces, mm),
+            or None when it does not say (open fully). JSON key ``opening_mm``.
     """
 
     found: bool
@@ -47,6 +49,7 @@ class Grasp2D:
     angle: float = 0.0
     reason: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
+    opening_mm: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {"found": bool(self.found)}
@@ -55,6 +58,8 @@ class Grasp2D:
             out["angle"] = float(self.angle)
         else:
             out["reason"] = self.reason
+        if self.opening_mm is not None:
+            out["opening_mm"] = float(self.opening_mm)
         out.update(self.extra)
         return out
 
@@ -65,13 +70,17 @@ class Grasp2D:
         found = d.get("found", False)
         if not isinstance(found, bool):
             raise InputError(f"{where}.found: must be true or false, got {_shown(found)}")
-        extra = {k: v for k, v in d.items() if k not in ("found", "xy", "angle", "reason")}
+        extra = {k: v for k, v in d.items() if k not in ("found", "xy", "angle", "reason", "opening_mm")}
+        opening = d.get("opening_mm")
+        opening = None if opening is None else _number(opening, f"{where}.opening_mm")
         if not found:
-            return cls(False, reason=_string(d.get("reason", ""), f"{where}.reason"), extra=extra)
+            return cls(False, reason=_string(d.get("reason", ""), f"{where}.reason"), extra=extra,
+                       opening_mm=opening)
         for key in ("xy", "angle"):
             if key not in d:
                 raise InputError(f"{where}: a found grasp needs 'xy' [x, y] and 'angle' (rad); '{key}' is missing")
-        return cls(True, _arr(d["xy"], (2,), f"{where}.xy"), _number(d["angle"], f"{where}.angle"), "", extra)
+        return cls(True, _arr(d["xy"], (2,), f"{where}.xy"), _number(d["angle"], f"{where}.angle"), "", extra,
+                   opening)
 
 
 @dataclass
