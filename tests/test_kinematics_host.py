@@ -9,9 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from vinejax.kinematics import load_robot, robot_from_urdf_string, solve_ik
-from vinejax.kinematics import host
 from tests.test_kinematics_fk import GENERIC_URDF
+from vinejax.kinematics import host, load_robot, robot_from_urdf_string, solve_ik
 
 TOOL = "px150/ee_gripper_link"
 
@@ -88,7 +87,10 @@ def test_host_ik_equals_batched_ik_on_10000_targets(chain):
     while i < len(pos):
         j = min(i + sizes[k % len(sizes)], len(pos))
         r = solve_ik(chain, pos[i:j], pitch[i:j], roll[i:j], yaw=yaw[i:j])   # ≤ 16: the host path
-        q.append(r.q); ok.append(r.success); pe.append(r.pos_err_m); re.append(r.rot_err_rad)
+        q.append(r.q)
+        ok.append(r.success)
+        pe.append(r.pos_err_m)
+        re.append(r.rot_err_rad)
         i, k = j, k + 1
     q, ok, pe, re = (np.concatenate(a) for a in (q, ok, pe, re))
     assert ref.success.mean() > 0.97 and (~ref.success).sum() >= 200      # the far ones fail

@@ -65,7 +65,7 @@ class _Program:
 
 
 def _text(a: object) -> str:
-    return a.name if isinstance(a, _Sym) else repr(float(a))   # repr round-trips a float exactly
+    return a.name if isinstance(a, _Sym) else repr(float(a))  # type: ignore[arg-type]  # a float   # repr round-trips a float exactly
 
 
 class _Sym:
@@ -98,14 +98,16 @@ def _generate_fk(chain) -> Callable[..., tuple[float, ...]]:
         T, fixed = T @ E.Frame.constant(fixed), np.eye(4)
         v = E.add(E.mul(qs[spec.variable], spec.multiplier), spec.offset)
         if spec.is_prismatic:
-            T = T @ E.translation_along(spec.axis, v)
+            T = T @ E.translation_along(spec.axis, v)  # type: ignore[arg-type]  # symbols duck-type arrays
         else:
             T = T @ E.rotation_cos_sin(spec.axis, prog.emit("_cos({})", v), prog.emit("_sin({})", v))
     T = T @ E.Frame.constant(fixed)
-    outputs = [x for i in range(3) for x in (*T.R[i], T.t[i])]
+    outputs: list[object] = [x for i in range(3) for x in (*T.R[i], T.t[i])]
     namespace = {"_cos": math.cos, "_sin": math.sin}
-    exec(compile(prog.source("fk", inputs, outputs), f"<fk of {chain.tip}>", "exec"), namespace)
-    return namespace["fk"]
+    source = prog.source("fk", inputs, list(outputs))
+    exec(compile(source, f"<fk of {chain.tip}>", "exec"), namespace)
+    fk: Callable[..., tuple[float, ...]] = namespace["fk"]  # type: ignore[assignment]
+    return fk
 
 
 def fk_function(chain) -> Callable[..., tuple[float, ...]]:

@@ -366,6 +366,7 @@ def _solve_on_host(solver: _Solver, p, R, w, q_seed, qs, pos_tol, rot_tol, dt) -
     (:func:`host.solve_closed_form`); the targets no seed meets exactly go to the batched solver
     (``qs`` the seeds in ``dt``). Same result fields and dtypes as the batched path."""
     chain = solver.chain
+    assert solver.arm is not None   # the caller takes this path only for a waist + planar-arm chain
     seeds = None if q_seed is None else np.broadcast_to(np.asarray(q_seed, np.float64), qs.shape).tolist()
     found = host.solve_closed_form(chain, solver.arm, w, p.tolist(), R.tolist(), seeds, pos_tol, rot_tol)
     rest = [i for i, f in enumerate(found) if f is None]

@@ -232,7 +232,7 @@ class Robot:
         """Poses of every link, ``T_base_link`` (..., n_links, 4, 4), for ``q`` (..., n_q)."""
         return self._fk_all(_as_q(q, self.n_q, f"robot {self.name}"))
 
-    def link_pose(self, q, link: str) -> jax.Array:
+    def link_pose(self, q, link: str) -> jax.Array | np.ndarray:
         """Pose of ``link`` (..., 4, 4) for the robot's full ``q`` (..., n_q)."""
         q = _as_q(q, self.n_q, f"robot {self.name}")
         ch = self.chain(link)
