@@ -3,9 +3,9 @@ test_kinematics_fk.py), limits, unreachable targets, bad input, recompilation.""
 
 from __future__ import annotations
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
-import jax.numpy as jnp
 from jax_compiles import assert_no_recompile, count_compiles
 
 from vinejax.errors import InputError, RobotModelError

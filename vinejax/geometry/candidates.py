@@ -37,7 +37,6 @@ from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from vinejax.geometry.batch import TrussBatch
 from vinejax.geometry.com import center_of_mass
@@ -413,7 +412,8 @@ def clearance(batch: TrussBatch, gripper: GripperParams, p: jax.Array, tx: jax.A
     g = gripper
     nx, ny = -ty, tx                                                  # closing direction
     ppm_col = batch.px_per_mm[:, None]                               # (B, 1)
-    reach = effective_tomato_radius(batch.radii, g.finger_depth_mm * ppm_col, jnp) + g.tomato_margin_mm * ppm_col   # (B, N)
+    reach = (effective_tomato_radius(batch.radii, g.finger_depth_mm * ppm_col, jnp)
+             + g.tomato_margin_mm * ppm_col)                                 # (B, N)
     # A few chosen points (X <= SMALL_X): the obstacle passes run on transposed (X, B) planes,
     # the trusses on the minor axis where the CPU vectorises; many points: on (B, X).
     axis = 0 if p.shape[1] <= SMALL_X else 1

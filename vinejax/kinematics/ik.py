@@ -211,7 +211,8 @@ class _Solver:
 
 def _solver(chain: Chain, weights, tool_frame, iterations, n_random, geometric=True) -> _Solver:
     cache = chain.__dict__.setdefault("_ik_solvers", {})
-    key = (tuple(np.asarray(weights, np.float64).tolist()), bool(tool_frame), tuple(iterations), int(n_random), bool(geometric))
+    key = (tuple(np.asarray(weights, np.float64).tolist()), bool(tool_frame), tuple(iterations),
+           int(n_random), bool(geometric))
     solver = cache.get(key)
     if solver is None:
         solver = cache[key] = _Solver(chain, *key)
