@@ -43,3 +43,20 @@ def shared_real_data_dir() -> Path | None:
         if (c / "003.png").is_file():
             return c
     return None
+
+
+def enable_compile_cache() -> None:
+    """Keep XLA programs between processes in ``$VINEJAX_CACHE/jax`` (default
+    ``~/.cache/vinejax/jax``; ``VINEJAX_CACHE=off``: not at all), so a second CLI run or a
+    restarted worker loads what the first compiled instead of compiling for seconds again."""
+    import jax  # here, not at the top: the data paths above must not pull in JAX
+
+    if os.environ.get("VINEJAX_CACHE", "") == "off":
+        return
+    cache = Path(os.environ.get("VINEJAX_CACHE", Path.home() / ".cache" / "vinejax")) / "jax"
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+        jax.config.update("jax_compilation_cache_dir", str(cache))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    except (OSError, AttributeError):  # read-only home or an older jax: compile each time
+        pass

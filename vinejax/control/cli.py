@@ -9,13 +9,12 @@
 from __future__ import annotations
 
 import argparse
-import datetime as _dt
 import sys
 from pathlib import Path
 from typing import Any
 
 from vinejax.camera_model import CameraSetup
-from vinejax.control.log import PickLog, Summary, attempts, format_attempt, read_log, replay
+from vinejax.control.log import PickLog, Summary, attempts, format_attempt, new_log_path, read_log, replay
 from vinejax.control.pick_place import ActParams, PickPlace, RunAborted
 from vinejax.control.planner import Planner
 from vinejax.drivers.arm import PincherArm
@@ -57,14 +56,6 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run_pick)
 
 
-def _default_log() -> Path:
-    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    path = Path(f"pick-{stamp}.jsonl")
-    k = 1
-    while path.exists():
-        k += 1
-        path = Path(f"pick-{stamp}-{k}.jsonl")
-    return path
 
 
 def run_pick(args: argparse.Namespace) -> int:
@@ -101,7 +92,7 @@ def run_pick(args: argparse.Namespace) -> int:
         raise InputError("--sim uses its own simulated camera; drop --camera/--recording")
 
     setup = CameraSetup.load(args.setup)
-    log_path = Path(args.log) if args.log else _default_log()
+    log_path = Path(args.log) if args.log else new_log_path("pick")
     log = PickLog(log_path, force=args.force)
     on_attempt = None if args.quiet else (lambda rec: print(format_attempt(rec), flush=True))
     try:

@@ -40,6 +40,19 @@ from vinejax.paths import REPO_ROOT
 OUTCOMES = ("success", "vision", "planning", "control", "overload")
 
 
+def new_log_path(prefix: str = "pick") -> Path:
+    """``<prefix>-YYYYmmdd-HHMMSS.jsonl`` in the current folder, with ``-2``, ``-3`` … added
+    until the name is free (an earlier run's log is never appended to or replaced)."""
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    path = Path(f"{prefix}-{stamp}.jsonl")
+    k = 1
+    while path.exists():
+        k += 1
+        path = Path(f"{prefix}-{stamp}-{k}.jsonl")
+    return path
+
+
+
 def code_version() -> dict[str, Any]:
     """vinejax's version and, in a git checkout, the commit and whether files were modified."""
     out: dict[str, Any] = {"vinejax": vinejax.__version__}

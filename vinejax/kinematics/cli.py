@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import csv
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +12,7 @@ import numpy as np
 from vinejax.errors import InputError
 from vinejax.jsonio import atomic_write
 from vinejax.kinematics import load_robot, solve_ik
+from vinejax.paths import enable_compile_cache
 
 DEFAULT_LINK = "px150/ee_gripper_link"
 TARGET_COLUMNS = ("x", "y", "z", "pitch", "roll")
@@ -46,22 +46,6 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--link", default=DEFAULT_LINK, help=f"tool link (default {DEFAULT_LINK})")
 
 
-def _enable_compile_cache() -> None:
-    """Keep XLA programs between CLI runs (the first IK call compiles for several seconds).
-
-    In ``$VINEJAX_CACHE/jax`` (default ``~/.cache/vinejax/jax``); ``VINEJAX_CACHE=off`` disables it.
-    """
-    import jax
-
-    if os.environ.get("VINEJAX_CACHE", "") == "off":
-        return
-    cache = Path(os.environ.get("VINEJAX_CACHE", Path.home() / ".cache" / "vinejax")) / "jax"
-    try:
-        cache.mkdir(parents=True, exist_ok=True)
-        jax.config.update("jax_compilation_cache_dir", str(cache))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-    except (OSError, AttributeError):  # read-only home or an older jax: just compile each time
-        pass
 
 
 def _chain(args):
@@ -78,7 +62,7 @@ def run_ik(args) -> int:
         raise InputError("give either X Y Z or --targets, not both")
     elif args.out is None:
         raise InputError("--targets needs --out FILE.csv")
-    _enable_compile_cache()
+    enable_compile_cache()
 
     chain = _chain(args)
     if args.targets is None:

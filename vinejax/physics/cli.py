@@ -6,12 +6,11 @@
 from __future__ import annotations
 
 import argparse
-import datetime as _dt
 import sys
 from pathlib import Path
 
 from vinejax.camera_model import CameraSetup
-from vinejax.control.log import PickLog
+from vinejax.control.log import PickLog, new_log_path
 from vinejax.errors import InputError
 from vinejax.physics import require_mujoco
 from vinejax.physics.pick import Timing
@@ -34,7 +33,7 @@ def run_pick_physics(args: argparse.Namespace) -> int:
     view = prepare_view(getattr(args, "view", None))  # before MuJoCo is imported: picks the GL
     require_mujoco()
     setup = CameraSetup.load(args.setup)
-    log_path = Path(args.log) if args.log else _default_log()
+    log_path = Path(args.log) if args.log else new_log_path("pick-physics")
     walls: list[float] = []
     sims: list[float] = []
 
@@ -62,14 +61,6 @@ def run_pick_physics(args: argparse.Namespace) -> int:
     return 0
 
 
-def _default_log() -> Path:
-    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    path = Path(f"pick-physics-{stamp}.jsonl")
-    k = 1
-    while path.exists():
-        k += 1
-        path = Path(f"pick-physics-{stamp}-{k}.jsonl")
-    return path
 
 
 if __name__ == "__main__":  # pragma: no cover

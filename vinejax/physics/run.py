@@ -34,7 +34,7 @@ from vinejax.physics import require_mujoco
 from vinejax.physics.cell import Cell
 from vinejax.physics.pick import execute
 from vinejax.physics.truss import pixel_points, truss_body
-from vinejax.synth import generate_truss
+from vinejax.synth import generate_truss, shift_truss
 
 RULES = ("ours", "paper")
 #: Outcomes of an attempt: the physics ones, and the Planner's when nothing was executed.
@@ -101,19 +101,6 @@ def nominal_scale(setup: CameraSetup) -> float:
     return setup.px_per_mm()
 
 
-def _shifted(truss: Any, dx: int, dy: int) -> Any:
-    """The truss moved by whole pixels in its image (only belt pixels wrap round)."""
-    off = np.array([dx, dy], float)
-
-    def roll(a: np.ndarray) -> np.ndarray:
-        return np.roll(np.roll(a, dy, axis=0), dx, axis=1)
-
-    t = truss.truth
-    truth = replace(t, centers=t.centers + off, peduncle=t.peduncle + off, junctions=t.junctions + off,
-                    ends=t.ends + off, branches=[b + off for b in t.branches],
-                    extra={**t.extra, "shift_px": [dx, dy]})
-    return replace(truss, image=roll(truss.image), stem_mask=roll(truss.stem_mask),
-                   tomato_mask=roll(truss.tomato_mask), truth=truth)
 
 
 def truss_for_trial(seed: int, setup: CameraSetup, placement: Placement = Placement(),
@@ -161,7 +148,7 @@ def truss_for_trial(seed: int, setup: CameraSetup, placement: Placement = Placem
             bx, by = placement.base_clear_m
             if np.any((np.abs(pts[:, 0]) < bx) & (np.abs(pts[:, 1]) < by)):
                 continue
-            placed = _shifted(truss, dx, dy)
+            placed = shift_truss(truss, dx, dy)
             placed.truth.extra["draw"] = sub
             return placed
     raise InputError(f"physics: no synthetic truss for seed {seed} fits the arm's reach")

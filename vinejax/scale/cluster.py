@@ -27,6 +27,7 @@ from typing import Any
 
 import vinejax
 from vinejax.errors import InputError
+from vinejax.paths import enable_compile_cache
 from vinejax.scale.items import SUMMARY, Item, Manifest, collect_items, remove_stale_temporaries, write_atomic
 from vinejax.scale.work import MODES, Worker
 
@@ -58,20 +59,6 @@ def connect(address: str | None = None, workers: int | None = None) -> None:
             raise InputError(f"--ray {address}: no Ray cluster there ({e})") from None
 
 
-def _enable_compile_cache() -> None:
-    """Keep XLA programs in ``$VINEJAX_CACHE/jax`` (default ``~/.cache/vinejax/jax``;
-    ``VINEJAX_CACHE=off``: not at all), as the ``ik`` command does."""
-    import jax
-
-    if os.environ.get("VINEJAX_CACHE", "") == "off":
-        return
-    cache = Path(os.environ.get("VINEJAX_CACHE", Path.home() / ".cache" / "vinejax")) / "jax"
-    try:
-        cache.mkdir(parents=True, exist_ok=True)
-        jax.config.update("jax_compilation_cache_dir", str(cache))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-    except (OSError, AttributeError):   # read-only home: compile each time
-        pass
 
 
 def _actor_class():
@@ -85,7 +72,7 @@ def _actor_class():
             import cv2
 
             cv2.setNumThreads(1)        # one core per actor: the actors are the parallelism
-            _enable_compile_cache()     # a restarted actor, or the next one, loads the compiled planner
+            enable_compile_cache()     # a restarted actor, or the next one, loads the compiled planner
             self.worker = Worker(*args, **kwargs)
             self.worker.warm()
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +27,7 @@ from vinejax.evaluate.truth import (
 )
 from vinejax.features import Grasp2D, TrussFeatures
 from vinejax.sim.camera import SimTrussCamera
-from vinejax.synth import generate_truss
+from vinejax.synth import generate_truss, shift_truss
 
 #: Seed of the demo's and warm-up's default truss.
 DEFAULT_SEED = 3
@@ -56,19 +56,6 @@ class Reach:
     min_x_m: float = 0.08
 
 
-def _shift_truss(truss: Any, dx: int, dy: int) -> Any:
-    """The truss moved by whole pixels (``np.roll``: only belt pixels wrap round; truth shifted too)."""
-    off = np.array([dx, dy], float)
-
-    def roll(a: np.ndarray) -> np.ndarray:
-        return np.roll(np.roll(a, dy, axis=0), dx, axis=1)
-
-    t = truss.truth
-    truth = replace(t, centers=t.centers + off, peduncle=t.peduncle + off, junctions=t.junctions + off,
-                    ends=t.ends + off, branches=[b + off for b in t.branches],
-                    extra={**t.extra, "shift_px": [dx, dy]})
-    return replace(truss, image=roll(truss.image), stem_mask=roll(truss.stem_mask),
-                   tomato_mask=roll(truss.tomato_mask), truth=truth)
 
 
 def place_in_reach(truss: Any, setup: CameraSetup, rng: np.random.Generator, reach: Reach = Reach(),
@@ -117,7 +104,7 @@ def place_in_reach(truss: Any, setup: CameraSetup, rng: np.random.Generator, rea
             continue
         if min(radii) < reach.stem_m[0] or max(radii) > reach.stem_m[1]:
             continue
-        return _shift_truss(truss, dx, dy)
+        return shift_truss(truss, dx, dy)
     return None
 
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -55,6 +55,22 @@ class SynthTruss:
         """
         return features_to_labelme(self.truth, image_path or f"{self.seed:06d}.png",
                                    flags={"terminal_tomato": bool(self.layout.terminal)})
+
+
+def shift_truss(truss: SynthTruss, dx: int, dy: int) -> SynthTruss:
+    """``truss`` moved by whole pixels ``(dx, dy)`` in its image (``np.roll``: only background
+    pixels wrap round), truth shifted with it (``truth.extra["shift_px"]``)."""
+    off = np.array([dx, dy], float)
+
+    def roll(a: np.ndarray) -> np.ndarray:
+        return np.roll(np.roll(a, dy, axis=0), dx, axis=1)
+
+    t = truss.truth
+    truth = replace(t, centers=t.centers + off, peduncle=t.peduncle + off, junctions=t.junctions + off,
+                    ends=t.ends + off, branches=[b + off for b in t.branches],
+                    extra={**t.extra, "shift_px": [dx, dy]})
+    return replace(truss, image=roll(truss.image), stem_mask=roll(truss.stem_mask),
+                   tomato_mask=roll(truss.tomato_mask), truth=truth)
 
 
 MAX_SIDE_PX = 8192  # largest image side generate_truss renders, px

@@ -3,7 +3,6 @@ classes, truss blobs, and per blob: rotated crop, tomatoes, peduncle)."""
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -12,7 +11,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from vinejax import polyline
+from vinejax import checks, polyline
 from vinejax.checks import PX_PER_MM_RANGE
 from vinejax.errors import ImageError, InputError
 from vinejax.features import Grasp2D, TrussFeatures, with_chosen_truss
@@ -97,15 +96,10 @@ def check_image(image: Any) -> np.ndarray:
 
 
 def check_px_per_mm(px_per_mm: Any, image_shape: tuple[int, ...], p: VisionParams) -> float:
-    """Validate the image scale; raises :class:`InputError` for a non-number or absurd value."""
-    try:
-        ppm = float(px_per_mm)
-    except (TypeError, ValueError):
-        raise InputError(f"px_per_mm must be a number, got {px_per_mm!r}") from None
-    lo, hi = PX_PER_MM_RANGE
-    if not (math.isfinite(ppm) and lo <= ppm <= hi):
-        raise InputError(f"px_per_mm = {px_per_mm} is outside the plausible range {lo}–{hi} px/mm")
-    if 2 * p.radius_min_mm * ppm > min(image_shape[:2]):
+    """Validate the image scale; raises :class:`InputError` for a non-number, a value outside
+    :data:`~vinejax.checks.PX_PER_MM_RANGE`, or one that makes the smallest tomato larger than the image."""
+    ppm = checks.px_per_mm(px_per_mm)
+    if 2 * p.radius_min_mm * ppm * ppm > min(image_shape[:2]):
         raise InputError(f"px_per_mm = {ppm:g} makes the smallest tomato ({2 * p.radius_min_mm:g} mm) "
                          f"larger than the image")
     return ppm
