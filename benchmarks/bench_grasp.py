@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -29,10 +31,12 @@ from tqdm import tqdm
 
 from vinejax.geometry import GripperParams, pack_features, plan_winners
 from vinejax.geometry.candidates import plan_batch_jit
-from vinejax.geometry.reference import reference_plan
 from vinejax.geometry.toy import random_truss
 from vinejax.geometry.winners import SCHEDULE, score_winners_jit
 from vinejax.synth import generate_truss
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from reference_grasp import reference_plan  # noqa: E402  (the NumPy test oracle lives with the tests)
 
 
 def tile(batch, b):

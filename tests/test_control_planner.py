@@ -14,13 +14,15 @@ import numpy as np
 import pytest
 from jax_compiles import assert_no_recompile
 
-from vinejax.control.planner import STAGES, Planner, plan_grasp_padded
+from vinejax.control.planner import STAGES, Planner
 from vinejax.errors import InputError
 from vinejax.evaluate.truth import check_grasp_on_truth, project_on_polyline
 from vinejax.features import Grasp2D, TrussFeatures
 from vinejax.geometry import plan_grasp
+from vinejax.geometry.plan import plan_grasp_padded
 from vinejax.sim.camera import SimTrussCamera
 from vinejax.sim.scenes import Reach, place_in_reach, truss_in_reach
+from vinejax.synth import generate_truss
 
 
 def _frame(setup, seed):
@@ -242,3 +244,15 @@ def test_attached_branch_filter():
         features_for_grasp(t, "some")
     with pytest.raises(InputError):
         Planner(branch_filter="some")
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4, 5])
+def test_the_control_loop_and_plan_grasp_choose_the_same_grasp(seed):
+    """One planning rule: the Planner's fixed-shape winners-only call and ``plan_grasp`` (the
+    whole candidate set) agree on synthetic trusses."""
+    truth = generate_truss(seed=seed).truth
+    a, b = plan_grasp_padded(truth), plan_grasp(truth)
+    assert a.found == b.found and a.reason == b.reason
+    if a.found:
+        np.testing.assert_allclose(a.xy, b.xy, atol=1e-3)
+        assert abs(a.angle - b.angle) < 1e-4 and a.opening_mm == b.opening_mm

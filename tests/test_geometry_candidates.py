@@ -11,12 +11,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from jax_compiles import assert_no_recompile
+from reference_grasp import reference_plan
 
 from vinejax.features import TrussFeatures
 from vinejax.geometry import GripperParams, pack_features, plan_batch, plan_grasp
 from vinejax.geometry.candidates import REASONS, plan_batch_jit
 from vinejax.geometry.gripper import effective_tomato_radius
-from vinejax.geometry.reference import reference_plan
 from vinejax.geometry.toy import random_truss
 
 shapely = pytest.importorskip("shapely")

@@ -6,9 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from reference_grasp import reference_com
 
 from vinejax.geometry.com import center_of_mass
-from vinejax.geometry.reference import reference_com
 
 N_PAD = 16
 

@@ -8,12 +8,12 @@ import jax
 import numpy as np
 import pytest
 from jax_compiles import assert_no_recompile
+from reference_grasp import reference_plan
 
 from vinejax.errors import InputError
 from vinejax.features import TrussFeatures
 from vinejax.geometry import GripperParams, pack_features, plan_batch
 from vinejax.geometry.candidates import plan_batch_jit
-from vinejax.geometry.reference import reference_plan
 from vinejax.geometry.toy import random_truss
 from vinejax.geometry.winners import WINNER_FIELDS, nearest_first, plan_winners, score_winners_jit
 

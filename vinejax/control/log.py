@@ -28,11 +28,12 @@ from typing import Any, TextIO
 import numpy as np
 
 import vinejax
-from vinejax.control.planner import TOOL_LINK, features_for_grasp, plan_grasp_padded
+from vinejax.control.planner import TOOL_LINK, features_for_grasp
 from vinejax.errors import InputError, VinejaxError
 from vinejax.evaluate.truth import check_grasp_on_truth
 from vinejax.features import Grasp2D, TrussFeatures
 from vinejax.geometry import GripperParams
+from vinejax.geometry.plan import plan_grasp_padded
 from vinejax.kinematics import load_robot
 from vinejax.paths import REPO_ROOT
 

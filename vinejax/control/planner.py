@@ -22,56 +22,18 @@ from vinejax.camera_model import CameraSetup
 from vinejax.drivers.safety import TOOL_LINK, fingertip_beyond_tool_m
 from vinejax.errors import InputError, LimitError
 from vinejax.features import Grasp2D, TrussFeatures, choose_planned
-from vinejax.geometry import GripperParams, pack_features, plan_batch, plan_winners
+from vinejax.geometry import GripperParams, pack_features, plan_batch
 from vinejax.geometry.lift import lift_grasp, roll_for_closing_angle
-from vinejax.geometry.plan import grasp_from_winners
+from vinejax.geometry.plan import GRASP_CANDIDATES, GRASP_PAD, plan_grasp_padded, warm_grasp_core
 from vinejax.geometry.toy import random_truss
-from vinejax.geometry.winners import warm_winners
 from vinejax.kinematics import load_robot, solve_ik
 from vinejax.synth import generate_truss
 from vinejax.vision import detect
 
 #: The motion targets a plan gives joint angles for, in the order they are executed.
 STAGES = ("pre_grasp", "grasp", "lift", "place", "pre_place")
-#: Padded sizes of the grasp core's batch (tomatoes N, junctions J, stem segments S) and its
-#: candidate count: one compiled shape for every ordinary truss (the core's own buckets would
-#: compile a new shape for a truss with more tomatoes or a longer stem).
-GRASP_PAD = {"N": 16, "J": 16, "S": 256}
-GRASP_CANDIDATES = 512
 #: Seed of the synthetic truss :meth:`Planner.warmup` plans on when given no image.
 WARMUP_SEED = 3
-
-
-def plan_grasp_padded(features: TrussFeatures, gripper: Any = None) -> Grasp2D:
-    """The grasp of ``vinejax.geometry.plan_grasp`` (same rule, same winner) at the fixed padded
-    sizes :data:`GRASP_PAD` / :data:`GRASP_CANDIDATES`, by the winners-only planner: no
-    recompilation between trusses once :func:`warm_grasp_core` has run, and less time than
-    scoring the whole candidate set. ``extra`` has the winner's figures, not the candidate counts.
-
-    Args:
-        features: the truss, pixels (status ``ok``).
-        gripper: ``GripperParams`` (default PincherX 150).
-
-    Returns:
-        :class:`Grasp2D` (px; closing angle rad); ``found=False`` with the core's reason.
-    """
-    g = gripper if gripper is not None else GripperParams.default()
-    won = plan_winners(_pack_padded(features), g, rescore_full_size=True)      # NumPy out
-    grasp = grasp_from_winners(won, 0, float(features.px_per_mm))
-    if grasp.found and not (np.all(np.isfinite(grasp.xy)) and math.isfinite(grasp.angle)):
-        return Grasp2D(False, reason="numerical_error")  # never hand a NaN to the arm
-    return grasp
-
-
-def warm_grasp_core(features: TrussFeatures, gripper: Any = None) -> None:
-    """Compile every shape :func:`plan_grasp_padded` can run (the winners-only passes and the
-    full scorer they fall back to, at the fixed padded sizes)."""
-    warm_winners(_pack_padded(features), gripper if gripper is not None else GripperParams.default())
-
-
-def _pack_padded(features: TrussFeatures):
-    """One truss as a ``TrussBatch`` at the fixed sizes :data:`GRASP_PAD` / :data:`GRASP_CANDIDATES`."""
-    return pack_features([features], min_sizes=GRASP_PAD, n_candidates=GRASP_CANDIDATES)
 
 
 @dataclass(frozen=True)

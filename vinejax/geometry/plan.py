@@ -15,7 +15,7 @@ from vinejax.geometry.batch import CANDIDATE_BUCKETS, TrussBatch, bucket, pack_f
 from vinejax.geometry.candidates import REASONS, GraspBatch, plan_batch_jit
 from vinejax.geometry.gripper import GripperParams
 from vinejax.geometry.lift import wrap_half_pi
-from vinejax.geometry.winners import GraspWinners
+from vinejax.geometry.winners import GraspWinners, plan_winners, warm_winners
 
 #: Minimum padded sizes :func:`plan_grasp` uses for a single truss.
 SINGLE_TRUSS_SIZES = {"N": 16, "J": 16, "S": 32, "C": 128}
@@ -119,3 +119,42 @@ def plan_grasp(features: TrussFeatures, gripper: GripperParams | None = None) ->
     if grasp.found and not (np.all(np.isfinite(grasp.xy)) and math.isfinite(grasp.angle)):
         return Grasp2D(False, reason="numerical_error")  # never hand a NaN to the arm
     return grasp
+
+
+#: Padded sizes of the grasp core's batch (tomatoes N, junctions J, stem segments S) and its
+#: candidate count: one compiled shape for every ordinary truss (the core's own buckets would
+#: compile a new shape for a truss with more tomatoes or a longer stem). The control loop's sizes.
+GRASP_PAD = {"N": 16, "J": 16, "S": 256}
+GRASP_CANDIDATES = 512
+
+
+def plan_grasp_padded(features: TrussFeatures, gripper: Any = None) -> Grasp2D:
+    """The grasp of :func:`plan_grasp` (same rule, same winner) at the fixed padded
+    sizes :data:`GRASP_PAD` / :data:`GRASP_CANDIDATES`, by the winners-only planner: no
+    recompilation between trusses once :func:`warm_grasp_core` has run, and less time than
+    scoring the whole candidate set. ``extra`` has the winner's figures, not the candidate counts.
+
+    Args:
+        features: the truss, pixels (status ``ok``).
+        gripper: ``GripperParams`` (default PincherX 150).
+
+    Returns:
+        :class:`Grasp2D` (px; closing angle rad); ``found=False`` with the core's reason.
+    """
+    g = gripper if gripper is not None else GripperParams.default()
+    won = plan_winners(_pack_padded(features), g, rescore_full_size=True)      # NumPy out
+    grasp = grasp_from_winners(won, 0, float(features.px_per_mm))
+    if grasp.found and not (np.all(np.isfinite(grasp.xy)) and math.isfinite(grasp.angle)):
+        return Grasp2D(False, reason="numerical_error")  # never hand a NaN to the arm
+    return grasp
+
+
+def warm_grasp_core(features: TrussFeatures, gripper: Any = None) -> None:
+    """Compile every shape :func:`plan_grasp_padded` can run (the winners-only passes and the
+    full scorer they fall back to, at the fixed padded sizes)."""
+    warm_winners(_pack_padded(features), gripper if gripper is not None else GripperParams.default())
+
+
+def _pack_padded(features: TrussFeatures):
+    """One truss as a ``TrussBatch`` at the fixed sizes :data:`GRASP_PAD` / :data:`GRASP_CANDIDATES`."""
+    return pack_features([features], min_sizes=GRASP_PAD, n_candidates=GRASP_CANDIDATES)

@@ -18,7 +18,6 @@ import numpy as np
 
 from vinejax import polyline
 from vinejax.camera_model import CameraSetup
-from vinejax.control.planner import plan_grasp_padded
 from vinejax.drivers.realsense import Frame
 from vinejax.errors import InputError
 from vinejax.evaluate.truth import (
@@ -26,6 +25,7 @@ from vinejax.evaluate.truth import (
     project_on_polyline,
 )
 from vinejax.features import Grasp2D, TrussFeatures
+from vinejax.geometry.plan import plan_grasp_padded
 from vinejax.sim.camera import SimTrussCamera
 from vinejax.synth import generate_truss, shift_truss
 
