@@ -93,3 +93,15 @@ def test_plan_command_line_entry_point(tmp_path):
     r = subprocess.run([sys.executable, "-m", "vinejax.cli", "plan", str(src / "000.json"), "--plot"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "--plot needs --out" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_plan_plot_checks_the_png_before_writing_anything(tmp_path, capsys):
+    src = _write(tmp_path, n=1)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "000_grasp.png").write_bytes(b"a user's picture")
+    assert main(["plan", str(src), "--out", str(out), "--plot"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "000_grasp.png exists" in err[0]
+    assert not (out / "000.json").exists()                         # nothing written
+    assert (out / "000_grasp.png").read_bytes() == b"a user's picture"

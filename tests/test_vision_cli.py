@@ -221,3 +221,14 @@ def test_batch_continues_after_a_bad_image(tmp_path, truss, capsys):
     cap = capsys.readouterr()
     assert rc == 1 and "greyscale" in cap.err
     assert (tmp_path / "o" / "2.json").is_file() and not (tmp_path / "o" / "1.json").exists()
+
+
+def test_plot_is_checked_before_anything_is_written(batch, tmp_path, capsys):
+    img = batch / "a.png"
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "a_features.png").write_bytes(b"a user's picture")
+    assert main(["detect", str(img), "--out", str(out), "--plot"]) == 2
+    assert "a_features.png exists" in capsys.readouterr().err
+    assert not (out / "a.json").exists()
+    assert (out / "a_features.png").read_bytes() == b"a user's picture"

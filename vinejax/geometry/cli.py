@@ -97,7 +97,8 @@ def run_plan(args: argparse.Namespace) -> int:
         if args.out.exists() and not args.out.is_dir():
             raise InputError(f"{args.out}: exists and is not a folder")
         targets = [args.out / p.name for p in files]
-        clash = [t for t in targets if t.exists()]
+        pngs = [args.out / f"{p.stem}_grasp.png" for p in files] if args.plot else []
+        clash = [t for t in targets + pngs if t.exists()]   # every output checked before any is written
         if clash and not args.force:
             raise InputError(f"{clash[0]} exists (use --force to overwrite)")
         args.out.mkdir(parents=True, exist_ok=True)
@@ -172,8 +173,6 @@ def run_plan(args: argparse.Namespace) -> int:
                 cands = None
             img = draw_grasp(img, f, grasp, candidates=cands, gripper=gripper)
             png = args.out / f"{src.stem}_grasp.png"
-            if png.exists() and not args.force:
-                raise InputError(f"{png} exists (use --force to overwrite)")
             cv2.imwrite(str(png), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
     print(f"{n_found}/{len(files)} trusses with a grasp" + (f", {bad} unreadable" if bad else ""),
           file=sys.stderr)

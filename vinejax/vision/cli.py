@@ -113,8 +113,9 @@ def run_detect(args: argparse.Namespace) -> int:
     clobbered = [t for t in targets if t.exists() and t.parent.resolve() in input_dirs]
     if clobbered:
         raise InputError(f"{clobbered[0]} is beside the input images (a label?); write to another --out")
-    if not args.force:
-        existing = [t for t in targets if t.exists()]
+    plots = [out_dir / f"{p.stem}_features.png" for p in images] if args.plot else []
+    if not args.force:   # every output checked before anything is written
+        existing = [t for t in targets + plots if t.exists()]
         if existing:
             raise InputError(f"{existing[0]} exists ({len(existing)} output(s) would be overwritten); "
                              f"use --force or another --out")
