@@ -242,6 +242,30 @@ def test_sim_run_log_replays(planner, tmp_path):
     problems = replay(bad).problems
     assert len(problems) == 1 and "grasp target" in problems[0]
 
+    # a killed run's torn last line: the good lines still replay, the torn one is named
+    good = path.read_text().splitlines()
+    torn = tmp_path / "torn.jsonl"
+    torn.write_text("\n".join(good) + "\n" + good[-1][: len(good[-1]) // 2])
+    report = replay(torn)
+    assert report.checked == 3 and len(report.problems) == 1
+    assert f"torn.jsonl:{len(good) + 1}:" in report.problems[0] and "torn" in report.problems[0]
+    # malformed attempts and an unknown gripper key are problems named per attempt, not a traceback
+    recs = [json.loads(x) for x in good]
+    first = next(r for r in recs if r.get("event") == "attempt")
+    first.pop("trial")
+    if first["plan"] and first["plan"].get("grasp"):
+        first["plan"]["grasp"].pop("xy", None)
+    start = next(r for r in recs if r.get("event") == "start")
+    start["gripper"] = {**(start.get("gripper") or {}), "no_such_key_mm": 1.0}
+    recs.append({"event": "attempt", "mode": "physics", "trial": 99, "outcome": "fruit_contact"})
+    odd = tmp_path / "odd.jsonl"
+    odd.write_text("\n".join(json.dumps(r) for r in recs) + "\n")
+    report = replay(odd)
+    assert report.checked == 4
+    assert any("gripper is not a gripper" in p for p in report.problems)
+    assert not any(p.startswith("trial 99") for p in report.problems)       # a physics outcome is known
+    assert main(["pick", "--replay", str(odd)]) in (0, 1)                    # prints, never raises
+
 
 def test_pick_cli(tmp_path, capsys, planner):
     log = tmp_path / "cli.jsonl"
@@ -308,3 +332,8 @@ def test_pick_cli_no_servo_answering(setup, good_truss, tmp_path, capsys):
         assert emu.goal_log == []  # nothing was commanded
     finally:
         emu.stop()
+
+
+def test_physics_flags_without_physics_are_refused(capsys):
+    assert main(["pick", "--sim", "--trials", "1", "--rule", "paper"]) == 2
+    assert "--rule and --view go with --physics" in capsys.readouterr().err

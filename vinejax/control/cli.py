@@ -34,7 +34,8 @@ def register(sub: Any) -> None:
     mode.add_argument("--sim", action="store_true", help="emulated servos and synthetic trusses")
     mode.add_argument("--replay", metavar="FILE.jsonl", help="re-check and summarise a pick log")
     mode.add_argument("--physics", action="store_true", help="synthetic trusses, the plan judged by MuJoCo physics")
-    p.add_argument("--rule", choices=("ours", "paper", "both"), default="ours", help="--physics: grasp rule")
+    p.add_argument("--rule", choices=("ours", "paper", "both"), default=None,
+                   help="--physics: grasp rule (default ours)")
     p.add_argument("--view", metavar="DIR", help="--physics: write a strip of frames per attempt here")
     p.add_argument("--camera", nargs="?", const="", default=None, metavar="SERIAL",
                    help="use a live RealSense (optionally the one with this serial)")
@@ -59,10 +60,14 @@ def register(sub: Any) -> None:
 
 
 def run_pick(args: argparse.Namespace) -> int:
+    if not args.physics and (args.rule is not None or args.view is not None):
+        raise InputError("--rule and --view go with --physics")
+    if args.physics and args.rule is None:
+        args.rule = "ours"
     if args.replay:
         report = replay(args.replay)
         if not args.quiet:
-            for rec in attempts(read_log(args.replay)):
+            for rec in attempts(read_log(args.replay, [])):
                 print(format_attempt(rec))
         print(report.summary.table())
         if report.problems:

@@ -39,6 +39,8 @@ from vinejax.paths import REPO_ROOT
 
 #: Attempt outcomes: success, or the paper's failure modes.
 OUTCOMES = ("success", "vision", "planning", "control", "overload")
+#: Outcomes of an attempt judged by the physics cell (``"mode": "physics"``, ``vinejax pick --physics``).
+PHYSICS_OUTCOMES = ("success", "slip", "fruit_contact", "collision", "no_grasp", "planning", "vision")
 
 
 def new_log_path(prefix: str = "pick") -> Path:
@@ -136,13 +138,20 @@ class PickLog:
         self.close()
 
 
-def read_log(path: str | Path) -> list[dict[str, Any]]:
-    """All records of a pick log; InputError naming the line for anything that is not JSON."""
+def read_log(path: str | Path, skipped: list[str] | None = None) -> list[dict[str, Any]]:
+    """All records of a pick log.
+
+    A line that is not a JSON object raises :class:`InputError` naming it, unless ``skipped`` is
+    given: then it is left out and described there (``"<file>:<line>: ..."``), so the good lines of
+    a log whose run was killed mid-write (a torn last line) can still be replayed.
+    """
     p = Path(path)
     try:
         lines = p.read_text().splitlines()
     except FileNotFoundError:
         raise InputError(f"{p}: no such log file") from None
+    except IsADirectoryError:
+        raise InputError(f"{p}: is a folder, not a log file") from None
     except UnicodeDecodeError:
         raise InputError(f"{p}: not a text file") from None
     out = []
@@ -151,11 +160,15 @@ def read_log(path: str | Path) -> list[dict[str, Any]]:
             continue
         try:
             rec = json.loads(line)
+            problem = None if isinstance(rec, dict) else "a log line must be a JSON object"
         except json.JSONDecodeError as e:
-            raise InputError(f"{p}:{i}: not a JSON line ({e.msg})") from None
-        if not isinstance(rec, dict):
-            raise InputError(f"{p}:{i}: a log line must be a JSON object")
-        out.append(rec)
+            problem = f"not a JSON line ({e.msg}{'; torn by a killed run?' if i == len(lines) else ''})"
+        if problem is None:
+            out.append(rec)
+        elif skipped is None:
+            raise InputError(f"{p}:{i}: {problem}")
+        else:
+            skipped.append(f"{p}:{i}: {problem}, skipped")
     return out
 
 
@@ -223,6 +236,9 @@ def _recheck_attempt(rec: dict[str, Any], chain: Any, gripper: Any, tol_m: float
     """Problems found re-checking one attempt line (empty = consistent)."""
     out: list[str] = []
     outcome = rec.get("outcome")
+    if rec.get("mode") == "physics":   # judged by the physics cell: its own outcomes, no servo log
+        return [] if outcome in PHYSICS_OUTCOMES else [
+            f"outcome {outcome!r} is not one of {', '.join(PHYSICS_OUTCOMES)}"]
     if outcome not in OUTCOMES:
         return [f"outcome {outcome!r} is not one of {', '.join(OUTCOMES)}"]
     feats = None
@@ -278,26 +294,38 @@ def replay(path: str | Path, *, check: bool = True) -> ReplayReport:
     Raises:
         InputError: a missing or malformed file, or one without attempts.
     """
-    records = read_log(path)
+    skipped: list[str] = []
+    records = read_log(path, skipped)
     att = attempts(records)
     if not att:
-        raise InputError(f"{path}: no attempt records in this log")
+        raise InputError(f"{path}: no attempt records in this log" + (f" ({skipped[0]})" if skipped else ""))
     chain = gripper = None
     tol = 0.004
     branch_filter = "all"
+    problems = list(skipped)
+    start = next((r for r in records if r.get("event") == "start"), {})
     if check:
         chain = load_robot().chain(TOOL_LINK)
         gripper = GripperParams.default()
-        start = next((r for r in records if r.get("event") == "start"), {})
         if start.get("gripper"):
-            gripper = GripperParams(**start["gripper"])
-        tol = float(start.get("ik_pos_tol_m", tol)) + 1e-3
+            try:
+                gripper = GripperParams(**start["gripper"])
+            except (TypeError, ValueError, VinejaxError) as e:
+                problems.append(f"the start record's gripper is not a gripper ({e}); grasps not re-planned")
+                gripper = None
+        try:
+            tol = float(start.get("ik_pos_tol_m", tol)) + 1e-3
+        except (TypeError, ValueError):
+            problems.append(f"ik_pos_tol_m {start.get('ik_pos_tol_m')!r} is not a number; 3 mm used")
+            tol = 0.004
         branch_filter = str(start.get("branch_filter", "all"))
-    start = next((r for r in records if r.get("event") == "start"), {})
-    problems = []
-    for rec in att:
-        for p in (_recheck_attempt(rec, chain, gripper, tol, branch_filter) if check else []):
-            problems.append(f"trial {rec.get('trial')}: {p}")
+    for k, rec in enumerate(att, 1):
+        name = f"trial {rec['trial']}" if isinstance(rec.get("trial"), int) else f"attempt {k} (no trial number)"
+        try:
+            found = _recheck_attempt(rec, chain, gripper, tol, branch_filter) if check else []
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError, VinejaxError) as e:
+            found = [f"malformed attempt record ({type(e).__name__}: {e})"]
+        problems.extend(f"{name}: {p}" for p in found)
     return ReplayReport(Summary.of(records), problems, len(att), start.get("version"), code_version())
 
 
@@ -306,8 +334,9 @@ def format_attempt(rec: dict[str, Any]) -> str:
     plan = rec.get("plan") or {}
     g = plan.get("grasp") or {}
     where = ""
-    if g.get("found"):
-        where = f"grasp ({g['xy'][0]:.0f}, {g['xy'][1]:.0f}) px {math.degrees(g['angle']):+.0f} deg"
+    xy, angle = g.get("xy"), g.get("angle")
+    if g.get("found") and isinstance(xy, list) and len(xy) == 2 and isinstance(angle, (int, float)):
+        where = f"grasp ({xy[0]:.0f}, {xy[1]:.0f}) px {math.degrees(angle):+.0f} deg"
         pose = plan.get("pose")
         if pose:
             p = pose["position"]
@@ -315,4 +344,5 @@ def format_attempt(rec: dict[str, Any]) -> str:
     t = (rec.get("timing_ms") or {}).get("plan")
     ms = f" plan {t:.0f} ms" if isinstance(t, (int, float)) else ""
     reason = f"  [{rec.get('reason')}]" if rec.get("reason") else ""
-    return f"trial {rec.get('trial'):>3}  {rec.get('outcome', '?'):<8}  {where}{ms}{reason}"
+    trial = rec.get("trial")
+    return f"trial {str(trial if trial is not None else '?'):>3}  {str(rec.get('outcome', '?')):<8}  {where}{ms}{reason}"

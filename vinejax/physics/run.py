@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from vinejax.camera_model import CameraSetup
+from vinejax.control.log import PHYSICS_OUTCOMES
 from vinejax.control.pick_place import grasp_finger_m
 from vinejax.control.planner import MotionParams, Planner
 from vinejax.drivers.safety import fingertip_beyond_tool_m
@@ -38,7 +39,7 @@ from vinejax.synth import generate_truss, shift_truss
 
 RULES = ("ours", "paper")
 #: Outcomes of an attempt: the physics ones, and the Planner's when nothing was executed.
-ATTEMPT_OUTCOMES = ("success", "slip", "fruit_contact", "collision", "no_grasp", "planning", "vision")
+ATTEMPT_OUTCOMES = PHYSICS_OUTCOMES   # one list: the pick log's replay checks against it too
 #: The paper's pick-and-place success on hardware (simple and realistic trusses), for reference.
 PAPER_HARDWARE = {"simple": 0.92, "realistic": 0.83}
 
