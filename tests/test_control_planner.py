@@ -22,7 +22,7 @@ from vinejax.geometry import plan_grasp
 from vinejax.geometry.plan import plan_grasp_padded
 from vinejax.sim.camera import SimTrussCamera
 from vinejax.sim.scenes import Reach, place_in_reach, truss_in_reach
-from vinejax.synth import generate_truss
+from vinejax.synth import generate_truss, shift_truss
 
 
 def _frame(setup, seed):
@@ -189,9 +189,6 @@ def test_projection_on_polyline():
 
 
 def test_place_in_reach_moves_image_and_truth(setup):
-    from vinejax.sim.scenes import _shift_truss
-    from vinejax.synth import generate_truss
-
     truss = generate_truss(11, px_per_mm=1.7)
     reach = Reach()
     placed = place_in_reach(truss, setup, np.random.default_rng(0), reach)
@@ -210,7 +207,7 @@ def test_place_in_reach_moves_image_and_truth(setup):
     on = placed.stem_mask | placed.tomato_mask
     ys, xs = np.nonzero(on)
     assert xs.min() >= reach.margin_px - 1 and xs.max() < setup.intrinsics.width - reach.margin_px + 1
-    assert _shift_truss(truss, 0, 0).image is not truss.image  # a copy, never the caller's array
+    assert shift_truss(truss, 0, 0).image is not truss.image  # a copy, never the caller's array
 
 
 def test_stored_truss_round_trip(setup, tmp_path):
