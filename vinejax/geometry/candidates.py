@@ -71,7 +71,22 @@ def variant_table(gripper: GripperParams, dtype) -> tuple[jax.Array, jax.Array]:
 
 
 @dataclass(frozen=True)
-class GraspBatch:
+class WinnerFields:
+    """The winner of each truss, shared by :class:`GraspBatch` and
+    :class:`~vinejax.geometry.winners.GraspWinners` (the attributes are documented there)."""
+
+    found: jax.Array
+    reason: jax.Array
+    xy: jax.Array
+    angle: jax.Array
+    s: jax.Array
+    index: jax.Array
+    com: jax.Array
+    distance: jax.Array
+
+
+@dataclass(frozen=True)
+class GraspBatch(WinnerFields):
     """Winners and the whole scored candidate set of a :class:`TrussBatch` (pixels, radians).
 
     Attributes:
@@ -101,14 +116,6 @@ class GraspBatch:
             ``cand_angle`` is that variant's closing direction.
     """
 
-    found: jax.Array
-    reason: jax.Array
-    xy: jax.Array
-    angle: jax.Array
-    s: jax.Array
-    index: jax.Array
-    com: jax.Array
-    distance: jax.Array
     cand_xy: jax.Array
     cand_s: jax.Array
     cand_angle: jax.Array

@@ -37,6 +37,7 @@ from vinejax import devices as devs
 from vinejax.errors import InputError
 from vinejax.geometry.batch import CANDIDATE_BUCKETS, TrussBatch, bucket
 from vinejax.geometry.candidates import (
+    WinnerFields,
     caging_and_space,
     candidate_positions,
     clearance,
@@ -67,7 +68,7 @@ RESCORE_BUCKETS = (1, 8, 32, 128, 512, 1024, 2048, CHUNK)
 
 
 @dataclass(frozen=True)
-class GraspWinners:
+class GraspWinners(WinnerFields):
     """The winners of a :class:`TrussBatch` (pixels, radians, mm): the winner fields of
     :class:`~vinejax.geometry.candidates.GraspBatch` with the same meaning.
 
@@ -78,14 +79,6 @@ class GraspWinners:
             more candidates or the full scorer; :func:`plan_winners` has already done that).
     """
 
-    found: jax.Array
-    reason: jax.Array
-    xy: jax.Array
-    angle: jax.Array
-    s: jax.Array
-    index: jax.Array
-    com: jax.Array
-    distance: jax.Array
     winner_clear: jax.Array
     penetration: jax.Array
     opening: jax.Array
