@@ -278,7 +278,8 @@ def test_pick_cli(tmp_path, capsys, planner):
     assert "exists" in capsys.readouterr().err
     assert main(["pick", "--port", "/dev/nonexistent-port"]) == 2
     assert "needs a camera" in capsys.readouterr().err
-    assert main(["pick", "--port", "/dev/nonexistent-port", "--recording", str(tmp_path / "x.db3")]) == 2
+    assert main(["pick", "--port", "/dev/nonexistent-port", "--recording", str(tmp_path / "x.db3"),
+                 "--log", str(tmp_path / "r.jsonl")]) == 2
     assert "no such recording" in capsys.readouterr().err
     assert main(["pick", "--replay", str(tmp_path / "missing.jsonl")]) == 2
     assert main(["pick", "--sim", "--trials", "0", "--log", str(tmp_path / "z.jsonl")]) == 2
