@@ -83,10 +83,13 @@ def main() -> None:
     carried: dict[str, Counter] = {r: Counter() for r in names}
     clear: dict[str, Counter] = {r: Counter() for r in names}
     fruit_n: dict[str, list[float]] = {r: [] for r in names}
+    masses: list[float] = []
     sim_s = wall_s = 0.0
     for rec in records:
         rule = rec["rule"]
         counts[rule][rec["outcome"]] += 1
+        if rule == names[0] and (rec.get("truss") or {}).get("mass_kg") is not None:
+            masses.append(float(rec["truss"]["mass_kg"]))   # the same trusses for every rule: count once
         phys = rec.get("physics") or {}
         if phys:
             sim_s += phys["sim_s"]
@@ -109,6 +112,9 @@ def main() -> None:
     print(f"{'fruit force N':16s}" + "".join(
         f"{(sorted(fruit_n[r])[len(fruit_n[r]) // 2] if fruit_n[r] else float('nan')):>18.1f}" for r in names)
         + "   (median of the largest finger-tomato force, attempts with a fruit contact)")
+    if masses:
+        print(f"truss mass: median {1e3 * sorted(masses)[len(masses) // 2]:.0f} g over {len(masses)} trusses "
+              "(the PincherX 150 is rated for 50 g)")
     print(f"paper, hardware: {100 * PAPER_HARDWARE['simple']:.0f} % success on simple trusses, "
           f"{100 * PAPER_HARDWARE['realistic']:.0f} % on realistic ones")
     print(f"physics: {sim_s:.0f} s simulated in {wall_s:.0f} s of worker time: real-time factor "
