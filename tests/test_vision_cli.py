@@ -13,6 +13,8 @@ from vinejax.errors import ImageError, InputError
 from vinejax.features import TrussFeatures
 from vinejax.synth import generate_truss
 from vinejax.vision import detect, load_image
+from vinejax.vision.detect import check_px_per_mm
+from vinejax.vision.params import VisionParams
 
 
 def _write(path, rgb):
@@ -232,3 +234,14 @@ def test_plot_is_checked_before_anything_is_written(batch, tmp_path, capsys):
     assert "a_features.png exists" in capsys.readouterr().err
     assert not (out / "a.json").exists()
     assert (out / "a_features.png").read_bytes() == b"a user's picture"
+
+
+def test_scale_check_is_linear_in_px_per_mm():
+    """A 30 mm fruit at 5 px/mm is 150 px: fine in a 720 px image; the smallest tomato
+    (2 * radius_min_mm across) must fit the image's short side, no more."""
+    p = VisionParams()
+    assert check_px_per_mm(5.0, (720, 1280, 3), p) == 5.0
+    side = 2 * p.radius_min_mm * 10.0
+    assert check_px_per_mm(10.0, (int(side), 1280, 3), p) == 10.0
+    with pytest.raises(InputError, match="larger than the image"):
+        check_px_per_mm(10.0, (int(side) - 1, 1280, 3), p)

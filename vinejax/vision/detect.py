@@ -99,7 +99,7 @@ def check_px_per_mm(px_per_mm: Any, image_shape: tuple[int, ...], p: VisionParam
     """Validate the image scale; raises :class:`InputError` for a non-number, a value outside
     :data:`~vinejax.checks.PX_PER_MM_RANGE`, or one that makes the smallest tomato larger than the image."""
     ppm = checks.px_per_mm(px_per_mm)
-    if 2 * p.radius_min_mm * ppm * ppm > min(image_shape[:2]):
+    if 2 * p.radius_min_mm * ppm > min(image_shape[:2]):
         raise InputError(f"px_per_mm = {ppm:g} makes the smallest tomato ({2 * p.radius_min_mm:g} mm) "
                          f"larger than the image")
     return ppm
