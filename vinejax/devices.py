@@ -12,6 +12,7 @@ one-device result.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -57,7 +58,17 @@ def batch_mesh(devices: Devices = None) -> Mesh | None:
         if devices.devices.ndim != 1:
             raise InputError(f"a mesh for the batch axis must be one-dimensional, got axes {devices.axis_names}")
         return devices if devices.size > 1 else None
+    if devices is None:
+        return _all_local_mesh()
     devs = local_devices(devices)
+    return Mesh(np.array(devs), (BATCH_AXIS,)) if len(devs) > 1 else None
+
+
+@functools.cache
+def _all_local_mesh() -> Mesh | None:
+    """:func:`batch_mesh` of the default (every local device), built once: the process's devices do
+    not change, and ``solve_ik`` / ``Chain.fk`` ask for it on every call, the host path included."""
+    devs = local_devices(None)
     return Mesh(np.array(devs), (BATCH_AXIS,)) if len(devs) > 1 else None
 
 

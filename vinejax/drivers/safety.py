@@ -20,7 +20,6 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
-import yourdfpy
 
 from vinejax.checks import float_array
 from vinejax.drivers.servos import ServoTable
@@ -88,6 +87,8 @@ class ArmCollision:
         if FINGER_JOINT in names:  # fingers fully open: their corners reach farthest
             base[names.index(FINGER_JOINT)] = self.robot.upper[names.index(FINGER_JOINT)]
         self._q_base = base
+        import yourdfpy  # here: its import (trimesh) costs ~0.6 s that the planner's import need not pay
+
         try:
             urdf = yourdfpy.URDF.load(self.robot.source, build_scene_graph=False, load_meshes=False,
                                       build_collision_scene_graph=False, load_collision_meshes=False)
@@ -252,7 +253,3 @@ class GoalGuard:
         mid = 0.5 * (self.lower + self.upper)
         self._points(np.tile(mid, (self.n_path + 1, 1)))
         self._points(mid[None, :])
-
-    def lowest_point(self, q) -> float:
-        """The lowest checked point's z (m) at q (5,)."""
-        return self.lowest(self.as_goal(q)[None, :])[2]

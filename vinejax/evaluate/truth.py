@@ -70,7 +70,7 @@ def check_grasp_on_truth(grasp: Grasp2D, truth: TrussFeatures, *, stem_tol_mm: f
     if len(poly) < 2 or len(junc) < 2:
         return TruthCheck(False, "truth has fewer than two junctions", tolerances=tols)
     dist, s, tangent = project_on_polyline(poly, np.asarray(grasp.xy, float))
-    s_j = np.sort([project_on_polyline(poly, j)[1] for j in junc])
+    s_j = np.sort(polyline.project(poly, junc).s)
     clear = float(np.min(np.abs(s_j - s))) / ppm
     closing = np.array([math.cos(grasp.angle), math.sin(grasp.angle)])
     # angle between the closing direction and the stem normal = asin|closing · tangent|

@@ -172,9 +172,10 @@ class _Run:
             rec = self.contacts.setdefault(self.step_name, {}).setdefault(
                 kind, {"max_n": 0.0, "first_s": round(c.time, 3), "geoms": []})
             rec["max_n"] = round(max(rec["max_n"], f), 3)
-            pair = f"{c.geom_name(ga)}|{c.geom_name(gb)}"
-            if pair not in rec["geoms"] and len(rec["geoms"]) < 6:
-                rec["geoms"].append(pair)
+            if len(rec["geoms"]) < 6:   # names only while the record still takes them (hot loop)
+                pair = f"{c.geom_name(ga)}|{c.geom_name(gb)}"
+                if pair not in rec["geoms"]:
+                    rec["geoms"].append(pair)
             if finger >= 0 and b == STEM:
                 hold[finger] = True
                 grip += f

@@ -97,11 +97,6 @@ class Placement:
     tries: int = 80
 
 
-def nominal_scale(setup: CameraSetup) -> float:
-    """Image scale (px/mm) at the principal point on the peduncle plane (the synthetic trusses' scale)."""
-    return setup.px_per_mm()
-
-
 
 
 def truss_for_trial(seed: int, setup: CameraSetup, placement: Placement = Placement(),
@@ -114,9 +109,8 @@ def truss_for_trial(seed: int, setup: CameraSetup, placement: Placement = Placem
         InputError: no draw fits.
     """
     intr = setup.intrinsics
-    ppm = nominal_scale(setup)
+    ppm = setup.px_per_mm()   # at the principal point on the peduncle plane
     table = setup.table_height_m
-    T_cam_base = np.linalg.inv(np.asarray(setup.T_base_cam, float))
     for sub in range(max_draws):
         truss = generate_truss(int(seed) * 1000 + sub, width=intr.width, height=intr.height, px_per_mm=ppm)
         t = truss.truth
@@ -124,8 +118,7 @@ def truss_for_trial(seed: int, setup: CameraSetup, placement: Placement = Placem
         ys, xs = np.nonzero(occupied)
         lo = np.array([xs.min(), ys.min()]) - placement.margin_px
         hi = np.array([xs.max(), ys.max()]) + placement.margin_px
-        w = np.asarray(t.radii, float) ** 3
-        com = (np.asarray(t.centers, float) * w[:, None]).sum(0) / w.sum()
+        com = np.asarray(t.com, float)
         # outline points of the truss (tomato rims, stem) to keep off the base
         ang = np.linspace(0, 2 * np.pi, 12, endpoint=False)
         rims = (np.asarray(t.centers)[:, None, :] + np.asarray(t.radii)[:, None, None]
@@ -138,10 +131,9 @@ def truss_for_trial(seed: int, setup: CameraSetup, placement: Placement = Placem
             target = np.array([r * math.cos(phi), r * math.sin(phi), table + 0.03])
             if target[0] < placement.min_x_m:
                 continue
-            pc = T_cam_base[:3, :3] @ target + T_cam_base[:3, 3]
-            if pc[2] <= 0:
+            px, depth = setup.project(target)
+            if not depth > 0:
                 continue
-            px = np.array([intr.fx * pc[0] / pc[2] + intr.cx, intr.fy * pc[1] / pc[2] + intr.cy])
             dx, dy = (int(v) for v in np.round(px - com))
             if np.any(lo + (dx, dy) < 0) or hi[0] + dx >= intr.width or hi[1] + dy >= intr.height:
                 continue
@@ -310,5 +302,5 @@ def format_record(rec: dict[str, Any]) -> str:
 
 
 __all__ = ["ATTEMPT_OUTCOMES", "PAPER_HARDWARE", "Placement", "RULES", "attempt", "format_record",
-           "make_planner", "nominal_scale", "outcome_table", "paper_gripper", "plan_with_rule",
+           "make_planner", "outcome_table", "paper_gripper", "plan_with_rule",
            "prepare_view", "run_physics", "truss_for_trial"]

@@ -122,9 +122,7 @@ def run_detect(args: argparse.Namespace) -> int:
     if len({t.name for t in targets}) < len(targets):
         raise InputError("two inputs share a file name; they would write the same output")
     out_dir.mkdir(parents=True, exist_ok=True)
-    plan = None
-    if args.plan:
-        plan = plan_grasp
+    plan = plan_grasp if args.plan else None
 
     n_ok, failures, total_ms = 0, [], 0.0
     bar = tqdm(images, unit="img", disable=len(images) < 3 or not sys.stderr.isatty(), file=sys.stderr)
