@@ -80,14 +80,23 @@ class ColourModel:
                              cv2.threshold(cv2.multiply(hsv[..., 1], hsv[..., 2], scale=1 / 255.0),
                                            self.min_chroma - 1, 255, cv2.THRESH_BINARY)[1])
         truss = cv2.bitwise_and(truss, ok)
+        cls = np.zeros(truss.shape, np.uint8)
+        # Tomato or stem is decided per pixel, and only truss pixels need it: within their
+        # bounding box (most of a frame is background).
+        x, y, w, h = cv2.boundingRect(truss)
+        if w == 0:
+            return cls
+        box = (slice(y, y + h), slice(x, x + w))
+        bal, hsv = bal[box], hsv[box]
         a = cv2.cvtColor(bal, cv2.COLOR_RGB2Lab)[..., 1]
         red = cv2.bitwise_or(cv2.threshold(a, self.a_threshold, 255, cv2.THRESH_BINARY)[1],
                              cv2.threshold(rg_chromaticity(bal), self.rg_threshold, 255, cv2.THRESH_BINARY)[1])
         red = cv2.bitwise_and(red, cv2.threshold(hsv[..., 1], self.min_tomato_saturation - 1, 255,
                                                  cv2.THRESH_BINARY)[1])
-        cls = np.full(truss.shape, STEM, np.uint8)
-        cls[red > 0] = TOMATO
-        return cv2.bitwise_and(cls, cls, mask=truss)
+        # STEM (2) where truss and not red, TOMATO (1) where truss and red.
+        cls[box] = cv2.subtract(cv2.bitwise_and(truss[box], STEM),
+                                cv2.bitwise_and(cv2.bitwise_and(truss[box], red), STEM - TOMATO))
+        return cls
 
     def masks(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(tomato, stem)`` uint8 {0, 255} masks ``(H, W)``."""

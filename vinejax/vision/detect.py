@@ -175,17 +175,21 @@ def _colour_blobs(work: np.ndarray, ppm: float,
     model, and the working image's class map and redness (both uint8 ``(H, W)``)."""
     model = fit_colour_model(work)
     cls = model.classify(work)
-    tomato = np.where(cls == TOMATO, 255, 0).astype(np.uint8)
-    stem = np.where(cls == STEM, 255, 0).astype(np.uint8)
-    raw = cv2.bitwise_or(tomato, stem)
-    n_raw = int(np.count_nonzero(raw))
-    if n_raw > p.max_speckle_share * raw.size:
+    raw_full = cv2.compare(cls, 0, cv2.CMP_NE)
+    n_raw = int(np.count_nonzero(raw_full))
+    if n_raw > p.max_speckle_share * raw_full.size:
         # Truss colour in a large share of the image that an opening removes: speckle (sensor
         # noise, clutter), not fruit and stems, which are solid.
-        solid = int(np.count_nonzero(cv2.morphologyEx(raw, cv2.MORPH_OPEN, disk(p.open_mm * ppm))))
+        solid = int(np.count_nonzero(cv2.morphologyEx(raw_full, cv2.MORPH_OPEN, disk(p.open_mm * ppm))))
         if solid < 0.5 * n_raw:
             return [], model, cls, None
-    truss = open_close(raw, p.open_mm * ppm, p.close_mm * ppm)
+    # The morphology and components run on the truss colours' bounding box, grown by the reach
+    # of the operations (the same masks as on the whole image, at a fraction of the cost).
+    box = _grown_box(raw_full, [p.close_mm * ppm, p.close_mm * ppm, p.open_mm * ppm, p.open_mm * ppm,
+                                0.5 * p.blob_gap_mm * ppm])
+    sub = cls[box]
+    tomato, stem = cv2.compare(sub, TOMATO, cv2.CMP_EQ), cv2.compare(sub, STEM, cv2.CMP_EQ)
+    truss = open_close(raw_full[box], p.open_mm * ppm, p.close_mm * ppm)
     grown = cv2.dilate(truss, disk(0.5 * p.blob_gap_mm * ppm))
     labels, _ = components(grown)
     n = int(labels.max())
@@ -196,10 +200,24 @@ def _colour_blobs(work: np.ndarray, ppm: float,
     keep = [i for i in np.argsort(-areas) if areas[i] >= min_area and tom_areas[i] >= min_tomato]
     blobs = []
     for i in keep[:p.max_trusses]:
-        region = np.where(labels == i + 1, 255, 0).astype(np.uint8)
-        blobs.append(_Blob(cv2.bitwise_and(truss, region), region, region,
-                           cv2.bitwise_and(stem, region), int(areas[i])))
+        region = cv2.compare(labels, int(i) + 1, cv2.CMP_EQ)
+        masks = [np.zeros(cls.shape, np.uint8) for _ in range(3)]
+        for full, part in zip(masks, (cv2.bitwise_and(truss, region), region, cv2.bitwise_and(stem, region))):
+            full[box] = part
+        blobs.append(_Blob(masks[0], masks[1], masks[1], masks[2], int(areas[i])))
     return blobs, model, cls, model.redness(work)
+
+
+def _grown_box(mask: np.ndarray, radii_px: list[float]) -> tuple[slice, slice]:
+    """Bounding box of the non-zero pixels of ``mask`` (H, W), grown on every side by more than
+    the reach of the chained morphological operations with disks of ``radii_px``, clipped to
+    the image, its corner at even coordinates. Closings, openings and dilations, and the
+    connected components' order (raster order of 2×2 blocks), are then the same in the box as
+    on the whole image: nothing outside it can be reached."""
+    x, y, w, h = cv2.boundingRect(mask)
+    m = 2 * sum(max(1, int(round(r))) for r in radii_px) + 2
+    x0, y0 = max(0, x - m) // 2 * 2, max(0, y - m) // 2 * 2
+    return slice(y0, min(mask.shape[0], y + h + m)), slice(x0, min(mask.shape[1], x + w + m))
 
 
 def _split_by_stems(blob: _Blob, ppm: float, p: VisionParams) -> list[_Blob]:
