@@ -16,6 +16,8 @@ import itertools
 import cv2
 import networkx as nx
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse import csgraph
 
 from vinejax import polyline
 
@@ -25,10 +27,14 @@ _OFFSETS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)
 def polyline_length(pts: np.ndarray, step: int = 4) -> float:
     """Length of a ``(M, 2)`` pixel chain, px, measured through every ``step``-th pixel: the
     8-connected staircase itself overestimates oblique lengths by up to 8 %."""
-    if len(pts) < 2:
+    n = len(pts)
+    if n < 2:
         return 0.0
-    idx = np.unique(np.r_[np.arange(0, len(pts), step), len(pts) - 1])
-    return polyline.length(pts[idx])
+    q = pts[::step]
+    if (n - 1) % step:
+        q = np.concatenate([q, pts[-1:]])
+    d = q[1:] - q[:-1]
+    return float(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]).sum())
 
 
 def _neighbour_count(skel: np.ndarray) -> np.ndarray:
@@ -41,87 +47,114 @@ _edge_ids = itertools.count()
 
 
 def skeleton_graph(skel: np.ndarray) -> nx.MultiGraph:
-    """Branch graph of a boolean / {0,1} skeleton image ``(H, W)`` (see module docstring)."""
+    """Branch graph of a boolean / {0,1} skeleton image ``(H, W)`` (see module docstring).
+
+    Vertex pixels (degree != 2) are visited in raster order, their neighbours in the order of
+    ``_OFFSETS``; each branch is traced from the first vertex pixel that reaches it, and edges
+    are added in that order. The pixel chains between vertex pixels (pixels with exactly two
+    neighbours) are found and ordered with array operations (one depth-first pass over all of
+    them, strung together), not walked pixel by pixel.
+    """
     sk = (np.asarray(skel) > 0).astype(np.uint8)
+    H, W = sk.shape
     nb = _neighbour_count(sk)
     node_px = (sk > 0) & (nb != 2)
     n_lab, lab = cv2.connectedComponents(node_px.astype(np.uint8), connectivity=8)
     G = nx.MultiGraph()
     ys, xs = np.nonzero(node_px)
     labels = lab[ys, xs]
-    for i in range(1, n_lab):
-        sel = labels == i
-        G.add_node(i, xy=np.array([xs[sel].mean(), ys[sel].mean()]))
-    H, W = sk.shape
-    on = sk.astype(bool)
-    visited = np.zeros_like(on)  # non-node pixels already on a traced edge
-    seen_links: set[tuple[int, int, int, int]] = set()
+    count = np.maximum(np.bincount(labels, minlength=n_lab), 1)
+    mean_x = np.bincount(labels, weights=xs, minlength=n_lab) / count
+    mean_y = np.bincount(labels, weights=ys, minlength=n_lab) / count
+    node_xy = {i: np.array([mean_x[i], mean_y[i]]) for i in range(1, n_lab)}
+    for i, xy in node_xy.items():
+        G.add_node(i, xy=xy)
+    if len(ys) == 0:  # skeleton loops without any vertex (a ring) carry no branch structure
+        return G
 
-    def neighbours(y: int, x: int):
-        for dy, dx in _OFFSETS:
-            yy, xx = y + dy, x + dx
-            if 0 <= yy < H and 0 <= xx < W and on[yy, xx]:
-                yield yy, xx
+    # Flat indices into the image framed by one pixel; neighbour k of f is f + off[k].
+    # lab_f: vertex label > 0, -1 on a chain pixel, 0 off the skeleton.
+    Wp = W + 2
+    lab_p = np.zeros((H + 2, Wp), np.int64)
+    lab_p[1:-1, 1:-1] = np.where(node_px, lab, -sk.astype(np.int64))
+    lab_f = lab_p.ravel()
+    off = np.array([dy * Wp + dx for dy, dx in _OFFSETS])
+    node_f = (ys + 1) * Wp + xs + 1
+    node_nbr = node_f[:, None] + off[None, :]                       # (Nn, 8), traversal order
+    nbr_lab = lab_f[node_nbr]
+    u_of = labels[:, None]
 
-    for y0, x0 in zip(ys.tolist(), xs.tolist()):
-        u = int(lab[y0, x0])
-        for y1, x1 in neighbours(y0, x0):
-            v1 = int(lab[y1, x1])
-            if v1 == u:
+    # Chain pixels: their two neighbours (in offset order), their chain (8-connected component).
+    cy, cx = np.nonzero(lab_p < 0)
+    chain = cy * Wp + cx
+    pos = np.full(lab_f.size, -1, np.int64)
+    pos[chain] = np.arange(len(chain))
+    n_comp, comp_img = cv2.connectedComponents((lab_p < 0).astype(np.uint8), connectivity=8)
+    comp = comp_img.ravel()[chain]
+    on = lab_f[chain[:, None] + off[None, :]] != 0
+    nbr1 = chain + off[np.argmax(on, axis=1)]
+    nbr2 = chain + off[7 - np.argmax(on[:, ::-1], axis=1)]
+
+    # A chain is entered where a vertex pixel first reaches one of its end pixels.
+    is_chain = nbr_lab < 0
+    ev_i, ev_k = np.nonzero(is_chain)                               # row-major: traversal order
+    ev_comp = comp[pos[node_nbr[ev_i, ev_k]]]
+    _, first_ev = np.unique(ev_comp, return_index=True)
+    entry = np.zeros(is_chain.shape, bool)
+    entry[ev_i[first_ev], ev_k[first_ev]] = True
+    order = np.argsort(first_ev, kind="stable")
+    e_f0 = node_f[ev_i[first_ev[order]]]
+    e_f1 = node_nbr[ev_i[first_ev[order]], ev_k[first_ev[order]]]
+    e_comp = ev_comp[first_ev[order]]
+    # The far end of each chain: its other end pixel (pixels with one chain neighbour).
+    n_chain_nb = (lab_f[nbr1] < 0).astype(int) + (lab_f[nbr2] < 0)
+    ends = np.flatnonzero(n_chain_nb <= 1)
+    far = np.full(n_comp, -1, np.int64)
+    # Each chain has two end pixels (one when it is a single pixel): the one not entered.
+    entry_pix = np.full(n_comp, -1, np.int64)
+    entry_pix[e_comp] = e_f1
+    not_entry = ends[chain[ends] != entry_pix[comp[ends]]]
+    far[comp[not_entry]] = chain[not_entry]
+    single = far[e_comp] < 0
+    e_far = np.where(single, e_f1, far[e_comp])
+    # The vertex pixel after the far end: its vertex neighbour (not the entry's, for a single pixel).
+    a, b = nbr1[pos[e_far]], nbr2[pos[e_far]]
+    e_exit = np.where((lab_f[a] > 0) & ~(single & (a == e_f0)), a, b)
+    # All entered chains strung into one path (far end j -> entry j + 1), ordered by one
+    # depth-first pass from the first entry: the chains' pixels in walking order.
+    inner1, inner2 = lab_f[nbr1] < 0, lab_f[nbr2] < 0
+    link_a = np.concatenate([np.flatnonzero(inner1), np.flatnonzero(inner2), pos[e_far[:-1]]])
+    link_b = np.concatenate([pos[nbr1[inner1]], pos[nbr2[inner2]], pos[e_f1[1:]]])
+    adj = sp.csr_matrix((np.ones(len(link_a)), (link_a, link_b)), shape=(len(chain), len(chain)))
+    walk = (csgraph.depth_first_order(adj, int(pos[e_f1[0]]), directed=False, return_predecessors=False)
+            if len(e_f1) else np.zeros(0, np.int64))
+    sizes = np.bincount(comp, minlength=n_comp)[e_comp]
+    starts = np.concatenate([[0], np.cumsum(sizes)])
+    walk_xy = np.stack([chain[walk] % Wp - 1, chain[walk] // Wp - 1], axis=1).astype(float)
+    chain_of = {int(c): j for j, c in enumerate(e_comp)}
+
+    # Edges in traversal order: a chain at its entry, or two vertices touching directly.
+    seen_links: set[tuple[int, int]] = set()
+    ev_all_i, ev_all_k = np.nonzero(((nbr_lab > 0) & (nbr_lab != u_of)) | entry)
+    for i, k in zip(ev_all_i.tolist(), ev_all_k.tolist()):
+        f0, f1 = int(node_f[i]), int(node_nbr[i, k])
+        u, v1 = int(labels[i]), int(lab_f[f1])
+        if v1 > 0:  # a one-step edge, once per pixel pair
+            key = (min(f0, f1), max(f0, f1))
+            if key in seen_links or G.has_edge(u, v1):
                 continue
-            if v1 > 0:  # two vertices touching directly: a one-step edge, once per pixel pair
-                key = (min(y0 * W + x0, y1 * W + x1), max(y0 * W + x0, y1 * W + x1), 0, 0)
-                if key in seen_links or G.has_edge(u, v1):
-                    continue
-                seen_links.add(key)
-                _add_edge(G, u, v1, [(x0, y0), (x1, y1)])
+            seen_links.add(key)
+            pts = np.array([node_xy[u], node_xy[v1]])
+            v = v1
+        else:
+            j = chain_of[int(comp[pos[f1]])]
+            v = int(lab_f[e_exit[j]])
+            if single[j] and v == u:  # a pixel touching the start vertex twice: no branch
                 continue
-            if visited[y1, x1]:
-                continue
-            path = [(x0, y0), (x1, y1)]
-            visited[y1, x1] = True
-            py, px, cy, cx = y0, x0, y1, x1
-            end = None
-            while end is None:
-                step = None
-                for yy, xx in neighbours(cy, cx):
-                    if (yy, xx) == (py, px):
-                        continue
-                    if lab[yy, xx] > 0:
-                        if lab[yy, xx] == u and len(path) <= 2:  # still leaving the start vertex
-                            continue
-                        end = (yy, xx)
-                        break
-                    if not visited[yy, xx]:
-                        step = (yy, xx)
-                if end is not None:
-                    break
-                if step is None:  # dead end without a vertex (should not happen) or closed loop
-                    break
-                visited[step] = True
-                path.append((step[1], step[0]))
-                py, px, cy, cx = cy, cx, step[0], step[1]
-            if end is not None:
-                path.append((end[1], end[0]))
-                _add_edge(G, u, int(lab[end]), path)
-    # Skeleton loops without any vertex (a ring) carry no branch structure: ignored.
-    G = _attach_node_positions(G)
+            pts = np.empty((sizes[j] + 2, 2))
+            pts[0], pts[1:-1], pts[-1] = node_xy[u], walk_xy[starts[j]:starts[j + 1]], node_xy[v]
+        G.add_edge(u, v, key=next(_edge_ids), pts=pts, ends=(u, v), weight=polyline_length(pts))
     dissolve_degree2(G)
-    return G
-
-
-def _add_edge(G: nx.MultiGraph, u: int, v: int, path: list[tuple[int, int]]) -> None:
-    pts = np.asarray(path, float)
-    G.add_edge(u, v, key=next(_edge_ids), pts=pts, ends=(u, v), weight=polyline_length(pts))
-
-
-def _attach_node_positions(G: nx.MultiGraph) -> nx.MultiGraph:
-    """Replace each edge's first/last pixel by its vertex's mean position (clusters → one point)."""
-    for *_, d in G.edges(keys=True, data=True):
-        a, b = d["ends"]
-        pts = d["pts"].copy()
-        pts[0], pts[-1] = G.nodes[a]["xy"], G.nodes[b]["xy"]
-        d["pts"], d["weight"] = pts, polyline_length(pts)
     return G
 
 
