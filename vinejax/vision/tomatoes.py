@@ -63,21 +63,33 @@ def disk_fraction(mask: np.ndarray, circles: np.ndarray, stride: int = 2,
 
     Pixels outside the array count as off the mask. With ``valid`` (H, W) given, only the disk's
     part on ``valid`` != 0 counts (a fruit cut by the photo's border is judged on what is seen).
+    The grid of each circle starts at ``(floor(x - r), floor(y - r))``; circles are sampled in
+    batches, each on a grid the size of its largest circle's.
     """
     H, W = mask.shape
+    circles = np.asarray(circles, float).reshape(-1, 3)
     out = np.zeros(len(circles))
-    for i, (x, y, r) in enumerate(circles):
-        x0, x1 = int(np.floor(x - r)), int(np.ceil(x + r)) + 1
-        y0, y1 = int(np.floor(y - r)), int(np.ceil(y + r)) + 1
-        gx, gy = np.meshgrid(np.arange(x0, x1, stride), np.arange(y0, y1, stride))
-        inside = (gx - x) ** 2 + (gy - y) ** 2 <= r * r
-        n = inside.sum()
+    on = (mask > 0).ravel()
+    seen_px = None if valid is None else (valid > 0).ravel()
+    for s0 in range(0, len(circles), 64):
+        c = circles[s0:s0 + 64]
+        x, y, r = c[:, 0, None, None], c[:, 1, None, None], c[:, 2, None, None]
+        x0 = np.floor(c[:, 0] - c[:, 2]).astype(int)
+        y0 = np.floor(c[:, 1] - c[:, 2]).astype(int)
+        nx = -(-(np.ceil(c[:, 0] + c[:, 2]).astype(int) + 1 - x0) // stride)
+        ny = -(-(np.ceil(c[:, 1] + c[:, 2]).astype(int) + 1 - y0) // stride)
+        jx, jy = np.arange(max(nx.max(), 0)), np.arange(max(ny.max(), 0))
+        gx = x0[:, None, None] + stride * jx[None, None, :]                   # (B, 1, nx)
+        gy = y0[:, None, None] + stride * jy[None, :, None]                   # (B, ny, 1)
+        inside = ((gx - x) ** 2 + (gy - y) ** 2 <= r * r) \
+            & (jx[None, None, :] < nx[:, None, None]) & (jy[None, :, None] < ny[:, None, None])
+        n = inside.sum((1, 2))
         ok = inside & (gx >= 0) & (gx < W) & (gy >= 0) & (gy < H)
-        if valid is not None:
-            seen = np.zeros_like(ok)
-            seen[ok] = valid[gy[ok], gx[ok]] > 0
-            ok, n = seen, seen.sum()
-        out[i] = (mask[gy[ok], gx[ok]] > 0).sum() / max(n, 1)
+        flat = np.where(ok, np.clip(gy, 0, H - 1) * W + np.clip(gx, 0, W - 1), 0)
+        if seen_px is not None:
+            ok &= seen_px[flat]
+            n = ok.sum((1, 2))
+        out[s0:s0 + 64] = (ok & on[flat]).sum((1, 2)) / np.maximum(n, 1)
     return out
 
 
@@ -108,13 +120,21 @@ def rim_support(edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray], circ
         inside = (xi >= 0) & (xi < W) & (yi >= 0) & (yi < H)
         seen = np.zeros_like(inside)
         seen[inside] = valid[yi[inside], xi[inside]] > 0
+    # Only rim samples near an edge need the gradient test: it runs on those alone.
+    near_edge = (edge_dist <= tol_px).ravel()
+    gx_f, gy_f = gx.ravel(), gy.ravel()
+    ux_f, uy_f = ux.ravel(), uy.ravel()
+    ok_f = ok.reshape(-1)
     for dr in (-tol_px, 0.0, tol_px):
         rr = circles[:, 2:3] + dr
         xi = np.clip(np.round(circles[:, :1] + rr * ux).astype(int), 0, W - 1)
         yi = np.clip(np.round(circles[:, 1:2] + rr * uy).astype(int), 0, H - 1)
-        g1, g2 = gx[yi, xi], gy[yi, xi]
-        inward = -(g1 * ux + g2 * uy) >= 0.7 * np.hypot(g1, g2)
-        ok |= (edge_dist[yi, xi] <= tol_px) & inward
+        flat = (yi * W + xi).reshape(-1)
+        idx = np.flatnonzero(near_edge.take(flat))
+        f = flat.take(idx)
+        g1, g2 = gx_f.take(f), gy_f.take(f)
+        j = idx % _RIM_SAMPLES
+        ok_f[idx] |= -(g1 * ux_f.take(j) + g2 * uy_f.take(j)) >= 0.7 * np.hypot(g1, g2)
     if valid is None:
         return ok.mean(1)
     return (ok & seen).sum(1) / np.maximum(seen.sum(1), 1)
@@ -186,14 +206,19 @@ def refine_circles(circles: np.ndarray, edge_xy: np.ndarray, edge_dir: np.ndarra
     out = circles.copy()
     for i, (cx, cy, r) in enumerate(circles):
         c = np.array([cx, cy, r])
+        # Every pixel a refit can select lies within r (1 + 3 band) of the first centre (a
+        # refit moving farther is not taken): the others are left out at once.
+        reach = r * (1 + 3 * band) + 1.0
+        near = (np.abs(edge_xy[:, 0] - cx) <= reach) & (np.abs(edge_xy[:, 1] - cy) <= reach)
+        pts, dirs = edge_xy[near], edge_dir[near]
         for _ in range(iters):
-            d = edge_xy - c[:2]
+            d = pts - c[:2]
             rho = np.hypot(d[:, 0], d[:, 1])
             u = d / np.maximum(rho, 1e-9)[:, None]
-            sel = (np.abs(rho - c[2]) < band * r) & ((-(u * edge_dir).sum(1)) >= 0.7)
+            sel = (np.abs(rho - c[2]) < band * r) & ((-(u * dirs).sum(1)) >= 0.7)
             if sel.sum() < 0.25 * 2 * np.pi * r:
                 break
-            new = np.array(fit_circle(edge_xy[sel, 0], edge_xy[sel, 1]))
+            new = np.array(fit_circle(pts[sel, 0], pts[sel, 1]))
             if np.hypot(*(new[:2] - circles[i, :2])) > band * r or abs(new[2] - r) > band * r:
                 break
             c = new
