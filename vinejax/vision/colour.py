@@ -133,7 +133,8 @@ def exposure_gain(rgb_small: np.ndarray, dim: float = 160.0, target: float = 220
     """Gain that brings the 99th percentile of an under-exposed image's brightest channel (below
     ``dim``) to ``target``, else 1: in a dim photo every colour difference shrinks with the
     light, and the class boundaries are set for a normally exposed one."""
-    top = float(np.percentile(rgb_small.max(axis=2), 99))
+    brightest = np.maximum(np.maximum(rgb_small[..., 0], rgb_small[..., 1]), rgb_small[..., 2])
+    top = float(np.percentile(brightest, 99))
     return 1.0 if top >= dim else float(np.clip(target / max(top, 1.0), 1.0, max_gain))
 
 

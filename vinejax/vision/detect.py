@@ -435,8 +435,8 @@ def _detect_blob(work: np.ndarray, planes: list | None, f: float, blob: _Blob, m
     """Tomatoes and peduncle of one blob of the working image, into ``out`` (original px).
     ``planes``: the working image's colour classes and redness (None for the baseline)."""
     hw, ww = work.shape[:2]
-    ys, xs = np.nonzero(blob.mask)
-    at_border = xs.min() <= 1 or ys.min() <= 1 or xs.max() >= ww - 2 or ys.max() >= hw - 2
+    bx, by, bw, bh = cv2.boundingRect(blob.mask)
+    at_border = bx <= 1 or by <= 1 or bx + bw - 1 >= ww - 2 or by + bh - 1 >= hw - 2
     # A fruit cut by the border has its centre near (or beyond) the border: leave room for it.
     margin = p.crop_margin_mm * wppm + (0.8 * p.radius_max_mm * wppm if at_border or blob.split else 0.0)
     crop = rotated_crop(blob.mask, margin)

@@ -22,6 +22,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -184,25 +185,57 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
     """
     best: tuple[float, list] = (0.0, [])
     expansions = 0
-    pts_from, departure, arrival = {}, {}, {}
+    two_pi = 2.0 * np.pi
+    # Per oriented edge (key, start vertex): its polyline, segment lengths, and the chord
+    # directions at its start and end; per vertex its edges. A path ahead made of several
+    # short edges is measured from their segments, never re-measured pixel by pixel.
+    pts_from, seg_from, len_from, departure, arrival = {}, {}, {}, {}, {}
+
+    def chord_of(pts: np.ndarray, seg: np.ndarray) -> float:
+        """:func:`chord_angle` over ``tangent_px`` of ``pts`` whose segment lengths are ``seg``."""
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        t = pts[min(int(np.searchsorted(cum, tangent_px)), len(pts) - 1)] - pts[0]
+        return float(np.arctan2(t[1], t[0]))
+
     for u, v, k, d in G.edges(keys=True, data=True):
+        pts = d["pts"]
+        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        ahead, back = chord_of(pts, seg), chord_of(pts[::-1], seg[::-1])
         for a in (u, v):
-            q = edge_pts_from(d, a)
-            pts_from[(k, a)] = q
-            departure[(k, a)] = chord_angle(q, tangent_px)
-            arrival[(k, a)] = chord_angle(q[::-1], tangent_px) + np.pi
+            fwd = d["ends"][0] == a
+            key = (k, a)
+            pts_from[key], seg_from[key] = (pts, seg) if fwd else (pts[::-1], seg[::-1])
+            len_from[key] = float(seg_from[key].sum()) if len(pts) > 1 else 0.0
+            departure[key], arrival[key] = (ahead, back + np.pi) if fwd else (back, ahead + np.pi)
     # The turn inside an edge: from its departure to its arrival direction (signed).
-    inner = {key: float(np.mod(arrival[key] - departure[key] + np.pi, 2.0 * np.pi) - np.pi)
-             for key in departure}
+    inner = {key: float((arrival[key] - departure[key] + np.pi) % two_pi - np.pi) for key in departure}
+    adj = {n: [(w, k, d["weight"], d.get("score", d["weight"])) for _, w, k, d in G.edges(n, keys=True, data=True)]
+           for n in G.nodes}
+    xy = {n: tuple(p.tolist()) for n, p in G.nodes(data="xy")}
+    weight_of = {k: d["weight"] for _, _, k, d in G.edges(keys=True, data=True)}
+
+    def trailing(keys: list) -> float:
+        """:func:`trailing_angle` of the path made of the oriented edges ``keys``."""
+        rev_pts, rev_seg, total = [], [], 0.0
+        for key in reversed(keys):
+            rev_pts.append(pts_from[key][::-1])
+            rev_seg.append(seg_from[key][::-1])
+            total += len_from[key]
+            if total >= tangent_px:
+                break
+        back = np.vstack([rev_pts[0]] + [q[1:] for q in rev_pts[1:]])
+        return chord_of(back, np.concatenate(rev_seg)) + np.pi if len(back) > 1 else 0.0
 
     def dfs(n: int, visited: set[int], path: list, pieces: list, length: float,
-            pending: tuple[np.ndarray, float | None] | None, turn: float = 0.0, arc: float = 0.0) -> None:
+            pending: tuple[np.ndarray, np.ndarray, float | None] | None, turn: float = 0.0,
+            arc: float = 0.0) -> None:
         nonlocal best, expansions
         expansions += 1
         if pending is None and path:
             value = length
             if straightness_power > 0 and arc > 0:
-                chord = float(np.linalg.norm(G.nodes[n]["xy"] - G.nodes[path[0][0]]["xy"]))
+                (x1, y1), (x0, y0) = xy[n], xy[path[0][0]]
+                chord = math.sqrt((x1 - x0) * (x1 - x0) + (y1 - y0) * (y1 - y0))
                 value *= min(1.0, chord / arc) ** straightness_power
             if value > best[0]:
                 best = (value, list(path))
@@ -211,33 +244,33 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
         heading_here = None
         if pending is None and path:
             u0, _, k0 = path[-1]
-            long_last = G.edges[u0, n, k0]["weight"] >= tangent_px
-            heading_here = arrival[(k0, u0)] if long_last else trailing_angle(pieces, tangent_px)
-        for _, w, k, d in G.edges(n, keys=True, data=True):
+            long_last = weight_of[k0] >= tangent_px
+            heading_here = arrival[(k0, u0)] if long_last else trailing(pieces)
+        for w, k, weight, score in adj[n]:
             if w in visited or w == n:
                 continue
             q = pts_from[(k, n)]
             if pending is None:
-                ahead, heading, ahead_len = q, heading_here, d["weight"]
+                ahead, ahead_seg, heading, ahead_len = q, None, heading_here, weight
                 out_dir = departure[(k, n)] if ahead_len >= tangent_px else None
             else:
-                ahead, heading = np.vstack([pending[0], q[1:]]), pending[1]
-                ahead_len = polyline.length(ahead)
-                out_dir = chord_angle(ahead, tangent_px) if ahead_len >= tangent_px else None
+                ahead, heading = np.vstack([pending[0], q[1:]]), pending[2]
+                ahead_seg = np.concatenate([pending[1], seg_from[(k, n)]])
+                ahead_len = float(ahead_seg.sum())
+                out_dir = chord_of(ahead, ahead_seg) if ahead_len >= tangent_px else None
             nxt, new_turn = None, turn
             if ahead_len < tangent_px:
-                nxt = (ahead, heading)
+                nxt = (ahead, seg_from[(k, n)] if ahead_seg is None else ahead_seg, heading)
             else:
                 bend = (0.0 if heading is None or out_dir is None
-                        else float(np.mod(out_dir - heading + np.pi, 2.0 * np.pi) - np.pi))
-                new_turn = turn + bend + (inner[(k, n)] if d["weight"] >= tangent_px else 0.0)
+                        else float((out_dir - heading + np.pi) % two_pi - np.pi))
+                new_turn = turn + bend + (inner[(k, n)] if weight >= tangent_px else 0.0)
                 if abs(bend) >= max_bend or abs(new_turn) > max_turn:
                     continue
             visited.add(w)
             path.append((n, w, k))
-            pieces.append(q)
-            dfs(w, visited, path, pieces, length + d.get("score", d["weight"]), nxt, new_turn,
-                arc + d["weight"])
+            pieces.append((k, n))
+            dfs(w, visited, path, pieces, length + score, nxt, new_turn, arc + weight)
             pieces.pop()
             path.pop()
             visited.discard(w)
