@@ -75,17 +75,23 @@ class ColourModel:
         bal = self.balance(rgb)
         hsv = cv2.cvtColor(bal, cv2.COLOR_RGB2HSV_FULL)
         truss = cv2.calcBackProject([hsv], [0, 1], self.table, [0, 256, 0, 256], 255)
-        # chroma = S * V / 255: both a bright-enough and a saturated-enough pixel.
-        ok = cv2.bitwise_and(cv2.threshold(hsv[..., 2], self.min_value - 1, 255, cv2.THRESH_BINARY)[1],
-                             cv2.threshold(cv2.multiply(hsv[..., 1], hsv[..., 2], scale=1 / 255.0),
-                                           self.min_chroma - 1, 255, cv2.THRESH_BINARY)[1])
-        truss = cv2.bitwise_and(truss, ok)
         cls = np.zeros(truss.shape, np.uint8)
-        # Tomato or stem is decided per pixel, and only truss pixels need it: within their
-        # bounding box (most of a frame is background).
+        # Every further test is per pixel, and only pixels of truss hue need it: they run
+        # within those pixels' bounding box (most of a frame is background).
         x, y, w, h = cv2.boundingRect(truss)
         if w == 0:
             return cls
+        # chroma = S * V / 255: both a bright-enough and a saturated-enough pixel.
+        sv = hsv[y:y + h, x:x + w]
+        ok = cv2.bitwise_and(cv2.threshold(sv[..., 2], self.min_value - 1, 255, cv2.THRESH_BINARY)[1],
+                             cv2.threshold(cv2.multiply(sv[..., 1], sv[..., 2], scale=1 / 255.0),
+                                           self.min_chroma - 1, 255, cv2.THRESH_BINARY)[1])
+        truss = cv2.bitwise_and(truss[y:y + h, x:x + w], ok)
+        x1, y1, w, h = cv2.boundingRect(truss)
+        if w == 0:
+            return cls
+        truss = truss[y1:y1 + h, x1:x1 + w]
+        x, y = x + x1, y + y1
         box = (slice(y, y + h), slice(x, x + w))
         bal, hsv = bal[box], hsv[box]
         a = cv2.cvtColor(bal, cv2.COLOR_RGB2Lab)[..., 1]
@@ -94,8 +100,7 @@ class ColourModel:
         red = cv2.bitwise_and(red, cv2.threshold(hsv[..., 1], self.min_tomato_saturation - 1, 255,
                                                  cv2.THRESH_BINARY)[1])
         # STEM (2) where truss and not red, TOMATO (1) where truss and red.
-        cls[box] = cv2.subtract(cv2.bitwise_and(truss[box], STEM),
-                                cv2.bitwise_and(cv2.bitwise_and(truss[box], red), STEM - TOMATO))
+        cls[box] = cv2.subtract(cv2.bitwise_and(truss, STEM), cv2.bitwise_and(cv2.bitwise_and(truss, red), STEM - TOMATO))
         return cls
 
     def masks(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

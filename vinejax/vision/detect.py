@@ -138,8 +138,8 @@ def segment_crop_colour(crop_cls: np.ndarray, region: np.ndarray, a_threshold: f
     """Masks of a crop from its colour classes ``crop_cls`` (uint8, :mod:`vinejax.vision.colour`),
     restricted to ``region`` (the truss's own blob, so a neighbour reaching into the rotated
     rectangle is left out); crop frame."""
-    tomato_raw = cv2.bitwise_and(np.where(crop_cls == TOMATO, 255, 0).astype(np.uint8), region)
-    stem_raw = cv2.bitwise_and(np.where(crop_cls == STEM, 255, 0).astype(np.uint8), region)
+    tomato_raw = cv2.bitwise_and(cv2.compare(crop_cls, TOMATO, cv2.CMP_EQ), region)
+    stem_raw = cv2.bitwise_and(cv2.compare(crop_cls, STEM, cv2.CMP_EQ), region)
     truss = open_close(cv2.bitwise_or(tomato_raw, stem_raw), p.open_mm * ppm, p.close_mm * ppm)
     tomato = open_close(cv2.bitwise_and(tomato_raw, truss), p.tomato_open_mm * ppm, p.close_mm * ppm)
     # Dark or blurred stem pixels (a thin pedicel in shade) lack a trusted hue: inside the

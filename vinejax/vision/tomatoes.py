@@ -63,16 +63,18 @@ def disk_fraction(mask: np.ndarray, circles: np.ndarray, stride: int = 2,
 
     Pixels outside the array count as off the mask. With ``valid`` (H, W) given, only the disk's
     part on ``valid`` != 0 counts (a fruit cut by the photo's border is judged on what is seen).
-    The grid of each circle starts at ``(floor(x - r), floor(y - r))``; circles are sampled in
-    batches, each on a grid the size of its largest circle's.
+    The grid of each circle starts at ``(floor(x - r), floor(y - r))``; circles of similar size
+    are sampled in batches, each on a grid the size of its largest circle's.
     """
     H, W = mask.shape
     circles = np.asarray(circles, float).reshape(-1, 3)
     out = np.zeros(len(circles))
     on = (mask > 0).ravel()
     seen_px = None if valid is None else (valid > 0).ravel()
+    by_size = np.argsort(circles[:, 2], kind="stable")  # batches of similar grids
     for s0 in range(0, len(circles), 64):
-        c = circles[s0:s0 + 64]
+        batch = by_size[s0:s0 + 64]
+        c = circles[batch]
         x, y, r = c[:, 0, None, None], c[:, 1, None, None], c[:, 2, None, None]
         x0 = np.floor(c[:, 0] - c[:, 2]).astype(int)
         y0 = np.floor(c[:, 1] - c[:, 2]).astype(int)
@@ -89,7 +91,7 @@ def disk_fraction(mask: np.ndarray, circles: np.ndarray, stride: int = 2,
         if seen_px is not None:
             ok &= seen_px[flat]
             n = ok.sum((1, 2))
-        out[s0:s0 + 64] = (ok & on[flat]).sum((1, 2)) / np.maximum(n, 1)
+        out[batch] = (ok & on[flat]).sum((1, 2)) / np.maximum(n, 1)
     return out
 
 
