@@ -103,3 +103,49 @@ def test_junction_lies_where_the_pedicel_axis_meets_the_peduncle():
     err_on = np.linalg.norm(on.junctions[0] - [150, 100])
     err_off = np.linalg.norm(off.junctions[0] - [150, 100])
     assert err_on < 3.0 and err_on < err_off  # px (1.5 mm)
+
+
+def _same_graph(G, R) -> None:
+    assert list(G.nodes) == list(R.nodes)
+    for n in G.nodes:
+        assert np.array_equal(G.nodes[n]["xy"], R.nodes[n]["xy"])
+    eg, er = list(G.edges(keys=True, data=True)), list(R.edges(keys=True, data=True))
+    assert len(eg) == len(er)
+    # Keys count up in insertion order in both: the same order of creation.
+    assert np.array_equal(np.argsort([k for _, _, k, _ in eg]), np.argsort([k for _, _, k, _ in er]))
+    for (a, b, _, d), (c, e, _, f) in zip(eg, er):
+        assert (a, b, d["ends"]) == (c, e, f["ends"])
+        assert np.array_equal(d["pts"], f["pts"]) and d["weight"] == f["weight"]
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_skeleton_graph_matches_the_pixel_walk(seed):
+    """The array-built graph equals the per-pixel walk (tests/reference_skeleton_graph.py) on
+    random stem drawings: skeletonised, and raw (thick lines, specks, lines off the image),
+    where most pixels are vertex pixels and branches touch the border."""
+    from reference_skeleton_graph import reference_skeleton_graph
+
+    rng = np.random.default_rng(seed)
+    for i in range(12):
+        h, w = (int(v) for v in rng.integers(20, 160, 2))
+        m = np.zeros((h, w), np.uint8)
+        for _ in range(int(rng.integers(1, 10))):
+            a = tuple(int(v) for v in rng.integers(-10, [w + 10, h + 10]))
+            b = tuple(int(v) for v in rng.integers(-10, [w + 10, h + 10]))
+            cv2.line(m, a, b, 255, int(rng.integers(1, 8)))
+        if i % 3 == 0:
+            m[rng.random((h, w)) < 0.04] = 255
+        sk = m > 0 if i % 4 == 0 else skeletonize(m > 0)
+        _same_graph(skeleton_graph(sk), reference_skeleton_graph(sk))
+
+
+def test_skeleton_graph_of_a_truss_matches_the_pixel_walk():
+    from reference_skeleton_graph import reference_skeleton_graph
+
+    truss = generate_truss(10009)
+    dbg: dict = {}
+    detect(truss.image, truss.px_per_mm, debug=dbg)
+    sk = skeletonize(dbg["seg"].stem > 0)
+    G = skeleton_graph(sk)
+    assert G.number_of_nodes() > 10
+    _same_graph(G, reference_skeleton_graph(sk))

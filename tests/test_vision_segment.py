@@ -110,3 +110,47 @@ def test_belt_stays_belt_when_no_stem_is_visible():
     thr = hue_threshold(hsv, VisionParams().min_saturation)
     truss_share = (cv2.LUT(hsv[..., 0], thr.lut) > 0).mean()
     assert truss_share < 2 * t.tomato_mask.mean() + 0.02, truss_share
+
+
+def _classes_on_the_whole_image(model, rgb):
+    """ColourModel.classify with every test run on every pixel (no bounding boxes)."""
+    from vinejax.vision.colour import STEM, TOMATO, rg_chromaticity
+
+    bal = model.balance(rgb)
+    hsv = cv2.cvtColor(bal, cv2.COLOR_RGB2HSV_FULL)
+    truss = cv2.calcBackProject([hsv], [0, 1], model.table, [0, 256, 0, 256], 255) > 0
+    chroma = cv2.multiply(hsv[..., 1], hsv[..., 2], scale=1 / 255.0)
+    truss &= (hsv[..., 2] >= model.min_value) & (chroma >= model.min_chroma)
+    a = cv2.cvtColor(bal, cv2.COLOR_RGB2Lab)[..., 1]
+    red = (a > model.a_threshold) | (rg_chromaticity(bal) > model.rg_threshold)
+    red &= hsv[..., 1] >= model.min_tomato_saturation
+    return np.where(truss, np.where(red, TOMATO, STEM), 0).astype(np.uint8)
+
+
+@pytest.mark.parametrize("background,border", [("belt", False), ("crate", True), ("grey_paper", True)])
+def test_classes_and_blobs_match_the_whole_image_computation(background, border):
+    """The colour classes and truss blobs, computed within bounding boxes, equal the same steps
+    run on the whole image; also for trusses cut by the image border."""
+    from vinejax.synth import generate_scene
+    from vinejax.vision.colour import STEM, TOMATO, fit_colour_model
+    from vinejax.vision.crop import components, disk, open_close
+    from vinejax.vision.detect import _colour_blobs
+    from vinejax.vision.params import VisionParams
+
+    scene = generate_scene(7, width=640, height=400, background=background, palette="varied",
+                           border=border, n_trusses=1 if border else 2)
+    rgb, ppm, p = scene.image, scene.px_per_mm, VisionParams()
+    model = fit_colour_model(rgb)
+    cls = _classes_on_the_whole_image(model, rgb)
+    assert np.array_equal(model.classify(rgb), cls)
+    truss = open_close(np.where(cls > 0, 255, 0).astype(np.uint8), p.open_mm * ppm, p.close_mm * ppm)
+    labels, _ = components(cv2.dilate(truss, disk(0.5 * p.blob_gap_mm * ppm)))
+    blobs = _colour_blobs(rgb, ppm, p)[0]
+    assert blobs
+    for b in blobs:
+        k = np.bincount(labels[b.region > 0]).argmax()
+        region = np.where(labels == k, 255, 0).astype(np.uint8)
+        assert k > 0 and np.array_equal(b.region, region)
+        assert np.array_equal(b.mask, np.where(region > 0, truss, 0))
+        assert np.array_equal(b.stem, np.where((region > 0) & (cls == STEM), 255, 0))
+        assert b.area == np.count_nonzero(b.mask) and np.any(cls[b.mask > 0] == TOMATO)
