@@ -94,13 +94,14 @@ def remove_calyx_stars(G: nx.MultiGraph, centers: np.ndarray, radii: np.ndarray,
     tomato does not have two tails on it and is left alone.
     """
     removed: list[np.ndarray] = []
-    if len(radii) == 0:
+    if len(radii) == 0 or G.number_of_nodes() == 0:
         return removed
-    for n in list(G.nodes):
+    # Distance of every vertex to every tomato centre, in radii (vertices do not move here).
+    nodes = list(G.nodes)
+    rel_all = np.linalg.norm(centers[None] - np.array([G.nodes[n]["xy"] for n in nodes])[:, None], axis=2) / radii
+    for n, rel in zip(nodes, rel_all):
         if n not in G or G.degree(n) < 3:
             continue
-        xy = G.nodes[n]["xy"]
-        rel = np.linalg.norm(centers - xy, axis=1) / radii
         t = int(np.argmin(rel))
         if rel[t] >= inner:
             continue
@@ -323,8 +324,10 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
     centers = np.asarray(centers, float).reshape(-1, 2)
     radii = np.asarray(radii, float).reshape(-1)
     calyxes = set()
-    for n, xy in G.nodes(data="xy"):
-        if len(radii) and np.any(np.linalg.norm(centers - xy, axis=1) < p.calyx_core * radii):
+    if len(radii) and G.number_of_nodes():
+        nodes, xy = zip(*G.nodes(data="xy"))
+        near = np.linalg.norm(centers[None] - np.array(xy)[:, None], axis=2) < p.calyx_core * radii
+        for n in np.asarray(nodes)[near.any(axis=1)].tolist():
             G.nodes[n]["keep"] = True
             calyxes.add(n)
     # Pruned spurs are skeleton artefacts of a thick stem, not stem parts: they are dropped.

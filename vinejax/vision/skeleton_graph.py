@@ -136,9 +136,12 @@ def skeleton_graph(skel: np.ndarray) -> nx.MultiGraph:
     # Edges in traversal order: a chain at its entry, or two vertices touching directly.
     seen_links: set[tuple[int, int]] = set()
     ev_all_i, ev_all_k = np.nonzero(((nbr_lab > 0) & (nbr_lab != u_of)) | entry)
-    for i, k in zip(ev_all_i.tolist(), ev_all_k.tolist()):
-        f0, f1 = int(node_f[i]), int(node_nbr[i, k])
-        u, v1 = int(labels[i]), int(lab_f[f1])
+    ev_f1 = node_nbr[ev_all_i, ev_all_k]
+    ev_chain = np.where(lab_f[ev_f1] < 0, comp[pos[ev_f1]], -1)
+    exit_lab, single_l = lab_f[e_exit].tolist(), single.tolist()
+    sizes_l, starts_l = sizes.tolist(), starts.tolist()
+    for f0, f1, u, v1, c in zip(node_f[ev_all_i].tolist(), ev_f1.tolist(), labels[ev_all_i].tolist(),
+                                lab_f[ev_f1].tolist(), ev_chain.tolist()):
         if v1 > 0:  # a one-step edge, once per pixel pair
             key = (min(f0, f1), max(f0, f1))
             if key in seen_links or G.has_edge(u, v1):
@@ -147,12 +150,12 @@ def skeleton_graph(skel: np.ndarray) -> nx.MultiGraph:
             pts = np.array([node_xy[u], node_xy[v1]])
             v = v1
         else:
-            j = chain_of[int(comp[pos[f1]])]
-            v = int(lab_f[e_exit[j]])
-            if single[j] and v == u:  # a pixel touching the start vertex twice: no branch
+            j = chain_of[c]
+            v = exit_lab[j]
+            if single_l[j] and v == u:  # a pixel touching the start vertex twice: no branch
                 continue
-            pts = np.empty((sizes[j] + 2, 2))
-            pts[0], pts[1:-1], pts[-1] = node_xy[u], walk_xy[starts[j]:starts[j + 1]], node_xy[v]
+            pts = np.empty((sizes_l[j] + 2, 2))
+            pts[0], pts[1:-1], pts[-1] = node_xy[u], walk_xy[starts_l[j]:starts_l[j + 1]], node_xy[v]
         G.add_edge(u, v, key=next(_edge_ids), pts=pts, ends=(u, v), weight=polyline_length(pts))
     dissolve_degree2(G)
     return G
