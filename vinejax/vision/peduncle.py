@@ -290,15 +290,19 @@ def score_by_width(G: nx.MultiGraph, dist: np.ndarray, power: float) -> None:
     if power <= 0 or G.number_of_edges() == 0:
         return
     H, W = dist.shape
-    keys: list[tuple] = []
-    width_list: list[float] = []
-    length_list: list[float] = []
-    for u, v, k, d in G.edges(keys=True, data=True):
-        q = np.clip(np.round(d["pts"]).astype(int), 0, [W - 1, H - 1])
-        keys.append((u, v, k))
-        width_list.append(2.0 * float(np.median(dist[q[:, 1], q[:, 0]])))
-        length_list.append(d["weight"])
-    widths, lengths = np.asarray(width_list), np.asarray(length_list)
+    edges = list(G.edges(keys=True, data=True))
+    keys = [(u, v, k) for u, v, k, _ in edges]
+    lengths = np.array([d["weight"] for *_, d in edges])
+    # Median of dist along each edge, all edges at once: their pixels sorted by (edge, value).
+    pts = [d["pts"] for *_, d in edges]
+    n = np.array([len(q) for q in pts])
+    q = np.clip(np.round(np.concatenate(pts)).astype(int), 0, [W - 1, H - 1])
+    edge = np.repeat(np.arange(len(pts)), n)
+    vals = dist[q[:, 1], q[:, 0]]
+    srt = vals[np.lexsort((vals, edge))]
+    mid = np.cumsum(n) - n + n // 2
+    med = np.where(n % 2 == 1, srt[mid], (srt[mid - 1 + (n % 2)] + srt[mid]) / np.asarray(2, srt.dtype))
+    widths = 2.0 * med.astype(float)
     order = np.argsort(widths)
     cum = np.cumsum(lengths[order]) / max(lengths.sum(), 1e-9)
     w_ref = max(float(widths[order][min(int(np.searchsorted(cum, 0.75)), len(order) - 1)]), 1e-9)
@@ -441,11 +445,15 @@ def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: n
     interior = [v for _, v, _ in edges[:-1]]
     reach = p.calyx_reach * radii
 
-    def calyx_hits(pts: np.ndarray) -> set[int]:
+    hits_of: dict = {}  # per edge key: a branch beyond a vertex is reached from several
+
+    def calyx_hits(key, pts: np.ndarray) -> set[int]:
         if len(radii) == 0:
             return set()
-        d = np.linalg.norm(pts[:, None, :] - centers[None], axis=2).min(0)
-        return {int(t) for t in np.nonzero(d < reach)[0]}
+        if key not in hits_of:
+            d = np.linalg.norm(pts[:, None, :] - centers[None], axis=2).min(0)
+            hits_of[key] = frozenset(int(t) for t in np.nonzero(d < reach)[0])
+        return set(hits_of[key])
 
     if len(radii):  # tomatoes whose calyx the peduncle itself runs into
         d_path = np.linalg.norm(path[:, None, :] - centers[None], axis=2).min(0)
@@ -461,7 +469,7 @@ def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: n
         for _, w, k, d in G.edges(n, keys=True, data=True):
             if w == n or k in on_path:
                 continue
-            hits = calyx_hits(d["pts"])
+            hits = calyx_hits(k, d["pts"])
             reach_len = d["weight"]
             if w not in path_nodes:  # follow the branch beyond its first vertex, off the path
                 seen, stack, seen_edges = {w}, [w], {k}
@@ -471,7 +479,7 @@ def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: n
                         if k2 in seen_edges or k2 in on_path:
                             continue
                         seen_edges.add(k2)
-                        hits |= calyx_hits(d2["pts"])
+                        hits |= calyx_hits(k2, d2["pts"])
                         reach_len += d2["weight"]
                         if y not in seen and y not in path_nodes:
                             seen.add(y)
