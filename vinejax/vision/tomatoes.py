@@ -69,8 +69,8 @@ def disk_fraction(mask: np.ndarray, circles: np.ndarray, stride: int = 2,
     H, W = mask.shape
     circles = np.asarray(circles, float).reshape(-1, 3)
     out = np.zeros(len(circles))
-    on = (mask > 0).ravel()
-    seen_px = None if valid is None else (valid > 0).ravel()
+    mask_f = mask.reshape(-1)
+    valid_f = None if valid is None else valid.reshape(-1)
     by_size = np.argsort(circles[:, 2], kind="stable")  # batches of similar grids
     for s0 in range(0, len(circles), 64):
         batch = by_size[s0:s0 + 64]
@@ -87,11 +87,11 @@ def disk_fraction(mask: np.ndarray, circles: np.ndarray, stride: int = 2,
             & (jx[None, None, :] < nx[:, None, None]) & (jy[None, :, None] < ny[:, None, None])
         n = inside.sum((1, 2))
         ok = inside & (gx >= 0) & (gx < W) & (gy >= 0) & (gy < H)
-        flat = np.where(ok, np.clip(gy, 0, H - 1) * W + np.clip(gx, 0, W - 1), 0)
-        if seen_px is not None:
-            ok &= seen_px[flat]
+        flat = np.where(ok, gy * W + gx, 0)
+        if valid_f is not None:
+            ok &= valid_f.take(flat) > 0
             n = ok.sum((1, 2))
-        out[batch] = (ok & on[flat]).sum((1, 2)) / np.maximum(n, 1)
+        out[batch] = (ok & (mask_f.take(flat) > 0)).sum((1, 2)) / np.maximum(n, 1)
     return out
 
 
