@@ -198,6 +198,18 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
         t = pts[min(int(np.searchsorted(cum, tangent_px)), len(pts) - 1)] - pts[0]
         return float(np.arctan2(t[1], t[0]))
 
+    def chord_of_parts(parts: list, seg: np.ndarray) -> float:
+        """:func:`chord_of` of the polyline ``parts[0]``, ``parts[1][1:]``, ... (consecutive
+        pieces sharing their end points), without joining them."""
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        i = min(int(np.searchsorted(cum, tangent_px)), len(seg))
+        for q in parts:
+            if i < len(q):
+                t = q[i] - parts[0][0]
+                return float(np.arctan2(t[1], t[0]))
+            i -= len(q) - 1
+        raise AssertionError("segment lengths and pieces disagree")
+
     for u, v, k, d in G.edges(keys=True, data=True):
         pts = d["pts"]
         seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
@@ -224,11 +236,11 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
             total += len_from[key]
             if total >= tangent_px:
                 break
-        back = np.vstack([rev_pts[0]] + [q[1:] for q in rev_pts[1:]])
-        return chord_of(back, np.concatenate(rev_seg)) + np.pi if len(back) > 1 else 0.0
+        seg = np.concatenate(rev_seg)
+        return chord_of_parts(rev_pts, seg) + np.pi if len(seg) else 0.0
 
     def dfs(n: int, visited: set[int], path: list, pieces: list, length: float,
-            pending: tuple[np.ndarray, np.ndarray, float | None] | None, turn: float = 0.0,
+            pending: tuple[list, np.ndarray, float | None] | None, turn: float = 0.0,
             arc: float = 0.0) -> None:
         nonlocal best, expansions
         expansions += 1
@@ -254,14 +266,14 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
             if pending is None:
                 ahead, ahead_seg, heading, ahead_len = q, None, heading_here, weight
                 out_dir = departure[(k, n)] if ahead_len >= tangent_px else None
-            else:
-                ahead, heading = np.vstack([pending[0], q[1:]]), pending[2]
+            else:  # ahead: the pending pieces, then this edge
+                ahead, heading = pending[0] + [q], pending[2]
                 ahead_seg = np.concatenate([pending[1], seg_from[(k, n)]])
                 ahead_len = float(ahead_seg.sum())
-                out_dir = chord_of(ahead, ahead_seg) if ahead_len >= tangent_px else None
+                out_dir = chord_of_parts(ahead, ahead_seg) if ahead_len >= tangent_px else None
             nxt, new_turn = None, turn
             if ahead_len < tangent_px:
-                nxt = (ahead, seg_from[(k, n)] if ahead_seg is None else ahead_seg, heading)
+                nxt = ([q], seg_from[(k, n)], heading) if ahead_seg is None else (ahead, ahead_seg, heading)
             else:
                 bend = (0.0 if heading is None or out_dir is None
                         else float((out_dir - heading + np.pi) % two_pi - np.pi))
