@@ -191,8 +191,8 @@ def _colour_blobs(work: np.ndarray, ppm: float,
     tomato, stem = cv2.compare(sub, TOMATO, cv2.CMP_EQ), cv2.compare(sub, STEM, cv2.CMP_EQ)
     truss = open_close(raw_full[box], p.open_mm * ppm, p.close_mm * ppm)
     grown = cv2.dilate(truss, disk(0.5 * p.blob_gap_mm * ppm))
-    labels, _ = components(grown)
-    n = int(labels.max())
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(grown, connectivity=8)
+    n -= 1
     areas = np.bincount(labels[truss > 0], minlength=n + 1)[1:]
     tom_areas = np.bincount(labels[(tomato > 0) & (truss > 0)], minlength=n + 1)[1:]
     min_area = p.min_truss_area_mm2 * ppm**2
@@ -200,10 +200,14 @@ def _colour_blobs(work: np.ndarray, ppm: float,
     keep = [i for i in np.argsort(-areas) if areas[i] >= min_area and tom_areas[i] >= min_tomato]
     blobs = []
     for i in keep[:p.max_trusses]:
-        region = cv2.compare(labels, int(i) + 1, cv2.CMP_EQ)
+        x, y, w, h = (int(v) for v in stats[i + 1, :4])  # the blob's own box within the box
+        bb = (slice(y, y + h), slice(x, x + w))
+        region = cv2.compare(labels[bb], int(i) + 1, cv2.CMP_EQ)
         masks = [np.zeros(cls.shape, np.uint8) for _ in range(3)]
-        for full, part in zip(masks, (cv2.bitwise_and(truss, region), region, cv2.bitwise_and(stem, region))):
-            full[box] = part
+        at = (slice(box[0].start + y, box[0].start + y + h), slice(box[1].start + x, box[1].start + x + w))
+        for full, part in zip(masks, (cv2.bitwise_and(truss[bb], region), region,
+                                      cv2.bitwise_and(stem[bb], region))):
+            full[at] = part
         blobs.append(_Blob(masks[0], masks[1], masks[1], masks[2], int(areas[i])))
     return blobs, model, cls, model.redness(work)
 

@@ -125,7 +125,7 @@ def prune_spurs(G: nx.MultiGraph, min_len_px: float, keep: set[int]) -> list[np.
     changed = True
     while changed:
         changed = False
-        for n in [n for n in G.nodes if G.degree(n) == 1 and n not in keep]:
+        for n in [n for n, k in G.degree if k == 1 and n not in keep]:
             if n not in G or G.degree(n) != 1:
                 continue
             (_, j, k, d), = G.edges(n, keys=True, data=True)
@@ -143,8 +143,9 @@ def merge_close_junctions(G: nx.MultiGraph, max_len_px: float, protect: set[int]
     """Contract junction–junction edges shorter than ``max_len_px`` (in place); vertices in
     ``protect`` are not merged."""
     while True:
+        deg = dict(G.degree)
         short = [(d["weight"], u, v, k) for u, v, k, d in G.edges(keys=True, data=True)
-                 if u != v and d["weight"] < max_len_px and G.degree(u) >= 3 and G.degree(v) >= 3
+                 if u != v and d["weight"] < max_len_px and deg[u] >= 3 and deg[v] >= 3
                  and u not in protect and v not in protect]
         if not short:
             return
@@ -333,7 +334,13 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
         px_per_mm: image scale.
     """
     stem_u8 = (np.asarray(stem) > 0).astype(np.uint8)
-    G = skeleton_graph(skeletonize(stem_u8 > 0))
+    # Thinning is local: on the stem's bounding box (grown by a pixel) it gives the same skeleton.
+    skel = np.zeros(stem_u8.shape, bool)
+    x, y, w, h = cv2.boundingRect(stem_u8)
+    if w:
+        box = (slice(max(y - 1, 0), y + h + 1), slice(max(x - 1, 0), x + w + 1))
+        skel[box] = skeletonize(stem_u8[box] > 0)
+    G = skeleton_graph(skel)
     if G.number_of_nodes() > p.max_skeleton_vertices:
         empty = np.zeros((0, 2))
         return PeduncleResult(empty, empty, empty, graph=G, too_complex=True)
