@@ -135,6 +135,7 @@ def test_refine_circles_uses_only_its_own_rim():
     far_dirs /= np.linalg.norm(far_dirs, axis=1)[:, None]
     start = np.array([[102.0, 78.0, 28.0]])
     alone = refine_circles(start, ring, dirs)
-    both = refine_circles(start, np.vstack([far[:150], ring, far[150:]]), np.vstack([far_dirs[:150], dirs, far_dirs[150:]]))
+    both = refine_circles(start, np.vstack([far[:150], ring, far[150:]]),
+                          np.vstack([far_dirs[:150], dirs, far_dirs[150:]]))
     assert np.array_equal(alone, both)
     assert alone[0] == pytest.approx([100, 80, 30], abs=0.5)

@@ -100,7 +100,8 @@ class ColourModel:
         red = cv2.bitwise_and(red, cv2.threshold(hsv[..., 1], self.min_tomato_saturation - 1, 255,
                                                  cv2.THRESH_BINARY)[1])
         # STEM (2) where truss and not red, TOMATO (1) where truss and red.
-        cls[box] = cv2.subtract(cv2.bitwise_and(truss, STEM), cv2.bitwise_and(cv2.bitwise_and(truss, red), STEM - TOMATO))
+        t, r = np.asarray(truss, np.uint8), np.asarray(red, np.uint8)
+        cls[box] = cv2.subtract(t & STEM, t & r & (STEM - TOMATO))
         return cls
 
     def masks(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -25,6 +25,12 @@ def open_close(mask: np.ndarray, open_px: float, close_px: float) -> np.ndarray:
     return cv2.morphologyEx(out, cv2.MORPH_OPEN, disk(open_px)) if open_px >= 0.5 else out
 
 
+def equal_to(image: np.ndarray, value: int, op: int = cv2.CMP_EQ) -> np.ndarray:
+    """uint8 {0, 255} mask of the pixels of a one-channel ``image`` equal to ``value`` (or in
+    the relation ``op``, a ``cv2.CMP_*`` flag)."""
+    return cv2.compare(image, value, op)  # type: ignore[call-overload]  # a scalar is fine
+
+
 def components(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Connected components (8-connected) of a binary mask: ``(labels (H, W) int32, areas (n,))``
     with label 0 = background and ``areas[i]`` the pixel count of label ``i + 1``."""

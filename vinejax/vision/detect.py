@@ -21,6 +21,7 @@ from vinejax.vision.crop import (
     components,
     disk,
     drop_small,
+    equal_to,
     fill_small_holes,
     open_close,
     rotated_crop,
@@ -138,8 +139,8 @@ def segment_crop_colour(crop_cls: np.ndarray, region: np.ndarray, a_threshold: f
     """Masks of a crop from its colour classes ``crop_cls`` (uint8, :mod:`vinejax.vision.colour`),
     restricted to ``region`` (the truss's own blob, so a neighbour reaching into the rotated
     rectangle is left out); crop frame."""
-    tomato_raw = cv2.bitwise_and(cv2.compare(crop_cls, TOMATO, cv2.CMP_EQ), region)
-    stem_raw = cv2.bitwise_and(cv2.compare(crop_cls, STEM, cv2.CMP_EQ), region)
+    tomato_raw = cv2.bitwise_and(equal_to(crop_cls, TOMATO), region)
+    stem_raw = cv2.bitwise_and(equal_to(crop_cls, STEM), region)
     truss = open_close(cv2.bitwise_or(tomato_raw, stem_raw), p.open_mm * ppm, p.close_mm * ppm)
     tomato = open_close(cv2.bitwise_and(tomato_raw, truss), p.tomato_open_mm * ppm, p.close_mm * ppm)
     # Dark or blurred stem pixels (a thin pedicel in shade) lack a trusted hue: inside the
@@ -175,7 +176,7 @@ def _colour_blobs(work: np.ndarray, ppm: float,
     model, and the working image's class map and redness (both uint8 ``(H, W)``)."""
     model = fit_colour_model(work)
     cls = model.classify(work)
-    raw_full = cv2.compare(cls, 0, cv2.CMP_NE)
+    raw_full = equal_to(cls, 0, cv2.CMP_NE)
     n_raw = int(np.count_nonzero(raw_full))
     if n_raw > p.max_speckle_share * raw_full.size:
         # Truss colour in a large share of the image that an opening removes: speckle (sensor
@@ -188,7 +189,7 @@ def _colour_blobs(work: np.ndarray, ppm: float,
     box = _grown_box(raw_full, [p.close_mm * ppm, p.close_mm * ppm, p.open_mm * ppm, p.open_mm * ppm,
                                 0.5 * p.blob_gap_mm * ppm])
     sub = cls[box]
-    tomato, stem = cv2.compare(sub, TOMATO, cv2.CMP_EQ), cv2.compare(sub, STEM, cv2.CMP_EQ)
+    tomato, stem = equal_to(sub, TOMATO), equal_to(sub, STEM)
     truss = open_close(raw_full[box], p.open_mm * ppm, p.close_mm * ppm)
     grown = cv2.dilate(truss, disk(0.5 * p.blob_gap_mm * ppm))
     n, labels, stats, _ = cv2.connectedComponentsWithStats(grown, connectivity=8)
@@ -202,7 +203,7 @@ def _colour_blobs(work: np.ndarray, ppm: float,
     for i in keep[:p.max_trusses]:
         x, y, w, h = (int(v) for v in stats[i + 1, :4])  # the blob's own box within the box
         bb = (slice(y, y + h), slice(x, x + w))
-        region = cv2.compare(labels[bb], int(i) + 1, cv2.CMP_EQ)
+        region = equal_to(labels[bb], int(i) + 1)
         masks = [np.zeros(cls.shape, np.uint8) for _ in range(3)]
         at = (slice(box[0].start + y, box[0].start + y + h), slice(box[1].start + x, box[1].start + x + w))
         for full, part in zip(masks, (cv2.bitwise_and(truss[bb], region), region,

@@ -127,10 +127,17 @@ def rim_support(edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray], circ
     gx_f, gy_f = gx.ravel(), gy.ravel()
     ux_f, uy_f = ux.ravel(), uy.ravel()
     ok_f = ok.reshape(-1)
+    buf = np.empty(ok.shape)
+    xi, yi = np.empty(ok.shape, np.int32), np.empty(ok.shape, np.int32)
     for dr in (-tol_px, 0.0, tol_px):
         rr = circles[:, 2:3] + dr
-        xi = np.clip(np.round(circles[:, :1] + rr * ux).astype(int), 0, W - 1)
-        yi = np.clip(np.round(circles[:, 1:2] + rr * uy).astype(int), 0, H - 1)
+        # Pixel of each sample: round(centre + rr u), clipped to the image (in place).
+        for c, u, out, hi in ((circles[:, :1], ux, xi, W - 1), (circles[:, 1:2], uy, yi, H - 1)):
+            np.multiply(rr, u, out=buf)
+            np.add(c, buf, out=buf)
+            np.rint(buf, out=buf)
+            np.clip(buf, 0, hi, out=buf)
+            out[...] = buf
         flat = (yi * W + xi).reshape(-1)
         idx = np.flatnonzero(near_edge.take(flat))
         f = flat.take(idx)
