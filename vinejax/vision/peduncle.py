@@ -223,7 +223,8 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
             departure[key], arrival[key] = (ahead, back + np.pi) if fwd else (back, ahead + np.pi)
     # The turn inside an edge: from its departure to its arrival direction (signed).
     inner = {key: float((arrival[key] - departure[key] + np.pi) % two_pi - np.pi) for key in departure}
-    adj = {n: [(w, k, d["weight"], d.get("score", d["weight"])) for _, w, k, d in G.edges(n, keys=True, data=True)]
+    adj = {n: [(w, k, d["weight"], d.get("score", d["weight"]), pts_from[(k, n)], seg_from[(k, n)],
+                departure[(k, n)], inner[(k, n)]) for _, w, k, d in G.edges(n, keys=True, data=True)]
            for n in G.nodes}
     xy = {n: tuple(p.tolist()) for n, p in G.nodes(data="xy")}
     weight_of = {k: d["weight"] for _, _, k, d in G.edges(keys=True, data=True)}
@@ -260,25 +261,24 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
             u0, _, k0 = path[-1]
             long_last = weight_of[k0] >= tangent_px
             heading_here = arrival[(k0, u0)] if long_last else trailing(pieces)
-        for w, k, weight, score in adj[n]:
+        for w, k, weight, score, q, seg, dep, inn in adj[n]:
             if w in visited or w == n:
                 continue
-            q = pts_from[(k, n)]
             if pending is None:
                 ahead, ahead_seg, heading, ahead_len = q, None, heading_here, weight
-                out_dir = departure[(k, n)] if ahead_len >= tangent_px else None
+                out_dir = dep if ahead_len >= tangent_px else None
             else:  # ahead: the pending pieces, then this edge
                 ahead, heading = pending[0] + [q], pending[2]
-                ahead_seg = np.concatenate([pending[1], seg_from[(k, n)]])
+                ahead_seg = np.concatenate([pending[1], seg])
                 ahead_len = float(ahead_seg.sum())
                 out_dir = chord_of_parts(ahead, ahead_seg) if ahead_len >= tangent_px else None
             nxt, new_turn = None, turn
             if ahead_len < tangent_px:
-                nxt = ([q], seg_from[(k, n)], heading) if ahead_seg is None else (ahead, ahead_seg, heading)
+                nxt = ([q], seg, heading) if ahead_seg is None else (ahead, ahead_seg, heading)
             else:
                 bend = (0.0 if heading is None or out_dir is None
                         else float((out_dir - heading + np.pi) % two_pi - np.pi))
-                new_turn = turn + bend + (inner[(k, n)] if weight >= tangent_px else 0.0)
+                new_turn = turn + bend + (inn if weight >= tangent_px else 0.0)
                 if abs(bend) >= max_bend or abs(new_turn) > max_turn:
                     continue
             visited.add(w)
