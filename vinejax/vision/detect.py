@@ -396,7 +396,8 @@ def _detect_at(image_rgb: np.ndarray, ppm: float, p: VisionParams, image_name: s
             t, dbg = _detect_blob(work, planes, f, blob, model, ppm, wppm, p, timer, record())
             touching = (t.status == "several_trusses" or bool(t.extra.get("notes"))
                         or len(t.radii) >= 2 * p.min_split_tomatoes)
-            parts = _split_by_stems(blob, wppm, p) if touching and planes and not parts else []
+            tried = bool(planes) and big  # a split tried above found nothing or no trusses
+            parts = _split_by_stems(blob, wppm, p) if touching and planes and not tried else []
             res = _detect_parts(parts, work, planes, f, model, ppm, wppm, p, timer, record) or [(t, dbg)]
         for r, d in res:
             trusses.append(r)
@@ -447,11 +448,12 @@ def _detect_blob(work: np.ndarray, planes: list | None, f: float, blob: _Blob, m
     crop = rotated_crop(blob.mask, margin)
     crop_rgb = None
     valid = crop.warp(np.full(work.shape[:2], 255, np.uint8), nearest=True) if at_border else None
+    owner = crop.warp(blob.owner, nearest=True) if blob.split else None
     if planes:
         region = crop.warp(blob.region, nearest=True)
         seg = segment_crop_colour(crop.warp(planes[0], nearest=True), region, model.a_threshold, wppm, p)
-        if blob.split:  # the stem of this truss only; tomatoes from the whole blob
-            seg.stem = cv2.bitwise_and(seg.stem, crop.warp(blob.owner, nearest=True))
+        if owner is not None:  # a split blob: the stem of this truss only; tomatoes from the whole blob
+            seg.stem = cv2.bitwise_and(seg.stem, owner)
         # The photo's border must not look like a fruit's rim to the circle search; mirrored,
         # a fruit cut by it keeps a round outline.
         channel = crop.warp(planes[1], mirror=at_border)
@@ -463,8 +465,7 @@ def _detect_blob(work: np.ndarray, planes: list | None, f: float, blob: _Blob, m
 
     # 1. Tomatoes: bright in the channel against the background, the stem and their shadows.
     toms = detect_tomatoes(channel, seg.tomato, wppm, p, valid)
-    if blob.split and len(toms.radii):  # circles centred in a neighbour's share are its own
-        owner = crop.warp(blob.owner, nearest=True)
+    if owner is not None and len(toms.radii):  # circles centred in a neighbour's share are its own
         xy = np.clip(np.round(toms.centers).astype(int), 0, [owner.shape[1] - 1, owner.shape[0] - 1])
         mine = owner[xy[:, 1], xy[:, 0]] > 0
         toms = TomatoResult(toms.centers[mine], toms.radii[mine], toms.candidates, toms.truncated[mine])
