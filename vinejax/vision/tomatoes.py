@@ -18,6 +18,7 @@ import numpy as np
 from vinejax.vision.params import VisionParams
 
 _RIM_SAMPLES = 72
+_RIM_BLOCK = 512  # circles per block in rim_support
 
 
 @dataclass
@@ -111,6 +112,9 @@ def rim_support(edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray], circ
     (if any) run every which way, and scores low. With ``valid`` (H, W) given, rim samples off it
     (beyond the photo's border) are left out of the fraction.
     """
+    if len(circles) > _RIM_BLOCK:  # in blocks whose sample arrays stay in cache (speed)
+        return np.concatenate([rim_support(edge_dist, grad, circles[i:i + _RIM_BLOCK], tol_px, valid)
+                               for i in range(0, len(circles), _RIM_BLOCK)])
     H, W = edge_dist.shape
     gx, gy = grad
     t = np.linspace(0, 2 * np.pi, _RIM_SAMPLES, endpoint=False)
@@ -179,18 +183,17 @@ def choose_circles(candidates: np.ndarray, tomato: np.ndarray, edge_dist: np.nda
     score = support * candidates[:, 2] ** p.score_radius_power * np.sqrt(seen)
     order = [i for i in np.argsort(-score) if on_mask[i] >= p.min_overlap
              and support[i] >= p.min_rim_support and seen[i] >= p.min_seen]
-    covered = np.zeros_like(tomato)
+    new = tomato.copy()  # tomato pixels no accepted circle explains yet
     chosen: list[int] = []
     for i in order:
         x, y, r = candidates[i]
         if any(np.hypot(x - candidates[j, 0], y - candidates[j, 1]) < 0.7 * (r + candidates[j, 2])
                for j in chosen):
             continue
-        new = cv2.bitwise_and(tomato, cv2.bitwise_not(covered))
         if disk_fraction(new, candidates[i:i + 1], valid=valid)[0] < p.min_overlap:
             continue
         chosen.append(int(i))
-        cv2.circle(covered, (int(round(x)), int(round(y))), int(round(r)), 255, -1)
+        cv2.circle(new, (int(round(x)), int(round(y))), int(round(r)), 0, -1)
     return np.array(chosen, int)
 
 
@@ -219,15 +222,16 @@ def refine_circles(circles: np.ndarray, edge_xy: np.ndarray, edge_dir: np.ndarra
         # refit moving farther is not taken): the others are left out at once.
         reach = r * (1 + 3 * band) + 1.0
         near = (np.abs(edge_xy[:, 0] - cx) <= reach) & (np.abs(edge_xy[:, 1] - cy) <= reach)
-        pts, dirs = edge_xy[near], edge_dir[near]
+        px, py = edge_xy[near, 0], edge_xy[near, 1]
+        qx, qy = edge_dir[near, 0], edge_dir[near, 1]
         for _ in range(iters):
-            d = pts - c[:2]
-            rho = np.hypot(d[:, 0], d[:, 1])
-            u = d / np.maximum(rho, 1e-9)[:, None]
-            sel = (np.abs(rho - c[2]) < band * r) & ((-(u * dirs).sum(1)) >= 0.7)
-            if sel.sum() < 0.25 * 2 * np.pi * r:
+            dx, dy = px - c[0], py - c[1]
+            rho = np.hypot(dx, dy)
+            m = np.maximum(rho, 1e-9)
+            sel = (np.abs(rho - c[2]) < band * r) & (-(dx / m * qx + dy / m * qy) >= 0.7)
+            if np.count_nonzero(sel) < 0.25 * 2 * np.pi * r:
                 break
-            new = np.array(fit_circle(pts[sel, 0], pts[sel, 1]))
+            new = np.array(fit_circle(px[sel], py[sel]))
             if np.hypot(*(new[:2] - circles[i, :2])) > band * r or abs(new[2] - r) > band * r:
                 break
             c = new
