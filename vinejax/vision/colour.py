@@ -75,19 +75,34 @@ class ColourModel:
         bal = self.balance(rgb)
         hsv = cv2.cvtColor(bal, cv2.COLOR_RGB2HSV_FULL)
         truss = cv2.calcBackProject([hsv], [0, 1], self.table, [0, 256, 0, 256], 255)
+        cls = np.zeros(truss.shape, np.uint8)
+        # Every further test is per pixel, and only pixels of truss hue need it: they run
+        # within those pixels' bounding box (most of a frame is background).
+        x, y, w, h = cv2.boundingRect(truss)
+        if w == 0:
+            return cls
         # chroma = S * V / 255: both a bright-enough and a saturated-enough pixel.
-        ok = cv2.bitwise_and(cv2.threshold(hsv[..., 2], self.min_value - 1, 255, cv2.THRESH_BINARY)[1],
-                             cv2.threshold(cv2.multiply(hsv[..., 1], hsv[..., 2], scale=1 / 255.0),
+        sv = hsv[y:y + h, x:x + w]
+        ok = cv2.bitwise_and(cv2.threshold(sv[..., 2], self.min_value - 1, 255, cv2.THRESH_BINARY)[1],
+                             cv2.threshold(cv2.multiply(sv[..., 1], sv[..., 2], scale=1 / 255.0),
                                            self.min_chroma - 1, 255, cv2.THRESH_BINARY)[1])
-        truss = cv2.bitwise_and(truss, ok)
+        truss = cv2.bitwise_and(truss[y:y + h, x:x + w], ok)
+        x1, y1, w, h = cv2.boundingRect(truss)
+        if w == 0:
+            return cls
+        truss = truss[y1:y1 + h, x1:x1 + w]
+        x, y = x + x1, y + y1
+        box = (slice(y, y + h), slice(x, x + w))
+        bal, hsv = bal[box], hsv[box]
         a = cv2.cvtColor(bal, cv2.COLOR_RGB2Lab)[..., 1]
         red = cv2.bitwise_or(cv2.threshold(a, self.a_threshold, 255, cv2.THRESH_BINARY)[1],
                              cv2.threshold(rg_chromaticity(bal), self.rg_threshold, 255, cv2.THRESH_BINARY)[1])
         red = cv2.bitwise_and(red, cv2.threshold(hsv[..., 1], self.min_tomato_saturation - 1, 255,
                                                  cv2.THRESH_BINARY)[1])
-        cls = np.full(truss.shape, STEM, np.uint8)
-        cls[red > 0] = TOMATO
-        return cv2.bitwise_and(cls, cls, mask=truss)
+        # STEM (2) where truss and not red, TOMATO (1) where truss and red.
+        t, r = np.asarray(truss, np.uint8), np.asarray(red, np.uint8)
+        cls[box] = cv2.subtract(t & STEM, t & r & (STEM - TOMATO))
+        return cls
 
     def masks(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(tomato, stem)`` uint8 {0, 255} masks ``(H, W)``."""
@@ -124,7 +139,8 @@ def exposure_gain(rgb_small: np.ndarray, dim: float = 160.0, target: float = 220
     """Gain that brings the 99th percentile of an under-exposed image's brightest channel (below
     ``dim``) to ``target``, else 1: in a dim photo every colour difference shrinks with the
     light, and the class boundaries are set for a normally exposed one."""
-    top = float(np.percentile(rgb_small.max(axis=2), 99))
+    brightest = np.maximum(np.maximum(rgb_small[..., 0], rgb_small[..., 1]), rgb_small[..., 2])
+    top = float(np.percentile(brightest, 99))
     return 1.0 if top >= dim else float(np.clip(target / max(top, 1.0), 1.0, max_gain))
 
 

@@ -21,6 +21,7 @@ from vinejax.vision.crop import (
     components,
     disk,
     drop_small,
+    equal_to,
     fill_small_holes,
     open_close,
     rotated_crop,
@@ -138,8 +139,8 @@ def segment_crop_colour(crop_cls: np.ndarray, region: np.ndarray, a_threshold: f
     """Masks of a crop from its colour classes ``crop_cls`` (uint8, :mod:`vinejax.vision.colour`),
     restricted to ``region`` (the truss's own blob, so a neighbour reaching into the rotated
     rectangle is left out); crop frame."""
-    tomato_raw = cv2.bitwise_and(np.where(crop_cls == TOMATO, 255, 0).astype(np.uint8), region)
-    stem_raw = cv2.bitwise_and(np.where(crop_cls == STEM, 255, 0).astype(np.uint8), region)
+    tomato_raw = cv2.bitwise_and(equal_to(crop_cls, TOMATO), region)
+    stem_raw = cv2.bitwise_and(equal_to(crop_cls, STEM), region)
     truss = open_close(cv2.bitwise_or(tomato_raw, stem_raw), p.open_mm * ppm, p.close_mm * ppm)
     tomato = open_close(cv2.bitwise_and(tomato_raw, truss), p.tomato_open_mm * ppm, p.close_mm * ppm)
     # Dark or blurred stem pixels (a thin pedicel in shade) lack a trusted hue: inside the
@@ -175,20 +176,24 @@ def _colour_blobs(work: np.ndarray, ppm: float,
     model, and the working image's class map and redness (both uint8 ``(H, W)``)."""
     model = fit_colour_model(work)
     cls = model.classify(work)
-    tomato = np.where(cls == TOMATO, 255, 0).astype(np.uint8)
-    stem = np.where(cls == STEM, 255, 0).astype(np.uint8)
-    raw = cv2.bitwise_or(tomato, stem)
-    n_raw = int(np.count_nonzero(raw))
-    if n_raw > p.max_speckle_share * raw.size:
+    raw_full = equal_to(cls, 0, cv2.CMP_NE)
+    n_raw = int(np.count_nonzero(raw_full))
+    if n_raw > p.max_speckle_share * raw_full.size:
         # Truss colour in a large share of the image that an opening removes: speckle (sensor
         # noise, clutter), not fruit and stems, which are solid.
-        solid = int(np.count_nonzero(cv2.morphologyEx(raw, cv2.MORPH_OPEN, disk(p.open_mm * ppm))))
+        solid = int(np.count_nonzero(cv2.morphologyEx(raw_full, cv2.MORPH_OPEN, disk(p.open_mm * ppm))))
         if solid < 0.5 * n_raw:
             return [], model, cls, None
-    truss = open_close(raw, p.open_mm * ppm, p.close_mm * ppm)
+    # The morphology and components run on the truss colours' bounding box, grown by the reach
+    # of the operations (the same masks as on the whole image, at a fraction of the cost).
+    box = _grown_box(raw_full, [p.close_mm * ppm, p.close_mm * ppm, p.open_mm * ppm, p.open_mm * ppm,
+                                0.5 * p.blob_gap_mm * ppm])
+    sub = cls[box]
+    tomato, stem = equal_to(sub, TOMATO), equal_to(sub, STEM)
+    truss = open_close(raw_full[box], p.open_mm * ppm, p.close_mm * ppm)
     grown = cv2.dilate(truss, disk(0.5 * p.blob_gap_mm * ppm))
-    labels, _ = components(grown)
-    n = int(labels.max())
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(grown, connectivity=8)
+    n -= 1
     areas = np.bincount(labels[truss > 0], minlength=n + 1)[1:]
     tom_areas = np.bincount(labels[(tomato > 0) & (truss > 0)], minlength=n + 1)[1:]
     min_area = p.min_truss_area_mm2 * ppm**2
@@ -196,10 +201,28 @@ def _colour_blobs(work: np.ndarray, ppm: float,
     keep = [i for i in np.argsort(-areas) if areas[i] >= min_area and tom_areas[i] >= min_tomato]
     blobs = []
     for i in keep[:p.max_trusses]:
-        region = np.where(labels == i + 1, 255, 0).astype(np.uint8)
-        blobs.append(_Blob(cv2.bitwise_and(truss, region), region, region,
-                           cv2.bitwise_and(stem, region), int(areas[i])))
+        x, y, w, h = (int(v) for v in stats[i + 1, :4])  # the blob's own box within the box
+        bb = (slice(y, y + h), slice(x, x + w))
+        region = equal_to(labels[bb], int(i) + 1)
+        masks = [np.zeros(cls.shape, np.uint8) for _ in range(3)]
+        at = (slice(box[0].start + y, box[0].start + y + h), slice(box[1].start + x, box[1].start + x + w))
+        for full, part in zip(masks, (cv2.bitwise_and(truss[bb], region), region,
+                                      cv2.bitwise_and(stem[bb], region))):
+            full[at] = part
+        blobs.append(_Blob(masks[0], masks[1], masks[1], masks[2], int(areas[i])))
     return blobs, model, cls, model.redness(work)
+
+
+def _grown_box(mask: np.ndarray, radii_px: list[float]) -> tuple[slice, slice]:
+    """Bounding box of the non-zero pixels of ``mask`` (H, W), grown on every side by more than
+    the reach of the chained morphological operations with disks of ``radii_px``, clipped to
+    the image, its corner at even coordinates. Closings, openings and dilations, and the
+    connected components' order (raster order of 2×2 blocks), are then the same in the box as
+    on the whole image: nothing outside it can be reached."""
+    x, y, w, h = cv2.boundingRect(mask)
+    m = 2 * sum(max(1, int(round(r))) for r in radii_px) + 2
+    x0, y0 = max(0, x - m) // 2 * 2, max(0, y - m) // 2 * 2
+    return slice(y0, min(mask.shape[0], y + h + m)), slice(x0, min(mask.shape[1], x + w + m))
 
 
 def _split_by_stems(blob: _Blob, ppm: float, p: VisionParams) -> list[_Blob]:
@@ -373,7 +396,8 @@ def _detect_at(image_rgb: np.ndarray, ppm: float, p: VisionParams, image_name: s
             t, dbg = _detect_blob(work, planes, f, blob, model, ppm, wppm, p, timer, record())
             touching = (t.status == "several_trusses" or bool(t.extra.get("notes"))
                         or len(t.radii) >= 2 * p.min_split_tomatoes)
-            parts = _split_by_stems(blob, wppm, p) if touching and planes and not parts else []
+            tried = bool(planes) and big  # a split tried above found nothing or no trusses
+            parts = _split_by_stems(blob, wppm, p) if touching and planes and not tried else []
             res = _detect_parts(parts, work, planes, f, model, ppm, wppm, p, timer, record) or [(t, dbg)]
         for r, d in res:
             trusses.append(r)
@@ -417,18 +441,19 @@ def _detect_blob(work: np.ndarray, planes: list | None, f: float, blob: _Blob, m
     """Tomatoes and peduncle of one blob of the working image, into ``out`` (original px).
     ``planes``: the working image's colour classes and redness (None for the baseline)."""
     hw, ww = work.shape[:2]
-    ys, xs = np.nonzero(blob.mask)
-    at_border = xs.min() <= 1 or ys.min() <= 1 or xs.max() >= ww - 2 or ys.max() >= hw - 2
+    bx, by, bw, bh = cv2.boundingRect(blob.mask)
+    at_border = bx <= 1 or by <= 1 or bx + bw - 1 >= ww - 2 or by + bh - 1 >= hw - 2
     # A fruit cut by the border has its centre near (or beyond) the border: leave room for it.
     margin = p.crop_margin_mm * wppm + (0.8 * p.radius_max_mm * wppm if at_border or blob.split else 0.0)
     crop = rotated_crop(blob.mask, margin)
     crop_rgb = None
     valid = crop.warp(np.full(work.shape[:2], 255, np.uint8), nearest=True) if at_border else None
+    owner = crop.warp(blob.owner, nearest=True) if blob.split else None
     if planes:
         region = crop.warp(blob.region, nearest=True)
         seg = segment_crop_colour(crop.warp(planes[0], nearest=True), region, model.a_threshold, wppm, p)
-        if blob.split:  # the stem of this truss only; tomatoes from the whole blob
-            seg.stem = cv2.bitwise_and(seg.stem, crop.warp(blob.owner, nearest=True))
+        if owner is not None:  # a split blob: the stem of this truss only; tomatoes from the whole blob
+            seg.stem = cv2.bitwise_and(seg.stem, owner)
         # The photo's border must not look like a fruit's rim to the circle search; mirrored,
         # a fruit cut by it keeps a round outline.
         channel = crop.warp(planes[1], mirror=at_border)
@@ -440,8 +465,7 @@ def _detect_blob(work: np.ndarray, planes: list | None, f: float, blob: _Blob, m
 
     # 1. Tomatoes: bright in the channel against the background, the stem and their shadows.
     toms = detect_tomatoes(channel, seg.tomato, wppm, p, valid)
-    if blob.split and len(toms.radii):  # circles centred in a neighbour's share are its own
-        owner = crop.warp(blob.owner, nearest=True)
+    if owner is not None and len(toms.radii):  # circles centred in a neighbour's share are its own
         xy = np.clip(np.round(toms.centers).astype(int), 0, [owner.shape[1] - 1, owner.shape[0] - 1])
         mine = owner[xy[:, 1], xy[:, 0]] > 0
         toms = TomatoResult(toms.centers[mine], toms.radii[mine], toms.candidates, toms.truncated[mine])

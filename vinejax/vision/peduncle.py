@@ -22,6 +22,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -93,13 +94,14 @@ def remove_calyx_stars(G: nx.MultiGraph, centers: np.ndarray, radii: np.ndarray,
     tomato does not have two tails on it and is left alone.
     """
     removed: list[np.ndarray] = []
-    if len(radii) == 0:
+    if len(radii) == 0 or G.number_of_nodes() == 0:
         return removed
-    for n in list(G.nodes):
+    # Distance of every vertex to every tomato centre, in radii (vertices do not move here).
+    nodes = list(G.nodes)
+    rel_all = np.linalg.norm(centers[None] - np.array([G.nodes[n]["xy"] for n in nodes])[:, None], axis=2) / radii
+    for n, rel in zip(nodes, rel_all):
         if n not in G or G.degree(n) < 3:
             continue
-        xy = G.nodes[n]["xy"]
-        rel = np.linalg.norm(centers - xy, axis=1) / radii
         t = int(np.argmin(rel))
         if rel[t] >= inner:
             continue
@@ -123,7 +125,7 @@ def prune_spurs(G: nx.MultiGraph, min_len_px: float, keep: set[int]) -> list[np.
     changed = True
     while changed:
         changed = False
-        for n in [n for n in G.nodes if G.degree(n) == 1 and n not in keep]:
+        for n in [n for n, k in G.degree if k == 1 and n not in keep]:
             if n not in G or G.degree(n) != 1:
                 continue
             (_, j, k, d), = G.edges(n, keys=True, data=True)
@@ -141,8 +143,9 @@ def merge_close_junctions(G: nx.MultiGraph, max_len_px: float, protect: set[int]
     """Contract junction–junction edges shorter than ``max_len_px`` (in place); vertices in
     ``protect`` are not merged."""
     while True:
+        deg = dict(G.degree)
         short = [(d["weight"], u, v, k) for u, v, k, d in G.edges(keys=True, data=True)
-                 if u != v and d["weight"] < max_len_px and G.degree(u) >= 3 and G.degree(v) >= 3
+                 if u != v and d["weight"] < max_len_px and deg[u] >= 3 and deg[v] >= 3
                  and u not in protect and v not in protect]
         if not short:
             return
@@ -184,25 +187,70 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
     """
     best: tuple[float, list] = (0.0, [])
     expansions = 0
-    pts_from, departure, arrival = {}, {}, {}
+    two_pi = 2.0 * np.pi
+    # Per oriented edge (key, start vertex): its polyline, segment lengths, and the chord
+    # directions at its start and end; per vertex its edges. A path ahead made of several
+    # short edges is measured from their segments, never re-measured pixel by pixel.
+    pts_from, seg_from, len_from, departure, arrival = {}, {}, {}, {}, {}
+
+    def chord_of(pts: np.ndarray, seg: np.ndarray) -> float:
+        """:func:`chord_angle` over ``tangent_px`` of ``pts`` whose segment lengths are ``seg``."""
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        t = pts[min(int(np.searchsorted(cum, tangent_px)), len(pts) - 1)] - pts[0]
+        return float(np.arctan2(t[1], t[0]))
+
+    def chord_of_parts(parts: list, seg: np.ndarray) -> float:
+        """:func:`chord_of` of the polyline ``parts[0]``, ``parts[1][1:]``, ... (consecutive
+        pieces sharing their end points), without joining them."""
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        i = min(int(np.searchsorted(cum, tangent_px)), len(seg))
+        for q in parts:
+            if i < len(q):
+                t = q[i] - parts[0][0]
+                return float(np.arctan2(t[1], t[0]))
+            i -= len(q) - 1
+        raise AssertionError("segment lengths and pieces disagree")
+
     for u, v, k, d in G.edges(keys=True, data=True):
+        pts = d["pts"]
+        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        ahead, back = chord_of(pts, seg), chord_of(pts[::-1], seg[::-1])
         for a in (u, v):
-            q = edge_pts_from(d, a)
-            pts_from[(k, a)] = q
-            departure[(k, a)] = chord_angle(q, tangent_px)
-            arrival[(k, a)] = chord_angle(q[::-1], tangent_px) + np.pi
+            fwd = d["ends"][0] == a
+            key = (k, a)
+            pts_from[key], seg_from[key] = (pts, seg) if fwd else (pts[::-1], seg[::-1])
+            len_from[key] = float(seg_from[key].sum()) if len(pts) > 1 else 0.0
+            departure[key], arrival[key] = (ahead, back + np.pi) if fwd else (back, ahead + np.pi)
     # The turn inside an edge: from its departure to its arrival direction (signed).
-    inner = {key: float(np.mod(arrival[key] - departure[key] + np.pi, 2.0 * np.pi) - np.pi)
-             for key in departure}
+    inner = {key: float((arrival[key] - departure[key] + np.pi) % two_pi - np.pi) for key in departure}
+    adj = {n: [(w, k, d["weight"], d.get("score", d["weight"]), pts_from[(k, n)], seg_from[(k, n)],
+                departure[(k, n)], inner[(k, n)]) for _, w, k, d in G.edges(n, keys=True, data=True)]
+           for n in G.nodes}
+    xy = {n: tuple(p.tolist()) for n, p in G.nodes(data="xy")}
+    weight_of = {k: d["weight"] for _, _, k, d in G.edges(keys=True, data=True)}
+
+    def trailing(keys: list) -> float:
+        """:func:`trailing_angle` of the path made of the oriented edges ``keys``."""
+        rev_pts, rev_seg, total = [], [], 0.0
+        for key in reversed(keys):
+            rev_pts.append(pts_from[key][::-1])
+            rev_seg.append(seg_from[key][::-1])
+            total += len_from[key]
+            if total >= tangent_px:
+                break
+        seg = np.concatenate(rev_seg)
+        return chord_of_parts(rev_pts, seg) + np.pi if len(seg) else 0.0
 
     def dfs(n: int, visited: set[int], path: list, pieces: list, length: float,
-            pending: tuple[np.ndarray, float | None] | None, turn: float = 0.0, arc: float = 0.0) -> None:
+            pending: tuple[list, np.ndarray, float | None] | None, turn: float = 0.0,
+            arc: float = 0.0) -> None:
         nonlocal best, expansions
         expansions += 1
         if pending is None and path:
             value = length
             if straightness_power > 0 and arc > 0:
-                chord = float(np.linalg.norm(G.nodes[n]["xy"] - G.nodes[path[0][0]]["xy"]))
+                (x1, y1), (x0, y0) = xy[n], xy[path[0][0]]
+                chord = math.sqrt((x1 - x0) * (x1 - x0) + (y1 - y0) * (y1 - y0))
                 value *= min(1.0, chord / arc) ** straightness_power
             if value > best[0]:
                 best = (value, list(path))
@@ -211,33 +259,32 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
         heading_here = None
         if pending is None and path:
             u0, _, k0 = path[-1]
-            long_last = G.edges[u0, n, k0]["weight"] >= tangent_px
-            heading_here = arrival[(k0, u0)] if long_last else trailing_angle(pieces, tangent_px)
-        for _, w, k, d in G.edges(n, keys=True, data=True):
+            long_last = weight_of[k0] >= tangent_px
+            heading_here = arrival[(k0, u0)] if long_last else trailing(pieces)
+        for w, k, weight, score, q, seg, dep, inn in adj[n]:
             if w in visited or w == n:
                 continue
-            q = pts_from[(k, n)]
             if pending is None:
-                ahead, heading, ahead_len = q, heading_here, d["weight"]
-                out_dir = departure[(k, n)] if ahead_len >= tangent_px else None
-            else:
-                ahead, heading = np.vstack([pending[0], q[1:]]), pending[1]
-                ahead_len = polyline.length(ahead)
-                out_dir = chord_angle(ahead, tangent_px) if ahead_len >= tangent_px else None
+                ahead, ahead_seg, heading, ahead_len = q, None, heading_here, weight
+                out_dir = dep if ahead_len >= tangent_px else None
+            else:  # ahead: the pending pieces, then this edge
+                ahead, heading = pending[0] + [q], pending[2]
+                ahead_seg = np.concatenate([pending[1], seg])
+                ahead_len = float(ahead_seg.sum())
+                out_dir = chord_of_parts(ahead, ahead_seg) if ahead_len >= tangent_px else None
             nxt, new_turn = None, turn
             if ahead_len < tangent_px:
-                nxt = (ahead, heading)
+                nxt = ([q], seg, heading) if ahead_seg is None else (ahead, ahead_seg, heading)
             else:
                 bend = (0.0 if heading is None or out_dir is None
-                        else float(np.mod(out_dir - heading + np.pi, 2.0 * np.pi) - np.pi))
-                new_turn = turn + bend + (inner[(k, n)] if d["weight"] >= tangent_px else 0.0)
+                        else float((out_dir - heading + np.pi) % two_pi - np.pi))
+                new_turn = turn + bend + (inn if weight >= tangent_px else 0.0)
                 if abs(bend) >= max_bend or abs(new_turn) > max_turn:
                     continue
             visited.add(w)
             path.append((n, w, k))
-            pieces.append(q)
-            dfs(w, visited, path, pieces, length + d.get("score", d["weight"]), nxt, new_turn,
-                arc + d["weight"])
+            pieces.append((k, n))
+            dfs(w, visited, path, pieces, length + score, nxt, new_turn, arc + weight)
             pieces.pop()
             path.pop()
             visited.discard(w)
@@ -256,15 +303,19 @@ def score_by_width(G: nx.MultiGraph, dist: np.ndarray, power: float) -> None:
     if power <= 0 or G.number_of_edges() == 0:
         return
     H, W = dist.shape
-    keys: list[tuple] = []
-    width_list: list[float] = []
-    length_list: list[float] = []
-    for u, v, k, d in G.edges(keys=True, data=True):
-        q = np.clip(np.round(d["pts"]).astype(int), 0, [W - 1, H - 1])
-        keys.append((u, v, k))
-        width_list.append(2.0 * float(np.median(dist[q[:, 1], q[:, 0]])))
-        length_list.append(d["weight"])
-    widths, lengths = np.asarray(width_list), np.asarray(length_list)
+    edges = list(G.edges(keys=True, data=True))
+    keys = [(u, v, k) for u, v, k, _ in edges]
+    lengths = np.array([d["weight"] for *_, d in edges])
+    # Median of dist along each edge, all edges at once: their pixels sorted by (edge, value).
+    pts = [d["pts"] for *_, d in edges]
+    n = np.array([len(q) for q in pts])
+    q = np.clip(np.round(np.concatenate(pts)).astype(int), 0, [W - 1, H - 1])
+    edge = np.repeat(np.arange(len(pts)), n)
+    vals = dist[q[:, 1], q[:, 0]]
+    srt = vals[np.lexsort((vals, edge))]
+    mid = np.cumsum(n) - n + n // 2
+    med = np.where(n % 2 == 1, srt[mid], (srt[mid - 1 + (n % 2)] + srt[mid]) / np.asarray(2, srt.dtype))
+    widths = 2.0 * med.astype(float)
     order = np.argsort(widths)
     cum = np.cumsum(lengths[order]) / max(lengths.sum(), 1e-9)
     w_ref = max(float(widths[order][min(int(np.searchsorted(cum, 0.75)), len(order) - 1)]), 1e-9)
@@ -283,15 +334,23 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
         px_per_mm: image scale.
     """
     stem_u8 = (np.asarray(stem) > 0).astype(np.uint8)
-    G = skeleton_graph(skeletonize(stem_u8 > 0))
+    # Thinning is local: on the stem's bounding box (grown by a pixel) it gives the same skeleton.
+    skel = np.zeros(stem_u8.shape, bool)
+    x, y, w, h = cv2.boundingRect(stem_u8)
+    if w:
+        box = (slice(max(y - 1, 0), y + h + 1), slice(max(x - 1, 0), x + w + 1))
+        skel[box] = skeletonize(stem_u8[box] > 0)
+    G = skeleton_graph(skel)
     if G.number_of_nodes() > p.max_skeleton_vertices:
         empty = np.zeros((0, 2))
         return PeduncleResult(empty, empty, empty, graph=G, too_complex=True)
     centers = np.asarray(centers, float).reshape(-1, 2)
     radii = np.asarray(radii, float).reshape(-1)
     calyxes = set()
-    for n, xy in G.nodes(data="xy"):
-        if len(radii) and np.any(np.linalg.norm(centers - xy, axis=1) < p.calyx_core * radii):
+    if len(radii) and G.number_of_nodes():
+        nodes, xy = zip(*G.nodes(data="xy"))
+        near = np.linalg.norm(centers[None] - np.array(xy)[:, None], axis=2) < p.calyx_core * radii
+        for n in np.asarray(nodes)[near.any(axis=1)].tolist():
             G.nodes[n]["keep"] = True
             calyxes.add(n)
     # Pruned spurs are skeleton artefacts of a thick stem, not stem parts: they are dropped.
@@ -405,11 +464,15 @@ def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: n
     interior = [v for _, v, _ in edges[:-1]]
     reach = p.calyx_reach * radii
 
-    def calyx_hits(pts: np.ndarray) -> set[int]:
+    hits_of: dict = {}  # per edge key: a branch beyond a vertex is reached from several
+
+    def calyx_hits(key, pts: np.ndarray) -> set[int]:
         if len(radii) == 0:
             return set()
-        d = np.linalg.norm(pts[:, None, :] - centers[None], axis=2).min(0)
-        return {int(t) for t in np.nonzero(d < reach)[0]}
+        if key not in hits_of:
+            d = np.linalg.norm(pts[:, None, :] - centers[None], axis=2).min(0)
+            hits_of[key] = frozenset(int(t) for t in np.nonzero(d < reach)[0])
+        return set(hits_of[key])
 
     if len(radii):  # tomatoes whose calyx the peduncle itself runs into
         d_path = np.linalg.norm(path[:, None, :] - centers[None], axis=2).min(0)
@@ -425,7 +488,7 @@ def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: n
         for _, w, k, d in G.edges(n, keys=True, data=True):
             if w == n or k in on_path:
                 continue
-            hits = calyx_hits(d["pts"])
+            hits = calyx_hits(k, d["pts"])
             reach_len = d["weight"]
             if w not in path_nodes:  # follow the branch beyond its first vertex, off the path
                 seen, stack, seen_edges = {w}, [w], {k}
@@ -435,7 +498,7 @@ def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: n
                         if k2 in seen_edges or k2 in on_path:
                             continue
                         seen_edges.add(k2)
-                        hits |= calyx_hits(d2["pts"])
+                        hits |= calyx_hits(k2, d2["pts"])
                         reach_len += d2["weight"]
                         if y not in seen and y not in path_nodes:
                             seen.add(y)

@@ -18,6 +18,7 @@ import numpy as np
 from vinejax.vision.params import VisionParams
 
 _RIM_SAMPLES = 72
+_RIM_BLOCK = 512  # circles per block in rim_support
 
 
 @dataclass
@@ -63,21 +64,35 @@ def disk_fraction(mask: np.ndarray, circles: np.ndarray, stride: int = 2,
 
     Pixels outside the array count as off the mask. With ``valid`` (H, W) given, only the disk's
     part on ``valid`` != 0 counts (a fruit cut by the photo's border is judged on what is seen).
+    The grid of each circle starts at ``(floor(x - r), floor(y - r))``; circles of similar size
+    are sampled in batches, each on a grid the size of its largest circle's.
     """
     H, W = mask.shape
+    circles = np.asarray(circles, float).reshape(-1, 3)
     out = np.zeros(len(circles))
-    for i, (x, y, r) in enumerate(circles):
-        x0, x1 = int(np.floor(x - r)), int(np.ceil(x + r)) + 1
-        y0, y1 = int(np.floor(y - r)), int(np.ceil(y + r)) + 1
-        gx, gy = np.meshgrid(np.arange(x0, x1, stride), np.arange(y0, y1, stride))
-        inside = (gx - x) ** 2 + (gy - y) ** 2 <= r * r
-        n = inside.sum()
+    mask_f = mask.reshape(-1)
+    valid_f = None if valid is None else valid.reshape(-1)
+    by_size = np.argsort(circles[:, 2], kind="stable")  # batches of similar grids
+    for s0 in range(0, len(circles), 64):
+        batch = by_size[s0:s0 + 64]
+        c = circles[batch]
+        x, y, r = c[:, 0, None, None], c[:, 1, None, None], c[:, 2, None, None]
+        x0 = np.floor(c[:, 0] - c[:, 2]).astype(int)
+        y0 = np.floor(c[:, 1] - c[:, 2]).astype(int)
+        nx = -(-(np.ceil(c[:, 0] + c[:, 2]).astype(int) + 1 - x0) // stride)
+        ny = -(-(np.ceil(c[:, 1] + c[:, 2]).astype(int) + 1 - y0) // stride)
+        jx, jy = np.arange(max(nx.max(), 0)), np.arange(max(ny.max(), 0))
+        gx = x0[:, None, None] + stride * jx[None, None, :]                   # (B, 1, nx)
+        gy = y0[:, None, None] + stride * jy[None, :, None]                   # (B, ny, 1)
+        inside = ((gx - x) ** 2 + (gy - y) ** 2 <= r * r) \
+            & (jx[None, None, :] < nx[:, None, None]) & (jy[None, :, None] < ny[:, None, None])
+        n = inside.sum((1, 2))
         ok = inside & (gx >= 0) & (gx < W) & (gy >= 0) & (gy < H)
-        if valid is not None:
-            seen = np.zeros_like(ok)
-            seen[ok] = valid[gy[ok], gx[ok]] > 0
-            ok, n = seen, seen.sum()
-        out[i] = (mask[gy[ok], gx[ok]] > 0).sum() / max(n, 1)
+        flat = np.where(ok, gy * W + gx, 0)
+        if valid_f is not None:
+            ok &= valid_f.take(flat) > 0
+            n = ok.sum((1, 2))
+        out[batch] = (ok & (mask_f.take(flat) > 0)).sum((1, 2)) / np.maximum(n, 1)
     return out
 
 
@@ -97,6 +112,9 @@ def rim_support(edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray], circ
     (if any) run every which way, and scores low. With ``valid`` (H, W) given, rim samples off it
     (beyond the photo's border) are left out of the fraction.
     """
+    if len(circles) > _RIM_BLOCK:  # in blocks whose sample arrays stay in cache (speed)
+        return np.concatenate([rim_support(edge_dist, grad, circles[i:i + _RIM_BLOCK], tol_px, valid)
+                               for i in range(0, len(circles), _RIM_BLOCK)])
     H, W = edge_dist.shape
     gx, gy = grad
     t = np.linspace(0, 2 * np.pi, _RIM_SAMPLES, endpoint=False)
@@ -108,13 +126,28 @@ def rim_support(edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray], circ
         inside = (xi >= 0) & (xi < W) & (yi >= 0) & (yi < H)
         seen = np.zeros_like(inside)
         seen[inside] = valid[yi[inside], xi[inside]] > 0
+    # Only rim samples near an edge need the gradient test: it runs on those alone.
+    near_edge = (edge_dist <= tol_px).ravel()
+    gx_f, gy_f = gx.ravel(), gy.ravel()
+    ux_f, uy_f = ux.ravel(), uy.ravel()
+    ok_f = ok.reshape(-1)
+    buf = np.empty(ok.shape)
+    xi, yi = np.empty(ok.shape, np.int32), np.empty(ok.shape, np.int32)
     for dr in (-tol_px, 0.0, tol_px):
         rr = circles[:, 2:3] + dr
-        xi = np.clip(np.round(circles[:, :1] + rr * ux).astype(int), 0, W - 1)
-        yi = np.clip(np.round(circles[:, 1:2] + rr * uy).astype(int), 0, H - 1)
-        g1, g2 = gx[yi, xi], gy[yi, xi]
-        inward = -(g1 * ux + g2 * uy) >= 0.7 * np.hypot(g1, g2)
-        ok |= (edge_dist[yi, xi] <= tol_px) & inward
+        # Pixel of each sample: round(centre + rr u), clipped to the image (in place).
+        for c, u, out, hi in ((circles[:, :1], ux, xi, W - 1), (circles[:, 1:2], uy, yi, H - 1)):
+            np.multiply(rr, u, out=buf)
+            np.add(c, buf, out=buf)
+            np.rint(buf, out=buf)
+            np.clip(buf, 0, hi, out=buf)
+            out[...] = buf
+        flat = (yi * W + xi).reshape(-1)
+        idx = np.flatnonzero(near_edge.take(flat))
+        f = flat.take(idx)
+        g1, g2 = gx_f.take(f), gy_f.take(f)
+        j = idx % _RIM_SAMPLES
+        ok_f[idx] |= -(g1 * ux_f.take(j) + g2 * uy_f.take(j)) >= 0.7 * np.hypot(g1, g2)
     if valid is None:
         return ok.mean(1)
     return (ok & seen).sum(1) / np.maximum(seen.sum(1), 1)
@@ -150,18 +183,17 @@ def choose_circles(candidates: np.ndarray, tomato: np.ndarray, edge_dist: np.nda
     score = support * candidates[:, 2] ** p.score_radius_power * np.sqrt(seen)
     order = [i for i in np.argsort(-score) if on_mask[i] >= p.min_overlap
              and support[i] >= p.min_rim_support and seen[i] >= p.min_seen]
-    covered = np.zeros_like(tomato)
+    new = tomato.copy()  # tomato pixels no accepted circle explains yet
     chosen: list[int] = []
     for i in order:
         x, y, r = candidates[i]
         if any(np.hypot(x - candidates[j, 0], y - candidates[j, 1]) < 0.7 * (r + candidates[j, 2])
                for j in chosen):
             continue
-        new = cv2.bitwise_and(tomato, cv2.bitwise_not(covered))
         if disk_fraction(new, candidates[i:i + 1], valid=valid)[0] < p.min_overlap:
             continue
         chosen.append(int(i))
-        cv2.circle(covered, (int(round(x)), int(round(y))), int(round(r)), 255, -1)
+        cv2.circle(new, (int(round(x)), int(round(y))), int(round(r)), 0, -1)
     return np.array(chosen, int)
 
 
@@ -186,14 +218,20 @@ def refine_circles(circles: np.ndarray, edge_xy: np.ndarray, edge_dir: np.ndarra
     out = circles.copy()
     for i, (cx, cy, r) in enumerate(circles):
         c = np.array([cx, cy, r])
+        # Every pixel a refit can select lies within r (1 + 3 band) of the first centre (a
+        # refit moving farther is not taken): the others are left out at once.
+        reach = r * (1 + 3 * band) + 1.0
+        near = (np.abs(edge_xy[:, 0] - cx) <= reach) & (np.abs(edge_xy[:, 1] - cy) <= reach)
+        px, py = edge_xy[near, 0], edge_xy[near, 1]
+        qx, qy = edge_dir[near, 0], edge_dir[near, 1]
         for _ in range(iters):
-            d = edge_xy - c[:2]
-            rho = np.hypot(d[:, 0], d[:, 1])
-            u = d / np.maximum(rho, 1e-9)[:, None]
-            sel = (np.abs(rho - c[2]) < band * r) & ((-(u * edge_dir).sum(1)) >= 0.7)
-            if sel.sum() < 0.25 * 2 * np.pi * r:
+            dx, dy = px - c[0], py - c[1]
+            rho = np.hypot(dx, dy)
+            m = np.maximum(rho, 1e-9)
+            sel = (np.abs(rho - c[2]) < band * r) & (-(dx / m * qx + dy / m * qy) >= 0.7)
+            if np.count_nonzero(sel) < 0.25 * 2 * np.pi * r:
                 break
-            new = np.array(fit_circle(edge_xy[sel, 0], edge_xy[sel, 1]))
+            new = np.array(fit_circle(px[sel], py[sel]))
             if np.hypot(*(new[:2] - circles[i, :2])) > band * r or abs(new[2] - r) > band * r:
                 break
             c = new
