@@ -9,7 +9,7 @@ import pytest
 from vinejax.synth import generate_truss
 from vinejax.vision import detect
 from vinejax.vision.params import VisionParams
-from vinejax.vision.tomatoes import detect_tomatoes, disk_fraction, fit_circle
+from vinejax.vision.tomatoes import detect_tomatoes, disk_fraction, fit_circle, outline_candidates
 
 
 def test_fit_circle_exact():
@@ -53,3 +53,87 @@ def test_synthetic_tomatoes(seed):
     j = d.argmin(1)
     assert np.abs(f.radii[j] - T.radii).mean() / truss.px_per_mm < 2.5
     assert np.linalg.norm(f.com - T.com) / truss.px_per_mm < 3.0
+
+
+def _disc_image(shape, circles, seam=True):
+    """A grey image of bright discs (drawn in order, later ones on top) with a dark rim line."""
+    img = np.full(shape, 20, np.uint8)
+    for x, y, r in circles:
+        cv2.circle(img, (int(x), int(y)), int(r), 150, -1, cv2.LINE_AA)
+        if seam:
+            cv2.circle(img, (int(x), int(y)), int(r), 60, 2, cv2.LINE_AA)
+    return img
+
+
+def test_outline_candidates_give_hidden_and_border_cut_fruit_whole():
+    # A whole disc, one half hidden under it, and one cut by the photo's border (x >= 300 lies
+    # beyond it) with its centre outside the photo: each outline arc gives its whole circle.
+    ppm = 1.5
+    truth = np.array([[110.0, 150.0, 45.0], [175.0, 150.0, 45.0], [310.0, 120.0, 45.0]])
+    mask = np.zeros((300, 420), np.uint8)
+    for x, y, r in truth[[1, 0, 2]]:
+        cv2.circle(mask, (int(x), int(y)), int(r), 255, -1)
+    valid = np.zeros_like(mask)
+    valid[:, :300] = 255
+    mask[valid == 0] = 0
+    cand = outline_candidates(mask, ppm, VisionParams(), valid)
+    for x, y, r in truth:
+        err = np.hypot(cand[:, 0] - x, cand[:, 1] - y) + np.abs(cand[:, 2] - r)
+        assert err.min() < 3.0, (x, y, r, cand)
+
+
+def test_fruit_whose_colour_the_calyx_hides_is_found_by_its_rim():
+    # Three touching fruit; the middle one is mostly hidden under a large calyx (stem colour):
+    # 30 % of its disk is tomato-coloured, the truss segment covers it all, its rim is clear.
+    ppm = 1.5
+    truth = np.array([[110.0, 150.0, 42.0], [195.0, 150.0, 42.0], [280.0, 150.0, 42.0]])
+    img = _disc_image((300, 400), truth)
+    fruit = np.where(img > 100, 255, 0).astype(np.uint8)
+    tomato = fruit.copy()
+    x, y, r = truth[1]
+    for a in np.linspace(0, np.pi, 5, endpoint=False):   # a five-sepal star over the centre
+        dx, dy = 0.95 * r * np.cos(a), 0.95 * r * np.sin(a)
+        cv2.line(tomato, (int(x - dx), int(y - dy)), (int(x + dx), int(y + dy)), 0, 10)
+    cv2.circle(tomato, (int(x), int(y)), int(0.45 * r), 0, -1)
+    share = disk_fraction(tomato, truth[1:2], stride=1)[0]
+    assert 0.15 < share < 0.5          # the paper's filter (half the disk on tomato) fails
+    res = detect_tomatoes(img, tomato, ppm, VisionParams(), fruit=fruit)
+    assert len(res.radii) == 3
+    d = np.linalg.norm(truth[:, None, :2] - res.centers[None], axis=2)
+    assert d.min(1).max() < 3.0 and np.abs(np.sort(res.radii) - 42.0).max() < 3.0
+    # Without the truss segment the hidden fruit is lost (the filter is the paper's).
+    assert len(detect_tomatoes(img, tomato, ppm, VisionParams()).radii) == 2
+
+
+def test_stem_between_fruit_is_no_fruit():
+    # Four fruit around a thick stem crossing (truss segment, not tomato): no fifth circle on it.
+    ppm = 1.5
+    truth = np.array([[130.0, 100.0, 40.0], [230.0, 100.0, 40.0], [130.0, 200.0, 40.0], [230.0, 200.0, 40.0]])
+    img = _disc_image((300, 360), truth)
+    tomato = np.where(img > 100, 255, 0).astype(np.uint8)
+    fruit = tomato.copy()
+    cv2.line(fruit, (120, 150), (240, 150), 255, 18)
+    cv2.line(fruit, (180, 90), (180, 210), 255, 18)
+    img[(fruit > 0) & (tomato == 0)] = 45                 # the stem: darker than the fruit
+    res = detect_tomatoes(img, tomato, ppm, VisionParams(), fruit=fruit)
+    assert len(res.radii) == 4
+    d = np.linalg.norm(truth[:, None, :2] - res.centers[None], axis=2)
+    assert d.min(1).max() < 3.0
+
+
+def test_fruit_cut_by_the_border_is_whole_and_truncated():
+    # The photo ends at x = 300 (the crop goes on, mirrored, as detect's crop does): a fruit
+    # whose centre lies 4 px beyond the border keeps its whole centre and radius, flagged.
+    ppm = 1.5
+    truth = np.array([[150.0, 150.0, 45.0], [304.0, 150.0, 45.0]])
+    img = _disc_image((300, 420), truth)
+    img[:, 300:] = img[:, 299:179:-1]
+    valid = np.zeros(img.shape, np.uint8)
+    valid[:, :300] = 255
+    mask = np.where((img > 100) & (valid > 0), 255, 0).astype(np.uint8)
+    res = detect_tomatoes(img, mask, ppm, VisionParams(), valid, fruit=mask)
+    assert len(res.radii) == 2
+    k = np.argsort(res.centers[:, 0])
+    assert np.abs(res.centers[k] - truth[:, :2]).max() < 3.0
+    assert np.abs(res.radii[k] - 45.0).max() < 3.0
+    assert res.truncated[k].tolist() == [False, True]

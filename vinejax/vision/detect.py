@@ -288,8 +288,8 @@ def detect(image_rgb: np.ndarray, px_per_mm: float | None = None, *, image_name:
     if px_per_mm is not None:
         ppm = check_px_per_mm(px_per_mm, image_rgb.shape, p)
         return _detect_at(image_rgb, ppm, p, image_name, debug, scale_source, [])
-    # No scale: a first guess from the tomato segment, then the median radius of the fruit found
-    # against the prior diameter, until the scale settles (at most three passes).
+    # No scale: a first guess from the tomato segment, then the area-weighted median radius of
+    # the fruit found against the prior diameter, until the scale settles (at most three passes).
     t0 = time.perf_counter()
     ppm = initial_scale(image_rgb, p)
     for _ in range(3):
@@ -302,12 +302,22 @@ def detect(image_rgb: np.ndarray, px_per_mm: float | None = None, *, image_name:
                                 for t in (out.trusses or [out])])
         if len(radii) == 0:
             break
-        new = _clip_scale(float(np.median(radii)) / (0.5 * p.tomato_diameter_mm), image_rgb.shape, p)
+        new = _clip_scale(area_median(radii) / (0.5 * p.tomato_diameter_mm), image_rgb.shape, p)
         if abs(new / ppm - 1.0) < 0.08:
             break
         ppm = new
     out.timing_ms["scale"] = 1e3 * (time.perf_counter() - t0) - sum(out.timing_ms.values())
     return out
+
+
+def area_median(radii: np.ndarray) -> float:
+    """The radius (px) of the circle at the middle of the tomato area: the median of ``radii``
+    ``(N,)`` weighted by ``r²``. At a scale that is too coarse the fruit are larger than the
+    radius range and come out as several smaller circles each; the weighting lets the circles
+    that explain most of the fruit set the scale, not the fragments."""
+    r = np.sort(np.asarray(radii, float))
+    w = np.cumsum(r * r)
+    return float(r[np.searchsorted(w, 0.5 * w[-1])])
 
 
 def _clip_scale(ppm: float, shape: tuple[int, ...], p: VisionParams) -> float:
@@ -400,15 +410,29 @@ def _detect_parts(parts: list[_Blob], work, planes, f, model, ppm, wppm, p, time
     """Results of the parts of a separated blob, or None when there are none or a part is no
     truss of its own: a vine truss has several fruit, so a part with fewer than
     ``min_split_tomatoes`` (or without a peduncle) is a piece of one truss whose peduncle a
-    fruit hides."""
+    fruit hides, and so are parts whose peduncles meet end to end (:func:`_peduncles_meet`)."""
     if not parts:
         return None
     res = [_detect_blob(work, planes, f, b, model, ppm, wppm, p, timer, record()) for b in parts]
     if not all(len(r.radii) >= p.min_split_tomatoes and len(r.peduncle) > 0 for r, _ in res):
         return None
+    if _peduncles_meet([r.peduncle for r, _ in res], p.radius_min_mm * ppm):
+        return None
     for r, _ in res:
         r.extra.setdefault("notes", []).append("separated from a touching truss by its stem")
     return res
+
+
+def _peduncles_meet(paths: list[np.ndarray], gap_px: float) -> bool:
+    """True when an end of one peduncle polyline ``(M, 2)`` px lies within ``gap_px`` of an end of
+    another's: one peduncle, broken where a fruit or a colour break hid it and cut in two by the
+    separation, not the stems of two trusses."""
+    ends = [np.asarray(q, float)[[0, -1]] for q in paths]
+    for i in range(len(ends)):
+        for j in range(i + 1, len(ends)):
+            if np.linalg.norm(ends[i][:, None] - ends[j][None], axis=2).min() <= gap_px:
+                return True
+    return False
 
 
 def _detect_blob(work: np.ndarray, planes: list | None, f: float, blob: _Blob, model, ppm: float,
@@ -439,7 +463,7 @@ def _detect_blob(work: np.ndarray, planes: list | None, f: float, blob: _Blob, m
     timer.lap("segment")
 
     # 1. Tomatoes: bright in the channel against the background, the stem and their shadows.
-    toms = detect_tomatoes(channel, seg.tomato, wppm, p, valid)
+    toms = detect_tomatoes(channel, seg.tomato, wppm, p, valid, fruit=seg.truss)
     if blob.split and len(toms.radii):  # circles centred in a neighbour's share are its own
         owner = crop.warp(blob.owner, nearest=True)
         xy = np.clip(np.round(toms.centers).astype(int), 0, [owner.shape[1] - 1, owner.shape[0] - 1])

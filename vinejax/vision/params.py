@@ -48,7 +48,12 @@ class VisionParams:
             ``"gradient"`` (``cv2.HOUGH_GRADIENT``, the paper's) or ``"both"`` (candidates of both).
         hough_dp, canny_high: accumulator resolution and Canny upper threshold.
         hough_perfectness / hough_votes: ``param2`` of the alt / gradient method.
-        min_overlap: least fraction of a circle's area on the tomato segment (paper: 0.5).
+        min_overlap: least fraction of a circle's area on the tomato segment (paper: 0.5), or,
+            where the truss segment is known, on the truss segment (fruit with their calyxes).
+        min_tomato_share / hidden_rim_support: with the truss segment known, a circle with less
+            than ``min_overlap`` of its area on the tomato segment (calyx, sepals and shade hide
+            much of a fruit's colour) needs at least ``min_tomato_share`` there and at least
+            ``hidden_rim_support`` of its rim on an inward edge.
         min_rim_support: least fraction of the rim on an inward-facing edge.
         score_radius_power: candidates are ranked by ``rim support * r ** power``.
         refine: refit each chosen circle to its own inward-facing edge pixels.
@@ -113,6 +118,8 @@ class VisionParams:
     canny_high: float = 40.0
     hough_votes: float = 40.0
     min_overlap: float = 0.5
+    min_tomato_share: float = 0.15
+    hidden_rim_support: float = 0.5
     min_rim_support: float = 0.25
     score_radius_power: float = 0.5
     refine: bool = True

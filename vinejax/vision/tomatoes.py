@@ -3,9 +3,11 @@
 ``cv2.HoughCircles`` is asked for many candidates (radius bounds in mm through ``px_per_mm``,
 minimum centre distance). Each candidate is scored by how much of its rim lies on an edge
 (Canny of the same image, or of the tomato segment's outline) and kept if at least half of its
-disk lies on the tomato segment (the paper's filter). Candidates are then accepted greedily,
-best rim support first, while they explain tomato pixels that no accepted circle explains yet:
-a circle bridging two touching tomatoes covers little that is new and is dropped.
+disk lies on the tomato segment (the paper's filter; where the truss segment is given, on the
+fruit with their calyxes, with a clear rim making up for colour the calyx and shade hide).
+Candidates are then accepted greedily, best rim support first, while at least half of their
+tomato pixels (and of their disk) is not explained by an accepted circle yet: a circle bridging
+two touching tomatoes covers little that is new and is dropped.
 """
 
 from __future__ import annotations
@@ -55,6 +57,67 @@ def hough_candidates(grey: np.ndarray, px_per_mm: float, p: VisionParams) -> np.
     if not found:
         return np.zeros((0, 3))
     return np.vstack(found)
+
+
+def outline_candidates(mask: np.ndarray, px_per_mm: float, p: VisionParams,
+                       valid: np.ndarray | None = None) -> np.ndarray:
+    """``(C, 3)`` circles ``(x, y, r)`` px fitted to the convex stretches of the outline of
+    ``mask`` (uint8 (H, W), the fruit).
+
+    The outline of touching fruit is a chain of arcs that meet at concave notches; each stretch
+    between notches (convexity defects deeper than ``blur_mm``), and between the places where
+    the outline runs along the photo's border (``valid`` == 0 there, where given), is the
+    visible part of one fruit's rim: a fruit cut by the border or half hidden by its neighbours
+    shows only an arc, and a circle through that arc gives its whole centre and radius (the
+    centre may lie beyond the border). Stretches shorter than a quarter of the smallest
+    fruit's rim, and fits outside the radius range, are left out.
+    """
+    rmin, rmax = p.radius_min_mm * px_per_mm, p.radius_max_mm * px_per_mm
+    min_len = 0.25 * 2 * np.pi * rmin
+    depth = max(p.blur_mm * px_per_mm, 1.0)
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    inside = None if valid is None else cv2.erode(valid, np.ones((3, 3), np.uint8))
+    out = []
+    for c in contours:
+        if len(c) < min_len:
+            continue
+        pts = c[:, 0, :]
+        cut = np.zeros(len(pts), bool)       # outline points that end a stretch
+        hull = cv2.convexHull(c, returnPoints=False)
+        if len(hull) > 3:
+            try:
+                defects = cv2.convexityDefects(c, np.sort(hull[:, 0])[:, None])
+            except cv2.error:                # a self-touching outline
+                defects = None
+            if defects is not None:
+                d = defects.reshape(-1, 4)
+                far = d[:, 2][d[:, 3] / 256.0 >= depth]
+                cut[far] = True
+        if inside is not None:       # the outline along the border is the border's
+            h, w = inside.shape
+            xi, yi = np.clip(pts[:, 0], 0, w - 1), np.clip(pts[:, 1], 0, h - 1)
+            cut |= inside[yi, xi] == 0
+        if not cut.any():
+            runs = [pts]
+        else:
+            start = int(np.argmax(cut))      # walk the closed outline from a cut point
+            order = np.r_[np.arange(start, len(pts)), np.arange(start)]
+            runs, cur = [], []
+            for k in order:
+                if cut[k]:
+                    runs.append(cur)
+                    cur = []
+                else:
+                    cur.append(k)
+            runs.append(cur)
+            runs = [pts[r] for r in runs if len(r)]
+        for run in runs:
+            if len(run) < min_len:
+                continue
+            x, y, r = fit_circle(run[:, 0].astype(float), run[:, 1].astype(float))
+            if 0.9 * rmin <= r <= 1.1 * rmax:
+                out.append((x, y, r))
+    return np.array(out, float).reshape(-1, 3)
 
 
 def disk_fraction(mask: np.ndarray, circles: np.ndarray, stride: int = 2,
@@ -138,27 +201,48 @@ def best_radius(candidates: np.ndarray, edge_dist: np.ndarray, grad: tuple[np.nd
 
 def choose_circles(candidates: np.ndarray, tomato: np.ndarray, edge_dist: np.ndarray,
                    grad: tuple[np.ndarray, np.ndarray], px_per_mm: float, p: VisionParams,
-                   valid: np.ndarray | None = None) -> np.ndarray:
+                   valid: np.ndarray | None = None, fruit: np.ndarray | None = None,
+                   inside: np.ndarray | None = None) -> np.ndarray:
     """Indices of the accepted candidates (see module docstring). With ``valid`` (the crop's
-    pixels inside the photo), a circle is judged on its part inside the photo, which must be at
-    least ``min_seen`` of it."""
+    pixels inside the photo, less a safety band along the border), a circle is judged on its
+    part inside the photo, which must be at least ``min_seen`` of it (measured on ``inside``,
+    the crop's pixels inside the photo, where given, else on ``valid``).
+
+    With ``fruit`` (uint8 (H, W), the truss segment: fruit with their calyxes and sepals, which
+    are stem-coloured), the disk must lie on ``fruit`` by ``min_overlap``; on ``tomato`` by
+    ``min_overlap`` as well, or by ``min_tomato_share`` only where its rim is clear (at least
+    ``hidden_rim_support`` of it on an inward edge): the calyx and sepals of a fruit seen from
+    above, shade and a highlight take tomato colour off much of its disk, while its outline
+    still stands out. A circle on stems between fruit has weak colour and a weak rim.
+    """
     if len(candidates) == 0:
         return np.zeros(0, int)
-    on_mask = disk_fraction(tomato, candidates, valid=valid)
+    on_tomato = disk_fraction(tomato, candidates, valid=valid)
+    if fruit is None:
+        fruit, on_mask = tomato, on_tomato
+    else:
+        on_mask = disk_fraction(fruit, candidates, valid=valid)
     support = rim_support(edge_dist, grad, candidates, 1.0 * px_per_mm, valid)
-    seen = np.ones(len(candidates)) if valid is None else seen_fraction(valid, candidates)
+    seen = np.ones(len(candidates)) if valid is None else \
+        seen_fraction(valid if inside is None else inside, candidates)
     score = support * candidates[:, 2] ** p.score_radius_power * np.sqrt(seen)
     order = [i for i in np.argsort(-score) if on_mask[i] >= p.min_overlap
-             and support[i] >= p.min_rim_support and seen[i] >= p.min_seen]
-    covered = np.zeros_like(tomato)
+             and support[i] >= (p.min_rim_support if on_tomato[i] >= p.min_overlap else
+                                 p.hidden_rim_support if on_tomato[i] >= p.min_tomato_share else np.inf)
+             and seen[i] >= p.min_seen]
+    covered = np.zeros_like(fruit)
     chosen: list[int] = []
     for i in order:
         x, y, r = candidates[i]
         if any(np.hypot(x - candidates[j, 0], y - candidates[j, 1]) < 0.7 * (r + candidates[j, 2])
                for j in chosen):
             continue
-        new = cv2.bitwise_and(tomato, cv2.bitwise_not(covered))
-        if disk_fraction(new, candidates[i:i + 1], valid=valid)[0] < p.min_overlap:
+        free = cv2.bitwise_not(covered)
+        if disk_fraction(cv2.bitwise_and(tomato, free), candidates[i:i + 1], valid=valid)[0] \
+                < p.min_overlap * on_tomato[i]:
+            continue
+        if fruit is not tomato and disk_fraction(cv2.bitwise_and(fruit, free), candidates[i:i + 1],
+                                                 valid=valid)[0] < p.min_overlap:
             continue
         chosen.append(int(i))
         cv2.circle(covered, (int(round(x)), int(round(y))), int(round(r)), 255, -1)
@@ -202,7 +286,8 @@ def refine_circles(circles: np.ndarray, edge_xy: np.ndarray, edge_dir: np.ndarra
 
 
 def detect_tomatoes(channel: np.ndarray, tomato: np.ndarray, px_per_mm: float,
-                    p: VisionParams, valid: np.ndarray | None = None) -> TomatoResult:
+                    p: VisionParams, valid: np.ndarray | None = None,
+                    fruit: np.ndarray | None = None) -> TomatoResult:
     """Tomatoes of one crop.
 
     Args:
@@ -212,6 +297,8 @@ def detect_tomatoes(channel: np.ndarray, tomato: np.ndarray, px_per_mm: float,
         px_per_mm: image scale.
         valid: uint8 (H, W), non-zero where the crop lies inside the photo (None: everywhere).
             Circles are judged on their part inside; ``truncated`` marks those cut by the border.
+        fruit: uint8 (H, W) truss segment {0, 255} (tomato and stem classes: fruit with their
+            calyxes), or None (the tomato segment); see :func:`choose_circles`.
     """
     blurred = cv2.GaussianBlur(channel, (0, 0), p.blur_mm * px_per_mm)
     # Candidates and their choice at a working scale of about hough_px_per_mm (the Hough
@@ -222,8 +309,11 @@ def detect_tomatoes(channel: np.ndarray, tomato: np.ndarray, px_per_mm: float,
         small_mask = cv2.resize(tomato, (small.shape[1], small.shape[0]), interpolation=cv2.INTER_NEAREST)
         small_valid = None if valid is None else cv2.resize(valid, (small.shape[1], small.shape[0]),
                                                             interpolation=cv2.INTER_NEAREST)
+        small_fruit = None if fruit is None else cv2.resize(fruit, (small.shape[1], small.shape[0]),
+                                                            interpolation=cv2.INTER_NEAREST)
     else:
-        f, small, small_mask, small_valid = 1.0, blurred, tomato, valid
+        f, small, small_mask, small_valid, small_fruit = 1.0, blurred, tomato, valid, fruit
+    small_inside = small_valid
     if small_valid is not None:  # rim samples on the photo's border line see the black margin
         small_valid = cv2.erode(small_valid, np.ones((5, 5), np.uint8))
     ppm_small = px_per_mm * f
@@ -233,8 +323,11 @@ def detect_tomatoes(channel: np.ndarray, tomato: np.ndarray, px_per_mm: float,
     grad = (cv2.Sobel(small, cv2.CV_32F, 1, 0), cv2.Sobel(small, cv2.CV_32F, 0, 1))
     if len(cand) > p.max_candidates:  # bounded work on a frame full of edges (noise)
         cand = cand[:p.max_candidates]
+    if small_fruit is not None:  # arcs of the fruit's outline: hidden and border-cut fruit
+        cand = np.vstack([cand, outline_candidates(small_fruit, ppm_small, p, small_valid)])
     cand = np.vstack([cand, best_radius(cand, edge_dist, grad, ppm_small, p, small_valid)])
-    idx = choose_circles(cand, small_mask, edge_dist, grad, ppm_small, p, small_valid)
+    idx = choose_circles(cand, small_mask, edge_dist, grad, ppm_small, p, small_valid, small_fruit,
+                         small_inside)
     chosen = cand[idx] / f if len(idx) else np.zeros((0, 3))
     if len(chosen) and p.refine:
         edges = cv2.Canny(blurred, p.canny_high / 2, p.canny_high)
