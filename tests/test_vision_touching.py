@@ -68,3 +68,25 @@ def test_touching_trusses_are_separated_or_reported():
 def test_single_truss_is_not_reported_as_several(seed):
     t = generate_truss(seed)
     assert detect(t.image, t.px_per_mm).status == "ok"
+
+
+def test_a_peduncle_cut_in_two_by_the_separation_is_one_truss():
+    from vinejax.vision.detect import _peduncles_meet
+
+    t = np.linspace(0, 1, 50)[:, None]
+    a = np.array([400.0, 120.0]) + t * np.array([-180.0, 50.0])         # ends at (220, 170)
+    b = np.array([212.0, 160.0]) + t * np.array([-150.0, 80.0])         # starts 12.8 px on
+    far = np.array([220.0, 330.0]) + t * np.array([-150.0, 80.0])       # a truss lying beside it
+    assert _peduncles_meet([a, b], 15.0)
+    assert not _peduncles_meet([a, far], 15.0)
+    assert not _peduncles_meet([a, b], 10.0)
+
+
+def test_scale_from_the_area_weighted_median_radius():
+    from vinejax.vision.detect import area_median
+
+    # Three whole fruit of 60 px and five fragments of 20 px: the fruit hold 9/10 of the area.
+    assert area_median(np.array([20.0] * 5 + [60.0] * 3)) == 60.0
+    assert area_median(np.array([30.0])) == 30.0
+    # Equal radii: the plain median.
+    assert area_median(np.array([29.0, 30.0, 31.0])) == 30.0
