@@ -99,18 +99,11 @@ def outline_candidates(mask: np.ndarray, px_per_mm: float, p: VisionParams,
             cut |= inside[yi, xi] == 0
         if not cut.any():
             runs = [pts]
-        else:
-            start = int(np.argmax(cut))      # walk the closed outline from a cut point
+        else:                                # the closed outline, from a cut point, split at cuts
+            start = int(np.argmax(cut))
             order = np.r_[np.arange(start, len(pts)), np.arange(start)]
-            runs, cur = [], []
-            for k in order:
-                if cut[k]:
-                    runs.append(cur)
-                    cur = []
-                else:
-                    cur.append(k)
-            runs.append(cur)
-            runs = [pts[r] for r in runs if len(r)]
+            at = np.flatnonzero(cut[order])
+            runs = [pts[order[a + 1:b]] for a, b in zip(at, np.r_[at[1:], len(order)])]
         for run in runs:
             if len(run) < min_len:
                 continue
