@@ -42,20 +42,23 @@ for devs in (1, 4):
         out[f"{name}{devs}_tip"] = np.asarray(chain.fk(res.q, devices=1))
 
 # Compile count against the batch size: a first sweep warms the bucketed shapes; a second sweep
-# over other sizes in the same buckets must compile none of the kernels again.
-from vinejax.geometry.candidates import plan_batch_jit  # noqa: E402
-from vinejax.geometry.winners import score_winners_jit  # noqa: E402
-from vinejax.kinematics.ik import _solver  # noqa: E402
+# over other sizes in the same buckets must compile nothing again. Counted as XLA backend
+# compiles (every new executable: the kernels and the per-device programs of vinejax.devices).
+from jax._src import dispatch, monitoring  # noqa: E402
 
-solver = _solver(chain, (1.0, 1.0, 1.0, 0.1, 0.1, 0.1), False, (3, 40), 8)
-kernels = (score_winners_jit, plan_batch_jit, chain._fk, solver.pass1, solver.seeds, solver.lm)
+compiles = []
+monitoring.register_event_duration_secs_listener(
+    lambda event, _secs, **_kw: compiles.append(event) if event == dispatch.BACKEND_COMPILE_EVENT else None)
 pool = [random_truss(i) for i in range(500)]
 for label, sizes in (("warm", (300, 500)), ("again", (260, 350, 470))):
-    before = sum(k._cache_size() for k in kernels)
+    before = len(compiles)
     for b in sizes:
         plan_winners(pack_features(pool[:b], n_candidates=batch.n_candidates), devices=4)
         solve_ik(chain, out["fk1"][:b, :3, 3], np.pi / 2, 0.0, dtype=np.float64, devices=4)
         chain.fk(q[:b], devices=4).block_until_ready()
-    out[f"compiles_{label}"] = np.array(sum(k._cache_size() for k in kernels) - before)
+    out[f"compiles_{label}"] = np.array(len(compiles) - before)
+before = len(compiles)
+jax.jit(lambda x: x + 1)(np.ones(3))          # the counter sees a compile
+out["compiles_probe"] = np.array(len(compiles) - before)
 
 np.savez(sys.argv[1], **out)

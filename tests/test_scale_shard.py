@@ -70,6 +70,8 @@ def test_sharded_fk_and_ik_equal_to_1e9_m(sharded):
 
 
 def test_compile_count_does_not_grow_with_the_batch(sharded):
+    assert int(sharded["compiles_probe"]) == 1      # the counter counts backend compiles
+    assert int(sharded["compiles_warm"]) > 0        # the first sweep compiled its buckets
     assert int(sharded["compiles_again"]) == 0
 
 

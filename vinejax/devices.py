@@ -107,6 +107,20 @@ def on_rows(fn: Callable[..., Any], rows: tuple, mesh: Mesh | None, *args: Any,
     if mesh is None or n < mesh.size:
         return fn(*rows, *args, **kwargs)
     m = padded_rows(n, mesh, sizes)
-    out = jax.device_get(fn(*put_rows(rows, mesh, m), *args, **kwargs))   # cut on the host: no
+    per_shard = _per_shard(fn, mesh, len(rows), len(args), tuple(sorted(kwargs.items())))
+    out = jax.device_get(per_shard(*put_rows(rows, mesh, m), *args))   # cut on the host: no
     cut = lambda a: a[:n] if getattr(a, "ndim", 0) and a.shape[0] == m else a  # noqa: E731  # compile per n
     return out if m == n else jax.tree.map(cut, out)
+
+
+@functools.lru_cache(maxsize=256)
+def _per_shard(fn: Callable[..., Any], mesh: Mesh, n_rows: int, n_args: int, static: tuple) -> Callable[..., Any]:
+    """``fn`` run by every device on its own slice of the rows (``shard_map``): the one-device
+    program on fewer rows, with nothing exchanged between devices. Left to XLA's partitioner
+    instead, anything in ``fn`` that reads one row for the whole batch (``kinematics._entries.barrier``'s
+    ``lax.cond`` predicate, a gather) becomes an all-reduce or all-gather, once per LM iteration
+    in IK. ``static``: ``fn``'s keyword arguments, (name, value) pairs, closed over."""
+    body = functools.partial(fn, **dict(static)) if static else fn
+    specs = (PartitionSpec(BATCH_AXIS),) * n_rows + (PartitionSpec(),) * n_args
+    return jax.jit(jax.shard_map(body, mesh=mesh, in_specs=specs, out_specs=PartitionSpec(BATCH_AXIS),
+                                 check_vma=False))

@@ -258,9 +258,11 @@ def pack_features(features: Sequence[TrussFeatures] | TrussFeatures, *, k: int =
         m = len(p.segments)
         segs[i, :m], smask[i, :m] = p.segments, True
         ppm[i] = p.px_per_mm
-    f = lambda a: jnp.asarray(a, dtype)  # noqa: E731
-    return TrussBatch(f(centers), f(radii), jnp.asarray(tmask), f(ped), f(step), jnp.asarray(pvalid),
-                      f(js), jnp.asarray(jmask), f(segs), jnp.asarray(smask), f(ppm),
+    # device_put, not jnp.asarray: that compiles a copy (and a cast) for every new batch shape
+    f = lambda a: jax.device_put(a.astype(dtype, copy=False))  # noqa: E731
+    put = jax.device_put
+    return TrussBatch(f(centers), f(radii), put(tmask), f(ped), f(step), put(pvalid),
+                      f(js), put(jmask), f(segs), put(smask), f(ppm),
                       int(n_candidates), float(candidate_spacing_mm))
 
 

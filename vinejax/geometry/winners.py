@@ -27,7 +27,9 @@ those, e.g. to draw them).
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -205,16 +207,18 @@ def _score_chunked(batch: TrussBatch, gv: GripperParams, n_nearest: int, mesh=No
                            for f in GraspWinners.__dataclass_fields__})
 
 
-def _on_rows(batch: TrussBatch, rows: np.ndarray, n_candidates: int, score,
+def _on_rows(batch: TrussBatch, rows: np.ndarray, n_candidates: int, score, gv: GripperParams,
              mesh=None) -> list[tuple[np.ndarray, object]]:
-    """``score(sub_batch)`` on trusses ``rows`` in chunks padded to a bucket of
-    :data:`RESCORE_BUCKETS` rows (repeating a real truss), with ``n_candidates`` slots; returns
-    ``(rows of the chunk, its result as NumPy, padded rows included)`` per chunk."""
+    """``fn(sub_batch, gv, **kw)`` for ``score = (fn, kw)`` (see :func:`_later_scorers`) on
+    trusses ``rows`` in chunks padded to a bucket of :data:`RESCORE_BUCKETS` rows (repeating a
+    real truss), with ``n_candidates`` slots; returns ``(rows of the chunk, its result as NumPy,
+    padded rows included)`` per chunk."""
+    fn, kw = score
     out = []
     for lo, hi, size in _padded_chunks(rows.size, RESCORE_BUCKETS):
         part = rows[lo:hi]
         padded = np.concatenate([part, np.full(size - part.size, part[0])])
-        out.append((part, devs.on_rows(score, (_take_rows(batch, padded, n_candidates),), mesh)))
+        out.append((part, devs.on_rows(fn, (_take_rows(batch, padded, n_candidates),), mesh, gv, **kw)))
     return [(part, jax.device_get(res)) for part, res in out]
 
 
@@ -263,12 +267,12 @@ def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
             return batch.n_candidates
         return min(bucket(max(int(merged["needed"][rows].max()), 1), CANDIDATE_BUCKETS), batch.n_candidates)
 
-    *passes, full = _later_scorers(gv, schedule)
+    *passes, full = _later_scorers(schedule)
     for score in passes + [full]:   # on what is left, until the full scorer settles the rest
         rows = np.flatnonzero(~resolved)
         if rows.size == 0:
             break
-        for part, res in _on_rows(batch, rows, slots(rows), score, mesh):
+        for part, res in _on_rows(batch, rows, slots(rows), score, gv, mesh):
             settled = res.resolved[:part.size] if score is not full else np.ones(part.size, bool)
             for f in WINNER_FIELDS:
                 merged[f][part[settled]] = getattr(res, f)[:part.size][settled]
@@ -277,12 +281,14 @@ def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
     return GraspWinners(**merged, resolved=resolved)
 
 
-def _later_scorers(gv: GripperParams, schedule: tuple[int, ...]) -> list:
+def _later_scorers(schedule: tuple[int, ...]) -> list[tuple[Callable[..., Any], dict[str, Any]]]:
     """What :func:`plan_winners` runs, in order, on the trusses the first pass leaves: the later
-    nearest-first passes, then the full scorer (one sub-batch in, its result out)."""
-    passes = [lambda sub, n=int(n): score_winners_jit(sub, gv, n_nearest=n, with_penetration=False)
-              for n in schedule[1:]]
-    return passes + [lambda sub: plan_batch_jit(sub, gv)]
+    nearest-first passes, then the full scorer, each as ``(fn, static keyword arguments)``, called
+    ``fn(sub_batch, gripper, **kw)``. The same compiled functions every call (no closures), so
+    :func:`vinejax.devices.on_rows` reuses its per-device programs."""
+    passes: list[tuple[Callable[..., Any], dict[str, Any]]] = [
+        (score_winners_jit, {"n_nearest": int(n), "with_penetration": False}) for n in schedule[1:]]
+    return passes + [(plan_batch_jit, {})]
 
 
 def warm_winners(batch: TrussBatch, gripper: GripperParams | None = None,
@@ -292,5 +298,5 @@ def warm_winners(batch: TrussBatch, gripper: GripperParams | None = None,
     compiles nothing later."""
     gv = gripper if gripper is not None else GripperParams.default()
     score_winners_jit(batch, gv, n_nearest=int(schedule[0])).found.block_until_ready()
-    for score in _later_scorers(gv, schedule):
-        _on_rows(batch, np.arange(batch.size), batch.n_candidates, score)
+    for score in _later_scorers(schedule):
+        _on_rows(batch, np.arange(batch.size), batch.n_candidates, score, gv)

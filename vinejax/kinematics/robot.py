@@ -23,7 +23,8 @@ from vinejax.kinematics.urdf import JointSpec, KinematicTree, load_tree
 
 
 def _as_q(q, n: int, what: str) -> jax.Array:
-    q = jnp.asarray(q)
+    # device_put, not jnp.asarray: that compiles a copy for every new shape of NumPy input
+    q = q if isinstance(q, jax.Array) else jax.device_put(np.asarray(q))
     if q.ndim == 0 or q.shape[-1] != n:
         raise InputError(f"{what}: joint array must have shape (..., {n}), got {tuple(q.shape)}")
     if not jnp.issubdtype(q.dtype, jnp.floating):
@@ -175,7 +176,7 @@ class Chain:
             return self._fk(q)
         rows = np.asarray(q).reshape(-1, self.n)
         T = devs.on_rows(self._fk, (rows,), mesh, sizes=FK_ROW_SIZES)   # NumPy: reshaped on the host
-        return jnp.asarray(T.reshape(q.shape[:-1] + (4, 4)))
+        return jax.device_put(T.reshape(q.shape[:-1] + (4, 4)))
 
     def jacobian(self, q) -> jax.Array:
         """Geometric Jacobian of the tip (..., 6, n): rows vx, vy, vz, wx, wy, wz in the base frame,
