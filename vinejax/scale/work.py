@@ -28,9 +28,10 @@ from vinejax.geometry.batch import bucket
 from vinejax.geometry.plan import SINGLE_TRUSS_SIZES, grasp_from_winners
 from vinejax.geometry.toy import random_truss
 from vinejax.geometry.winners import RESCORE_BUCKETS, warm_winners
-from vinejax.jsonio import read_json
-from vinejax.scale.items import Item, write_atomic
+from vinejax.jsonio import write_atomic
+from vinejax.scale.items import Item
 from vinejax.vision import detect, load_image
+from vinejax.vision.scale import info_file, scale_from_info
 
 MODES = ("detect", "plan", "pipeline")
 #: Minimum padded sizes of a worker's planner batches: rendered trusses' stems give up to 256
@@ -39,19 +40,14 @@ WORKER_SIZES = {**SINGLE_TRUSS_SIZES, "S": 256}
 
 
 def image_scale(image: Path, px_per_mm: float | None) -> float:
-    """``px_per_mm`` if given, else ``<id>_info.json``'s beside the image (InputError if none)."""
+    """``px_per_mm`` if given, else ``<id>_info.json``'s beside the image
+    (:func:`~vinejax.vision.scale.scale_from_info`); InputError if neither: a worker does not
+    estimate the scale."""
     if px_per_mm is not None:
         return float(px_per_mm)
-    info = image.with_name(image.stem + "_info.json")
-    if not info.is_file():
-        raise InputError(f"{image}: no px_per_mm (give --px-per-mm or put {info.name} beside it)")
-    d = read_json(info, "image info file")
-    try:
-        value = float(d["px_per_mm"])
-    except (KeyError, TypeError, ValueError):
-        raise InputError(f"{info}: needs {{\"px_per_mm\": <number>}}") from None
-    if not math.isfinite(value):
-        raise InputError(f"{info}: px_per_mm is not finite")
+    value = scale_from_info(image)
+    if value is None:
+        raise InputError(f"{image}: no px_per_mm (give --px-per-mm or put {info_file(image).name} beside it)")
     return value
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
@@ -17,7 +16,7 @@ from vinejax.geometry import plan_grasp
 from vinejax.vision.detect import check_px_per_mm, detect, load_image
 from vinejax.vision.params import VisionParams
 from vinejax.vision.plot import draw_features
-from vinejax.vision.scale import scale_from_camera
+from vinejax.vision.scale import scale_from_camera, scale_from_info
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
 
@@ -71,16 +70,10 @@ def px_per_mm_for(image: Path, flag: float | None, camera: float | None = None) 
     detector estimates it from the tomatoes' size."""
     if flag is not None:
         return flag, "given"
-    info = image.with_name(image.stem + "_info.json")
-    if not info.is_file():
-        return (camera, "camera") if camera is not None else (None, "tomato_prior")
-    try:
-        value = float(json.loads(info.read_text())["px_per_mm"])
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError, UnicodeDecodeError):
-        raise InputError(f"{info}: needs {{\"px_per_mm\": <number>}}") from None
-    if not math.isfinite(value):
-        raise InputError(f"{info}: px_per_mm is not finite")
-    return value, "given"
+    value = scale_from_info(image)
+    if value is not None:
+        return value, "given"
+    return (camera, "camera") if camera is not None else (None, "tomato_prior")
 
 
 def run_detect(args: argparse.Namespace) -> int:

@@ -13,12 +13,38 @@ scale.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import cv2
 import numpy as np
 
 from vinejax.errors import InputError
+from vinejax.jsonio import read_json
 from vinejax.vision.colour import fit_colour_model
+
+
+def info_file(image: Path) -> Path:
+    """``<id>_info.json`` beside ``image`` (``<id>.png``): where a data set records its scale."""
+    return image.with_name(image.stem + "_info.json")
+
+
+def scale_from_info(image: Path) -> float | None:
+    """px/mm from the ``px_per_mm`` of :func:`info_file` beside ``image``, or None without one.
+
+    Raises:
+        InputError: the file is not JSON, has no number ``px_per_mm``, or it is not finite.
+    """
+    info = info_file(image)
+    if not info.is_file():
+        return None
+    d = read_json(info, "image info file")
+    try:
+        value = float(d["px_per_mm"])
+    except (KeyError, TypeError, ValueError):
+        raise InputError(f"{info}: needs {{\"px_per_mm\": <number>}}") from None
+    if not math.isfinite(value):
+        raise InputError(f"{info}: px_per_mm is not finite")
+    return value
 
 
 def scale_from_camera(fx_px: float, distance_mm: float) -> float:
