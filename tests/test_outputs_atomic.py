@@ -50,3 +50,24 @@ def test_calibration_samples_save_leaves_a_users_tmp_file_alone(tmp_path):
     assert mine.read_text() == "keep me"
     assert CalibrationSamples.load(path).joints.shape == (2, 5)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["lab.samples.json", "lab.samples.json.tmp"]
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077, 0o002])
+def test_atomic_write_gives_the_mode_of_a_plain_write(tmp_path, umask):
+    import os
+    import stat
+
+    from vinejax.jsonio import write_atomic
+
+    old = os.umask(umask)
+    try:
+        (tmp_path / "plain.json").write_text("{}")
+        with atomic_write(tmp_path / "a.json") as fh:
+            fh.write("{}")
+        write_atomic(tmp_path / "b.json", "{}")
+    finally:
+        os.umask(old)
+    mode = lambda name: stat.S_IMODE((tmp_path / name).stat().st_mode)  # noqa: E731
+    assert mode("plain.json") == 0o666 & ~umask
+    assert mode("a.json") == mode("b.json") == mode("plain.json")
+    assert (tmp_path / "b.json").read_text() == "{}"

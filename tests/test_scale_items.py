@@ -7,7 +7,8 @@ import json
 import pytest
 
 from vinejax.errors import InputError
-from vinejax.scale.items import ERRORS, MANIFEST, Item, Manifest, collect_items, remove_stale_temporaries, write_atomic
+from vinejax.jsonio import write_atomic
+from vinejax.scale.items import ERRORS, MANIFEST, Item, Manifest, collect_items, remove_stale_temporaries
 
 
 def test_folder_and_list_file(tmp_path):

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
+import secrets
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -42,14 +42,24 @@ def read_json(path: str | Path, what: str, *, error: type[VinejaxError] = InputE
 
 @contextmanager
 def atomic_write(path: str | Path, newline: str | None = None) -> Iterator[IO[str]]:
-    """A text file to write ``path`` through: a temporary file with a unique name beside it
-    (``.<name>.<random>.tmp``), renamed onto ``path`` when the block ends and removed if it
-    fails, so neither a half-written ``path`` nor someone else's ``<name>.tmp`` is ever touched."""
+    """A text file to write ``path`` through, so that a reader sees the old file or the whole new
+    one: a temporary file with a unique name beside it (``.<name>.<random>.tmp``), flushed to disk
+    and renamed onto ``path`` when the block ends, removed if it fails, so neither a half-written
+    ``path`` nor someone else's ``<name>.tmp`` is ever touched. The file gets the mode a plain
+    ``open(path, "w")`` gives (0o666 less the umask; ``tempfile.mkstemp`` would make it 0o600)."""
     p = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
+    while True:
+        tmp = p.with_name(f".{p.name}.{secrets.token_hex(8)}.tmp")
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)   # the kernel applies the umask
+            break
+        except FileExistsError:   # pragma: no cover - 64 random bits
+            continue
     try:
         with os.fdopen(fd, "w", newline=newline) as fh:
             yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
         os.replace(tmp, p)
     except BaseException:
         try:
@@ -57,3 +67,9 @@ def atomic_write(path: str | Path, newline: str | None = None) -> Iterator[IO[st
         except FileNotFoundError:
             pass
         raise
+
+
+def write_atomic(path: str | Path, text: str) -> None:
+    """Write ``text`` to ``path`` through :func:`atomic_write`."""
+    with atomic_write(path) as fh:
+        fh.write(text)

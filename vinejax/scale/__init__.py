@@ -9,8 +9,8 @@ batched functions themselves (:mod:`vinejax.devices`).
 """
 
 from vinejax.scale.cluster import DatasetRun, Summary, connect, run_dataset
-from vinejax.scale.items import Item, Manifest, collect_items, write_atomic
+from vinejax.scale.items import Item, Manifest, collect_items
 from vinejax.scale.work import Worker
 
 __all__ = ["DatasetRun", "Item", "Manifest", "Summary", "Worker", "collect_items", "connect",
-           "run_dataset", "write_atomic"]
+           "run_dataset"]

@@ -27,8 +27,9 @@ from typing import Any
 
 import vinejax
 from vinejax.errors import InputError
+from vinejax.jsonio import write_atomic
 from vinejax.paths import enable_compile_cache
-from vinejax.scale.items import SUMMARY, Item, Manifest, collect_items, remove_stale_temporaries, write_atomic
+from vinejax.scale.items import SUMMARY, Item, Manifest, collect_items, remove_stale_temporaries
 from vinejax.scale.work import MODES, Worker
 
 
