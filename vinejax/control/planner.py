@@ -301,31 +301,18 @@ class Planner:
     def _solve_targets(self, features: TrussFeatures, grasp: Grasp2D, pose: Any) -> PlanResult:
         positions = np.stack([np.asarray(pose.pre_grasp, float), np.asarray(pose.position, float),
                               np.asarray(pose.lift, float), self._place, self._pre_place])
-        if not np.all(np.isfinite(positions)):
-            return PlanResult(False, "planning", "lift: non-finite grasp position", features, grasp, pose)
-        gx, gy = float(pose.position[0]), float(pose.position[1])
-        roll = float(roll_for_closing_angle(float(pose.closing_angle), math.atan2(gy, gx)))
-        n = positions.shape[0]
-        res = solve_ik(self.chain, positions.astype(np.float32), np.full(n, math.pi / 2, np.float32),
-                       np.full(n, roll, np.float32))
-        q = np.asarray(res.q, float)
-        pos_err = np.asarray(res.pos_err_m, float)
-        rot_err = np.asarray(res.rot_err_rad, float)
-        success = ((pos_err <= self.motion.ik_pos_tol_m) & (rot_err <= self.motion.ik_rot_tol_rad)
-                   & np.all(np.isfinite(q), axis=1))
+        try:
+            sol = stage_targets(self.chain, positions, float(pose.closing_angle), self.motion)
+        except InputError as e:
+            return PlanResult(False, "planning", f"lift: {e}", features, grasp, pose)
         out = PlanResult(True, "", "", features, grasp, pose,
-                         targets={s: q[i] for i, s in enumerate(STAGES)},
+                         targets={s: sol.q[i] for i, s in enumerate(STAGES)},
                          positions={s: positions[i] for i, s in enumerate(STAGES)},
-                         roll=roll,
-                         ik_pos_err_m={s: float(pos_err[i]) for i, s in enumerate(STAGES)},
-                         ik_rot_err_rad={s: float(rot_err[i]) for i, s in enumerate(STAGES)})
-        if not success.all():
-            bad = [s for s, ok in zip(STAGES, success) if not ok]
-            r = math.hypot(gx, gy)
-            out.ok, out.failure = False, "planning"
-            out.reason = (f"unreachable: no IK solution for {', '.join(bad)} (grasp at x={gx:.3f}, "
-                          f"y={gy:.3f} m, {r:.3f} m from the base axis; best error "
-                          f"{max(pos_err[~success]) * 1000:.1f} mm)")
+                         roll=sol.roll,
+                         ik_pos_err_m={s: float(sol.pos_err_m[i]) for i, s in enumerate(STAGES)},
+                         ik_rot_err_rad={s: float(sol.rot_err_rad[i]) for i, s in enumerate(STAGES)})
+        if not sol.ok.all():
+            out.ok, out.failure, out.reason = False, "planning", sol.unreachable()
         return out
 
     def warmup(self, rgb: np.ndarray | None = None, depth: np.ndarray | None = None) -> float:
@@ -360,5 +347,54 @@ class Planner:
         solve_ik(self.chain, pos, np.full(n, math.pi / 2, np.float32), np.zeros(n, np.float32))
 
 
-__all__ = ["BRANCH_FILTERS", "attached_branches", "features_for_grasp", "GRASP_CANDIDATES", "GRASP_PAD", "MotionParams", "PlanResult", "Planner", "STAGES", "TOOL_LINK",
-           "plan_grasp_padded", "warm_grasp_core"]
+@dataclass(frozen=True)
+class StageTargets:
+    """IK of the :data:`STAGES`' tool points: ``q`` (5, n) rad, ``pos_err_m`` (5,) m,
+    ``rot_err_rad`` (5,) rad, ``ok`` (5,) bool (within the IK tolerances, finite joints), the
+    wrist ``roll`` (rad) and the ``positions`` (5, 3) m solved for."""
+
+    q: np.ndarray
+    pos_err_m: np.ndarray
+    rot_err_rad: np.ndarray
+    ok: np.ndarray
+    roll: float
+    positions: np.ndarray
+
+    def unreachable(self) -> str:
+        """Why not every stage is reachable (the failure reason of a plan)."""
+        gx, gy = float(self.positions[1, 0]), float(self.positions[1, 1])
+        bad = [s for s, ok in zip(STAGES, self.ok) if not ok]
+        return (f"unreachable: no IK solution for {', '.join(bad)} (grasp at x={gx:.3f}, y={gy:.3f} m, "
+                f"{math.hypot(gx, gy):.3f} m from the base axis; best error "
+                f"{max(self.pos_err_m[~self.ok]) * 1000:.1f} mm)")
+
+
+def stage_targets(chain: Any, positions: Any, closing_angle: float, motion: MotionParams) -> StageTargets:
+    """Joint targets of the five :data:`STAGES`: tool points ``positions`` (5, 3) m in the base
+    frame (pre-grasp, grasp, lift, place, pre-place), the tool pointing down and the wrist roll
+    that closes the fingers along ``closing_angle`` (rad, base frame, about z) at the grasp point.
+    What :class:`Planner` runs after lifting a grasp, and ``vinejax.physics.targets`` for a grasp
+    given in the base frame.
+
+    Raises:
+        InputError: a position is not finite (nothing is solved).
+    """
+    positions = np.asarray(positions, float)
+    if positions.shape != (len(STAGES), 3):
+        raise InputError(f"stage positions must have shape ({len(STAGES)}, 3), got {positions.shape}")
+    if not np.all(np.isfinite(positions)):
+        raise InputError("non-finite grasp position")
+    gx, gy = float(positions[1, 0]), float(positions[1, 1])
+    roll = float(roll_for_closing_angle(float(closing_angle), math.atan2(gy, gx)))
+    n = len(positions)
+    res = solve_ik(chain, positions.astype(np.float32), np.full(n, math.pi / 2, np.float32),
+                   np.full(n, roll, np.float32))
+    q = np.asarray(res.q, float)
+    pos_err = np.asarray(res.pos_err_m, float)
+    rot_err = np.asarray(res.rot_err_rad, float)
+    ok = (pos_err <= motion.ik_pos_tol_m) & (rot_err <= motion.ik_rot_tol_rad) & np.all(np.isfinite(q), axis=1)
+    return StageTargets(q, pos_err, rot_err, ok, roll, positions)
+
+
+__all__ = ["BRANCH_FILTERS", "attached_branches", "features_for_grasp", "GRASP_CANDIDATES", "GRASP_PAD", "MotionParams", "PlanResult", "Planner", "STAGES", "StageTargets", "TOOL_LINK",
+           "plan_grasp_padded", "stage_targets", "warm_grasp_core"]

@@ -7,16 +7,14 @@ the same approach height, place position, tool pointing down and wrist roll rule
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 
-from vinejax.control.planner import STAGES, MotionParams
+from vinejax.control.planner import STAGES, MotionParams, stage_targets
 from vinejax.drivers.safety import TOOL_LINK
 from vinejax.errors import InputError
-from vinejax.geometry.lift import roll_for_closing_angle
-from vinejax.kinematics import load_robot, solve_ik
+from vinejax.kinematics import load_robot
 
 
 def grasp_targets(position: Any, closing_angle: float, motion: Any = None, robot: Any = None,
@@ -26,7 +24,8 @@ def grasp_targets(position: Any, closing_angle: float, motion: Any = None, robot
     above ``table_height_m``, as the Planner does.
 
     Raises:
-        InputError: a target the IK does not reach within the Planner's tolerances.
+        InputError: a non-finite position, or a target the IK does not reach within the Planner's
+            tolerances (the Planner's own rule: :func:`vinejax.control.planner.stage_targets`).
     """
     motion = motion if motion is not None else MotionParams()
     chain = (robot if robot is not None else load_robot()).chain(TOOL_LINK)
@@ -34,16 +33,9 @@ def grasp_targets(position: Any, closing_angle: float, motion: Any = None, robot
     up = np.array([0.0, 0.0, motion.approach_m])
     place = np.asarray(motion.place_m, float) + np.array([0.0, 0.0, table_height_m])  # z above the table
     positions = np.stack([p + up, p, p + up, place, place + np.array([0.0, 0.0, motion.retreat_m])])
-    roll = float(roll_for_closing_angle(float(closing_angle), math.atan2(p[1], p[0])))
-    n = len(positions)
-    res = solve_ik(chain, positions.astype(np.float32), np.full(n, math.pi / 2, np.float32),
-                   np.full(n, roll, np.float32))
-    q = np.asarray(res.q, float)
-    bad = [s for s, e, r in zip(STAGES, np.asarray(res.pos_err_m), np.asarray(res.rot_err_rad))
-           if not (e <= motion.ik_pos_tol_m and r <= motion.ik_rot_tol_rad)]
-    if bad:
-        raise InputError(f"grasp at {np.round(p, 3).tolist()} m: no IK solution for {', '.join(bad)}")
-    return {s: q[i] for i, s in enumerate(STAGES)}
-
+    sol = stage_targets(chain, positions, float(closing_angle), motion)   # InputError if not finite
+    if not sol.ok.all():
+        raise InputError(f"grasp at {np.round(p, 3).tolist()} m: {sol.unreachable()}")
+    return {s: sol.q[i] for i, s in enumerate(STAGES)}
 
 __all__ = ["grasp_targets"]
