@@ -20,7 +20,8 @@ CHAIN = load_robot().chain(TOOL_LINK)
 GRASP = np.array([0.22, 0.05, 0.04])
 
 
-def _positions(p, motion=MotionParams()):
+def _positions(p):
+    motion = MotionParams()
     up = np.array([0.0, 0.0, motion.approach_m])
     place = np.asarray(motion.place_m, float)
     return np.stack([p + up, p, p + up, place, place + np.array([0.0, 0.0, motion.retreat_m])])
