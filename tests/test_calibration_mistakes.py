@@ -58,7 +58,33 @@ def test_wrong_marker_size_is_refused_with_the_measured_size(fk, data, size_mm):
     r = calibrate(wrong, fk, WARN)
     assert r.findings[0].cause == "marker_size" and "wrong marker size" in r.warnings[0]
     assert abs(r.findings[0].estimate["marker_size_mm"] - 39.0) < 0.3
-    assert np.abs(_z(r, truth)).max() > 3.0  # the answer it warns about is indeed wrong
+    # the answer it warns about is indeed wrong beyond its statistical σ (before the widening)
+    assert np.abs(_z(r, truth)).max() * r.mismatch_scale > 3.0
+
+
+@pytest.mark.parametrize("mistake", ["marker_size", "focal_length", "principal_point"])
+def test_accepted_mismatch_widens_the_std_to_cover_its_error(fk, data, mistake):
+    samples, truth, _, _ = data
+    wrong = {"marker_size": lambda s: dataclasses.replace(s, marker=MarkerSpec(size_m=35e-3)),
+             "focal_length": lambda s: _with_intrinsics(s, fx=s.intrinsics.fx * 1.05),
+             "principal_point": lambda s: _with_intrinsics(s, cx=s.intrinsics.cx + 40, cy=s.intrinsics.cy - 30),
+             }[mistake](samples)
+    r = calibrate(wrong, fk, WARN)
+    f = r.findings[0]
+    assert f.cause == mistake and f.matters
+    assert r.mismatch_scale == pytest.approx(max(g.impact_sigma for g in r.findings if g.matters))
+    assert r.mismatch_scale > 3.0 and any("widened" in w for w in r.warnings)
+    # the widened σ covers the true error; the statistical σ alone did not
+    z = np.abs(_z(r, truth))
+    assert z.max() < 3.0 and z.max() * r.mismatch_scale > 3.0
+    sd = np.sqrt(np.diag(r.covariance))
+    np.testing.assert_allclose(np.degrees(sd[:3]), r.std["T_base_cam"]["rotation_deg"], rtol=1e-9)
+    np.testing.assert_allclose(sd[3:6] * 1e3, r.std["T_base_cam"]["translation_mm"], rtol=1e-9)
+
+
+def test_a_correct_set_up_is_not_widened(fk, data):
+    samples, _, _, _ = data
+    assert calibrate(samples, fk, WARN).mismatch_scale == 1.0
 
 
 @pytest.mark.parametrize("factor", [1.05, 0.95])

@@ -26,7 +26,8 @@ def result_to_json(result: CalibrationResult, samples: CalibrationSamples, *, so
 
     Keys: intrinsics, T_base_cam (4×4), T_ee_marker (4×4), rms_px, residuals_px ({name: px}),
     rejected (names), std (translation_mm / rotation_deg per transform), joint_offsets_rad,
-    reduced_chi2, noise_scale (factor on the std), warnings (lines), mismatch_tests (one per
+    reduced_chi2, noise_scale (factor on the std), mismatch_scale (a further factor on the std for
+    a set-up mismatch accepted with --accept-mismatch, else 1), warnings (lines), mismatch_tests (one per
     cause tried), repeats ({kept: [merged]}), marker, n_samples, initial_estimate, samples (path),
     created (UTC ISO time), plus the table/peduncle heights of the default set-up.
     """
@@ -42,6 +43,7 @@ def result_to_json(result: CalibrationResult, samples: CalibrationSamples, *, so
         "joint_offsets_rad": [float(v) for v in result.joint_offsets],
         "reduced_chi2": float(result.reduced_chi2),
         "noise_scale": float(result.noise_scale),
+        "mismatch_scale": float(result.mismatch_scale),
         "warnings": list(result.warnings),
         "mismatch_tests": [f.to_json() for f in result.findings],
         "repeats": dict(result.repeats),

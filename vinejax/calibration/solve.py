@@ -107,12 +107,17 @@ class CalibrationResult:
         rejected: names of the rejected samples.
         std: standard deviations {"T_base_cam": {"translation_mm": (3,), "rotation_deg": (3,)},
             "T_ee_marker": {...}, "joint_offsets_deg": (5,)} (base / link axes), at the observed
-            corner noise (``noise_scale`` × the assumed σ when the fit is worse than assumed).
+            corner noise (``noise_scale`` × the assumed σ when the fit is worse than assumed), and
+            × ``mismatch_scale`` for an accepted set-up mismatch.
         covariance: (12, 12) of [rot_cam (rad), t_cam (m), rot_marker (rad), t_marker (m)].
         initial: name of the closed-form estimate the refinement started from.
         names: sample names (after merging repeats).
         reduced_chi2: χ² per degree of freedom of the fit under the assumed pixel noise.
         noise_scale: sqrt(max(1, reduced_chi2)), the factor on the assumed corner noise σ.
+        mismatch_scale: 1, or for a set-up mismatch accepted with ``on_mismatch="warn"`` the largest
+            shift of T_base_cam a correction that matters makes, in σ at the observed noise: the
+            factor on ``std`` and √ of that on ``covariance``, so every component's σ covers the
+            shift the mistake would cause.
         repeats: {kept sample: [samples merged into it because they repeat its pose]}.
         findings: outcome of each model-mismatch test (see :class:`~vinejax.calibration.diagnose.Finding`).
         warnings: one line per problem found that did not stop the calibration.
@@ -131,6 +136,7 @@ class CalibrationResult:
     names: list[str] = field(default_factory=list)
     reduced_chi2: float = 1.0
     noise_scale: float = 1.0
+    mismatch_scale: float = 1.0
     repeats: dict = field(default_factory=dict)
     findings: list[Finding] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
@@ -279,7 +285,8 @@ def calibrate(samples: CalibrationSamples, fk: FkFn, opts: SolveOptions | None =
         causes = tuple(c for c in CAUSES if not (c == "joint_offsets" and opts.estimate_joint_offsets))
         findings = (diagnose(base, sigma6, samples, fk, opts.loss, solver.refit, causes)
                     if opts.diagnose else [])
-        std = _std_report(cov12, np.diag(global_covariance(cov, "offsets")))
+        cov_off = np.diag(global_covariance(cov, "offsets"))
+        std = _std_report(cov12, cov_off)
         T_bc = np.asarray(base.state.T_base_cam.as_matrix(), float)
         T_em = np.asarray(base.state.T_link_marker.as_matrix(), float)
         offsets = np.asarray(base.state.joint_offsets, float)
@@ -313,11 +320,19 @@ def calibrate(samples: CalibrationSamples, fk: FkFn, opts: SolveOptions | None =
     if base.reduced_chi2 > opts.warn_chi2 and not matters:
         warnings.append(f"{_misfit(base, opts)}: the standard deviations are scaled by {noise:.1f}; if the corners "
                         "are sharp, check the marker's flatness and mount and the arm's URDF")
+    widen = 1.0
+    if matters:   # accepted: the σ so far is statistical only; the mistake shifts the answer more
+        widen = max([1.0] + [f.impact_sigma for f in matters if np.isfinite(f.impact_sigma)])
+        cov12 = cov12 * widen**2
+        std = _std_report(cov12, cov_off * widen**2)
+        if widen > 1.0:
+            warnings.append(f"the standard deviations are widened ×{widen:.1f}: the {best.cause.replace('_', ' ')} "
+                            "correction moves T_base_cam by that many σ, and the mismatch was accepted")
     mask = base.inliers
     rms_all = float(np.sqrt(np.mean(base.rms_px[mask] ** 2)))
     return CalibrationResult(T_bc, T_em, offsets, base.rms_px, rms_all, mask,
                              [nm for nm, k in zip(samples.names, mask) if not k], std, cov12, init_name,
-                             list(samples.names), base.reduced_chi2, noise, repeats, findings, warnings)
+                             list(samples.names), base.reduced_chi2, noise, widen, repeats, findings, warnings)
 
 
 @functools.lru_cache(maxsize=16)
