@@ -75,6 +75,13 @@ class PeduncleResult:
     width_px: float = 0.0
 
 
+def _norm(d: np.ndarray) -> np.ndarray:
+    """Length of the vectors ``d (..., 2)``: ``(...)``, the values of ``np.linalg.norm(d, axis=-1)``
+    without its overhead (it runs on many small arrays here)."""
+    x, y = d[..., 0], d[..., 1]
+    return np.sqrt(x * x + y * y)
+
+
 def chord_angle(pts: np.ndarray, length_px: float) -> float:
     """Direction (radians) from ``pts[0]`` to the polyline point ``length_px`` further along."""
     cum = polyline.cumulative_length(pts)
@@ -98,7 +105,7 @@ def remove_calyx_stars(G: nx.MultiGraph, centers: np.ndarray, radii: np.ndarray,
         return removed
     # Distance of every vertex to every tomato centre, in radii (vertices do not move here).
     nodes = list(G.nodes)
-    rel_all = np.linalg.norm(centers[None] - np.array([G.nodes[n]["xy"] for n in nodes])[:, None], axis=2) / radii
+    rel_all = _norm(centers[None] - np.array([G.nodes[n]["xy"] for n in nodes])[:, None]) / radii
     for n, rel in zip(nodes, rel_all):
         if n not in G or G.degree(n) < 3:
             continue
@@ -213,7 +220,7 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
 
     for u, v, k, d in G.edges(keys=True, data=True):
         pts = d["pts"]
-        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        seg = _norm(pts[1:] - pts[:-1])
         ahead, back = chord_of(pts, seg), chord_of(pts[::-1], seg[::-1])
         for a in (u, v):
             fwd = d["ends"][0] == a
@@ -349,7 +356,7 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
     calyxes = set()
     if len(radii) and G.number_of_nodes():
         nodes, xy = zip(*G.nodes(data="xy"))
-        near = np.linalg.norm(centers[None] - np.array(xy)[:, None], axis=2) < p.calyx_core * radii
+        near = _norm(centers[None] - np.array(xy)[:, None]) < p.calyx_core * radii
         for n in np.asarray(nodes)[near.any(axis=1)].tolist():
             G.nodes[n]["keep"] = True
             calyxes.add(n)
@@ -470,12 +477,12 @@ def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: n
         if len(radii) == 0:
             return set()
         if key not in hits_of:
-            d = np.linalg.norm(pts[:, None, :] - centers[None], axis=2).min(0)
+            d = _norm(pts[:, None, :] - centers[None]).min(0)
             hits_of[key] = frozenset(int(t) for t in np.nonzero(d < reach)[0])
         return set(hits_of[key])
 
     if len(radii):  # tomatoes whose calyx the peduncle itself runs into
-        d_path = np.linalg.norm(path[:, None, :] - centers[None], axis=2).min(0)
+        d_path = _norm(path[:, None, :] - centers[None]).min(0)
         terminal_tomatoes = {int(t) for t in np.nonzero(d_path < p.calyx_core * radii)[0]}
     else:
         terminal_tomatoes = set()
@@ -560,7 +567,7 @@ def branch_meets_path(vertex: np.ndarray, branch: np.ndarray, path: np.ndarray, 
     if not hit.any():
         return vertex
     pts_hit = c + t[hit, None] * u
-    q = pts_hit[np.argmin(np.linalg.norm(pts_hit - vertex, axis=1))]
+    q = pts_hit[np.argmin(_norm(pts_hit - vertex))]
     return q if np.linalg.norm(q - vertex) <= max(3.0 * half, 4.0 * px_per_mm) else vertex
 
 
