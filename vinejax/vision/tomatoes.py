@@ -19,6 +19,7 @@ from vinejax.vision.params import VisionParams
 
 _RIM_SAMPLES = 72
 _RIM_BLOCK = 512  # circles per block in rim_support
+_DISK_BATCH = 8  # circles per batch in disk_fraction
 
 
 @dataclass
@@ -70,29 +71,46 @@ def disk_fraction(mask: np.ndarray, circles: np.ndarray, stride: int = 2,
     H, W = mask.shape
     circles = np.asarray(circles, float).reshape(-1, 3)
     out = np.zeros(len(circles))
-    mask_f = mask.reshape(-1)
-    valid_f = None if valid is None else valid.reshape(-1)
+    if len(circles) == 0:
+        return out
+    x0_all = np.floor(circles[:, 0] - circles[:, 2]).astype(int)
+    y0_all = np.floor(circles[:, 1] - circles[:, 2]).astype(int)
+    nx_all = -(-(np.ceil(circles[:, 0] + circles[:, 2]).astype(int) + 1 - x0_all) // stride)
+    ny_all = -(-(np.ceil(circles[:, 1] + circles[:, 2]).astype(int) + 1 - y0_all) // stride)
+    # Masks framed by zeros wide enough for every grid point: off the array is off the mask
+    # (and off valid), with no bounds tests.
+    reach = max(0, stride * (max(nx_all.max(), ny_all.max()) - 1))
+    pad = int(max(0, -x0_all.min(), -y0_all.min(), (x0_all + reach).max() - W + 1,
+                  (y0_all + reach).max() - H + 1))
+    Wp = W + 2 * pad
+
+    def framed(a: np.ndarray) -> np.ndarray:
+        if pad == 0:
+            return a.reshape(-1)
+        out = np.zeros((H + 2 * pad, Wp), a.dtype)
+        out[pad:pad + H, pad:pad + W] = a
+        return out.reshape(-1)
+
+    mask_f = framed(mask)
+    valid_f = None if valid is None else framed(valid)
     by_size = np.argsort(circles[:, 2], kind="stable")  # batches of similar grids
-    for s0 in range(0, len(circles), 64):
-        batch = by_size[s0:s0 + 64]
+    for s0 in range(0, len(circles), _DISK_BATCH):
+        batch = by_size[s0:s0 + _DISK_BATCH]
         c = circles[batch]
         x, y, r = c[:, 0, None, None], c[:, 1, None, None], c[:, 2, None, None]
-        x0 = np.floor(c[:, 0] - c[:, 2]).astype(int)
-        y0 = np.floor(c[:, 1] - c[:, 2]).astype(int)
-        nx = -(-(np.ceil(c[:, 0] + c[:, 2]).astype(int) + 1 - x0) // stride)
-        ny = -(-(np.ceil(c[:, 1] + c[:, 2]).astype(int) + 1 - y0) // stride)
+        x0, y0, nx, ny = x0_all[batch], y0_all[batch], nx_all[batch], ny_all[batch]
         jx, jy = np.arange(max(nx.max(), 0)), np.arange(max(ny.max(), 0))
         gx = x0[:, None, None] + stride * jx[None, None, :]                   # (B, 1, nx)
         gy = y0[:, None, None] + stride * jy[None, :, None]                   # (B, ny, 1)
-        inside = ((gx - x) ** 2 + (gy - y) ** 2 <= r * r) \
-            & (jx[None, None, :] < nx[:, None, None]) & (jy[None, :, None] < ny[:, None, None])
-        n = inside.sum((1, 2))
-        ok = inside & (gx >= 0) & (gx < W) & (gy >= 0) & (gy < H)
-        flat = np.where(ok, gy * W + gx, 0)
+        dx2, dy2 = (gx - x) ** 2, (gy - y) ** 2
+        dx2[jx[None, None, :] >= nx[:, None, None]] = np.inf  # beyond a circle's own grid
+        dy2[jy[None, :, None] >= ny[:, None, None]] = np.inf
+        inside = dx2 + dy2 <= r * r
+        flat = (gy + pad) * Wp + (gx + pad)
         if valid_f is not None:
-            ok &= valid_f.take(flat) > 0
-            n = ok.sum((1, 2))
-        out[batch] = (ok & (mask_f.take(flat) > 0)).sum((1, 2)) / np.maximum(n, 1)
+            inside &= valid_f.take(flat) > 0
+        n = np.count_nonzero(inside, axis=(1, 2))
+        out[batch] = np.count_nonzero(inside & (mask_f.take(flat) > 0), axis=(1, 2)) / np.maximum(n, 1)
     return out
 
 
