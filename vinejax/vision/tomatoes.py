@@ -18,7 +18,6 @@ import numpy as np
 from vinejax.vision.params import VisionParams
 
 _RIM_SAMPLES = 72
-_RIM_BLOCK = 512  # circles per block in rim_support
 _DISK_BATCH = 8  # circles per batch in disk_fraction
 
 
@@ -130,9 +129,6 @@ def rim_support(edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray], circ
     (if any) run every which way, and scores low. With ``valid`` (H, W) given, rim samples off it
     (beyond the photo's border) are left out of the fraction.
     """
-    if len(circles) > _RIM_BLOCK:  # in blocks whose sample arrays stay in cache (speed)
-        return np.concatenate([rim_support(edge_dist, grad, circles[i:i + _RIM_BLOCK], tol_px, valid)
-                               for i in range(0, len(circles), _RIM_BLOCK)])
     H, W = edge_dist.shape
     gx, gy = grad
     t = np.linspace(0, 2 * np.pi, _RIM_SAMPLES, endpoint=False)
