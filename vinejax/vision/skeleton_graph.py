@@ -73,10 +73,8 @@ def skeleton_graph(skel: np.ndarray) -> nx.MultiGraph:
     # Flat indices into the image framed by one pixel; neighbour k of f is f + off[k].
     # lab_f: vertex label > 0, -1 on a chain pixel, 0 off the skeleton.
     Wp = W + 2
-    chain_px = (sk > 0) & (nb == 2)
     lab_p = np.zeros((H + 2, Wp), np.int64)
-    lab_p[1:-1, 1:-1] = lab  # 0 off the vertex pixels
-    lab_p[1:-1, 1:-1][chain_px] = -1
+    lab_p[1:-1, 1:-1] = np.where(node_px, lab, -sk.astype(np.int64))
     lab_f = lab_p.ravel()
     off = np.array([dy * Wp + dx for dy, dx in _OFFSETS])
     node_f = (ys + 1) * Wp + xs + 1
@@ -85,12 +83,12 @@ def skeleton_graph(skel: np.ndarray) -> nx.MultiGraph:
     u_of = labels[:, None]
 
     # Chain pixels: their two neighbours (in offset order), their chain (8-connected component).
-    cy, cx = np.nonzero(chain_px)
-    chain = (cy + 1) * Wp + cx + 1
+    cy, cx = np.nonzero(lab_p < 0)
+    chain = cy * Wp + cx
     pos = np.full(lab_f.size, -1, np.int64)
     pos[chain] = np.arange(len(chain))
-    n_comp, comp_img = cv2.connectedComponents(chain_px.view(np.uint8), connectivity=8)
-    comp = comp_img[cy, cx]
+    n_comp, comp_img = cv2.connectedComponents((lab_p < 0).astype(np.uint8), connectivity=8)
+    comp = comp_img.ravel()[chain]
     on = lab_f[chain[:, None] + off[None, :]] != 0
     nbr1 = chain + off[np.argmax(on, axis=1)]
     nbr2 = chain + off[7 - np.argmax(on[:, ::-1], axis=1)]
