@@ -152,3 +152,27 @@ def test_choose_truss_rule():
     assert choose_truss([_record("ok", near, Grasp2D(False)), _record("ok", far, blocked)])[0] == 1
     with pytest.raises(InputError):
         choose_truss([])
+
+
+def test_near_neutral_colour_photos_are_examined_and_true_greyscale_refused():
+    from vinejax.errors import ImageError
+    from vinejax.vision.detect import check_image, is_greyscale
+
+    # Empty sheets of paper (grey, white, black) in every light: colour photos whose channels
+    # differ by only a few levels. They are no greyscale images: each gives no_truss.
+    for k, kind in enumerate(("grey_paper", "white_paper", "black_paper")):
+        for i, light in enumerate(("even", "uneven", "corner", "dim")):
+            s = generate_scene(7000 + 10 * k + i, background=kind, light=light, n_trusses=0)
+            spread = np.abs(np.diff(s.image[::7, ::7].astype(int), axis=2)).max()
+            assert spread > 0  # a colour photo, however close to neutral
+            f = detect(s.image, s.px_per_mm)
+            assert f.status == "no_truss" and not f.trusses, (kind, light, f.status)
+    # A greyscale image stored as RGB (R = G = B at every pixel) is refused, with a clear error;
+    # one coloured pixel off the quick check's sampling grid makes it a colour image.
+    s = generate_scene(7100, background="belt", light="even")
+    grey = np.repeat(cv2.cvtColor(s.image, cv2.COLOR_RGB2GRAY)[..., None], 3, axis=2)
+    assert is_greyscale(grey)
+    with pytest.raises(ImageError, match=r"greyscale image \(R = G = B\)"):
+        detect(grey, s.px_per_mm)
+    grey[3, 5] = (200, 40, 30)
+    assert not is_greyscale(grey) and check_image(grey) is grey

@@ -89,10 +89,20 @@ def check_image(image: Any) -> np.ndarray:
     h, w = image.shape[:2]
     if min(h, w) < MIN_SIDE_PX:
         raise ImageError(f"image too small ({w}×{h} px; at least {MIN_SIDE_PX} px per side)")
-    sub = image[::7, ::7].astype(np.int16)
-    if np.abs(sub[..., 0] - sub[..., 1]).max() <= 2 and np.abs(sub[..., 1] - sub[..., 2]).max() <= 2:
+    if is_greyscale(image):
         raise ImageError("greyscale image (R = G = B); detection needs colour")
     return image
+
+
+def is_greyscale(image: np.ndarray) -> bool:
+    """True when an RGB uint8 image ``(H, W, 3)`` has R = G = B at every pixel: a greyscale image
+    stored as RGB (a grey PNG or JPEG read as colour). A colour photo of a near-neutral scene
+    (grey, white or black paper) is not: noise, demosaicing and white balance leave the channels
+    a little apart, and such an image is examined (and gives ``no_truss`` when nothing is there)."""
+    sub = image[::7, ::7]
+    if not (np.array_equal(sub[..., 0], sub[..., 1]) and np.array_equal(sub[..., 1], sub[..., 2])):
+        return False  # the quick answer for any colour photo
+    return bool(np.array_equal(image[..., 0], image[..., 1]) and np.array_equal(image[..., 1], image[..., 2]))
 
 
 def check_px_per_mm(px_per_mm: Any, image_shape: tuple[int, ...], p: VisionParams) -> float:
