@@ -233,3 +233,62 @@ def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (
 def _in_mode(hsv: np.ndarray, mode) -> np.ndarray:
     mh, ms, dh, ds = mode
     return (np.abs(((hsv[:, 0] - mh * _HUE_UNIT + 128) % 256) - 128) <= dh) & (np.abs(hsv[:, 1] - ms) <= ds)
+
+
+#: Signed hue in degrees (-180..180, red at 0) of each OpenCV HSV_FULL hue unit.
+_SIGNED_HUE = np.where(np.arange(256) / _HUE_UNIT > 180.0, np.arange(256) / _HUE_UNIT - 360.0,
+                       np.arange(256) / _HUE_UNIT).astype(np.float32)
+
+
+def shaded_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, fruit_radius_px: float, *,
+                 hue_tol_deg: float = 10.0, sat_tol: float = 30.0, min_support: float = 0.15,
+                 chroma_factor: float = 0.5) -> np.ndarray:
+    """Class map ``(H, W)`` uint8 with the shaded side of each fruit given back to the tomato class.
+
+    Shading (uneven light, light falling off to a corner, a fruit's own dark side, vignetting)
+    scales a pixel's channels: hue and saturation stay, but a* shrinks with the light, and
+    shadows lit only by the cooler light of the room or sky turn a little bluish, so the dark
+    side of an orange fruit falls below the tomato boundaries of :class:`ColourModel` (into stem),
+    and its darkest rim below the brightness a hue is trusted at (into background). The fruit's
+    own lit side is the local reference: a pixel is tomato when it lies among tomato pixels
+    (Gaussian share of tomato pixels within about one fruit radius at least ``min_support``),
+    has a truss colour, at least the tomato saturation, a chroma of at least ``chroma_factor``
+    times the model's least, and the hue (within ``hue_tol_deg``) and saturation (within
+    ``sat_tol`` below) of the tomato pixels around it. Stems keep their class: green and olive
+    stems differ in hue from the fruit they lie on, brown ones are less saturated.
+
+    Args:
+        rgb: the RGB uint8 image ``(H, W, 3)`` that ``cls`` was computed from.
+        cls: :meth:`ColourModel.classify` of ``rgb``.
+        model: the image's colour model.
+        fruit_radius_px: a small fruit's radius, px (the neighbourhood's scale).
+    Returns:
+        a new class map (``cls`` is not changed).
+    """
+    tomato = cls == TOMATO
+    if not tomato.any():
+        return cls
+    hsv = cv2.cvtColor(model.balance(rgb), cv2.COLOR_RGB2HSV_FULL)
+    hue = _SIGNED_HUE[hsv[..., 0]]
+    sat = hsv[..., 1].astype(np.float32)
+    conf = tomato.astype(np.float32)
+    # Local means of the tomato pixels' hue and saturation (normalised convolution) on a copy
+    # a few times smaller: the neighbourhood is a fruit wide.
+    h, w = cls.shape
+    down = max(1, int(fruit_radius_px / 6))
+    size = (max(1, w // down), max(1, h // down))
+    sigma = max(1.0, 1.5 * fruit_radius_px / down)
+    planes = [cv2.GaussianBlur(cv2.resize(x, size, interpolation=cv2.INTER_AREA), (0, 0), sigma)
+              for x in (conf, conf * hue, conf * sat)]
+    support, hue_sum, sat_sum = (cv2.resize(x, (w, h), interpolation=cv2.INTER_LINEAR) for x in planes)
+    near = support >= min_support
+    safe = np.maximum(support, 1e-6)
+    local_hue, local_sat = hue_sum / safe, sat_sum / safe
+    truss = cv2.calcBackProject([hsv], [0, 1], model.table, [0, 256, 0, 256], 255) > 0
+    chroma = sat * hsv[..., 2].astype(np.float32) / 255.0
+    shaded = (near & ~tomato & truss & (sat >= max(model.min_tomato_saturation, 0))
+              & (chroma >= chroma_factor * model.min_chroma)
+              & (np.abs(hue - local_hue) <= hue_tol_deg) & (sat >= local_sat - sat_tol))
+    out = cls.copy()
+    out[shaded] = TOMATO
+    return out

@@ -15,7 +15,7 @@ from vinejax import checks, polyline
 from vinejax.checks import PX_PER_MM_RANGE
 from vinejax.errors import ImageError, InputError
 from vinejax.features import Grasp2D, TrussFeatures, with_chosen_truss
-from vinejax.vision.colour import STEM, TOMATO, ColourModel, fit_colour_model
+from vinejax.vision.colour import STEM, TOMATO, ColourModel, fit_colour_model, shaded_fruit
 from vinejax.vision.crop import (
     RotatedCrop,
     components,
@@ -184,7 +184,7 @@ def _colour_blobs(work: np.ndarray, ppm: float,
     ``max_trusses``; a blob needs at least one small tomato's worth of tomato pixels), the
     model, and the working image's class map and redness (both uint8 ``(H, W)``)."""
     model = fit_colour_model(work)
-    cls = model.classify(work)
+    cls = shaded_fruit(work, model.classify(work), model, p.radius_min_mm * ppm)
     tomato = np.where(cls == TOMATO, 255, 0).astype(np.uint8)
     stem = np.where(cls == STEM, 255, 0).astype(np.uint8)
     raw = cv2.bitwise_or(tomato, stem)
