@@ -110,3 +110,57 @@ def test_belt_stays_belt_when_no_stem_is_visible():
     thr = hue_threshold(hsv, VisionParams().min_saturation)
     truss_share = (cv2.LUT(hsv[..., 0], thr.lut) > 0).mean()
     assert truss_share < 2 * t.tomato_mask.mean() + 0.02, truss_share
+
+
+def _class_scores(image: np.ndarray, scene, shaded: bool = True) -> dict[str, float]:
+    """Pixel classes of ``image`` (as detect's colour step makes them) against the scene's exact
+    masks: tomato and stem cores (eroded: blurred borders are ambiguous) and the background."""
+    from vinejax.vision.colour import STEM, TOMATO, fit_colour_model, shaded_fruit
+    from vinejax.vision.params import VisionParams
+
+    model = fit_colour_model(image)
+    cls = model.classify(image)
+    if shaded:
+        cls = shaded_fruit(image, cls, model, VisionParams().radius_min_mm * scene.px_per_mm)
+    tom = scene.tomato_mask & ~scene.stem_mask
+    tom_core = cv2.erode(tom.astype(np.uint8), np.ones((5, 5))) > 0
+    stem_core = cv2.erode(scene.stem_mask.astype(np.uint8), np.ones((3, 3))) > 0
+    bg = cv2.erode((~(scene.tomato_mask | scene.stem_mask)).astype(np.uint8), np.ones((9, 9))) > 0
+    return {"tomato": float((cls[tom_core] == TOMATO).mean()), "stem": float((cls[stem_core] == STEM).mean()),
+            "stem_as_tomato": float((cls[stem_core] == TOMATO).mean()), "background": float((cls[bg] != 0).mean())}
+
+
+@pytest.mark.parametrize("background", ["belt", "grey_paper", "white_paper", "black_paper", "crate", "bench"])
+def test_classes_hold_under_a_30_percent_light_gradient(background):
+    # An even-light scene with a known +-30 % gain ramp across it (applied here, not by the
+    # generator): the classes match the exact masks as well as in even light.
+    from vinejax.synth import generate_scene
+
+    s = generate_scene(60, background=background, light="even", palette="varied")
+    gain = 1.0 + 0.3 * np.linspace(-1.0, 1.0, s.image.shape[1])[None, :, None]
+    ramp = np.clip(s.image * gain, 0, 255).astype(np.uint8)
+    even, grad = _class_scores(s.image, s), _class_scores(ramp, s)
+    assert grad["tomato"] >= 0.96 and grad["tomato"] >= even["tomato"] - 0.01, (even, grad)
+    assert grad["stem"] >= 0.93 and grad["stem_as_tomato"] <= 0.02, grad
+    assert grad["background"] <= 0.015, grad  # wood grain and crate holes: pixels, not blobs
+
+
+def test_shaded_side_of_the_fruit_stays_tomato():
+    # The generator's own uneven, corner and dim lights (gradients, bluish shadows, under-
+    # exposure): the fruit's lit side as local reference gives its shaded side back to the
+    # tomato class, without taking stem.
+    from vinejax.synth import generate_scene
+
+    before, after = [], []
+    for k, (bg, light) in enumerate([("grey_paper", "uneven"), ("white_paper", "uneven"),
+                                     ("black_paper", "uneven"), ("crate", "corner"), ("bench", "dim"),
+                                     ("belt", "uneven")]):
+        s = generate_scene(40 + k % 2, background=bg, light=light, palette="varied")
+        before.append(_class_scores(s.image, s, shaded=False))
+        after.append(_class_scores(s.image, s))
+    tom_before = np.mean([b["tomato"] for b in before])
+    tom_after = np.mean([a["tomato"] for a in after])
+    assert tom_after >= 0.95 and tom_after >= tom_before + 0.02, (tom_before, tom_after)
+    for b, a in zip(before, after):
+        assert a["stem"] >= b["stem"] - 0.01 and a["stem_as_tomato"] <= b["stem_as_tomato"] + 0.01, (b, a)
+        assert a["background"] <= b["background"] + 0.001, (b, a)

@@ -251,7 +251,7 @@ def shaded_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, fruit_rad
     side of an orange fruit falls below the tomato boundaries of :class:`ColourModel` (into stem),
     and its darkest rim below the brightness a hue is trusted at (into background). The fruit's
     own lit side is the local reference: a pixel is tomato when it lies among tomato pixels
-    (Gaussian share of tomato pixels within about one fruit radius at least ``min_support``),
+    (share of tomato pixels in a square five fruit radii wide at least ``min_support``),
     has a truss colour, at least the tomato saturation, a chroma of at least ``chroma_factor``
     times the model's least, and the hue (within ``hue_tol_deg``) and saturation (within
     ``sat_tol`` below) of the tomato pixels around it. Stems keep their class: green and olive
@@ -265,30 +265,41 @@ def shaded_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, fruit_rad
     Returns:
         a new class map (``cls`` is not changed).
     """
-    tomato = cls == TOMATO
-    if not tomato.any():
+    tomato = cv2.compare(cls, TOMATO, cv2.CMP_EQ)
+    if not cv2.countNonZero(tomato):
         return cls
-    hsv = cv2.cvtColor(model.balance(rgb), cv2.COLOR_RGB2HSV_FULL)
-    hue = _SIGNED_HUE[hsv[..., 0]]
-    sat = hsv[..., 1].astype(np.float32)
-    conf = tomato.astype(np.float32)
-    # Local means of the tomato pixels' hue and saturation (normalised convolution) on a copy
-    # a few times smaller: the neighbourhood is a fruit wide.
+    # The local reference: the mean colour of the tomato pixels within about a fruit radius
+    # (normalised convolution), on a copy a few times smaller; only pixels near fruit are tested.
     h, w = cls.shape
-    down = max(1, int(fruit_radius_px / 6))
+    down = max(1, int(fruit_radius_px / 4))
     size = (max(1, w // down), max(1, h // down))
-    sigma = max(1.0, 1.5 * fruit_radius_px / down)
-    planes = [cv2.GaussianBlur(cv2.resize(x, size, interpolation=cv2.INTER_AREA), (0, 0), sigma)
-              for x in (conf, conf * hue, conf * sat)]
-    support, hue_sum, sat_sum = (cv2.resize(x, (w, h), interpolation=cv2.INTER_LINEAR) for x in planes)
-    near = support >= min_support
-    safe = np.maximum(support, 1e-6)
-    local_hue, local_sat = hue_sum / safe, sat_sum / safe
-    truss = cv2.calcBackProject([hsv], [0, 1], model.table, [0, 256, 0, 256], 255) > 0
-    chroma = sat * hsv[..., 2].astype(np.float32) / 255.0
-    shaded = (near & ~tomato & truss & (sat >= max(model.min_tomato_saturation, 0))
-              & (chroma >= chroma_factor * model.min_chroma)
-              & (np.abs(hue - local_hue) <= hue_tol_deg) & (sat >= local_sat - sat_tol))
+    box = 2 * int(2.5 * fruit_radius_px / down) + 1  # a square five fruit radii wide
+
+    def local(x: np.ndarray) -> np.ndarray:
+        return cv2.blur(cv2.resize(x, size, interpolation=cv2.INTER_AREA).astype(np.float32), (box, box))
+
+    support = local(tomato) / 255.0
+    near_small = np.where(support >= min_support, 255, 0).astype(np.uint8)
+    if not near_small.any():
+        return cls
+    mean = local(cv2.bitwise_and(rgb, rgb, mask=tomato)) / np.maximum(support, 1e-6)[..., None]
+    ref = cv2.cvtColor(model.balance(np.clip(mean, 0, 255).astype(np.uint8)), cv2.COLOR_RGB2HSV_FULL)
+    near = cv2.resize(near_small, (w, h), interpolation=cv2.INTER_NEAREST)
+    # Red the largest channel (every truss hue from -30 to 45 deg), and not tomato yet.
+    bal = model.balance(rgb)
+    redder = cv2.compare(bal[..., 0], cv2.max(bal[..., 1], bal[..., 2]), cv2.CMP_GT)
+    found = cv2.findNonZero(cv2.bitwise_and(cv2.bitwise_and(near, redder), cv2.bitwise_not(tomato)))
+    if found is None:
+        return cls
+    xs, ys = found.reshape(-1, 2).T
+    hsv = cv2.cvtColor(bal[ys, xs][:, None, :], cv2.COLOR_RGB2HSV_FULL)[:, 0].astype(np.int32)
+    rs = np.minimum(ys * size[1] // h, size[1] - 1)
+    cs = np.minimum(xs * size[0] // w, size[0] - 1)
+    ref_hue, ref_sat = _SIGNED_HUE[ref[rs, cs, 0]], ref[rs, cs, 1].astype(np.int32)
+    sat = hsv[:, 1]
+    shaded = ((model.table[hsv[:, 0], sat] > 0) & (sat >= model.min_tomato_saturation)
+              & (sat * hsv[:, 2] >= 255 * chroma_factor * model.min_chroma)
+              & (np.abs(_SIGNED_HUE[hsv[:, 0]] - ref_hue) <= hue_tol_deg) & (sat >= ref_sat - sat_tol))
     out = cls.copy()
-    out[shaded] = TOMATO
+    out[ys[shaded], xs[shaded]] = TOMATO
     return out
