@@ -164,3 +164,33 @@ def test_shaded_side_of_the_fruit_stays_tomato():
     for b, a in zip(before, after):
         assert a["stem"] >= b["stem"] - 0.01 and a["stem_as_tomato"] <= b["stem_as_tomato"] + 0.01, (b, a)
         assert a["background"] <= b["background"] + 0.001, (b, a)
+
+
+@pytest.mark.parametrize("light", ["uneven", "dim"])
+def test_exposure_gain_keeps_the_fruit_hue(light):
+    # On black paper the image's 99th percentile is low and the exposure gain large: it pushes
+    # the lit side of a fruit past 255. Clipped channel by channel, orange fruit would turn yellow
+    # (the stem's olive); the balanced fruit keeps the hue of the gains applied without limit.
+    from vinejax.synth import generate_scene
+    from vinejax.vision.colour import apply_gains, fit_colour_model
+
+    s = generate_scene(40, background="black_paper", light=light, palette="varied")
+    model = fit_colour_model(s.image)
+    fruit = cv2.erode((s.tomato_mask & ~s.stem_mask).astype(np.uint8), np.ones((5, 5))) > 0
+    exact = s.image[fruit].astype(float) * model.gains          # (N, 3), may exceed 255
+    over = exact.max(axis=1) > 255.5
+    assert over.mean() > 0.05  # the case at hand: the gain does push fruit past 255
+
+    def hue(px: np.ndarray) -> np.ndarray:
+        mx, mn = px.max(axis=1), px.min(axis=1)
+        r, g, b = px.T
+        h = np.degrees(np.arctan2(np.sqrt(3) * (g - b), 2 * r - g - b))  # hue angle, no clipping
+        return np.where(mx > mn, h, 0.0)
+
+    bal = model.balance(s.image)[fruit].astype(float)
+    dh = np.abs((hue(bal) - hue(exact) + 180) % 360 - 180)
+    assert np.percentile(dh[over], 90) <= 3.0, np.percentile(dh[over], 90)
+    clip = np.clip(exact, 0, 255)                                 # channel by channel: hue moves
+    assert np.median(np.abs((hue(clip) - hue(exact) + 180) % 360 - 180)[over]) > 3.0
+    ones = apply_gains(s.image, np.ones(3))
+    assert np.array_equal(ones, s.image)

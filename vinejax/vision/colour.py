@@ -64,11 +64,10 @@ class ColourModel:
     background_mode: tuple[float, float] | None = None
 
     def balance(self, rgb: np.ndarray) -> np.ndarray:
-        """White-balanced copy of an RGB uint8 image ``(H, W, 3)``."""
+        """White-balanced copy of an RGB uint8 image ``(H, W, 3)``; see :func:`apply_gains`."""
         if np.allclose(self.gains, 1.0):
             return rgb
-        luts = [np.clip(np.arange(256) * g, 0, 255).astype(np.uint8) for g in self.gains]
-        return cv2.merge([cv2.LUT(c, lut) for c, lut in zip(cv2.split(rgb), luts)])
+        return apply_gains(rgb, self.gains)
 
     def classify(self, rgb: np.ndarray) -> np.ndarray:
         """Class per pixel ``(H, W)`` uint8: 0 background, 1 tomato, 2 stem."""
@@ -103,6 +102,30 @@ class ColourModel:
         return cv2.subtract(b[..., 0], cv2.max(b[..., 1], b[..., 2]))
 
 
+def apply_gains(rgb: np.ndarray, gains: np.ndarray) -> np.ndarray:
+    """``rgb`` (uint8 ``(H, W, 3)``) times the ``(3,)`` channel gains, as uint8. A pixel that a
+    gain pushes past 255 is scaled down as a whole until its brightest channel is 255: clipping
+    the channels one by one would cut a bright fruit's red and not its green, and turn red and
+    orange toward yellow (the stem's olive). Such a pixel keeps the hue and saturation that the
+    gains give it."""
+    gains = np.asarray(gains, float)
+    channels = cv2.split(rgb)
+    luts = [np.clip(np.arange(256) * g, 0, 255).astype(np.uint8) for g in gains]
+    out = cv2.merge([cv2.LUT(c, lut) for c, lut in zip(channels, luts)])
+    over = None
+    for c, g in zip(channels, gains):
+        if g * 255.0 > 255.5:  # this channel can pass 255
+            m = cv2.compare(c, 255.0 / g, cv2.CMP_GT)
+            over = m if over is None else cv2.bitwise_or(over, m)
+    found = None if over is None else cv2.findNonZero(over)
+    if found is not None:
+        xs, ys = found.reshape(-1, 2).T
+        px = rgb[ys, xs].astype(np.float32) * gains.astype(np.float32)
+        px *= (255.0 / np.maximum(px.max(axis=1), 255.0))[:, None]
+        out[ys, xs] = np.round(px).astype(np.uint8)
+    return out
+
+
 def rg_chromaticity(rgb: np.ndarray) -> np.ndarray:
     """``128 + 127 (R - G) / (R + G + B)`` of an RGB uint8 image, uint8 ``(H, W)``."""
     f = rgb.astype(np.float32)
@@ -123,7 +146,8 @@ def exposure_gain(rgb_small: np.ndarray, dim: float = 160.0, target: float = 220
                   max_gain: float = 3.0) -> float:
     """Gain that brings the 99th percentile of an under-exposed image's brightest channel (below
     ``dim``) to ``target``, else 1: in a dim photo every colour difference shrinks with the
-    light, and the class boundaries are set for a normally exposed one."""
+    light, and the class boundaries are set for a normally exposed one. (Pixels the gain would
+    push past 255 keep their hue: :meth:`ColourModel.balance`.)"""
     top = float(np.percentile(rgb_small.max(axis=2), 99))
     return 1.0 if top >= dim else float(np.clip(target / max(top, 1.0), 1.0, max_gain))
 
@@ -177,8 +201,7 @@ def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (
     step = max(1, int(round(max(rgb.shape[:2]) / 320)))
     small = np.ascontiguousarray(rgb[::step, ::step])
     gains = white_balance_gains(small) * exposure_gain(small)
-    luts = [np.clip(np.arange(256) * g, 0, 255).astype(np.uint8) for g in gains]
-    bal = cv2.merge([cv2.LUT(c, lut) for c, lut in zip(cv2.split(small), luts)])
+    bal = apply_gains(small, gains)
     hsv = cv2.cvtColor(bal, cv2.COLOR_RGB2HSV_FULL).reshape(-1, 3).astype(int)
     coloured = (hsv[:, 2] >= min_value) & (hsv[:, 1] * hsv[:, 2] >= 255 * min_chroma)
     hue = _hue_deg(hsv[:, 0])
