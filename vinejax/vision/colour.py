@@ -115,7 +115,7 @@ def apply_gains(rgb: np.ndarray, gains: np.ndarray) -> np.ndarray:
     over = None
     for c, g in zip(channels, gains):
         if g * 255.0 > 255.5:  # this channel can pass 255
-            m = cv2.compare(c, 255.0 / g, cv2.CMP_GT)
+            m = cv2.threshold(c, 255.0 / g, 255, cv2.THRESH_BINARY)[1]
             over = m if over is None else cv2.bitwise_or(over, m)
     found = None if over is None else cv2.findNonZero(over)
     if found is not None:
@@ -288,7 +288,7 @@ def shaded_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, fruit_rad
     Returns:
         a new class map (``cls`` is not changed).
     """
-    tomato = cv2.compare(cls, TOMATO, cv2.CMP_EQ)
+    tomato = np.where(cls == TOMATO, 255, 0).astype(np.uint8)
     if not cv2.countNonZero(tomato):
         return cls
     # The local reference: the mean colour of the tomato pixels within about a fruit radius
