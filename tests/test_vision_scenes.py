@@ -156,7 +156,7 @@ def test_choose_truss_rule():
 
 def test_near_neutral_colour_photos_are_examined_and_true_greyscale_refused():
     from vinejax.errors import ImageError
-    from vinejax.vision.detect import check_image, is_greyscale
+    from vinejax.vision.detect import check_image, is_featureless, is_greyscale
 
     # Empty sheets of paper (grey, white, black) in every light: colour photos whose channels
     # differ by only a few levels. They are no greyscale images: each gives no_truss.
@@ -167,12 +167,20 @@ def test_near_neutral_colour_photos_are_examined_and_true_greyscale_refused():
             assert spread > 0  # a colour photo, however close to neutral
             f = detect(s.image, s.px_per_mm)
             assert f.status == "no_truss" and not f.trusses, (kind, light, f.status)
-    # A greyscale image stored as RGB (R = G = B at every pixel) is refused, with a clear error;
-    # one coloured pixel off the quick check's sampling grid makes it a colour image.
-    s = generate_scene(7100, background="belt", light="even")
-    grey = np.repeat(cv2.cvtColor(s.image, cv2.COLOR_RGB2GRAY)[..., None], 3, axis=2)
-    assert is_greyscale(grey)
-    with pytest.raises(ImageError, match=r"greyscale image \(R = G = B\)"):
-        detect(grey, s.px_per_mm)
+    # A dark sheet can come out of the JPEG round trip with R = G = B exactly (chroma quantised
+    # away): with nothing in view it is an empty scene, not a greyscale photo.
+    s = generate_scene(535020, background="black_paper", light="even", n_trusses=0)
+    assert is_greyscale(s.image) and is_featureless(s.image)
+    assert detect(s.image, s.px_per_mm).status == "no_truss"
+    # A greyscale photo of a truss stored as RGB (R = G = B at every pixel) is refused with a
+    # clear error, on every background and in every light (dim: few, weak edges).
+    for k, bg in enumerate(("belt", "grey_paper", "white_paper", "black_paper", "crate", "bench")):
+        for light in ("even", "dim"):
+            s = generate_scene(7100 + k, background=bg, light=light, palette="varied")
+            grey = np.repeat(cv2.cvtColor(s.image, cv2.COLOR_RGB2GRAY)[..., None], 3, axis=2)
+            assert is_greyscale(grey) and not is_featureless(grey), (bg, light)
+            with pytest.raises(ImageError, match=r"greyscale image \(R = G = B\)"):
+                detect(grey, s.px_per_mm)
+    # One coloured pixel off the quick check's sampling grid makes it a colour image.
     grey[3, 5] = (200, 40, 30)
     assert not is_greyscale(grey) and check_image(grey) is grey

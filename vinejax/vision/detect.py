@@ -89,16 +89,30 @@ def check_image(image: Any) -> np.ndarray:
     h, w = image.shape[:2]
     if min(h, w) < MIN_SIDE_PX:
         raise ImageError(f"image too small ({w}×{h} px; at least {MIN_SIDE_PX} px per side)")
-    if is_greyscale(image):
+    if is_greyscale(image) and not is_featureless(image):
         raise ImageError("greyscale image (R = G = B); detection needs colour")
     return image
+
+
+def is_featureless(image: np.ndarray, min_step: float = 5.0, max_share: float = 0.002) -> bool:
+    """True when almost no pixel of an RGB uint8 image ``(H, W, 3)`` (less than ``max_share``)
+    has a brightness gradient above ``min_step`` levels per pixel (at about 320 px across, after
+    a 1 px blur): a plain surface and nothing on it. A dark sheet of paper can come out of a
+    JPEG with R = G = B exactly (its chroma quantised away); with nothing in view it is an
+    empty scene (``no_truss``), not a greyscale photo, which shows objects' edges."""
+    g = image[..., 1]
+    step = max(1, int(round(max(g.shape) / 320)))
+    g = cv2.GaussianBlur(np.ascontiguousarray(g[::step, ::step]).astype(np.float32), (0, 0), 1.0)
+    gx, gy = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
+    return float(np.mean(cv2.magnitude(gx, gy) > 8.0 * min_step)) < max_share
 
 
 def is_greyscale(image: np.ndarray) -> bool:
     """True when an RGB uint8 image ``(H, W, 3)`` has R = G = B at every pixel: a greyscale image
     stored as RGB (a grey PNG or JPEG read as colour). A colour photo of a near-neutral scene
     (grey, white or black paper) is not: noise, demosaicing and white balance leave the channels
-    a little apart, and such an image is examined (and gives ``no_truss`` when nothing is there)."""
+    a little apart, and such an image is examined (and gives ``no_truss`` when nothing is there);
+    :func:`check_image` refuses only a greyscale image that is not :func:`is_featureless`."""
     sub = image[::7, ::7]
     if not (np.array_equal(sub[..., 0], sub[..., 1]) and np.array_equal(sub[..., 1], sub[..., 2])):
         return False  # the quick answer for any colour photo
