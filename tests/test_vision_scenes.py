@@ -184,3 +184,22 @@ def test_near_neutral_colour_photos_are_examined_and_true_greyscale_refused():
     # One coloured pixel off the quick check's sampling grid makes it a colour image.
     grey[3, 5] = (200, 40, 30)
     assert not is_greyscale(grey) and check_image(grey) is grey
+
+
+def test_a_lattice_of_tomato_coloured_specks_is_no_truss():
+    # A brown-orange floor seen through a wall's grid of holes: tomato-coloured pixels enough for
+    # several fruit, but none solid (fruit are discs, the tomato mask's opening removes specks).
+    ppm = 1.5
+    img = np.zeros((720, 1280, 3), np.uint8)
+    img[:] = (20, 150, 160)                                     # green-blue crate plastic
+    hole, pitch = int(3 * ppm), int(6 * ppm)                    # 3 mm holes every 6 mm
+    for y in range(10, int(60 * ppm), pitch):
+        for x in range(10, 1270, pitch):
+            img[y:y + hole, x:x + hole] = (190, 95, 40)         # orange-brown floor behind
+    noisy = np.clip(img + np.random.default_rng(3).normal(0, 3, img.shape), 0, 255).astype(np.uint8)
+    f = detect(noisy, ppm)
+    assert f.status == "no_truss" and not f.trusses, f.status
+    # The same colour as one solid fruit-sized disc is a truss candidate (not dropped as specks).
+    cv2.circle(img, (640, 400), int(25 * ppm), (190, 40, 30), -1)
+    g = detect(img, ppm)
+    assert g.status != "no_truss" and len(g.radii) == 1, g.status

@@ -195,7 +195,7 @@ class _Blob:
 def _colour_blobs(work: np.ndarray, ppm: float,
                   p: VisionParams) -> tuple[list[_Blob], ColourModel, np.ndarray, np.ndarray | None]:
     """Truss blobs of the working image by the colour classes, largest first (at most
-    ``max_trusses``; a blob needs at least one small tomato's worth of tomato pixels), the
+    ``max_trusses``; a blob needs half a small tomato's worth of solid tomato pixels), the
     model, and the working image's class map and redness (both uint8 ``(H, W)``)."""
     model = fit_colour_model(work)
     cls = shaded_fruit(work, model.classify(work), model, p.radius_min_mm * ppm)
@@ -214,7 +214,11 @@ def _colour_blobs(work: np.ndarray, ppm: float,
     labels, _ = components(grown)
     n = int(labels.max())
     areas = np.bincount(labels[truss > 0], minlength=n + 1)[1:]
-    tom_areas = np.bincount(labels[(tomato > 0) & (truss > 0)], minlength=n + 1)[1:]
+    # Fruit are solid: only tomato pixels that survive the tomato mask's own opening (as each
+    # crop's is opened) count; a lattice of tomato-coloured specks (a brown floor seen through
+    # a crate wall's holes, wood grain in dim light) holds none.
+    solid = open_close(tomato, p.tomato_open_mm * ppm, p.close_mm * ppm)
+    tom_areas = np.bincount(labels[(solid > 0) & (truss > 0)], minlength=n + 1)[1:]
     min_area = p.min_truss_area_mm2 * ppm**2
     min_tomato = 0.5 * np.pi * (p.radius_min_mm * ppm) ** 2
     keep = [i for i in np.argsort(-areas) if areas[i] >= min_area and tom_areas[i] >= min_tomato]
