@@ -198,10 +198,8 @@ def _colour_blobs(work: np.ndarray, ppm: float,
     ``max_trusses``; a blob needs half a small tomato's worth of solid tomato pixels), the
     model, and the working image's class map and redness (both uint8 ``(H, W)``)."""
     model = fit_colour_model(work)
-    cls = shaded_fruit(work, model.classify(work), model, p.radius_min_mm * ppm)
-    tomato = np.where(cls == TOMATO, 255, 0).astype(np.uint8)
-    stem = np.where(cls == STEM, 255, 0).astype(np.uint8)
-    raw = cv2.bitwise_or(tomato, stem)
+    cls = model.classify(work)
+    raw = np.where(cls > 0, 255, 0).astype(np.uint8)
     n_raw = int(np.count_nonzero(raw))
     if n_raw > p.max_speckle_share * raw.size:
         # Truss colour in a large share of the image that an opening removes: speckle (sensor
@@ -209,6 +207,10 @@ def _colour_blobs(work: np.ndarray, ppm: float,
         solid = int(np.count_nonzero(cv2.morphologyEx(raw, cv2.MORPH_OPEN, disk(p.open_mm * ppm))))
         if solid < 0.5 * n_raw:
             return [], model, cls, None
+    cls = shaded_fruit(work, cls, model, p.radius_min_mm * ppm)
+    tomato = np.where(cls == TOMATO, 255, 0).astype(np.uint8)
+    stem = np.where(cls == STEM, 255, 0).astype(np.uint8)
+    raw = cv2.bitwise_or(tomato, stem)
     truss = open_close(raw, p.open_mm * ppm, p.close_mm * ppm)
     grown = cv2.dilate(truss, disk(0.5 * p.blob_gap_mm * ppm))
     labels, _ = components(grown)
