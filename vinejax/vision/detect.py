@@ -204,14 +204,13 @@ def _colour_blobs(work: np.ndarray, ppm: float,
     if n_raw > p.max_speckle_share * raw.size:
         # Truss colour in a large share of the image that an opening removes: speckle (sensor
         # noise, clutter), not fruit and stems, which are solid.
-        solid = int(np.count_nonzero(cv2.morphologyEx(raw, cv2.MORPH_OPEN, disk(p.open_mm * ppm))))
-        if solid < 0.5 * n_raw:
+        n_solid = int(np.count_nonzero(cv2.morphologyEx(raw, cv2.MORPH_OPEN, disk(p.open_mm * ppm))))
+        if n_solid < 0.5 * n_raw:
             return [], model, cls, None
     cls = shaded_fruit(work, cls, model, p.radius_min_mm * ppm)
     tomato = np.where(cls == TOMATO, 255, 0).astype(np.uint8)
     stem = np.where(cls == STEM, 255, 0).astype(np.uint8)
-    raw = cv2.bitwise_or(tomato, stem)
-    truss = open_close(raw, p.open_mm * ppm, p.close_mm * ppm)
+    truss = open_close(cv2.bitwise_or(tomato, stem), p.open_mm * ppm, p.close_mm * ppm)
     grown = cv2.dilate(truss, disk(0.5 * p.blob_gap_mm * ppm))
     labels, _ = components(grown)
     n = int(labels.max())
