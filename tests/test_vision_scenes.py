@@ -152,3 +152,54 @@ def test_choose_truss_rule():
     assert choose_truss([_record("ok", near, Grasp2D(False)), _record("ok", far, blocked)])[0] == 1
     with pytest.raises(InputError):
         choose_truss([])
+
+
+def test_near_neutral_colour_photos_are_examined_and_true_greyscale_refused():
+    from vinejax.errors import ImageError
+    from vinejax.vision.detect import check_image, is_featureless, is_greyscale
+
+    # Empty sheets of paper (grey, white, black) in every light: colour photos whose channels
+    # differ by only a few levels. They are no greyscale images: each gives no_truss.
+    for k, kind in enumerate(("grey_paper", "white_paper", "black_paper")):
+        for i, light in enumerate(("even", "uneven", "corner", "dim")):
+            s = generate_scene(7000 + 10 * k + i, background=kind, light=light, n_trusses=0)
+            spread = np.abs(np.diff(s.image[::7, ::7].astype(int), axis=2)).max()
+            assert spread > 0  # a colour photo, however close to neutral
+            f = detect(s.image, s.px_per_mm)
+            assert f.status == "no_truss" and not f.trusses, (kind, light, f.status)
+    # A dark sheet can come out of the JPEG round trip with R = G = B exactly (chroma quantised
+    # away): with nothing in view it is an empty scene, not a greyscale photo.
+    s = generate_scene(535020, background="black_paper", light="even", n_trusses=0)
+    assert is_greyscale(s.image) and is_featureless(s.image)
+    assert detect(s.image, s.px_per_mm).status == "no_truss"
+    # A greyscale photo of a truss stored as RGB (R = G = B at every pixel) is refused with a
+    # clear error, on every background and in every light (dim: few, weak edges).
+    for k, bg in enumerate(("belt", "grey_paper", "white_paper", "black_paper", "crate", "bench")):
+        for light in ("even", "dim"):
+            s = generate_scene(7100 + k, background=bg, light=light, palette="varied")
+            grey = np.repeat(cv2.cvtColor(s.image, cv2.COLOR_RGB2GRAY)[..., None], 3, axis=2)
+            assert is_greyscale(grey) and not is_featureless(grey), (bg, light)
+            with pytest.raises(ImageError, match=r"greyscale image \(R = G = B\)"):
+                detect(grey, s.px_per_mm)
+    # One coloured pixel off the quick check's sampling grid makes it a colour image.
+    grey[3, 5] = (200, 40, 30)
+    assert not is_greyscale(grey) and check_image(grey) is grey
+
+
+def test_a_lattice_of_tomato_coloured_specks_is_no_truss():
+    # A brown-orange floor seen through a wall's grid of holes: tomato-coloured pixels enough for
+    # several fruit, but none solid (fruit are discs, the tomato mask's opening removes specks).
+    ppm = 1.5
+    img = np.zeros((720, 1280, 3), np.uint8)
+    img[:] = (20, 150, 160)                                     # green-blue crate plastic
+    hole, pitch = int(3 * ppm), int(6 * ppm)                    # 3 mm holes every 6 mm
+    for y in range(10, int(60 * ppm), pitch):
+        for x in range(10, 1270, pitch):
+            img[y:y + hole, x:x + hole] = (190, 95, 40)         # orange-brown floor behind
+    noisy = np.clip(img + np.random.default_rng(3).normal(0, 3, img.shape), 0, 255).astype(np.uint8)
+    f = detect(noisy, ppm)
+    assert f.status == "no_truss" and not f.trusses, f.status
+    # The same colour as one solid fruit-sized disc is a truss candidate (not dropped as specks).
+    cv2.circle(img, (640, 400), int(25 * ppm), (190, 40, 30), -1)
+    g = detect(img, ppm)
+    assert g.status != "no_truss" and len(g.radii) == 1, g.status

@@ -132,7 +132,7 @@ def test_classes_and_blobs_match_the_whole_image_computation(background, border)
     """The colour classes and truss blobs, computed within bounding boxes, equal the same steps
     run on the whole image; also for trusses cut by the image border."""
     from vinejax.synth import generate_scene
-    from vinejax.vision.colour import STEM, TOMATO, fit_colour_model
+    from vinejax.vision.colour import STEM, TOMATO, fit_colour_model, shaded_fruit
     from vinejax.vision.crop import components, disk, open_close
     from vinejax.vision.detect import _colour_blobs
     from vinejax.vision.params import VisionParams
@@ -143,6 +143,7 @@ def test_classes_and_blobs_match_the_whole_image_computation(background, border)
     model = fit_colour_model(rgb)
     cls = _classes_on_the_whole_image(model, rgb)
     assert np.array_equal(model.classify(rgb), cls)
+    cls = shaded_fruit(rgb, cls, model, p.radius_min_mm * ppm)
     truss = open_close(np.where(cls > 0, 255, 0).astype(np.uint8), p.open_mm * ppm, p.close_mm * ppm)
     labels, _ = components(cv2.dilate(truss, disk(0.5 * p.blob_gap_mm * ppm)))
     blobs = _colour_blobs(rgb, ppm, p)[0]
@@ -154,3 +155,87 @@ def test_classes_and_blobs_match_the_whole_image_computation(background, border)
         assert np.array_equal(b.mask, np.where(region > 0, truss, 0))
         assert np.array_equal(b.stem, np.where((region > 0) & (cls == STEM), 255, 0))
         assert b.area == np.count_nonzero(b.mask) and np.any(cls[b.mask > 0] == TOMATO)
+
+
+def _class_scores(image: np.ndarray, scene, shaded: bool = True) -> dict[str, float]:
+    """Pixel classes of ``image`` (as detect's colour step makes them) against the scene's exact
+    masks: tomato and stem cores (eroded: blurred borders are ambiguous) and the background."""
+    from vinejax.vision.colour import STEM, TOMATO, fit_colour_model, shaded_fruit
+    from vinejax.vision.params import VisionParams
+
+    model = fit_colour_model(image)
+    cls = model.classify(image)
+    if shaded:
+        cls = shaded_fruit(image, cls, model, VisionParams().radius_min_mm * scene.px_per_mm)
+    tom = scene.tomato_mask & ~scene.stem_mask
+    tom_core = cv2.erode(tom.astype(np.uint8), np.ones((5, 5))) > 0
+    stem_core = cv2.erode(scene.stem_mask.astype(np.uint8), np.ones((3, 3))) > 0
+    bg = cv2.erode((~(scene.tomato_mask | scene.stem_mask)).astype(np.uint8), np.ones((9, 9))) > 0
+    return {"tomato": float((cls[tom_core] == TOMATO).mean()), "stem": float((cls[stem_core] == STEM).mean()),
+            "stem_as_tomato": float((cls[stem_core] == TOMATO).mean()), "background": float((cls[bg] != 0).mean())}
+
+
+@pytest.mark.parametrize("background", ["belt", "grey_paper", "white_paper", "black_paper", "crate", "bench"])
+def test_classes_hold_under_a_30_percent_light_gradient(background):
+    # An even-light scene with a known +-30 % gain ramp across it (applied here, not by the
+    # generator): the classes match the exact masks as well as in even light.
+    from vinejax.synth import generate_scene
+
+    s = generate_scene(60, background=background, light="even", palette="varied")
+    gain = 1.0 + 0.3 * np.linspace(-1.0, 1.0, s.image.shape[1])[None, :, None]
+    ramp = np.clip(s.image * gain, 0, 255).astype(np.uint8)
+    even, grad = _class_scores(s.image, s), _class_scores(ramp, s)
+    assert grad["tomato"] >= 0.96 and grad["tomato"] >= even["tomato"] - 0.01, (even, grad)
+    assert grad["stem"] >= 0.93 and grad["stem_as_tomato"] <= 0.02, grad
+    assert grad["background"] <= 0.015, grad  # wood grain and crate holes: pixels, not blobs
+
+
+def test_shaded_side_of_the_fruit_stays_tomato():
+    # The generator's own uneven, corner and dim lights (gradients, bluish shadows, under-
+    # exposure): the fruit's lit side as local reference gives its shaded side back to the
+    # tomato class, without taking stem.
+    from vinejax.synth import generate_scene
+
+    before, after = [], []
+    for k, (bg, light) in enumerate([("grey_paper", "uneven"), ("white_paper", "uneven"),
+                                     ("black_paper", "uneven"), ("crate", "corner"), ("bench", "dim"),
+                                     ("belt", "uneven")]):
+        s = generate_scene(40 + k % 2, background=bg, light=light, palette="varied")
+        before.append(_class_scores(s.image, s, shaded=False))
+        after.append(_class_scores(s.image, s))
+    tom_before = np.mean([b["tomato"] for b in before])
+    tom_after = np.mean([a["tomato"] for a in after])
+    assert tom_after >= 0.95 and tom_after >= tom_before + 0.02, (tom_before, tom_after)
+    for b, a in zip(before, after):
+        assert a["stem"] >= b["stem"] - 0.01 and a["stem_as_tomato"] <= b["stem_as_tomato"] + 0.01, (b, a)
+        assert a["background"] <= b["background"] + 0.001, (b, a)
+
+
+@pytest.mark.parametrize("light", ["uneven", "dim"])
+def test_exposure_gain_keeps_the_fruit_hue(light):
+    # On black paper the image's 99th percentile is low and the exposure gain large: it pushes
+    # the lit side of a fruit past 255. Clipped channel by channel, orange fruit would turn yellow
+    # (the stem's olive); the balanced fruit keeps the hue of the gains applied without limit.
+    from vinejax.synth import generate_scene
+    from vinejax.vision.colour import apply_gains, fit_colour_model
+
+    s = generate_scene(40, background="black_paper", light=light, palette="varied")
+    model = fit_colour_model(s.image)
+    fruit = cv2.erode((s.tomato_mask & ~s.stem_mask).astype(np.uint8), np.ones((5, 5))) > 0
+    exact = s.image[fruit].astype(float) * model.gains          # (N, 3), may exceed 255
+    over = exact.max(axis=1) > 255.5
+    assert over.mean() > 0.05  # the case at hand: the gain does push fruit past 255
+
+    def hue(px: np.ndarray) -> np.ndarray:
+        mx, mn = px.max(axis=1), px.min(axis=1)
+        r, g, b = px.T
+        h = np.degrees(np.arctan2(np.sqrt(3) * (g - b), 2 * r - g - b))  # hue angle, no clipping
+        return np.where(mx > mn, h, 0.0)
+
+    bal = model.balance(s.image)[fruit].astype(float)
+    dh = np.abs((hue(bal) - hue(exact) + 180) % 360 - 180)
+    assert np.percentile(dh[over], 90) <= 3.0, np.percentile(dh[over], 90)
+    clip = np.clip(exact, 0, 255)                                 # channel by channel: hue moves
+    assert np.median(np.abs((hue(clip) - hue(exact) + 180) % 360 - 180)[over]) > 3.0
+    ones = apply_gains(s.image, np.ones(3))
+    assert np.array_equal(ones, s.image)

@@ -64,11 +64,10 @@ class ColourModel:
     background_mode: tuple[float, float] | None = None
 
     def balance(self, rgb: np.ndarray) -> np.ndarray:
-        """White-balanced copy of an RGB uint8 image ``(H, W, 3)``."""
+        """White-balanced copy of an RGB uint8 image ``(H, W, 3)``; see :func:`apply_gains`."""
         if np.allclose(self.gains, 1.0):
             return rgb
-        luts = [np.clip(np.arange(256) * g, 0, 255).astype(np.uint8) for g in self.gains]
-        return cv2.merge([cv2.LUT(c, lut) for c, lut in zip(cv2.split(rgb), luts)])
+        return apply_gains(rgb, self.gains)
 
     def classify(self, rgb: np.ndarray) -> np.ndarray:
         """Class per pixel ``(H, W)`` uint8: 0 background, 1 tomato, 2 stem."""
@@ -118,6 +117,30 @@ class ColourModel:
         return cv2.subtract(b[..., 0], cv2.max(b[..., 1], b[..., 2]))
 
 
+def apply_gains(rgb: np.ndarray, gains: np.ndarray) -> np.ndarray:
+    """``rgb`` (uint8 ``(H, W, 3)``) times the ``(3,)`` channel gains, as uint8. A pixel that a
+    gain pushes past 255 is scaled down as a whole until its brightest channel is 255: clipping
+    the channels one by one would cut a bright fruit's red and not its green, and turn red and
+    orange toward yellow (the stem's olive). Such a pixel keeps the hue and saturation that the
+    gains give it."""
+    gains = np.asarray(gains, float)
+    channels = cv2.split(rgb)
+    luts = [np.clip(np.arange(256) * g, 0, 255).astype(np.uint8) for g in gains]
+    out = cv2.merge([cv2.LUT(c, lut) for c, lut in zip(channels, luts)])
+    over = None
+    for c, g in zip(channels, gains):
+        if g * 255.0 > 255.5:  # this channel can pass 255
+            m = cv2.threshold(c, 255.0 / g, 255, cv2.THRESH_BINARY)[1]
+            over = m if over is None else cv2.bitwise_or(over, m)
+    found = None if over is None else cv2.findNonZero(over)
+    if found is not None:
+        xs, ys = found.reshape(-1, 2).T
+        px = rgb[ys, xs].astype(np.float32) * gains.astype(np.float32)
+        px *= (255.0 / np.maximum(px.max(axis=1), 255.0))[:, None]
+        out[ys, xs] = np.round(px).astype(np.uint8)
+    return out
+
+
 def rg_chromaticity(rgb: np.ndarray) -> np.ndarray:
     """``128 + 127 (R - G) / (R + G + B)`` of an RGB uint8 image, uint8 ``(H, W)``."""
     f = rgb.astype(np.float32)
@@ -138,7 +161,8 @@ def exposure_gain(rgb_small: np.ndarray, dim: float = 160.0, target: float = 220
                   max_gain: float = 3.0) -> float:
     """Gain that brings the 99th percentile of an under-exposed image's brightest channel (below
     ``dim``) to ``target``, else 1: in a dim photo every colour difference shrinks with the
-    light, and the class boundaries are set for a normally exposed one."""
+    light, and the class boundaries are set for a normally exposed one. (Pixels the gain would
+    push past 255 keep their hue: :meth:`ColourModel.balance`.)"""
     brightest = np.maximum(np.maximum(rgb_small[..., 0], rgb_small[..., 1]), rgb_small[..., 2])
     top = float(np.percentile(brightest, 99))
     return 1.0 if top >= dim else float(np.clip(target / max(top, 1.0), 1.0, max_gain))
@@ -193,8 +217,7 @@ def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (
     step = max(1, int(round(max(rgb.shape[:2]) / 320)))
     small = np.ascontiguousarray(rgb[::step, ::step])
     gains = white_balance_gains(small) * exposure_gain(small)
-    luts = [np.clip(np.arange(256) * g, 0, 255).astype(np.uint8) for g in gains]
-    bal = cv2.merge([cv2.LUT(c, lut) for c, lut in zip(cv2.split(small), luts)])
+    bal = apply_gains(small, gains)
     hsv = cv2.cvtColor(bal, cv2.COLOR_RGB2HSV_FULL).reshape(-1, 3).astype(int)
     coloured = (hsv[:, 2] >= min_value) & (hsv[:, 1] * hsv[:, 2] >= 255 * min_chroma)
     hue = _hue_deg(hsv[:, 0])
@@ -249,3 +272,73 @@ def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (
 def _in_mode(hsv: np.ndarray, mode) -> np.ndarray:
     mh, ms, dh, ds = mode
     return (np.abs(((hsv[:, 0] - mh * _HUE_UNIT + 128) % 256) - 128) <= dh) & (np.abs(hsv[:, 1] - ms) <= ds)
+
+
+#: Signed hue in degrees (-180..180, red at 0) of each OpenCV HSV_FULL hue unit.
+_SIGNED_HUE = np.where(np.arange(256) / _HUE_UNIT > 180.0, np.arange(256) / _HUE_UNIT - 360.0,
+                       np.arange(256) / _HUE_UNIT).astype(np.float32)
+
+
+def shaded_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, fruit_radius_px: float, *,
+                 hue_tol_deg: float = 10.0, sat_tol: float = 30.0, min_support: float = 0.15,
+                 chroma_factor: float = 0.5) -> np.ndarray:
+    """Class map ``(H, W)`` uint8 with the shaded side of each fruit given back to the tomato class.
+
+    Shading (uneven light, light falling off to a corner, a fruit's own dark side, vignetting)
+    scales a pixel's channels: hue and saturation stay, but a* shrinks with the light, and
+    shadows lit only by the cooler light of the room or sky turn a little bluish, so the dark
+    side of an orange fruit falls below the tomato boundaries of :class:`ColourModel` (into stem),
+    and its darkest rim below the brightness a hue is trusted at (into background). The fruit's
+    own lit side is the local reference: a pixel is tomato when it lies among tomato pixels
+    (share of tomato pixels in a square five fruit radii wide at least ``min_support``),
+    has a truss colour, at least the tomato saturation, a chroma of at least ``chroma_factor``
+    times the model's least, and the hue (within ``hue_tol_deg``) and saturation (within
+    ``sat_tol`` below) of the tomato pixels around it. Stems keep their class: green and olive
+    stems differ in hue from the fruit they lie on, brown ones are less saturated.
+
+    Args:
+        rgb: the RGB uint8 image ``(H, W, 3)`` that ``cls`` was computed from.
+        cls: :meth:`ColourModel.classify` of ``rgb``.
+        model: the image's colour model.
+        fruit_radius_px: a small fruit's radius, px (the neighbourhood's scale).
+    Returns:
+        a new class map (``cls`` is not changed).
+    """
+    tomato = np.where(cls == TOMATO, 255, 0).astype(np.uint8)
+    if not cv2.countNonZero(tomato):
+        return cls
+    # The local reference: the mean colour of the tomato pixels within about a fruit radius
+    # (normalised convolution), on a copy a few times smaller; only pixels near fruit are tested.
+    h, w = cls.shape
+    down = max(1, int(fruit_radius_px / 4))
+    size = (max(1, w // down), max(1, h // down))
+    box = 2 * int(2.5 * fruit_radius_px / down) + 1  # a square five fruit radii wide
+
+    def local(x: np.ndarray) -> np.ndarray:
+        return cv2.blur(cv2.resize(x, size, interpolation=cv2.INTER_AREA).astype(np.float32), (box, box))
+
+    support = local(tomato) / 255.0
+    near_small = np.where(support >= min_support, 255, 0).astype(np.uint8)
+    if not near_small.any():
+        return cls
+    mean = local(cv2.bitwise_and(rgb, rgb, mask=tomato)) / np.maximum(support, 1e-6)[..., None]
+    ref = cv2.cvtColor(model.balance(np.clip(mean, 0, 255).astype(np.uint8)), cv2.COLOR_RGB2HSV_FULL)
+    near = cv2.resize(near_small, (w, h), interpolation=cv2.INTER_NEAREST)
+    # Red the largest channel (every truss hue from -30 to 45 deg), and not tomato yet.
+    bal = model.balance(rgb)
+    redder = cv2.compare(bal[..., 0], cv2.max(bal[..., 1], bal[..., 2]), cv2.CMP_GT)
+    found = cv2.findNonZero(cv2.bitwise_and(cv2.bitwise_and(near, redder), cv2.bitwise_not(tomato)))
+    if found is None:
+        return cls
+    xs, ys = found.reshape(-1, 2).T
+    hsv = cv2.cvtColor(bal[ys, xs][:, None, :], cv2.COLOR_RGB2HSV_FULL)[:, 0].astype(np.int32)
+    rs = np.minimum(ys * size[1] // h, size[1] - 1)
+    cs = np.minimum(xs * size[0] // w, size[0] - 1)
+    ref_hue, ref_sat = _SIGNED_HUE[ref[rs, cs, 0]], ref[rs, cs, 1].astype(np.int32)
+    sat = hsv[:, 1]
+    shaded = ((model.table[hsv[:, 0], sat] > 0) & (sat >= model.min_tomato_saturation)
+              & (sat * hsv[:, 2] >= 255 * chroma_factor * model.min_chroma)
+              & (np.abs(_SIGNED_HUE[hsv[:, 0]] - ref_hue) <= hue_tol_deg) & (sat >= ref_sat - sat_tol))
+    out = cls.copy()
+    out[ys[shaded], xs[shaded]] = TOMATO
+    return out

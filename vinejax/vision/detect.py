@@ -15,7 +15,7 @@ from vinejax import checks, polyline
 from vinejax.checks import PX_PER_MM_RANGE
 from vinejax.errors import ImageError, InputError
 from vinejax.features import Grasp2D, TrussFeatures, with_chosen_truss
-from vinejax.vision.colour import STEM, TOMATO, ColourModel, fit_colour_model
+from vinejax.vision.colour import STEM, TOMATO, ColourModel, fit_colour_model, shaded_fruit
 from vinejax.vision.crop import (
     RotatedCrop,
     components,
@@ -90,10 +90,34 @@ def check_image(image: Any) -> np.ndarray:
     h, w = image.shape[:2]
     if min(h, w) < MIN_SIDE_PX:
         raise ImageError(f"image too small ({w}×{h} px; at least {MIN_SIDE_PX} px per side)")
-    sub = image[::7, ::7].astype(np.int16)
-    if np.abs(sub[..., 0] - sub[..., 1]).max() <= 2 and np.abs(sub[..., 1] - sub[..., 2]).max() <= 2:
+    if is_greyscale(image) and not is_featureless(image):
         raise ImageError("greyscale image (R = G = B); detection needs colour")
     return image
+
+
+def is_featureless(image: np.ndarray, min_step: float = 5.0, max_share: float = 0.002) -> bool:
+    """True when almost no pixel of an RGB uint8 image ``(H, W, 3)`` (less than ``max_share``)
+    has a brightness gradient above ``min_step`` levels per pixel (at about 320 px across, after
+    a 1 px blur): a plain surface and nothing on it. A dark sheet of paper can come out of a
+    JPEG with R = G = B exactly (its chroma quantised away); with nothing in view it is an
+    empty scene (``no_truss``), not a greyscale photo, which shows objects' edges."""
+    g = image[..., 1]
+    step = max(1, int(round(max(g.shape) / 320)))
+    g = cv2.GaussianBlur(np.ascontiguousarray(g[::step, ::step]).astype(np.float32), (0, 0), 1.0)
+    gx, gy = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
+    return float(np.mean(cv2.magnitude(gx, gy) > 8.0 * min_step)) < max_share
+
+
+def is_greyscale(image: np.ndarray) -> bool:
+    """True when an RGB uint8 image ``(H, W, 3)`` has R = G = B at every pixel: a greyscale image
+    stored as RGB (a grey PNG or JPEG read as colour). A colour photo of a near-neutral scene
+    (grey, white or black paper) is not: noise, demosaicing and white balance leave the channels
+    a little apart, and such an image is examined (and gives ``no_truss`` when nothing is there);
+    :func:`check_image` refuses only a greyscale image that is not :func:`is_featureless`."""
+    sub = image[::7, ::7]
+    if not (np.array_equal(sub[..., 0], sub[..., 1]) and np.array_equal(sub[..., 1], sub[..., 2])):
+        return False  # the quick answer for any colour photo
+    return bool(np.array_equal(image[..., 0], image[..., 1]) and np.array_equal(image[..., 1], image[..., 2]))
 
 
 def check_px_per_mm(px_per_mm: Any, image_shape: tuple[int, ...], p: VisionParams) -> float:
@@ -172,7 +196,7 @@ class _Blob:
 def _colour_blobs(work: np.ndarray, ppm: float,
                   p: VisionParams) -> tuple[list[_Blob], ColourModel, np.ndarray, np.ndarray | None]:
     """Truss blobs of the working image by the colour classes, largest first (at most
-    ``max_trusses``; a blob needs at least one small tomato's worth of tomato pixels), the
+    ``max_trusses``; a blob needs half a small tomato's worth of solid tomato pixels), the
     model, and the working image's class map and redness (both uint8 ``(H, W)``)."""
     model = fit_colour_model(work)
     cls = model.classify(work)
@@ -181,13 +205,15 @@ def _colour_blobs(work: np.ndarray, ppm: float,
     if n_raw > p.max_speckle_share * raw_full.size:
         # Truss colour in a large share of the image that an opening removes: speckle (sensor
         # noise, clutter), not fruit and stems, which are solid.
-        solid = int(np.count_nonzero(cv2.morphologyEx(raw_full, cv2.MORPH_OPEN, disk(p.open_mm * ppm))))
-        if solid < 0.5 * n_raw:
+        n_solid = int(np.count_nonzero(cv2.morphologyEx(raw_full, cv2.MORPH_OPEN, disk(p.open_mm * ppm))))
+        if n_solid < 0.5 * n_raw:
             return [], model, cls, None
+    cls = shaded_fruit(work, cls, model, p.radius_min_mm * ppm)
+    raw_full = equal_to(cls, 0, cv2.CMP_NE)
     # The morphology and components run on the truss colours' bounding box, grown by the reach
     # of the operations (the same masks as on the whole image, at a fraction of the cost).
     box = _grown_box(raw_full, [p.close_mm * ppm, p.close_mm * ppm, p.open_mm * ppm, p.open_mm * ppm,
-                                0.5 * p.blob_gap_mm * ppm])
+                                0.5 * p.blob_gap_mm * ppm, p.tomato_open_mm * ppm, p.tomato_open_mm * ppm])
     sub = cls[box]
     tomato, stem = equal_to(sub, TOMATO), equal_to(sub, STEM)
     truss = open_close(raw_full[box], p.open_mm * ppm, p.close_mm * ppm)
@@ -195,7 +221,11 @@ def _colour_blobs(work: np.ndarray, ppm: float,
     n, labels, stats, _ = cv2.connectedComponentsWithStats(grown, connectivity=8)
     n -= 1
     areas = np.bincount(labels[truss > 0], minlength=n + 1)[1:]
-    tom_areas = np.bincount(labels[(tomato > 0) & (truss > 0)], minlength=n + 1)[1:]
+    # Fruit are solid: only tomato pixels that survive the tomato mask's own opening (as each
+    # crop's is opened) count; a lattice of tomato-coloured specks (a brown floor seen through
+    # a crate wall's holes, wood grain in dim light) holds none.
+    solid = open_close(tomato, p.tomato_open_mm * ppm, p.close_mm * ppm)
+    tom_areas = np.bincount(labels[(solid > 0) & (truss > 0)], minlength=n + 1)[1:]
     min_area = p.min_truss_area_mm2 * ppm**2
     min_tomato = 0.5 * np.pi * (p.radius_min_mm * ppm) ** 2
     keep = [i for i in np.argsort(-areas) if areas[i] >= min_area and tom_areas[i] >= min_tomato]
