@@ -76,6 +76,20 @@ def test_real_271_tight_cluster_without_a_scale(real_dir):
     assert not np.any(f.truncated)
 
 
+@pytest.mark.parametrize("ppm", [1.9, 2.0, 2.07, 2.2])
+def test_real_271_tight_cluster_is_one_truss_at_a_given_scale(real_dir, ppm):
+    """The same cluster at a given scale around the labelled 2.07 px/mm: its peduncle, broken
+    where a fruit hides it, seeds two stem parts, yet it is one truss with all 7 tomatoes."""
+    ppm_label = json.loads((LABELS / "image_271_2_info.json").read_text())["px_per_mm"]
+    truth = _groups(LABELS / "image_271_2.json")[0]
+    f = detect(load_image(real_dir / "image_271_2.png"), ppm)
+    assert f.status == "ok" and f.extra["scale_source"] == "given"
+    assert len(f.trusses) <= 1
+    m = match_points(f.centers / ppm_label, truth["centers"] / ppm_label, 15.0)
+    assert (m.tp, m.fp, m.fn) == (7, 0, 0)
+    assert _to_polyline(f.com, truth["peduncle"]) / ppm_label < 40.0
+
+
 def test_real_blue_0_five_trusses_each_grasped_on_its_own_peduncle(real_dir):
     """A phone photo into a blue crate with holes: 5 trusses, no scale given."""
     from vinejax.features import choose_planned

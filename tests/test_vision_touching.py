@@ -82,6 +82,24 @@ def test_a_peduncle_cut_in_two_by_the_separation_is_one_truss():
     assert not _peduncles_meet([a, b], 10.0)
 
 
+def test_one_peduncle_along_the_parts_means_one_truss():
+    from vinejax.vision.detect import _one_peduncle_along
+
+    t = np.linspace(0, 1, 60)[:, None]
+    a = np.array([400.0, 120.0]) + t * np.array([-180.0, 50.0])          # ends at (220, 170)
+    b = np.array([200.0, 140.0]) + t * np.array([-150.0, 80.0])          # 36 px on, bent
+    whole = np.vstack([a, np.array([[210.0, 150.0]]), b])                 # one path through both
+    beside = np.array([220.0, 330.0]) + t * np.array([-150.0, 80.0])     # a truss lying beside
+    assert _one_peduncle_along(whole, [a, b], 5.0)
+    assert not _one_peduncle_along(a, [a, b], 5.0)                        # only one part's stem
+    assert not _one_peduncle_along(whole, [a, beside], 5.0)
+    # Along under half of a part's length: that part has a stem of its own.
+    half = np.vstack([a, b[:25]])
+    assert not _one_peduncle_along(half, [a, b], 5.0)
+    assert _one_peduncle_along(np.vstack([a, b[:35]]), [a, b], 5.0)
+    assert not _one_peduncle_along(np.zeros((0, 2)), [a, b], 5.0)
+
+
 def test_scale_from_the_area_weighted_median_radius():
     from vinejax.vision.detect import area_median
 

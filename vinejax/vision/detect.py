@@ -381,10 +381,11 @@ def _detect_at(image_rgb: np.ndarray, ppm: float, p: VisionParams, image_name: s
         res = _detect_parts(parts, work, planes, f, model, ppm, wppm, p, timer, record)
         if res is None:
             t, dbg = _detect_blob(work, planes, f, blob, model, ppm, wppm, p, timer, record())
-            touching = (t.status == "several_trusses" or bool(t.extra.get("notes"))
-                        or len(t.radii) >= 2 * p.min_split_tomatoes)
+            signs = t.status == "several_trusses" or bool(t.extra.get("notes"))
+            touching = signs or len(t.radii) >= 2 * p.min_split_tomatoes
             parts = _split_by_stems(blob, wppm, p) if touching and planes and not parts else []
-            res = _detect_parts(parts, work, planes, f, model, ppm, wppm, p, timer, record) or [(t, dbg)]
+            res = _detect_parts(parts, work, planes, f, model, ppm, wppm, p, timer, record,
+                                whole=None if signs else t) or [(t, dbg)]
         for r, d in res:
             trusses.append(r)
             debugs.append(d)
@@ -406,17 +407,24 @@ def _detect_at(image_rgb: np.ndarray, ppm: float, p: VisionParams, image_name: s
     return out
 
 
-def _detect_parts(parts: list[_Blob], work, planes, f, model, ppm, wppm, p, timer, record):
+def _detect_parts(parts: list[_Blob], work, planes, f, model, ppm, wppm, p, timer, record,
+                  whole: TrussFeatures | None = None):
     """Results of the parts of a separated blob, or None when there are none or a part is no
     truss of its own: a vine truss has several fruit, so a part with fewer than
     ``min_split_tomatoes`` (or without a peduncle) is a piece of one truss whose peduncle a
-    fruit hides, and so are parts whose peduncles meet end to end (:func:`_peduncles_meet`)."""
+    fruit hides, and so are parts whose peduncles meet end to end (:func:`_peduncles_meet`).
+    ``whole``: the whole blob's result when it shows no sign of two trusses (the split was
+    tried for its fruit count alone); then parts whose peduncles its one peduncle runs along
+    are one truss too (:func:`_one_peduncle_along`)."""
     if not parts:
         return None
     res = [_detect_blob(work, planes, f, b, model, ppm, wppm, p, timer, record()) for b in parts]
     if not all(len(r.radii) >= p.min_split_tomatoes and len(r.peduncle) > 0 for r, _ in res):
         return None
     if _peduncles_meet([r.peduncle for r, _ in res], p.radius_min_mm * ppm):
+        return None
+    if whole is not None and _one_peduncle_along(whole.peduncle, [r.peduncle for r, _ in res],
+                                                 0.5 * p.max_stem_width_mm * ppm):
         return None
     for r, _ in res:
         r.extra.setdefault("notes", []).append("separated from a touching truss by its stem")
@@ -433,6 +441,26 @@ def _peduncles_meet(paths: list[np.ndarray], gap_px: float) -> bool:
             if np.linalg.norm(ends[i][:, None] - ends[j][None], axis=2).min() <= gap_px:
                 return True
     return False
+
+
+def _one_peduncle_along(path: np.ndarray, paths: list[np.ndarray], tol_px: float) -> bool:
+    """True when polyline ``path (K, 2)`` px runs along at least half the length of every one of
+    ``paths`` (each ``(M, 2)`` px, any frame), within ``tol_px``: the whole blob's peduncle search
+    found one stem path through the stems that seeded the parts, so these are the pieces of one
+    peduncle that a fruit hides in between, not the peduncles of two trusses (each of which
+    would leave the other's fruit far from a single path, or a second long stem beside it)."""
+    path = np.asarray(path, float)
+    if len(path) < 2:
+        return False
+    for q in paths:
+        q = np.asarray(q, float)
+        if len(q) < 2:
+            return False
+        seg = np.linalg.norm(np.diff(q, axis=0), axis=1)                        # (M-1,)
+        near = polyline.distance(path, 0.5 * (q[1:] + q[:-1])) <= tol_px        # (M-1,)
+        if seg[near].sum() < 0.5 * seg.sum():
+            return False
+    return True
 
 
 def _detect_blob(work: np.ndarray, planes: list | None, f: float, blob: _Blob, model, ppm: float,
