@@ -123,16 +123,22 @@ def main() -> None:
     others = [pack_features([random_truss(10_000 + k, n_tomatoes=n) for k in range(100)],
                             min_sizes={k: sh[k] for k in ("N", "J", "S")}, n_candidates=toy.n_candidates)
               for n in (3, 5, 8, 10)]
-    before = plan_batch_jit._cache_size(), score_winners_jit._cache_size()
+    compiles: list[str] = []
+
+    def listener(event: str, duration: float, **kw: object) -> None:   # public compile events
+        if event.endswith("backend_compile_duration"):
+            compiles.append(event)
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
     for other in others:
         plan_batch_jit(other, gv).found.block_until_ready()
         score_winners_jit(other, gv, n_nearest=SCHEDULE[0]).found.block_until_ready()
-    print(f"\ncompilations for 4 further batches with 3, 5, 8, 10 tomatoes: full scorer "
-          f"{plan_batch_jit._cache_size() - before[0]}, winners-only first pass "
-          f"{score_winners_jit._cache_size() - before[1]} (its later passes run in row buckets: "
-          f"one compile per new bucket)")
+    jax.monitoring.unregister_event_duration_listener(listener)
+    print(f"\ncompilations for 4 further batches with 3, 5, 8, 10 tomatoes (full scorer and winners-only "
+          f"first pass): {len(compiles)} (the later passes run in row buckets: one compile per new bucket)")
     print("compile s = full scorer / winners-only planner (first call, later passes included); "
-          f"resolved = trusses settled by a nearest-first pass (schedule {SCHEDULE}: nearest candidates per pass); "
+          f"resolved = trusses settled by a nearest-first pass (schedule {SCHEDULE}: nearest candidates "
+          "scored after each pass); "
           "winners identical to the full scorer's; speed-up = winners-only / NumPy reference")
     print(f"devices: {jax.devices()}; CPU s/call = process CPU time of a winners-only call (all threads)")
 

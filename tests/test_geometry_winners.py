@@ -13,6 +13,7 @@ from reference_grasp import reference_plan
 from vinejax.errors import InputError
 from vinejax.features import TrussFeatures
 from vinejax.geometry import GripperParams, pack_features, plan_batch
+from vinejax.geometry.batch import unpack_features
 from vinejax.geometry.candidates import plan_batch_jit
 from vinejax.geometry.toy import random_truss
 from vinejax.geometry.winners import WINNER_FIELDS, nearest_first, plan_winners, score_winners_jit
@@ -150,13 +151,70 @@ def test_bad_schedule_is_a_typed_error(trusses):
             plan_winners(trusses, schedule=bad)
 
 
-def test_rendered_synthetic_trusses_need_the_second_pass_and_get_the_same_winners():
-    from vinejax.synth import generate_truss
-
-    feats = [generate_truss(s).truth for s in range(24)]
-    batch = pack_features(feats)
+def test_rendered_synthetic_trusses_need_the_later_passes_and_get_the_same_winners(rendered):
+    batch = rendered
     full = plan_batch(batch)
-    first = jax.device_get(score_winners_jit(batch, GripperParams.default(), n_nearest=8))
+    first = jax.device_get(score_winners_jit(batch, GripperParams.default(), n_nearest=4))
     fast = plan_winners(batch)
     _assert_same_winners(full, fast)
     assert first.resolved.mean() < 0.95 and fast.resolved.mean() > first.resolved.mean()
+    with jax.enable_x64(True):   # and the NumPy reference's winners, truss by truss (float64)
+        feats = unpack_features(batch)[:8]
+        b64 = pack_features(feats, dtype=np.float64)
+        fast64 = plan_winners(b64)
+        for i in range(b64.size):
+            ref = reference_plan(b64.truss(i), GripperParams.default())
+            assert bool(fast64.found[i]) == ref["found"]
+            if ref["found"]:
+                assert int(fast64.index[i]) == ref["index"] and abs(float(fast64.opening[i]) - ref["opening"]) < 1e-5
+
+
+@pytest.fixture(scope="module")
+def rendered():
+    from vinejax.synth import generate_truss
+
+    return pack_features([generate_truss(s).truth for s in range(24)])
+
+
+def test_culled_obstacles_give_the_same_clearance(rendered):
+    # Clearance against only the obstacles near the points equals clearance against all of
+    # them, at the nearest candidates and at points spread along the stem.
+    from vinejax.geometry.candidates import clearance, stem_tangent
+    from vinejax.geometry.winners import near_obstacles
+
+    g = GripperParams.default()
+    full = plan_batch(rendered, g)
+    s = np.asarray(full.cand_s)[:, ::9][:, :6]                                   # (B, 6) px
+    xy = np.asarray(full.cand_xy)[:, ::9][:, :6]
+    tan = stem_tangent(rendered, g, s)
+    near, overflow = near_obstacles(rendered, g, xy, 8, 24)
+    assert np.asarray(near.segment_mask).shape[1] == 24 and not np.asarray(overflow).all()
+    for wp in (False, True):
+        a, b = clearance(rendered, g, xy, *tan, with_penetration=wp), clearance(near, g, xy, *tan, with_penetration=wp)
+        ok = ~np.asarray(overflow)
+        for k in ("clear", "variant", "penetration", "angle"):
+            np.testing.assert_array_equal(np.asarray(b[k])[ok], np.asarray(a[k])[ok], err_msg=k)
+    assert np.asarray(a["clear"]).any() and not np.asarray(a["clear"]).all()
+
+
+def test_overflowing_culls_are_rescored_with_the_same_winners(rendered, monkeypatch):
+    import vinejax.geometry.winners as winners
+
+    full = plan_batch(rendered)
+    monkeypatch.setattr(winners, "NEAR_TOMATOES", 1)       # nearly every truss overflows
+    jax.clear_caches()
+    try:
+        first = jax.device_get(winners.score_winners_jit(rendered, GripperParams.default(), n_nearest=4))
+        overflowed = ~first.resolved & (first.ruled_out == 0)
+        assert overflowed.mean() > 0.5
+        fast = winners.plan_winners(rendered, schedule=(2, 6, 32))
+    finally:
+        monkeypatch.undo()
+        jax.clear_caches()
+    _assert_same_winners(full, fast)
+    assert fast.resolved.mean() > 0.8
+
+
+def test_a_schedule_must_increase(trusses):
+    with pytest.raises(InputError, match="increasing"):
+        plan_winners(trusses, schedule=(8, 4))

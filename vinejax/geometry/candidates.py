@@ -51,9 +51,10 @@ REASONS = ("", "no_tomatoes", "no_peduncle", "no_junction_pair", "no_space", "no
 OPENING_FRACTIONS = (0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0)
 #: Approach-angle offsets tried, in multiples of ``angle_step_deg``, in order of preference.
 OFFSET_STEPS = (0.0, 1.0, -1.0, 2.0, -2.0)
-#: Obstacle loops inside the per-variant body are unrolled this far (bounded compile time), by
-#: layout: trusses on the minor axis (few points each) / on the major axis (many points each).
-_VARIANT_UNROLL = {0: 16, 1: 4}
+#: ``(unroll_max, unroll)`` of the obstacle loops (:func:`_fold`), by layout: trusses on the minor
+#: axis (few points each: a ``lax.scan`` one obstacle per step, its body one fused loop; unrolled
+#: copies fuse badly on XLA's CPU backend, 2-9x slower) / on the major axis (many points each).
+_VARIANT_UNROLL = {0: (0, 1), 1: (4, 4)}
 #: Clearance of at most this many points per truss runs with the trusses on the minor axis.
 SMALL_X = 16
 #: Number of gripper variants (opening, offset) scored at every candidate position.
@@ -342,7 +343,7 @@ def _blocked_openings(tomatoes, segments, axis, px, py, tax, tay, inner, outer, 
         near = m & (e2 > 0)
         return tuple(acc[k] | (near & (v > inner[k] - e) & (v < outer[k] + e)) for k in range(n_open))
 
-    tomato_hit = _fold(tomato_step, (false,) * n_open, tomatoes, axis, _VARIANT_UNROLL[axis], _VARIANT_UNROLL[axis])
+    tomato_hit = _fold(tomato_step, (false,) * n_open, tomatoes, axis, *_VARIANT_UNROLL[axis])
 
     big_h = half_w + m_stem
 
@@ -359,8 +360,7 @@ def _blocked_openings(tomatoes, segments, axis, px, py, tax, tay, inner, outer, 
         vstar = jnp.maximum(jnp.maximum(jnp.minimum(v0, v1), -jnp.maximum(v0, v1)), normal)
         return jnp.minimum(vmin, jnp.where(m & u_overlap, vstar, jnp.inf))
 
-    vmin = _fold(segment_step, jnp.full(px.shape, jnp.inf, px.dtype), segments, axis, _VARIANT_UNROLL[axis],
-                 _VARIANT_UNROLL[axis])
+    vmin = _fold(segment_step, jnp.full(px.shape, jnp.inf, px.dtype), segments, axis, *_VARIANT_UNROLL[axis])
     return tuple(tomato_hit[k] | (outer[k] + m_stem >= vmin) for k in range(n_open))
 
 
@@ -384,7 +384,7 @@ def _penetration(tomatoes, segments, axis, px, py, tax, tay, inner, outer, half_
         u, v = _to_frame(cx, cy, px, py, tax, tay)
         return jnp.maximum(pen, jnp.where(m, r - sdf(u, jnp.abs(v), inner, outer), -jnp.inf))
 
-    tomato_pen = _fold(tomato_step, neg, tomatoes, axis, _VARIANT_UNROLL[axis], _VARIANT_UNROLL[axis])
+    tomato_pen = _fold(tomato_step, neg, tomatoes, axis, *_VARIANT_UNROLL[axis])
     zero = jnp.zeros((), dt)
 
     def segment_step(pen, x):
@@ -396,7 +396,7 @@ def _penetration(tomatoes, segments, axis, px, py, tax, tay, inner, outer, half_
             sdf(0.5 * (u0 + u1), jnp.abs(0.5 * (v0 + v1)), zero, outer))
         return jnp.maximum(pen, jnp.where(m, depth, -jnp.inf))
 
-    seg_pen = _fold(segment_step, neg, segments, axis, _VARIANT_UNROLL[axis], _VARIANT_UNROLL[axis])
+    seg_pen = _fold(segment_step, neg, segments, axis, *_VARIANT_UNROLL[axis])
     return jnp.maximum(tomato_pen, seg_pen)
 
 

@@ -51,13 +51,26 @@ from vinejax.geometry.candidates import (
     stem_tangent,
 )
 from vinejax.geometry.com import center_of_mass
-from vinejax.geometry.gripper import GripperParams
+from vinejax.geometry.gripper import GripperParams, effective_tomato_radius
 
 #: Candidates scored for clearance per truss in each pass of :func:`plan_winners`, nearest the
 #: centre of mass first: every truss in the first pass, the unresolved ones in the next. The
 #: passes decide clear or not only (no graded penetration: 2-3x cheaper), so a truss with no
 #: clear candidate at all goes on to the full scorer for its least-obstructed fallback.
-SCHEDULE = (4, 32)
+SCHEDULE = (4, 12, 32)
+#: Obstacles a culled pass keeps per truss, those within reach of its candidates
+#: (:func:`near_obstacles`): at most NEAR_TOMATOES tomatoes and :func:`near_segments` stem segments.
+#: A truss with more is scored again against all of its obstacles (the same winner either way).
+NEAR_TOMATOES = 8
+
+
+def near_segments(n: int) -> int:
+    """Stem segments a culled pass over ``n`` candidates per truss keeps: ``16 + 2 n`` rounded
+    up to a multiple of 8 (on the rendered synthetic trusses, whose pedicels meet the peduncle
+    near the centre of mass, more than that are in reach of under 1 % of the trusses)."""
+    return -(-(16 + 2 * n) // 8) * 8
+
+
 #: Larger batches are planned in equal chunks of at most CHUNK trusses (a multiple of
 #: CHUNK_QUANTUM): the working set of a chunk stays in cache (1.5x the throughput of one
 #: 100 000-truss call on the 2-core benchmark machine) and large batches share few shapes.
@@ -77,6 +90,9 @@ class GraspWinners(WinnerFields):
             offset, needed: as in :class:`~vinejax.geometry.candidates.GraspBatch`, ``(B, ...)``.
         resolved: ``(B,)`` bool, settled by nearest-first scoring (False: these trusses need
             more candidates or the full scorer; :func:`plan_winners` has already done that).
+        ruled_out: ``(B,)`` int32, how many of the nearest candidates are known to be blocked
+            where not resolved (a later pass may start there); -1 when none is known (a
+            candidate failing (a)/(b) by rounding: the full scorer decides).
     """
 
     winner_clear: jax.Array
@@ -85,13 +101,14 @@ class GraspWinners(WinnerFields):
     offset: jax.Array
     needed: jax.Array
     resolved: jax.Array
+    ruled_out: jax.Array
 
 
 jax.tree_util.register_dataclass(
     GraspWinners, data_fields=list(GraspWinners.__dataclass_fields__), meta_fields=[])
 
 #: The fields a :class:`GraspWinners` shares with :class:`GraspBatch`.
-WINNER_FIELDS = tuple(f for f in GraspWinners.__dataclass_fields__ if f != "resolved")
+WINNER_FIELDS = tuple(f for f in GraspWinners.__dataclass_fields__ if f not in ("resolved", "ruled_out"))
 
 
 def nearest_first(key: jax.Array, n: int) -> jax.Array:
@@ -102,8 +119,82 @@ def nearest_first(key: jax.Array, n: int) -> jax.Array:
     return jax.lax.top_k(-key, n)[1].astype(jnp.int32)
 
 
+def _first_k(relevant: jax.Array, k: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The first ``k`` True slots of ``relevant (B, M)`` per row: indices ``(B, k)`` int32, which
+    of them are real ``(B, k)`` bool, and ``(B,)`` bool whether more than ``k`` were True."""
+    m = relevant.shape[1]
+    key = jnp.where(relevant, jnp.asarray(m, jnp.float32) - jnp.arange(m, dtype=jnp.float32), 0.0)
+    top, idx = jax.lax.top_k(key, k)       # the highest keys: the lowest relevant slots
+    return idx.astype(jnp.int32), top > 0, jnp.sum(relevant, axis=1) > k
+
+
+def _rows_take(a: jax.Array, idx: jax.Array) -> jax.Array:
+    """``a[b, idx[b, j]]`` for ``a (B, M, ...)``, ``idx (B, k)``: one gather of rows of the
+    flattened array (fast on XLA's CPU backend)."""
+    b, m = a.shape[0], a.shape[1]
+    return a.reshape((b * m,) + a.shape[2:])[jnp.arange(b, dtype=jnp.int32)[:, None] * m + idx]
+
+
+def near_obstacles(batch: TrussBatch, gripper: GripperParams, xy: jax.Array, max_tomatoes: int,
+                   max_segments: int) -> tuple[TrussBatch, jax.Array]:
+    """The batch with only the obstacles that can touch a gripper at the points ``xy (B, X, 2)``
+    px, at most ``max_tomatoes`` tomatoes and ``max_segments`` stem segments per truss (the first
+    ones in slot order; static sizes, no culling where they hold the padded count).
+
+    Every finger box of every variant lies within ``hypot(w / 2, opening / 2 + thickness)`` of its
+    grasp point (the widest opening; rotating the box does not move it further), and the swept
+    region grown by the stem margin within ``hypot(w / 2 + m, opening / 2 + thickness + m)``; a
+    tomato whose effective disc, or a stem segment that, stays farther than that (plus a pixel
+    for float32 rounding) from every point blocks no variant there and contributes no
+    penetration (its depth is negative, and penetrations are clipped at 0). So
+    :func:`~vinejax.geometry.candidates.clearance` on the returned batch gives the same result at
+    those points as on the whole batch, for every truss whose ``overflow`` ``(B,)`` is False
+    (more obstacles in reach than kept: the result there is not to be trusted).
+    """
+    g = gripper
+    ppm = batch.px_per_mm[:, None]                                    # (B, 1)
+    half_w = 0.5 * g.finger_width_mm
+    outer = 0.5 * g.opening_mm + g.finger_thickness_mm
+    slack = 1.0                                                       # px
+    box = jnp.hypot(half_w, outer) * ppm + slack
+    swept = jnp.hypot(half_w + g.stem_margin_mm, outer + g.stem_margin_mm) * ppm + slack
+    reach = (effective_tomato_radius(batch.radii, g.finger_depth_mm * ppm, jnp)
+             + g.tomato_margin_mm * ppm + box)                        # (B, N)
+    px, py = xy[..., 0], xy[..., 1]                                   # (B, X)
+    n_tom, n_seg = batch.radii.shape[1], batch.segment_mask.shape[1]
+    overflow = jnp.zeros(px.shape[0], bool)
+    out: dict[str, jax.Array] = {}
+    if max_tomatoes < n_tom:
+        cx, cy = batch.centers[..., 0], batch.centers[..., 1]
+        near = jnp.zeros(cx.shape, bool)
+        for i in range(px.shape[1]):
+            dx, dy = cx - px[:, i:i + 1], cy - py[:, i:i + 1]
+            near = near | (dx * dx + dy * dy < reach * reach)
+        idx, keep, over = _first_k(near & batch.tomato_mask, max_tomatoes)
+        out.update(centers=_rows_take(batch.centers, idx), radii=_rows_take(batch.radii, idx),
+                   tomato_mask=keep)
+        overflow = overflow | over
+    if max_segments < n_seg:
+        seg = batch.segments
+        x0, y0, x1, y1 = seg[:, :, 0, 0], seg[:, :, 0, 1], seg[:, :, 1, 0], seg[:, :, 1, 1]
+        dx, dy = x1 - x0, y1 - y0
+        inv = 1.0 / jnp.where(dx * dx + dy * dy > 0, dx * dx + dy * dy, 1.0)
+        near = jnp.zeros(x0.shape, bool)
+        for i in range(px.shape[1]):
+            ex, ey = px[:, i:i + 1] - x0, py[:, i:i + 1] - y0
+            t = jnp.clip((ex * dx + ey * dy) * inv, 0.0, 1.0)
+            qx, qy = ex - t * dx, ey - t * dy
+            near = near | (qx * qx + qy * qy < swept * swept)
+        idx, keep, over = _first_k(near & batch.segment_mask, max_segments)
+        out.update(segments=_rows_take(seg, idx), segment_mask=keep)
+        overflow = overflow | over
+    # Computed once: XLA would otherwise copy the gathers into every obstacle step.
+    out = dict(zip(out, materialize(*out.values()))) if out else out
+    return (dataclasses.replace(batch, **out) if out else batch), overflow
+
+
 def score_winners(batch: TrussBatch, gripper: GripperParams, n_nearest: int = SCHEDULE[0],
-                  with_penetration: bool = False) -> GraspWinners:
+                  with_penetration: bool = False, skip: int = 0, cull: bool = True) -> GraspWinners:
     """Winners by nearest-first clearance (pure; jit it or use :data:`score_winners_jit`).
     Unresolved trusses (``resolved`` False) carry no winner yet: :func:`plan_winners` scores
     them again, with more candidates or in full.
@@ -111,10 +202,18 @@ def score_winners(batch: TrussBatch, gripper: GripperParams, n_nearest: int = SC
     Args:
         batch: B trusses, px.
         gripper: the gripper (mm, deg; a pytree: new values do not recompile).
-        n_nearest: static, usable candidates scored for clearance per truss.
+        n_nearest: static, usable candidates scored for clearance per truss: those of ranks
+            ``skip .. skip + n_nearest - 1`` in order of distance to the centre of mass.
         with_penetration: static; also grade blocked candidates (a pass per gripper variant), so
             that a truss with no clear candidate and at most ``n_nearest`` candidates gets its
-            least-obstructed fallback here rather than from the full scorer.
+            least-obstructed fallback here rather than from the full scorer (``skip`` 0 only).
+        skip: static; the nearest ``skip`` candidates are taken as known to be blocked (a
+            previous pass ruled them out: ``ruled_out`` >= ``skip``); only then are the
+            results for ``skip > 0`` right.
+        cull: static; score clearance against the obstacles near the scored candidates only
+            (:func:`near_obstacles`, :data:`NEAR_TOMATOES` / :func:`near_segments`): the same
+            result, except that a truss with more obstacles in reach stays unresolved with
+            ``ruled_out = skip`` (score it again with ``cull`` False).
     """
     s, valid, has_pair, needed = candidate_positions(batch, gripper)
     g = gripper
@@ -125,28 +224,37 @@ def score_winners(batch: TrussBatch, gripper: GripperParams, n_nearest: int = SC
     # Order the candidates in the space windows (valid) by distance; (a) and (b) hold there by
     # construction and are checked on the chosen ones only: the first clear *usable* one in this
     # order is the winner as long as every valid candidate before it was scored.
-    n = min(n_nearest, s.shape[1])
-    order, = materialize(nearest_first(jnp.where(valid & has_tomatoes[:, None], dist, jnp.inf), n))  # (B, n)
+    n = max(min(n_nearest, s.shape[1] - skip), 0)
+    if n == 0:
+        raise InputError(f"no candidates to score past the nearest {skip} of {s.shape[1]}")
+    # (sliced after a barrier: XLA turns a sliced top_k into a full sort, 15x slower)
+    order = jax.lax.optimization_barrier(
+        nearest_first(jnp.where(valid & has_tomatoes[:, None], dist, jnp.inf), skip + n))[:, skip:]   # (B, n)
     take = lambda a: jnp.take_along_axis(a, order, axis=1)                   # noqa: E731
     s_n, dist_n = take(s), take(dist)
     caged, spaced = caging_and_space(batch, g, s_n)
     real = take(valid) & caged & spaced & has_tomatoes[:, None]
     xy = jnp.take_along_axis(p, order[..., None], axis=1)                     # (B, n, 2)
-    c = clearance(batch, g, xy, *stem_tangent(batch, g, s_n), with_penetration=with_penetration)
+    near, overflow = (near_obstacles(batch, g, xy, NEAR_TOMATOES, near_segments(n)) if cull
+                      else (batch, jnp.zeros(s.shape[0], bool)))
+    c = clearance(near, g, xy, *stem_tangent(batch, g, s_n), with_penetration=with_penetration)
     clear = c["clear"] & real
     pen = c["penetration"]
     found_clear = jnp.any(clear, axis=1)
+    n_usable = jnp.sum(valid & has_tomatoes[:, None], axis=1)
     # Every candidate was scored (or none can win); a window candidate failing (a)/(b) by float
     # rounding at a window end also sends the truss to the full scorer, which decides exactly.
-    complete = (jnp.sum(valid, axis=1) <= n) | ~has_tomatoes
+    complete = jnp.sum(valid, axis=1) <= skip + n
     odd = jnp.any(take(valid) & has_tomatoes[:, None] & ~(caged & spaced), axis=1)
     # Fallback (no clear candidate at all): the least-obstructed within the cap, nearest among
     # equals; exact only when complete. The order is by distance, so argmax takes the nearest.
+    graded = with_penetration and skip == 0
     obstructed, tie = least_obstructed(real, clear, pen, cap)
     j = jnp.where(found_clear, jnp.argmax(clear, axis=1), jnp.argmax(tie, axis=1))[:, None]
-    found = found_clear | (complete & jnp.any(obstructed, axis=1))
-    fallback_known = with_penetration | (cap <= 0) | ~jnp.any(real, axis=1)
-    resolved = (found_clear | (complete & fallback_known)) & ~odd
+    found = found_clear | (complete & jnp.any(obstructed, axis=1) & graded)
+    fallback_known = graded | (cap <= 0) | (n_usable == 0)
+    resolved = (found_clear | (complete & fallback_known)) & ~odd & ~overflow
+    ruled_out = jnp.where(odd, -1, jnp.where(overflow, skip, skip + n)).astype(jnp.int32)
     pick = lambda a: jnp.where(found, jnp.take_along_axis(a, j, axis=1)[:, 0], 0.0)  # noqa: E731
     # no_space: no candidate in any window (a window holds one as soon as it is >= 0 long).
     reason = reason_code(batch, has_tomatoes, has_pair, jnp.any(valid, axis=1), found)
@@ -157,11 +265,11 @@ def score_winners(batch: TrussBatch, gripper: GripperParams, n_nearest: int = SC
         angle=pick(c["angle"]), s=pick(s_n), index=jnp.where(found, index, 0).astype(jnp.int32),
         com=com, distance=jnp.where(found, jnp.take_along_axis(dist_n, j, axis=1)[:, 0], jnp.inf),
         winner_clear=found_clear, penetration=pick(pen), opening=pick(c["opening"]),
-        offset=pick(c["offset"]), needed=needed, resolved=resolved)
+        offset=pick(c["offset"]), needed=needed, resolved=resolved, ruled_out=ruled_out)
 
 
 #: Compiled :func:`score_winners` (``n_nearest`` static).
-score_winners_jit = jax.jit(score_winners, static_argnames=("n_nearest", "with_penetration"))
+score_winners_jit = jax.jit(score_winners, static_argnames=("n_nearest", "with_penetration", "skip", "cull"))
 
 
 def _take_rows(batch: TrussBatch, rows: np.ndarray, n_candidates: int | None = None) -> TrussBatch:
@@ -172,9 +280,23 @@ def _take_rows(batch: TrussBatch, rows: np.ndarray, n_candidates: int | None = N
 
 
 def _padded_chunks(n: int, sizes: tuple[int, ...]) -> list[tuple[int, int, int]]:
-    """``(start, stop, padded size)`` of the chunks of ``n`` rows: at most CHUNK each, padded up
-    to a size in ``sizes``."""
-    return [(i, min(i + CHUNK, n), bucket(min(i + CHUNK, n) - i, sizes)) for i in range(0, n, CHUNK)]
+    """``(start, stop, padded size)`` of the chunks of ``n`` rows, each a size in ``sizes`` (at
+    most CHUNK): the largest size that fits while padding the rest up to the next size would
+    waste more than a quarter of it (and more than 8 rows), then the rest padded (3000 rows:
+    2048 + 1024, not one 4096)."""
+    out, lo = [], 0
+    while lo < n:
+        rest = n - lo
+        up = bucket(rest, sizes)
+        fits = [s for s in sizes if s <= min(rest, CHUNK)]
+        if up <= CHUNK and up - rest <= max(0.25 * rest, 8) or not fits:
+            size = min(up, CHUNK)
+            out.append((lo, min(lo + size, n), size))
+            lo += size
+        else:
+            out.append((lo, lo + fits[-1], fits[-1]))
+            lo += fits[-1]
+    return out
 
 
 #: Chunk sizes are rounded up to a multiple of this (few compiled shapes, little padding).
@@ -233,8 +355,10 @@ def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
     Args:
         batch: B trusses (px), from :func:`~vinejax.geometry.batch.pack_features`.
         gripper: mm; default :meth:`GripperParams.default`.
-        schedule: candidates scored per truss in each nearest-first pass (any schedule gives
-            the same winners; it trades the passes' cost against the full scorer's).
+        schedule: how many of the nearest candidates are scored per truss after each pass,
+            increasing: the first pass scores ``schedule[0]`` on every truss, each later one the
+            next ``schedule[i] - schedule[i - 1]`` on the trusses still unresolved (any schedule
+            gives the same winners; it trades the passes' cost against the full scorer's).
         rescore_full_size: run the later passes and the full scorer with the batch's own
             candidate count, not the fewest that do: for a control loop, where a one-truss
             batch then runs in the shapes :func:`warm_winners` compiles, and nothing compiles
@@ -245,9 +369,12 @@ def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
     Returns:
         :class:`GraspWinners` of NumPy arrays; ``resolved`` tells which trusses a nearest-first
         pass settled (the others' winners come from the full scorer).
+
+    Raises:
+        InputError: a schedule that is empty, not positive or not increasing.
     """
-    if not schedule or any(int(n) < 1 for n in schedule):
-        raise InputError(f"schedule must be one or more positive candidate counts, got {schedule}")
+    if not schedule or any(int(n) < 1 for n in schedule) or any(b <= a for a, b in zip(schedule, schedule[1:])):
+        raise InputError(f"schedule must be increasing positive candidate counts, got {schedule}")
     gv = gripper if gripper is not None else GripperParams.default()
     mesh = devs.batch_mesh(devices)
     host = _score_chunked(batch, gv, int(schedule[0]), mesh)
@@ -257,40 +384,60 @@ def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
         host = _score_chunked(batch, gv, int(schedule[0]), mesh)
     merged = {f: np.array(getattr(host, f)) for f in WINNER_FIELDS}
     resolved = np.array(host.resolved)
+    ruled_out = np.array(host.ruled_out)
 
     def slots(rows: np.ndarray) -> int:   # candidate slots the neediest of these trusses needs
         if rescore_full_size:
             return batch.n_candidates
         return min(bucket(max(int(merged["needed"][rows].max()), 1), CANDIDATE_BUCKETS), batch.n_candidates)
 
-    *passes, full = _later_scorers(gv, schedule)
-    for score in passes + [full]:   # on what is left, until the full scorer settles the rest
-        rows = np.flatnonzero(~resolved)
-        if rows.size == 0:
-            break
-        for part, res in _on_rows(batch, rows, slots(rows), score, mesh):
-            settled = res.resolved[:part.size] if score is not full else np.ones(part.size, bool)
+    def settle(rows: np.ndarray, window: tuple[int, int, bool] | None = None) -> None:
+        """Score trusses ``rows`` by the pass ``(skip, n, cull)``, or in full (None)."""
+        c = slots(rows) if rows.size else 0
+        if rows.size == 0 or (window is not None and window[0] >= c):
+            return        # nothing left (or no candidate slots past `skip`: in full, below)
+        score = _scorer(gv, window, c)
+        for part, res in _on_rows(batch, rows, c, score, mesh):
+            settled = np.ones(part.size, bool) if window is None else res.resolved[:part.size]
             for f in WINNER_FIELDS:
                 merged[f][part[settled]] = getattr(res, f)[:part.size][settled]
-            if score is not full:
+            if window is not None:
                 resolved[part[settled]] = True
-    return GraspWinners(**merged, resolved=resolved)
+                ruled_out[part] = res.ruled_out[:part.size]
+
+    for i, (skip, n) in enumerate(_windows(schedule)):   # on the trusses whose nearest `skip` are blocked
+        if i > 0:
+            settle(np.flatnonzero(~resolved & (ruled_out == skip)), (skip, n, True))
+        # too many obstacles in reach to cull: the same candidates against all of them
+        settle(np.flatnonzero(~resolved & (ruled_out == skip)), (skip, n, False))
+    settle(np.flatnonzero(~resolved))   # the rest, and every fallback, in full
+    return GraspWinners(**merged, resolved=resolved, ruled_out=ruled_out)
 
 
-def _later_scorers(gv: GripperParams, schedule: tuple[int, ...]) -> list:
-    """What :func:`plan_winners` runs, in order, on the trusses the first pass leaves: the later
-    nearest-first passes, then the full scorer (one sub-batch in, its result out)."""
-    passes = [lambda sub, n=int(n): score_winners_jit(sub, gv, n_nearest=n, with_penetration=False)
-              for n in schedule[1:]]
-    return passes + [lambda sub: plan_batch_jit(sub, gv)]
+def _windows(schedule: tuple[int, ...]) -> list[tuple[int, int]]:
+    """``(skip, n)`` of each pass of a schedule: the candidates of ranks ``skip .. skip + n - 1``."""
+    bounds = [0, *(int(n) for n in schedule)]
+    return [(a, b - a) for a, b in zip(bounds, bounds[1:])]
+
+
+def _scorer(gv: GripperParams, window: tuple[int, int, bool] | None, n_candidates: int):
+    """One sub-batch in, its result out: the nearest-first pass ``window = (skip, n, cull)``
+    (``n`` cut to the ``n_candidates`` slots), or the full scorer (None)."""
+    if window is None:
+        return lambda sub: plan_batch_jit(sub, gv)
+    skip, n, cull = window
+    return lambda sub: score_winners_jit(sub, gv, n_nearest=min(n, n_candidates - skip), skip=skip, cull=cull)
 
 
 def warm_winners(batch: TrussBatch, gripper: GripperParams | None = None,
                  schedule: tuple[int, ...] = SCHEDULE) -> None:
     """Compile every shape :func:`plan_winners` ``(batch, rescore_full_size=True)`` can run for
-    a batch of this size and padding (each pass, the full scorer), so that a control loop
-    compiles nothing later."""
+    a batch of this size and padding (each pass, culled and not, and the full scorer), so that a
+    control loop compiles nothing later."""
     gv = gripper if gripper is not None else GripperParams.default()
     score_winners_jit(batch, gv, n_nearest=int(schedule[0])).found.block_until_ready()
-    for score in _later_scorers(gv, schedule):
-        _on_rows(batch, np.arange(batch.size), batch.n_candidates, score)
+    c = batch.n_candidates
+    windows = [(skip, n, cull) for i, (skip, n) in enumerate(_windows(schedule)) if skip < c
+               for cull in ((True, False) if i else (False,))]
+    for window in [*windows, None]:
+        _on_rows(batch, np.arange(batch.size), c, _scorer(gv, window, c))
