@@ -132,14 +132,20 @@ def branch_to_segments(branch: np.ndarray, px_per_mm: float) -> np.ndarray:
     p = np.asarray(branch, np.float64).reshape(-1, 2)
     if len(p) == 0:
         return np.zeros((0, 2, 2))
-    length = polyline.length(p)
+    # One pass over the vertices (a control loop packs ~20 branches per frame): the same
+    # points as polyline.resample(p, n + 1), without measuring the branch twice.
+    steps = np.hypot(*(p[1:] - p[:-1]).T)
+    length = float(steps.sum())
     if length <= 0:
         return np.stack([p[0], p[0]])[None]
     n = int(np.clip(math.ceil(length / (BRANCH_SEGMENT_MM * px_per_mm)), 1, MAX_SEGMENTS_PER_BRANCH))
     if len(p) - 1 <= n:
         q = p
     else:
-        q = polyline.resample(p, n + 1)
+        keep = np.concatenate([[True], steps > 0])          # np.interp needs increasing abscissae
+        cum = np.concatenate([[0.0], np.cumsum(steps)])[keep]
+        s = np.linspace(0.0, length, n + 1)
+        q = np.stack([np.interp(s, cum, p[keep, 0]), np.interp(s, cum, p[keep, 1])], axis=-1)
     return np.stack([q[:-1], q[1:]], axis=1)
 
 
@@ -259,11 +265,11 @@ def pack_features(features: Sequence[TrussFeatures] | TrussFeatures, *, k: int =
         segs[i, :m], smask[i, :m] = p.segments, True
         ppm[i] = p.px_per_mm
     # device_put, not jnp.asarray: that compiles a copy (and a cast) for every new batch shape
-    f = lambda a: jax.device_put(a.astype(dtype, copy=False))  # noqa: E731
-    put = jax.device_put
-    return TrussBatch(f(centers), f(radii), put(tmask), f(ped), f(step), put(pvalid),
-                      f(js), put(jmask), f(segs), put(smask), f(ppm),
-                      int(n_candidates), float(candidate_spacing_mm))
+    # (one device_put for all fields: a control loop packs one truss per frame)
+    f = lambda a: a.astype(dtype, copy=False)  # noqa: E731
+    fields = jax.device_put((f(centers), f(radii), tmask, f(ped), f(step), pvalid,
+                             f(js), jmask, f(segs), smask, f(ppm)))
+    return TrussBatch(*fields, int(n_candidates), float(candidate_spacing_mm))
 
 
 def pack_json(records: Sequence[dict[str, Any]], **kwargs: Any) -> TrussBatch:
