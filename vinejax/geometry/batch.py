@@ -267,9 +267,10 @@ def pack_features(features: Sequence[TrussFeatures] | TrussFeatures, *, k: int =
     # device_put, not jnp.asarray: that compiles a copy (and a cast) for every new batch shape
     # (one device_put for all fields: a control loop packs one truss per frame)
     f = lambda a: a.astype(dtype, copy=False)  # noqa: E731
-    fields = jax.device_put((f(centers), f(radii), tmask, f(ped), f(step), pvalid,
-                             f(js), jmask, f(segs), smask, f(ppm)))
-    return TrussBatch(*fields, int(n_candidates), float(candidate_spacing_mm))
+    (centers, radii, tmask, ped, step, pvalid, js, jmask, segs, smask, ppm) = jax.device_put(
+        (f(centers), f(radii), tmask, f(ped), f(step), pvalid, f(js), jmask, f(segs), smask, f(ppm)))
+    return TrussBatch(centers, radii, tmask, ped, step, pvalid, js, jmask, segs, smask, ppm,
+                      int(n_candidates), float(candidate_spacing_mm))
 
 
 def pack_json(records: Sequence[dict[str, Any]], **kwargs: Any) -> TrussBatch:
