@@ -9,6 +9,7 @@ are not reinstalled), and runs ``vinejax ik`` and ``vinejax demo`` from a tempor
 from __future__ import annotations
 
 import os
+import site
 import subprocess
 import sys
 import zipfile
@@ -42,6 +43,12 @@ def installed(tmp_path_factory) -> tuple[Path, Path]:
     if venv.returncode != 0:
         pytest.skip(f"no venv module here: {venv.stderr.strip()[-200:]}")
     bin_dir = tmp / "venv" / "bin"
+    # The test's own environment may itself be a venv (./setup.sh's .venv) whose packages the
+    # system's site-packages lack: list its site folders after the new venv's own, so the
+    # wheel's vinejax comes first and the dependencies are found without a download.
+    new_site = _run([str(bin_dir / "python"), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                    cwd=tmp).stdout.strip()
+    Path(new_site, "_test_outer_site.pth").write_text("\n".join(site.getsitepackages()) + "\n")
     inst = _run([str(bin_dir / "python"), "-m", "pip", "install", "-q", "--no-deps", "--no-index", str(wheel)],
                 cwd=tmp)
     assert inst.returncode == 0, inst.stderr[-3000:]

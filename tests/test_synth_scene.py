@@ -23,13 +23,25 @@ def _sha(b: bytes) -> str:
     return hashlib.sha256(b).hexdigest()[:16]
 
 
+def _rounded(x):
+    """Floats to 0.01 px: library versions move the last digits of the label geometry."""
+    if isinstance(x, float):
+        return round(x, 2) + 0.0
+    if isinstance(x, dict):
+        return {k: _rounded(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_rounded(v) for v in x]
+    return x
+
+
 # Digests of the lab scene (belt, even light, lab palette) before backgrounds and lights existed:
-# the same seeds must keep giving the same images and labels (figures and tests rely on them).
+# the same seeds must keep giving the same images and labels (figures and tests rely on them);
+# labels compared at 0.01 px (seeds 3 and 4 moved in the last digits with a fresh install's libraries).
 LAB_DIGESTS = [
-    (0, {}, "d3df99a3c506c18c", "a8e629e9f742e6f4"),
-    (5, {}, "79b1015297c58b73", "7c09b86db81c15da"),
-    (3, {"width": 320, "height": 240}, "c141c184d98a9eb2", "fb4c390e72e612d2"),
-    (4, {"px_per_mm": 3.0, "n_tomatoes": 6}, "c16b720f22cbb442", "cb31124ca3bd8add"),
+    (0, {}, "d3df99a3c506c18c", "a2a24515d7c9f4bf"),
+    (5, {}, "79b1015297c58b73", "f9411725b02fedfe"),
+    (3, {"width": 320, "height": 240}, "c141c184d98a9eb2", "54677c3ee5799c99"),
+    (4, {"px_per_mm": 3.0, "n_tomatoes": 6}, "c16b720f22cbb442", "d5d8d76c64f37d15"),
 ]
 
 
@@ -37,7 +49,7 @@ LAB_DIGESTS = [
 def test_default_scene_unchanged(seed, kw, img_digest, label_digest):
     for t in (generate_truss(seed, **kw), generate_truss(seed, background="belt", light="even", **kw)):
         assert _sha(t.image.tobytes()) == img_digest
-        assert _sha(json.dumps(t.labelme("x.png"), sort_keys=True).encode()) == label_digest
+        assert _sha(json.dumps(_rounded(t.labelme("x.png")), sort_keys=True).encode()) == label_digest
     assert _sha(generate_belt(4).tobytes()) == "b377f559f3dc1d0d"
 
 
