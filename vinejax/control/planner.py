@@ -349,7 +349,7 @@ class Planner:
 
 @dataclass(frozen=True)
 class StageTargets:
-    """IK of the :data:`STAGES`' tool points: ``q`` (5, n) rad, ``pos_err_m`` (5,) m,
+    """IK of the :data:`STAGES`' tool points: ``q`` (5, 5) rad (stage × joint), ``pos_err_m`` (5,) m,
     ``rot_err_rad`` (5,) rad, ``ok`` (5,) bool (within the IK tolerances, finite joints), the
     wrist ``roll`` (rad) and the ``positions`` (5, 3) m solved for."""
 

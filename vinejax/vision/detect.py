@@ -510,7 +510,7 @@ def _one_peduncle_along(path: np.ndarray, paths: list[np.ndarray], tol_px: float
         q = np.asarray(q, float)
         if len(q) < 2:
             return False
-        seg = np.linalg.norm(np.diff(q, axis=0), axis=1)                        # (M-1,)
+        seg = np.diff(polyline.cumulative_length(q))                            # (M-1,)
         near = polyline.distance(path, 0.5 * (q[1:] + q[:-1])) <= tol_px        # (M-1,)
         if seg[near].sum() < 0.5 * seg.sum():
             return False

@@ -258,10 +258,7 @@ def choose_circles(candidates: np.ndarray, tomato: np.ndarray, edge_dist: np.nda
     if len(candidates) == 0:
         return np.zeros(0, int)
     on_tomato = disk_fraction(tomato, candidates, valid=valid)
-    if fruit is None:
-        fruit, on_mask = tomato, on_tomato
-    else:
-        on_mask = disk_fraction(fruit, candidates, valid=valid)
+    on_mask = on_tomato if fruit is None else disk_fraction(fruit, candidates, valid=valid)
     support = rim_support(edge_dist, grad, candidates, 1.0 * px_per_mm, valid)
     seen = np.ones(len(candidates)) if valid is None else \
         seen_fraction(valid if inside is None else inside, candidates)
@@ -272,7 +269,7 @@ def choose_circles(candidates: np.ndarray, tomato: np.ndarray, edge_dist: np.nda
              and seen[i] >= p.min_seen]
     # Tomato (and fruit) pixels no accepted circle explains yet: accepted disks are cleared.
     free_tomato = tomato.copy()
-    free_fruit = None if fruit is tomato else fruit.copy()
+    free_fruit = None if fruit is None else fruit.copy()
     chosen: list[int] = []
     for i in order:
         x, y, r = candidates[i]
