@@ -41,6 +41,35 @@ for devs in (1, 4):
         out[f"{name}{devs}_rot_err"] = res.rot_err_rad
         out[f"{name}{devs}_tip"] = np.asarray(chain.fk(res.q, devices=1))
 
+# Calibration of many set-ups: three of 15 poses and one with too few poses (its CalibrationError
+# comes back in its place). Every set-up of one padded size: one compile of the sharded solve.
+from vinejax.calibration.fk import marker_link_fk  # noqa: E402
+from vinejax.calibration.solve import calibrate, calibrate_many  # noqa: E402
+from vinejax.calibration.synthetic import synthetic_dataset  # noqa: E402
+
+fk = marker_link_fk()[0]
+setups = [synthetic_dataset(300 + k, fk, n_poses=15)[0] for k in range(3)]
+setups.append(synthetic_dataset(399, fk, n_poses=5)[0])
+
+
+def calib_rows(results):
+    T = np.full((len(results), 4, 4), np.nan)
+    for i, r in enumerate(results):
+        if not isinstance(r, Exception):
+            T[i] = r.T_base_cam
+    return T, np.array([isinstance(r, Exception) for r in results])
+
+
+def calibrate_or_error(s):
+    try:
+        return calibrate(s, fk)
+    except Exception as e:  # noqa: BLE001  (the error is the result compared)
+        return e
+
+
+out["calib_loop_T"], out["calib_loop_failed"] = calib_rows([calibrate_or_error(s) for s in setups])
+out["calib4_T"], out["calib4_failed"] = calib_rows(calibrate_many(setups, fk, devices=4))
+
 # Compile count against the batch size: a first sweep warms the bucketed shapes; a second sweep
 # over other sizes in the same buckets must compile nothing again. Counted as XLA backend
 # compiles (every new executable: the kernels and the per-device programs of vinejax.devices).

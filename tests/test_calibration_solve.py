@@ -14,7 +14,7 @@ from vinejax.calibration.marker import marker_pose_pnp
 from vinejax.calibration.samples import CalibrationSamples
 from vinejax.calibration.solve import SolveOptions, calibrate, predicted_covariance
 from vinejax.calibration.synthetic import TICK_RAD, make_samples, random_truth, synthetic_dataset
-from vinejax.errors import CalibrationError
+from vinejax.errors import CalibrationError, InputError
 
 N_TRIALS = 20
 
@@ -233,3 +233,34 @@ def test_fewer_samples_or_rejections_do_not_recompile(fk, trials):
     with assert_no_recompile("fewer samples"):
         calibrate(sub, fk)
         calibrate(sub, fk, SolveOptions(estimate_joint_offsets=True))
+
+
+def test_batched_solve_is_the_one_set_up_solve(fk, trials):
+    """The vmapped LM of several set-ups (what calibrate_many runs on several devices) gives each
+    set-up's own solve: every row stops by its own rule."""
+    import jax
+
+    from vinejax.calibration import model
+    from vinejax.calibration.solve import SolveOptions, _calibrate, _stacked
+
+    opts = SolveOptions()
+    with jax.enable_x64(True):
+        requests = [next(_calibrate(s, fk, opts, None, None)) for s, *_ in trials[:3]]
+        solved = model.levenberg_marquardt_many(*_stacked(requests), fk, opts.loss, opts.iterations)
+        for i, (state, prob) in enumerate(requests):
+            one = model.levenberg_marquardt(state, prob, fk, opts.loss, opts.iterations)
+            for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(solved)):
+                assert np.allclose(np.asarray(a), np.asarray(b)[i], rtol=0, atol=1e-9)
+
+
+def test_calibrate_many_returns_each_set_ups_result_or_error(fk, trials):
+    from vinejax.calibration.solve import calibrate_many
+
+    few = CalibrationSamples(trials[0][0].intrinsics, trials[0][0].marker, trials[0][0].joints[:4],
+                             trials[0][0].corners[:4])
+    got = calibrate_many([trials[1][0], few, trials[2][0]], fk)
+    assert isinstance(got[1], CalibrationError) and "distinct samples" in str(got[1])
+    for r, (s, *_) in zip((got[0], got[2]), (trials[1], trials[2])):
+        assert np.allclose(r.T_base_cam, calibrate(s, fk).T_base_cam, rtol=0, atol=1e-12)
+    with pytest.raises(InputError):
+        calibrate_many([trials[1][0]], fk, initials=[None, None])

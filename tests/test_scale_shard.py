@@ -1,5 +1,6 @@
 """Sharding the batch axis over local JAX devices (vinejax.devices): plan_winners, plan_batch,
-Chain.fk and solve_ik / solve_ik_pose give the one-device results on 4 forced CPU devices, and
+Chain.fk, solve_ik / solve_ik_pose and calibrate_many give the one-device results on 4 forced
+CPU devices, and
 their kernels do not compile again for new batch sizes. The 4-device run happens in a subprocess
 (tests/_sharded_run.py): the XLA flag that forces host devices must be set before jax is imported."""
 
@@ -27,7 +28,7 @@ def sharded(tmp_path_factory):
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
            "JAX_PLATFORMS": "cpu"}
     proc = subprocess.run([sys.executable, str(ROOT / "tests" / "_sharded_run.py"), str(out)],
-                          env=env, cwd=ROOT, capture_output=True, text=True, timeout=500)
+                          env=env, cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return dict(np.load(out))
 
@@ -67,6 +68,15 @@ def test_sharded_fk_and_ik_equal_to_1e9_m(sharded):
     assert sharded["pose1_success"].mean() > 0.99       # FK-generated full poses: reachable
     same_q = np.abs(sharded["pose4_q"] - sharded["pose1_q"]).max(axis=1) < 1e-9
     assert same_q.mean() > 0.9
+
+
+def test_calibrate_many_over_four_devices_is_calibrate_per_set_up(sharded):
+    loop, failed = sharded["calib_loop_T"], sharded["calib_loop_failed"]
+    assert failed.tolist() == [False] * 3 + [True]        # the 5-pose set-up is refused, the rest solve
+    assert np.array_equal(sharded["calib4_failed"], failed)
+    T = sharded["calib4_T"][~failed]
+    assert np.abs(T[:, :3, 3] - loop[~failed][:, :3, 3]).max() < 1e-8            # m
+    assert np.abs(T[:, :3, :3] - loop[~failed][:, :3, :3]).max() < 1e-8
 
 
 def test_compile_count_does_not_grow_with_the_batch(sharded):

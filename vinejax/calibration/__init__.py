@@ -3,7 +3,8 @@
 Public API (imported lazily, so ``vinejax --help`` stays fast)::
 
     from vinejax.calibration import (CalibrationSamples, MarkerSpec, MarkerDetector, marker_pose_pnp,
-        hand_eye, robot_world_hand_eye, calibrate, SolveOptions, CalibrationResult, save_result,
+        hand_eye, robot_world_hand_eye, calibrate, calibrate_many, SolveOptions, CalibrationResult,
+        save_result,
         easy_handeye_yaml, synthetic_dataset, render_marker, generate_poses, record_samples,
         marker_link_fk, marker_link_limits, Finding)
 """
@@ -16,7 +17,8 @@ _EXPORTS = {
     "CalibrationSamples": "samples", "MarkerSpec": "samples",
     "MarkerDetector": "marker", "marker_pose_pnp": "marker", "detect_charuco": "marker", "CharucoSpec": "marker",
     "hand_eye": "handeye", "robot_world_hand_eye": "handeye", "all_closed_form": "handeye",
-    "calibrate": "solve", "SolveOptions": "solve", "CalibrationResult": "solve", "reprojection_rms": "solve",
+    "calibrate": "solve", "calibrate_many": "solve", "SolveOptions": "solve", "CalibrationResult": "solve",
+    "reprojection_rms": "solve",
     "save_result": "result", "easy_handeye_yaml": "result", "result_to_json": "result",
     "synthetic_dataset": "synthetic", "random_truth": "synthetic", "make_samples": "synthetic",
     "render_marker": "render", "SimMarkerCamera": "render",

@@ -24,7 +24,7 @@ import numpy as np
 from scipy.stats import chi2 as chi2_dist
 
 from vinejax.calibration.checks import ARM_JOINTS
-from vinejax.calibration.fit import Fit, global_covariance, pose_difference, tangent_covariance
+from vinejax.calibration.fit import Fit, Steps, global_covariance, pose_difference, tangent_covariance
 from vinejax.calibration.fk import FkFn
 from vinejax.calibration.samples import CalibrationSamples
 
@@ -36,8 +36,8 @@ P_VALUE = 1e-6
 #: A correction that moves T_base_cam by more than this many reported σ matters.
 IMPACT_SIGMA = 3.0
 
-#: refit(start_fit, extra_fields, mask (N,) bool, reject) -> Fit
-Refit = Callable[[Fit, tuple, np.ndarray, bool], Fit]
+#: refit(start_fit, extra_fields, mask (N,) bool, reject) -> the solve requests of a Fit
+Refit = Callable[[Fit, tuple, np.ndarray, bool], Steps[Fit]]
 
 
 @dataclass
@@ -111,8 +111,9 @@ def _describe(cause: str, f: Fit, cov: np.ndarray, samples: CalibrationSamples, 
 
 
 def diagnose(base: Fit, base_sigma: np.ndarray, samples: CalibrationSamples, fk: FkFn, loss: str,
-             refit: Refit, causes: tuple[str, ...]) -> list[Finding]:
-    """Try each correction in ``causes``; findings sorted by chi2_drop, largest first.
+             refit: Refit, causes: tuple[str, ...]) -> Steps[list[Finding]]:
+    """Try each correction in ``causes``; findings sorted by chi2_drop, largest first (a generator
+    of solve requests, :data:`vinejax.calibration.fit.Steps`).
 
     Args:
         base: the answer's fit.  base_sigma: (6,) its reported std of T_base_cam [rot rad, t m].
@@ -122,11 +123,11 @@ def diagnose(base: Fit, base_sigma: np.ndarray, samples: CalibrationSamples, fk:
     everyone = np.ones(len(samples), bool)
     out = []
     for cause in causes:
-        ext = refit(base, (CAUSES[cause],), everyone, True)
+        ext = yield from refit(base, (CAUSES[cause],), everyone, True)
         if ext.too_few:
             continue
         same = np.array_equal(ext.inliers, base.inliers)
-        ref = base if same and not base.too_few else refit(base, (), ext.inliers, False)
+        ref = base if same and not base.too_few else (yield from refit(base, (), ext.inliers, False))
         k = len(np.flatnonzero(np.asarray(ext.problem.free) - np.asarray(ref.problem.free)))
         drop = (ref.chi2 - ext.chi2) / max(1.0, ext.reduced_chi2)
         impact = (float(np.max(np.abs(pose_difference(base.state, ext.state)) / base_sigma))

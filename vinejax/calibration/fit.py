@@ -1,9 +1,17 @@
 """One robust solve of the calibration model on chosen samples and parameters, with outlier rejection and
-the covariance of its result (NumPy driver around :mod:`vinejax.calibration.model`)."""
+the covariance of its result (NumPy driver around :mod:`vinejax.calibration.model`).
+
+A robust solve is written as a generator of *solve requests* (:data:`Steps`): it yields
+``(state, problem)`` where it needs a Levenberg–Marquardt solve and is sent the solved state back.
+:func:`drive` answers the requests one at a time; a driver of many calibrations answers the
+pending requests of all of them with one batched solve (``calibrate_many``), so the
+host logic (outlier rounds, model-mismatch refits) is written once for both."""
 
 from __future__ import annotations
 
+from collections.abc import Callable, Generator
 from dataclasses import dataclass
+from typing import TypeVar
 
 import jax_dataclasses as jdc
 import numpy as np
@@ -18,10 +26,14 @@ from vinejax.calibration.model import (
     compiled,
     field_index,
     information,
-    levenberg_marquardt,
     pose_jacobians,
 )
 from vinejax.calibration.samples import CalibrationSamples
+
+R = TypeVar("R")
+#: A generator that yields LM solve requests ``(state, problem)``, is sent each solved State, and
+#: returns its result (R).
+Steps = Generator[tuple[State, Problem], State, R]
 
 #: Encoder offsets that are observable from the marker alone: waist is one with the camera's yaw,
 #: wrist_rotate one with the marker mount; only shoulder, elbow and wrist_angle are estimated.
@@ -83,10 +95,21 @@ class Fit:
         return self.chi2 / max(self.dof, 1)
 
 
+def drive(steps: Steps[R], solve: Callable[[State, Problem], State]) -> R:
+    """Run ``steps`` to its end, answering each solve request with ``solve(state, problem)``."""
+    try:
+        request = next(steps)
+        while True:
+            request = steps.send(solve(*request))
+    except StopIteration as done:
+        return done.value
+
+
 def fit(state: State, samples: CalibrationSamples, fk: FkFn, loss: str, mk_problem, mask: np.ndarray, *,
-        iterations: int, reject: bool, outlier_chi2: float, outlier_median_k: float, outlier_min_px: float,
-        min_samples: int) -> Fit:
-    """LM, then drop samples far above the others and solve again, until none is dropped.
+        reject: bool, outlier_chi2: float, outlier_median_k: float, outlier_min_px: float,
+        min_samples: int) -> Steps[Fit]:
+    """LM, then drop samples far above the others and solve again, until none is dropped (a
+    generator of solve requests, see :data:`Steps`; its result is the :class:`Fit`).
 
     A sample is an outlier if its whitened χ² (corners + joint corrections) is above both
     ``outlier_chi2`` and ``outlier_median_k`` × the median, and either its RMS is ≥ ``outlier_min_px``
@@ -98,7 +121,7 @@ def fit(state: State, samples: CalibrationSamples, fk: FkFn, loss: str, mk_probl
     p = mk_problem(mask)
     too_few = False
     for _ in range(6):
-        state = levenberg_marquardt(state, p, fk, loss, iterations)
+        state = yield state, p
         r_px, r_dq, r_off = (np.asarray(b) for b in res_fn(state, p))
         err = np.asarray(px_fn(state, p))[:n] - samples.corners
         rms = np.sqrt(np.mean(np.sum(err**2, -1), -1))

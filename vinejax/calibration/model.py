@@ -31,6 +31,7 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 from scipy.spatial.transform import Rotation
 
+from vinejax import devices as devs
 from vinejax.calibration.camera import Leaf, PinholeCamera
 from vinejax.calibration.fk import FkFn
 
@@ -270,12 +271,22 @@ def _solve(ne: Normal, lam) -> tuple[jax.Array, jax.Array]:
     return -xg * ne.free_g, -xl * ne.free_l
 
 
-def _lm_step(s: State, lam, cost, p: Problem, fk: FkFn, loss: str):
+def _fenced(x, fence):
+    """``x`` unchanged, behind a fusion boundary when ``fence`` (a bool scalar that is not batched
+    under ``vmap``, so the ``lax.cond`` stays a cond) is given: vmapped over set-ups, XLA's CPU
+    fusion otherwise merges the normal equations, the step and the new cost into fusions ~3× slower
+    than the three apart."""
+    if fence is None:
+        return x
+    return jax.lax.cond(fence, lambda a: a, lambda a: jax.tree.map(lambda v: v * 1, a), x)
+
+
+def _lm_step(s: State, lam, cost, p: Problem, fk: FkFn, loss: str, fence=None):
     """One damped, re-weighted Gauss–Newton step; accepted only if the robust cost drops."""
-    step_g, step_l = _solve(_normal_equations(s, p, fk, loss), lam)
+    step_g, step_l = _solve(_fenced(_normal_equations(s, p, fk, loss), fence), lam)
     ok = jnp.all(jnp.isfinite(step_g)) & jnp.all(jnp.isfinite(step_l))
     step = jnp.where(ok, jnp.concatenate([step_g, step_l.ravel()]), 0.0)
-    cand = _apply(s, step)
+    cand = _fenced(_apply(s, _fenced(step, fence)), fence)
     c_new = _cost(cand, p, fk, loss)
     better = jnp.isfinite(c_new) & (c_new < cost)
     s = jax.tree.map(lambda a, b: jnp.where(better, a, b), cand, s)
@@ -290,6 +301,25 @@ def _global_information(s: State, p: Problem, fk: FkFn, loss: str) -> jax.Array:
     return _schur(Agg, ne.Hgl, All)[0]
 
 
+def _lm_loop(s: State, p: Problem, iterations, fk: FkFn, loss: str, fenced: bool = False) -> State:
+    """LM steps until the cost stalls (relative change < 1e-12), damping saturates, or ``iterations``
+    (a traced int: one compiled loop serves every count); a ``lax.while_loop``, so a solve is one
+    dispatch, and under ``vmap`` every set-up stops by its own rule (finished rows stay as they are)."""
+
+    def go_on(c):
+        i, _, lam, _, stalled = c
+        return (i < iterations) & ~stalled & (lam < 1e9)
+
+    def one_step(c):
+        i, s, lam, cost, _ = c
+        s, lam, new = _lm_step(s, lam, cost, p, fk, loss, iterations >= 0 if fenced else None)
+        stalled = (new < cost) & (cost - new < 1e-12 * jnp.maximum(cost, 1e-30))
+        return i + 1, s, lam, new, stalled
+
+    start = (jnp.asarray(0), s, jnp.asarray(1e-3, jnp.float64), _cost(s, p, fk, loss), jnp.asarray(False))
+    return jax.lax.while_loop(go_on, one_step, start)[1]
+
+
 @functools.lru_cache(maxsize=16)
 def compiled(fk: FkFn, loss: str):
     """jit-compiled (step, cost, corner_px, residuals, global information) for one FK and loss."""
@@ -301,18 +331,38 @@ def compiled(fk: FkFn, loss: str):
     return step, cost, px, res, hess
 
 
+@functools.lru_cache(maxsize=16)
+def _solvers(fk: FkFn, loss: str):
+    """LM solves for one FK and loss, ``(s, p, iterations) -> State``: one set-up (jitted), many
+    set-ups over a leading axis of ``s`` and ``p`` (plain, for :func:`vinejax.devices.on_rows` to
+    compile per device layout), and the latter jitted for one device."""
+    one = jax.jit(lambda s, p, it: _lm_loop(s, p, it, fk, loss))
+    many = jax.vmap(lambda s, p, it: _lm_loop(s, p, it, fk, loss, fenced=True), in_axes=(0, 0, None))
+    return one, many, jax.jit(many)
+
+
 def levenberg_marquardt(s: State, p: Problem, fk: FkFn, loss: str, iterations: int) -> State:
     """LM steps until the cost stalls (relative change < 1e-12), damping saturates, or ``iterations``."""
-    step, cost_fn = compiled(fk, loss)[:2]
-    cost = cost_fn(s, p)
-    lam = jnp.asarray(1e-3, jnp.float64)
-    for _ in range(iterations):
-        prev = float(cost)
-        s, lam, cost = step(s, lam, cost, p)
-        c = float(cost)
-        if (c < prev and prev - c < 1e-12 * max(prev, 1e-30)) or float(lam) >= 1e9:
-            break
-    return s
+    return _solvers(fk, loss)[0](s, p, jnp.asarray(iterations))
+
+
+def levenberg_marquardt_many(states: State, problems: Problem, fk: FkFn, loss: str, iterations: int,
+                             mesh=None) -> State:
+    """:func:`levenberg_marquardt` of K set-ups at once: ``states`` and ``problems`` carry a leading
+    axis (K, ...) on every leaf (all with the same padded sample count M); the K solves are split over
+    ``mesh`` (a one-axis :class:`jax.sharding.Mesh`, or None for one device). Each row stops by its
+    own rule, so row k is the one-set-up solve of row k (to float64 rounding)."""
+    _, many, many_jit = _solvers(fk, loss)
+    k = len(np.shape(problems.mask)) and np.shape(problems.mask)[0]
+    m = devs.padded_rows(k, mesh, _SETUP_BUCKETS)  # a few row counts, so a sweep compiles them once
+    if mesh is not None:
+        return devs.on_rows(many, (states, problems), mesh, np.asarray(iterations), sizes=_SETUP_BUCKETS)
+    rows = jax.tree.map(lambda a: np.concatenate([a, np.repeat(a[:1], m - k, axis=0)]), (states, problems))
+    return jax.tree.map(lambda a: a[:k], many_jit(*rows, jnp.asarray(iterations)))
+
+
+#: Set-up counts a batched solve is padded to (by repeating a set-up; powers of two beyond).
+_SETUP_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256)
 
 
 def information(s: State, p: Problem, fk: FkFn, loss: str) -> tuple[np.ndarray, np.ndarray]:

@@ -15,17 +15,22 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import cast
 
 import jax
 import jax.numpy as jnp
 import jax_dataclasses as jdc
 import numpy as np
 
+from vinejax import devices as devs
 from vinejax.calibration import checks
 from vinejax.calibration.diagnose import CAUSES, Finding, diagnose
 from vinejax.calibration.fit import (
     Fit,
+    Steps,
+    drive,
     fit,
     free_mask,
     global_covariance,
@@ -38,10 +43,10 @@ from vinejax.calibration.fit import (
 from vinejax.calibration.fk import FkFn
 from vinejax.calibration.handeye import all_closed_form
 from vinejax.calibration.marker import marker_pose_pnp
-from vinejax.calibration.model import compiled
+from vinejax.calibration.model import compiled, levenberg_marquardt, levenberg_marquardt_many
 from vinejax.calibration.samples import CalibrationSamples, MarkerSpec
 from vinejax.camera_model import Intrinsics
-from vinejax.errors import CalibrationError
+from vinejax.errors import CalibrationError, InputError
 
 TICK_RAD = checks.TICK_RAD
 #: Prior σ (rad) of the encoder offsets while testing whether offsets explain the samples (barely a prior).
@@ -157,14 +162,14 @@ class _Solver:
                        joint_sigma_rad=o.joint_sigma_rad, offset_sigma_rad=offset_sigma,
                        loss_scale_px=o.loss_scale_px)
 
-    def fit(self, state, mask: np.ndarray, fields: tuple = (), reject: bool | None = None) -> Fit:
+    def fit(self, state, mask: np.ndarray, fields: tuple = (), reject: bool | None = None) -> Steps[Fit]:
         o = self.opts
         return fit(state, self.samples, self.fk, o.loss, lambda m: self.problem(m, fields), mask,
-                   iterations=o.iterations, reject=o.reject_outliers if reject is None else reject,
+                   reject=o.reject_outliers if reject is None else reject,
                    outlier_chi2=o.outlier_chi2, outlier_median_k=o.outlier_median_k,
                    outlier_min_px=o.outlier_min_px, min_samples=o.min_samples)
 
-    def refit(self, start: Fit, fields: tuple, mask: np.ndarray, reject: bool) -> Fit:
+    def refit(self, start: Fit, fields: tuple, mask: np.ndarray, reject: bool) -> Steps[Fit]:
         return self.fit(start.state, mask, fields, reject and self.opts.reject_outliers)
 
 
@@ -254,6 +259,16 @@ def calibrate(samples: CalibrationSamples, fk: FkFn, opts: SolveOptions | None =
             the mismatch tests, or an answer too uncertain to use.
     """
     opts = opts or SolveOptions()
+    with jax.enable_x64(True):
+        return drive(_calibrate(samples, fk, opts, initial, joint_limits),
+                     lambda s, p: levenberg_marquardt(s, p, fk, opts.loss, opts.iterations))
+
+
+def _calibrate(samples: CalibrationSamples, fk: FkFn, opts: SolveOptions, initial,
+               joint_limits) -> Steps[CalibrationResult]:
+    """:func:`calibrate` as a generator of LM solve requests (:data:`~vinejax.calibration.fit.Steps`),
+    run in float64 (the driver enables it: a generator suspended inside the context would leave it
+    to the wrong caller)."""
     samples, repeats = _check_input(samples, opts, joint_limits)
     n = len(samples)
     warnings: list[str] = []
@@ -262,34 +277,33 @@ def calibrate(samples: CalibrationSamples, fk: FkFn, opts: SolveOptions | None =
         kept, same = next(iter(repeats.items()))
         warnings.append(f"{k} samples repeat an earlier pose (joints within 2 encoder ticks, corners within 1 px) "
                         f"and were counted once, leaving {n} distinct poses (e.g. {same[0]} = {kept})")
-    with jax.enable_x64(True):
-        q_pad = np.zeros((padded_size(n), 5))
-        q_pad[:n] = samples.joints
-        T_be = np.asarray(_compiled_fk(fk)(jnp.asarray(q_pad, jnp.float64)), float)[:n]
-        checks.check_pose_diversity(T_be)
-        solver = _Solver(samples, fk, opts)
-        init_name, state = _start(solver, T_be, initial)
-        base = solver.fit(state, np.ones(n, bool))
-        try:
-            cov = tangent_covariance(base, fk, opts.loss)
-        except np.linalg.LinAlgError:
-            raise CalibrationError("the poses do not determine the camera pose (singular problem); "
-                                   "record more varied poses") from None
-        noise = float(np.sqrt(max(1.0, base.reduced_chi2)))
-        cov12_assumed = pose_covariance(base, cov)
-        if noise > 1.0:
-            # the corners are noisier than assumed: their weight drops, the encoder prior stays
-            cov = _rescaled_covariance(base, fk, opts.loss, noise)
-        cov12 = pose_covariance(base, cov)
-        sigma6 = np.sqrt(np.clip(np.diag(cov12)[:6], 1e-30, None))
-        causes = tuple(c for c in CAUSES if not (c == "joint_offsets" and opts.estimate_joint_offsets))
-        findings = (diagnose(base, sigma6, samples, fk, opts.loss, solver.refit, causes)
-                    if opts.diagnose else [])
-        cov_off = np.diag(global_covariance(cov, "offsets"))
-        std = _std_report(cov12, cov_off)
-        T_bc = np.asarray(base.state.T_base_cam.as_matrix(), float)
-        T_em = np.asarray(base.state.T_link_marker.as_matrix(), float)
-        offsets = np.asarray(base.state.joint_offsets, float)
+    q_pad = np.zeros((padded_size(n), 5))
+    q_pad[:n] = samples.joints
+    T_be = np.asarray(_compiled_fk(fk)(jnp.asarray(q_pad, jnp.float64)), float)[:n]
+    checks.check_pose_diversity(T_be)
+    solver = _Solver(samples, fk, opts)
+    init_name, state = _start(solver, T_be, initial)
+    base = yield from solver.fit(state, np.ones(n, bool))
+    try:
+        cov = tangent_covariance(base, fk, opts.loss)
+    except np.linalg.LinAlgError:
+        raise CalibrationError("the poses do not determine the camera pose (singular problem); "
+                               "record more varied poses") from None
+    noise = float(np.sqrt(max(1.0, base.reduced_chi2)))
+    cov12_assumed = pose_covariance(base, cov)
+    if noise > 1.0:
+        # the corners are noisier than assumed: their weight drops, the encoder prior stays
+        cov = _rescaled_covariance(base, fk, opts.loss, noise)
+    cov12 = pose_covariance(base, cov)
+    sigma6 = np.sqrt(np.clip(np.diag(cov12)[:6], 1e-30, None))
+    causes = tuple(c for c in CAUSES if not (c == "joint_offsets" and opts.estimate_joint_offsets))
+    findings = ((yield from diagnose(base, sigma6, samples, fk, opts.loss, solver.refit, causes))
+                if opts.diagnose else [])
+    cov_off = np.diag(global_covariance(cov, "offsets"))
+    std = _std_report(cov12, cov_off)
+    T_bc = np.asarray(base.state.T_base_cam.as_matrix(), float)
+    T_em = np.asarray(base.state.T_link_marker.as_matrix(), float)
+    offsets = np.asarray(base.state.joint_offsets, float)
 
     matters = [f for f in findings if f.matters]
     if matters:
@@ -335,6 +349,77 @@ def calibrate(samples: CalibrationSamples, fk: FkFn, opts: SolveOptions | None =
                              list(samples.names), base.reduced_chi2, noise, widen, repeats, findings, warnings)
 
 
+def calibrate_many(setups: Sequence[CalibrationSamples], fk: FkFn, opts: SolveOptions | None = None, *,
+                   initials: Sequence[tuple[np.ndarray, np.ndarray] | None] | None = None,
+                   joint_limits: tuple[np.ndarray, np.ndarray] | None = None,
+                   devices: devs.Devices = None) -> list[CalibrationResult | CalibrationError]:
+    """:func:`calibrate` of K independent set-ups (a sweep over simulated rigs, a re-evaluation of
+    many recorded sessions) with their Levenberg–Marquardt solves batched: every round, the pending
+    solve of every set-up still running (first fit, outlier re-solves, the mismatch tests' refits)
+    goes into one ``vmap``-ed solve per padded sample count, split over ``devices`` (default: every
+    local device; see :func:`vinejax.devices.batch_mesh`). On a single CPU device the solves run one
+    after another instead (a batched solve waits for its slowest set-up; slower there). Each
+    set-up runs exactly :func:`calibrate`'s steps, so its result is :func:`calibrate`'s (to the
+    solver's convergence tolerance, ~1e-9 m, where a batched solve's rounding moves a stopping step).
+
+    Args:
+        setups: K sample sets (each as :func:`calibrate` takes it).
+        initials: optional per-set-up (T_base_cam, T_ee_marker) starts (None entries: closed forms).
+        opts, fk, joint_limits: as :func:`calibrate`, shared by every set-up.
+    Returns:
+        K entries in order: the set-up's CalibrationResult, or the CalibrationError :func:`calibrate`
+        would raise for it (one bad set-up does not stop the others).
+    Raises:
+        InputError: ``initials`` not of length K, or a bad ``devices``.
+    """
+    opts = opts or SolveOptions()
+    if initials is not None and len(initials) != len(setups):
+        raise InputError(f"initials has {len(initials)} entries for {len(setups)} set-ups")
+    mesh = devs.batch_mesh(devices)
+    # A vmapped solve runs until its slowest set-up stops (a converged one can take ~20 refused
+    # steps before its damping saturates), which on one CPU device costs more than solving the
+    # set-ups one after another (each a single compiled loop); on several devices or an
+    # accelerator the batched solve wins.
+    batched = mesh is not None or jax.default_backend() != "cpu"
+    out: list[CalibrationResult | CalibrationError | None] = [None] * len(setups)
+    pending: dict[int, tuple[Steps[CalibrationResult], tuple]] = {}
+
+    def advance(k: int, steps: Steps[CalibrationResult], answer) -> None:
+        try:
+            pending[k] = (steps, next(steps) if answer is None else steps.send(answer))
+        except StopIteration as done:
+            out[k] = done.value
+            pending.pop(k, None)
+        except CalibrationError as e:
+            out[k] = e
+            pending.pop(k, None)
+
+    with jax.enable_x64(True):
+        for k, samples in enumerate(setups):
+            advance(k, _calibrate(samples, fk, opts, None if initials is None else initials[k], joint_limits), None)
+        while pending:
+            by_size: dict[int, list[int]] = {}
+            for k, (_, (_, p)) in pending.items():
+                by_size.setdefault(int(np.shape(p.joints)[0]), []).append(k)
+            for ks in by_size.values():
+                if not batched:
+                    for k in ks:
+                        state, prob = pending[k][1]
+                        advance(k, pending[k][0], levenberg_marquardt(state, prob, fk, opts.loss, opts.iterations))
+                    continue
+                states, problems = _stacked([pending[k][1] for k in ks])
+                solved = levenberg_marquardt_many(states, problems, fk, opts.loss, opts.iterations, mesh)
+                solved = jax.tree.map(np.asarray, solved)
+                for i, k in enumerate(ks):
+                    advance(k, pending[k][0], jax.tree.map(lambda a, i=i: jnp.asarray(a[i]), solved))
+    return cast(list[CalibrationResult | CalibrationError], out)
+
+
+def _stacked(requests: list[tuple]) -> tuple:
+    """(states, problems) of solve requests stacked along a new leading axis (NumPy leaves)."""
+    return jax.tree.map(lambda *leaves: np.stack([np.asarray(a) for a in leaves]), *requests)
+
+
 @functools.lru_cache(maxsize=16)
 def _compiled_fk(fk: FkFn):
     return jax.jit(jax.vmap(fk))
@@ -372,5 +457,5 @@ def reprojection_rms(samples: CalibrationSamples, fk: FkFn, T_base_cam: np.ndarr
 
 check_pose_diversity = checks.check_pose_diversity
 
-__all__ = ["SolveOptions", "CalibrationResult", "calibrate", "check_pose_diversity", "initial_estimates",
-           "predicted_covariance", "reprojection_rms"]
+__all__ = ["SolveOptions", "CalibrationResult", "calibrate", "calibrate_many", "check_pose_diversity",
+           "initial_estimates", "predicted_covariance", "reprojection_rms"]
