@@ -143,9 +143,14 @@ def apply_gains(rgb: np.ndarray, gains: np.ndarray) -> np.ndarray:
 
 def rg_chromaticity(rgb: np.ndarray) -> np.ndarray:
     """``128 + 127 (R - G) / (R + G + B)`` of an RGB uint8 image, uint8 ``(H, W)``."""
-    f = rgb.astype(np.float32)
-    s = f[..., 0] + f[..., 1] + f[..., 2] + 1.0
-    return np.clip(128.0 + 127.0 * (f[..., 0] - f[..., 1]) / s, 0, 255).astype(np.uint8)
+    out = np.empty(rgb.shape[:2], np.uint8)
+    # In blocks of rows: the float temporaries of a whole photo would not stay in the cache.
+    step = max(1, 32768 // max(1, rgb.shape[1]))
+    for i in range(0, rgb.shape[0], step):
+        f = rgb[i:i + step].astype(np.float32)
+        s = f[..., 0] + f[..., 1] + f[..., 2] + 1.0
+        out[i:i + step] = np.clip(128.0 + 127.0 * (f[..., 0] - f[..., 1]) / s, 0, 255).astype(np.uint8)
+    return out
 
 
 def _two_means(values: np.ndarray, bounds: tuple[float, float], min_gap: float) -> float:
@@ -304,7 +309,7 @@ def shaded_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, fruit_rad
     Returns:
         a new class map (``cls`` is not changed).
     """
-    tomato = np.where(cls == TOMATO, 255, 0).astype(np.uint8)
+    tomato = cv2.compare(cls, TOMATO, cv2.CMP_EQ)
     if not cv2.countNonZero(tomato):
         return cls
     # The local reference: the mean colour of the tomato pixels within about a fruit radius
@@ -324,21 +329,29 @@ def shaded_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, fruit_rad
     mean = local(cv2.bitwise_and(rgb, rgb, mask=tomato)) / np.maximum(support, 1e-6)[..., None]
     ref = cv2.cvtColor(model.balance(np.clip(mean, 0, 255).astype(np.uint8)), cv2.COLOR_RGB2HSV_FULL)
     near = cv2.resize(near_small, (w, h), interpolation=cv2.INTER_NEAREST)
+    # Only pixels near fruit are tested: the per-pixel work runs in the bounding box of those.
+    x0, y0, bw, bh = cv2.boundingRect(near)
+    roi = (slice(y0, y0 + bh), slice(x0, x0 + bw))
     # Red the largest channel (every truss hue from -30 to 45 deg), and not tomato yet.
-    bal = model.balance(rgb)
+    bal = np.ascontiguousarray(model.balance(rgb[roi]))
     redder = cv2.compare(bal[..., 0], cv2.max(bal[..., 1], bal[..., 2]), cv2.CMP_GT)
-    found = cv2.findNonZero(cv2.bitwise_and(cv2.bitwise_and(near, redder), cv2.bitwise_not(tomato)))
+    found = cv2.findNonZero(cv2.bitwise_and(cv2.bitwise_and(near[roi], redder), cv2.bitwise_not(tomato[roi])))
     if found is None:
         return cls
     xs, ys = found.reshape(-1, 2).T
-    hsv = cv2.cvtColor(bal[ys, xs][:, None, :], cv2.COLOR_RGB2HSV_FULL)[:, 0].astype(np.int32)
+    # The candidates' colours as one row of pixels (flat gathers; a column of single-pixel
+    # rows is slow to convert).
+    hsv = cv2.cvtColor(bal.reshape(-1, 3).take(ys * bw + xs, axis=0)[None],
+                       cv2.COLOR_RGB2HSV_FULL)[0].astype(np.int32)
+    xs, ys = xs + x0, ys + y0
     rs = np.minimum(ys * size[1] // h, size[1] - 1)
     cs = np.minimum(xs * size[0] // w, size[0] - 1)
-    ref_hue, ref_sat = _SIGNED_HUE[ref[rs, cs, 0]], ref[rs, cs, 1].astype(np.int32)
-    sat = hsv[:, 1]
-    shaded = ((model.table[hsv[:, 0], sat] > 0) & (sat >= model.min_tomato_saturation)
+    ref_px = ref.reshape(-1, 3).take(rs * size[0] + cs, axis=0)
+    ref_hue, ref_sat = _SIGNED_HUE.take(ref_px[:, 0]), ref_px[:, 1].astype(np.int32)
+    hue, sat = hsv[:, 0], hsv[:, 1]
+    shaded = ((model.table.reshape(-1).take(hue * 256 + sat) > 0) & (sat >= model.min_tomato_saturation)
               & (sat * hsv[:, 2] >= 255 * chroma_factor * model.min_chroma)
-              & (np.abs(_SIGNED_HUE[hsv[:, 0]] - ref_hue) <= hue_tol_deg) & (sat >= ref_sat - sat_tol))
+              & (np.abs(_SIGNED_HUE.take(hue) - ref_hue) <= hue_tol_deg) & (sat >= ref_sat - sat_tol))
     out = cls.copy()
     out[ys[shaded], xs[shaded]] = TOMATO
     return out
