@@ -54,16 +54,24 @@ def skeleton_graph(skel: np.ndarray) -> nx.MultiGraph:
     them, strung together), not walked pixel by pixel.
     """
     sk = (np.asarray(skel) > 0).astype(np.uint8)
+    G = nx.MultiGraph()
+    # The graph depends on the skeleton pixels alone: it is built in their bounding box, its
+    # corner at even coordinates (connected components are labelled in the raster order of 2×2
+    # blocks: every label and edge order is then the same), coordinates shifted back.
+    bx, by, bw, bh = cv2.boundingRect(sk)
+    if bw == 0:
+        return G
+    sk = sk[by // 2 * 2:by + bh, bx // 2 * 2:bx + bw]
+    bx, by = bx // 2 * 2, by // 2 * 2
     H, W = sk.shape
     nb = _neighbour_count(sk)
     node_px = (sk > 0) & (nb != 2)
     n_lab, lab = cv2.connectedComponents(node_px.astype(np.uint8), connectivity=8)
-    G = nx.MultiGraph()
     ys, xs = np.nonzero(node_px)
     labels = lab[ys, xs]
     count = np.maximum(np.bincount(labels, minlength=n_lab), 1)
-    mean_x = np.bincount(labels, weights=xs, minlength=n_lab) / count
-    mean_y = np.bincount(labels, weights=ys, minlength=n_lab) / count
+    mean_x = np.bincount(labels, weights=xs + bx, minlength=n_lab) / count
+    mean_y = np.bincount(labels, weights=ys + by, minlength=n_lab) / count
     node_xy = {i: np.array([mean_x[i], mean_y[i]]) for i in range(1, n_lab)}
     for i, xy in node_xy.items():
         G.add_node(i, xy=xy)
@@ -128,7 +136,7 @@ def skeleton_graph(skel: np.ndarray) -> nx.MultiGraph:
             if len(e_f1) else np.zeros(0, np.int64))
     sizes = np.bincount(comp, minlength=n_comp)[e_comp]
     starts = np.concatenate([[0], np.cumsum(sizes)])
-    walk_xy = np.stack([chain[walk] % Wp - 1, chain[walk] // Wp - 1], axis=1).astype(float)
+    walk_xy = np.stack([chain[walk] % Wp - 1 + bx, chain[walk] // Wp - 1 + by], axis=1).astype(float)
     chain_of = {int(c): j for j, c in enumerate(e_comp)}
 
     # Edges in traversal order: a chain at its entry, or two vertices touching directly.
