@@ -200,17 +200,19 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
     # short edges is measured from their segments, never re-measured pixel by pixel.
     pts_from, seg_from, len_from, departure, arrival = {}, {}, {}, {}, {}
 
+    # The index of the point ``tangent_px`` along a polyline with segment lengths ``seg``: the
+    # number of its cumulative lengths (0, seg[0], seg[0] + seg[1], ...) below ``tangent_px``.
+    zero_below = int(tangent_px > 0)
+
     def chord_of(pts: np.ndarray, seg: np.ndarray) -> float:
         """:func:`chord_angle` over ``tangent_px`` of ``pts`` whose segment lengths are ``seg``."""
-        cum = np.concatenate([[0.0], np.cumsum(seg)])
-        t = pts[min(int(np.searchsorted(cum, tangent_px)), len(pts) - 1)] - pts[0]
+        t = pts[min(zero_below + int(np.cumsum(seg).searchsorted(tangent_px)), len(pts) - 1)] - pts[0]
         return float(np.arctan2(t[1], t[0]))
 
     def chord_of_parts(parts: list, seg: np.ndarray) -> float:
         """:func:`chord_of` of the polyline ``parts[0]``, ``parts[1][1:]``, ... (consecutive
         pieces sharing their end points), without joining them."""
-        cum = np.concatenate([[0.0], np.cumsum(seg)])
-        i = min(int(np.searchsorted(cum, tangent_px)), len(seg))
+        i = min(zero_below + int(np.cumsum(seg).searchsorted(tangent_px)), len(seg))
         for q in parts:
             if i < len(q):
                 t = q[i] - parts[0][0]
@@ -236,17 +238,22 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
     xy = {n: tuple(p.tolist()) for n, p in G.nodes(data="xy")}
     weight_of = {k: d["weight"] for _, _, k, d in G.edges(keys=True, data=True)}
 
+    trailing_of: dict[tuple, float] = {}  # the search meets the same path ends many times
+
     def trailing(keys: list) -> float:
         """:func:`trailing_angle` of the path made of the oriented edges ``keys``."""
-        rev_pts, rev_seg, total = [], [], 0.0
+        rev, total = [], 0.0
         for key in reversed(keys):
-            rev_pts.append(pts_from[key][::-1])
-            rev_seg.append(seg_from[key][::-1])
+            rev.append(key)
             total += len_from[key]
             if total >= tangent_px:
                 break
-        seg = np.concatenate(rev_seg)
-        return chord_of_parts(rev_pts, seg) + np.pi if len(seg) else 0.0
+        end = tuple(rev)
+        if end not in trailing_of:
+            seg = np.concatenate([seg_from[key][::-1] for key in rev])
+            trailing_of[end] = (chord_of_parts([pts_from[key][::-1] for key in rev], seg) + np.pi
+                                if len(seg) else 0.0)
+        return trailing_of[end]
 
     def dfs(n: int, visited: set[int], path: list, pieces: list, length: float,
             pending: tuple[list, np.ndarray, float | None] | None, turn: float = 0.0,
