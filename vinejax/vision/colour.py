@@ -309,7 +309,7 @@ def shaded_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, fruit_rad
     Returns:
         a new class map (``cls`` is not changed).
     """
-    tomato = cv2.compare(cls, TOMATO, cv2.CMP_EQ)
+    tomato = cv2.compare(cls, TOMATO, cv2.CMP_EQ)  # type: ignore[call-overload]  # a scalar is fine
     if not cv2.countNonZero(tomato):
         return cls
     # The local reference: the mean colour of the tomato pixels within about a fruit radius
@@ -338,7 +338,7 @@ def shaded_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, fruit_rad
     found = cv2.findNonZero(cv2.bitwise_and(cv2.bitwise_and(near[roi], redder), cv2.bitwise_not(tomato[roi])))
     if found is None:
         return cls
-    xs, ys = found.reshape(-1, 2).T
+    xs, ys = np.asarray(found, np.intp).reshape(-1, 2).T
     # The candidates' colours as one row of pixels (flat gathers; a column of single-pixel
     # rows is slow to convert).
     hsv = cv2.cvtColor(bal.reshape(-1, 3).take(ys * bw + xs, axis=0)[None],
@@ -347,7 +347,7 @@ def shaded_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, fruit_rad
     rs = np.minimum(ys * size[1] // h, size[1] - 1)
     cs = np.minimum(xs * size[0] // w, size[0] - 1)
     ref_px = ref.reshape(-1, 3).take(rs * size[0] + cs, axis=0)
-    ref_hue, ref_sat = _SIGNED_HUE.take(ref_px[:, 0]), ref_px[:, 1].astype(np.int32)
+    ref_hue, ref_sat = _SIGNED_HUE.take(ref_px[:, 0].astype(np.intp)), ref_px[:, 1].astype(np.int32)
     hue, sat = hsv[:, 0], hsv[:, 1]
     shaded = ((model.table.reshape(-1).take(hue * 256 + sat) > 0) & (sat >= model.min_tomato_saturation)
               & (sat * hsv[:, 2] >= 255 * chroma_factor * model.min_chroma)
