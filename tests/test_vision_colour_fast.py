@@ -43,3 +43,26 @@ def test_shaded_fruit_equals_the_whole_image_test(background, light):
             changed += int(np.count_nonzero(ours != cls))
     print(background, light, "pixels given back to tomato:", changed, "white-balanced images:", balanced)
     assert changed > 0  # the comparison covers pixels the step moves
+
+
+def test_scale_passes_reuse_only_what_does_not_depend_on_the_scale():
+    """detect() without a scale runs up to three passes at different scales; on an image at the
+    working resolution they share the colour model, classes and redness: a pass that reuses them
+    gives the blobs and planes of a pass computed afresh."""
+    from vinejax.vision.detect import _colour_blobs
+
+    s = generate_scene(7, background="crate", light="uneven", palette="varied", n_trusses=2)
+    p = VisionParams()
+    shared: dict = {}
+    _colour_blobs(s.image, 1.2, p, shared)
+    assert shared["work"] is s.image
+    again = _colour_blobs(s.image, 1.7, p, shared)
+    fresh = _colour_blobs(s.image, 1.7, p)
+    assert len(again[0]) == len(fresh[0]) > 0
+    for a, b in zip(again[0], fresh[0]):
+        for field in ("mask", "region", "owner", "stem"):
+            assert np.array_equal(getattr(a, field), getattr(b, field))
+    assert np.array_equal(again[2], fresh[2]) and np.array_equal(again[3], fresh[3])
+    other = s.image.copy()  # another array: nothing is reused
+    _colour_blobs(other, 1.7, p, shared)
+    assert shared["work"] is other

@@ -193,13 +193,23 @@ class _Blob:
     split: bool = False
 
 
-def _colour_blobs(work: np.ndarray, ppm: float,
-                  p: VisionParams) -> tuple[list[_Blob], ColourModel, np.ndarray, np.ndarray | None]:
+def _colour_blobs(work: np.ndarray, ppm: float, p: VisionParams, shared: dict | None = None
+                  ) -> tuple[list[_Blob], ColourModel, np.ndarray, np.ndarray | None]:
     """Truss blobs of the working image by the colour classes, largest first (at most
     ``max_trusses``; a blob needs half a small tomato's worth of solid tomato pixels), the
-    model, and the working image's class map and redness (both uint8 ``(H, W)``)."""
-    model = fit_colour_model(work)
-    cls = model.classify(work)
+    model, and the working image's class map and redness (both uint8 ``(H, W)``).
+
+    ``shared``: a dict kept between calls on the same image at several scales; the colour model,
+    classes and redness depend on the working image alone, and are computed once while the
+    working image is that same array (an image at or below the working resolution)."""
+    if shared is not None and shared.get("work") is work:
+        model, cls = shared["model"], shared["cls"]
+    else:
+        model = fit_colour_model(work)
+        cls = model.classify(work)
+        if shared is not None:
+            shared.clear()
+            shared.update(work=work, model=model, cls=cls)
     raw_full = equal_to(cls, 0, cv2.CMP_NE)
     n_raw = int(np.count_nonzero(raw_full))
     if n_raw > p.max_speckle_share * raw_full.size:
@@ -240,7 +250,11 @@ def _colour_blobs(work: np.ndarray, ppm: float,
                                       cv2.bitwise_and(stem[bb], region))):
             full[at] = part
         blobs.append(_Blob(masks[0], masks[1], masks[1], masks[2], int(areas[i])))
-    return blobs, model, cls, model.redness(work)
+    if shared is None:
+        return blobs, model, cls, model.redness(work)
+    if "redness" not in shared:
+        shared["redness"] = model.redness(work)
+    return blobs, model, cls, shared["redness"]
 
 
 def _grown_box(mask: np.ndarray, radii_px: list[float]) -> tuple[slice, slice]:
@@ -345,11 +359,12 @@ def detect(image_rgb: np.ndarray, px_per_mm: float | None = None, *, image_name:
     # the fruit found against the prior diameter, until the scale settles (at most three passes).
     t0 = time.perf_counter()
     ppm = initial_scale(image_rgb, p)
+    shared: dict = {}  # the passes' work that does not depend on the scale
     for _ in range(3):
         warning = (f"no scale given: {ppm:.3g} px/mm estimated from the tomatoes' size, assuming "
                    f"{p.tomato_diameter_mm:g} mm fruit (give px_per_mm, the camera set-up, or "
                    f"the tomato diameter)")
-        out = _detect_at(image_rgb, ppm, p, image_name, debug, "tomato_prior", [warning])
+        out = _detect_at(image_rgb, ppm, p, image_name, debug, "tomato_prior", [warning], shared)
         radii = np.concatenate([np.asarray(t.radii)[~np.asarray(t.truncated, bool)]
                                 if len(t.truncated) == len(t.radii) else np.asarray(t.radii)
                                 for t in (out.trusses or [out])])
@@ -388,8 +403,10 @@ def initial_scale(image_rgb: np.ndarray, p: VisionParams) -> float:
 
 
 def _detect_at(image_rgb: np.ndarray, ppm: float, p: VisionParams, image_name: str | None,
-               debug: dict | None, scale_source: str, warnings: list[str]) -> TrussFeatures:
-    """:func:`detect` at a known scale (``ppm`` checked)."""
+               debug: dict | None, scale_source: str, warnings: list[str],
+               shared: dict | None = None) -> TrussFeatures:
+    """:func:`detect` at a known scale (``ppm`` checked). ``shared``: kept between the passes
+    of one image at several scales (see :func:`_colour_blobs`)."""
     timer = _Timer()
     h, w = image_rgb.shape[:2]
 
@@ -409,7 +426,7 @@ def _detect_at(image_rgb: np.ndarray, ppm: float, p: VisionParams, image_name: s
     wppm = ppm * f
     planes = None
     if p.segmentation == "colour":
-        blobs, model, *planes = _colour_blobs(work, wppm, p)
+        blobs, model, *planes = _colour_blobs(work, wppm, p, shared)
     else:
         blobs, model = _hue_blobs(work, wppm, p, warnings)
     timer.lap("segment")
