@@ -60,6 +60,9 @@ class VisionParams:
         hough_px_per_mm: image scale at which candidates are found and chosen (speed).
         min_seen: least fraction of a circle inside the photo (tomatoes cut by the border).
         max_candidates: at most this many Hough candidates per truss are scored.
+        hidden_pass: after the choice, look for fruit pressed under or between their neighbours
+            or cut by the border in what the chosen circles leave unexplained, and split a
+            circle spanning several fruit (:func:`vinejax.vision.tomatoes.hidden_circles`).
     Peduncle:
         prune_tail_mm: junction-tail edges shorter than this are removed (paper: 10 mm).
         merge_junction_mm: junctions joined by an edge shorter than this become one.
@@ -126,6 +129,7 @@ class VisionParams:
     hough_px_per_mm: float = 1.3
     min_seen: float = 0.4
     max_candidates: int = 400
+    hidden_pass: bool = True
 
     prune_tail_mm: float = 10.0
     merge_junction_mm: float = 8.0

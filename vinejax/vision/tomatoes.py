@@ -174,6 +174,19 @@ def seen_fraction(valid: np.ndarray, circles: np.ndarray) -> np.ndarray:
     return disk_fraction(valid, circles, stride=2)
 
 
+def rim_fraction(mask: np.ndarray, circles: np.ndarray) -> np.ndarray:
+    """``(C,)`` fraction of each circle's rim (``_RIM_SAMPLES`` points) on ``mask`` != 0 (off
+    the array: off the mask)."""
+    H, W = mask.shape
+    t = np.linspace(0, 2 * np.pi, _RIM_SAMPLES, endpoint=False)
+    xi = np.round(circles[:, :1] + circles[:, 2:3] * np.cos(t)[None]).astype(int)
+    yi = np.round(circles[:, 1:2] + circles[:, 2:3] * np.sin(t)[None]).astype(int)
+    inside = (xi >= 0) & (xi < W) & (yi >= 0) & (yi < H)
+    on = np.zeros(xi.shape, bool)
+    on[inside] = mask[yi[inside], xi[inside]] > 0
+    return on.mean(1)
+
+
 def rim_support(edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray], circles: np.ndarray,
                 tol_px: float, valid: np.ndarray | None = None) -> np.ndarray:
     """``(C,)`` fraction of each circle's rim that lies on a tomato's own edge.
@@ -289,6 +302,122 @@ def choose_circles(candidates: np.ndarray, tomato: np.ndarray, edge_dist: np.nda
     return np.array(chosen, int)
 
 
+def hidden_circles(chosen: np.ndarray, edges: np.ndarray, grad: tuple[np.ndarray, np.ndarray],
+                   edge_dist: np.ndarray, tomato: np.ndarray, fruit: np.ndarray, px_per_mm: float,
+                   p: VisionParams, valid: np.ndarray | None = None,
+                   inside: np.ndarray | None = None) -> np.ndarray:
+    """``(K, 3)`` circles ``(x, y, r)`` px of fruit that the circles ``chosen`` ``(N, 3)`` leave
+    out: fruit pressed under or between their neighbours, or cut by the photo's border.
+
+    Such a fruit shows only part of its disk and rim; the rest lies under the accepted circles
+    (fruit in front) or beyond the border. Where the tomato segment ``tomato`` (uint8 (H, W))
+    keeps an area of at least ``min_seen`` of the smallest fruit that no accepted disk covers,
+    the edge pixels around it (``edges``, uint8 (H, W)) that no accepted circle explains (none
+    on or inside an accepted rim) vote along their inward gradient (``grad``) for centres at
+    every radius in range, as in a Hough transform. The best-voted circle is then judged on
+    what is seen of it, the way :func:`choose_circles` judges a circle cut by the border: the
+    part of its disk and rim neither under an accepted circle nor beyond the border
+    (``valid``) must make up ``min_seen`` of the disk, lie on ``fruit`` (the truss segment) and
+    on ``tomato`` by ``min_overlap`` (by ``min_tomato_share`` with a clear rim), and have
+    ``hidden_rim_support`` of its rim on inward edges. An accepted circle hides what it covers
+    from the next vote; the edges near a voted circle are spent either way.
+    """
+    H, W = edges.shape
+    rmin, rmax = p.radius_min_mm * px_per_mm, p.radius_max_mm * px_per_mm
+    tol = 1.0 * px_per_mm
+    seen = np.full((H, W), 255, np.uint8) if valid is None else valid.copy()
+    for x, y, r in chosen:
+        cv2.circle(seen, (int(round(x)), int(round(y))), int(round(r)), 0, -1)
+    # Tomato area no accepted disk covers, in pieces at least min_seen of the smallest fruit.
+    k = max(3, int(round(0.25 * rmin)) | 1)
+    free = cv2.morphologyEx(cv2.bitwise_and(tomato, seen), cv2.MORPH_OPEN,
+                            cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(free, connectivity=8)
+    big = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= p.min_seen * np.pi * rmin * rmin) + 1
+    if len(big) == 0:
+        return np.zeros((0, 3))
+    near = cv2.dilate(np.isin(lab, big).astype(np.uint8),
+                      cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * int(tol) + 3,) * 2))
+    ys, xs = np.nonzero((edges > 0) & (near > 0) & (seen > 0))
+    gx, gy = grad[0][ys, xs], grad[1][ys, xs]
+    g = np.hypot(gx, gy)
+    ok = g > 0
+    for x, y, r in chosen:               # on or inside an accepted rim: explained
+        ok &= np.hypot(xs - x, ys - y) > r + tol
+    xs, ys, ux, uy = xs[ok], ys[ok], gx[ok] / g[ok], gy[ok] / g[ok]
+    out: list[tuple[float, float, float]] = []
+    cell = 2.0                           # px of the vote grid, in x, y and r
+    radii = np.arange(np.ceil(rmin) - cell, np.floor(rmax) + 2 * cell, cell)     # (R,)
+    for _ in range(len(big) + 1):
+        if len(xs) < 0.25 * np.pi * rmin:    # less than an eighth of the smallest rim
+            break
+        cx = xs[:, None] + radii[None] * ux[:, None]                            # (M, R)
+        cy = ys[:, None] + radii[None] * uy[:, None]
+        x0, y0 = max(cx.min(), -rmax), max(cy.min(), -rmax)
+        nx = int((min(cx.max(), W + rmax) - x0) // cell) + 1
+        ny = int((min(cy.max(), H + rmax) - y0) // cell) + 1
+        ix, iy = ((cx - x0) // cell).astype(np.int32), ((cy - y0) // cell).astype(np.int32)
+        on = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+        ir = np.broadcast_to(np.arange(len(radii), dtype=np.int32), ix.shape)[on]
+        acc = np.bincount((ir * ny + iy[on]) * nx + ix[on], minlength=len(radii) * ny * nx)
+        acc = acc.reshape(len(radii), ny, nx).astype(np.float32)
+        # A rim's votes spread over neighbouring cells and radii.
+        acc = acc[:-2] + acc[1:-1] + acc[2:]
+        for axis in (1, 2):
+            a = acc.copy()
+            lo, hi = [slice(None)] * 3, [slice(None)] * 3
+            lo[axis], hi[axis] = slice(1, None), slice(None, -1)
+            a[tuple(lo)] += acc[tuple(hi)]
+            a[tuple(hi)] += acc[tuple(lo)]
+            acc = a
+        r_acc = radii[1:-1]
+        frac = acc / (3 * 2 * np.pi * r_acc[:, None, None])  # ~ the share of the rim voting
+        j, jy, jx = np.unravel_index(np.argmax(frac * r_acc[:, None, None] ** p.score_radius_power), frac.shape)
+        if frac[j, jy, jx] < 0.1:
+            break
+        c = np.array([[x0 + (jx + 0.5) * cell, y0 + (jy + 0.5) * cell, r_acc[j]]])
+        sup = rim_support(edge_dist, grad, c, tol, seen)[0]
+        vis = seen_fraction(seen if inside is None else cv2.bitwise_and(seen, inside), c)[0]
+        on_fruit = disk_fraction(fruit, c, valid=seen)[0]
+        on_tomato = disk_fraction(tomato, c, valid=seen)[0]
+        far = all(np.hypot(c[0, 0] - x, c[0, 1] - y) >= 0.7 * (c[0, 2] + r) for x, y, r in [*chosen, *out])
+        good = (far and vis >= p.min_seen and on_fruit >= p.min_overlap and sup >= p.hidden_rim_support
+                and sup * rim_fraction(seen, c)[0] >= p.min_rim_support and on_tomato >= p.min_tomato_share)
+        mine = np.hypot(xs - c[0, 0], ys - c[0, 1]) <= c[0, 2] + tol
+        xs, ys, ux, uy = xs[~mine], ys[~mine], ux[~mine], uy[~mine]
+        if good:
+            out.append((float(c[0, 0]), float(c[0, 1]), float(c[0, 2])))
+            cv2.circle(seen, (int(round(c[0, 0])), int(round(c[0, 1]))), int(round(c[0, 2])), 0, -1)
+    return np.array(out, float).reshape(-1, 3)
+
+def split_spanning(chosen: np.ndarray, hidden, size_ratio: float = 1.25) -> np.ndarray:
+    """``chosen`` ``(N, 3)`` with circles that span two or more fruit replaced by those fruit.
+
+    Where touching fruit show few edges between them, one large circle can run along the rims
+    of two or three of them. A circle more than ``size_ratio`` times the median radius of the
+    others (at least two) is tested: without it, ``hidden(kept)`` (:func:`hidden_circles` of
+    the kept circles) looks for fruit in the area it leaves; two or more found with their
+    centres in its disk replace it. Taken away, a real fruit's own rim votes for it again, and
+    a single circle found leaves it as it was.
+    """
+    out = np.asarray(chosen, float).reshape(-1, 3)
+    tested: list[np.ndarray] = []
+    while len(out) >= 3:
+        big = [i for i in np.argsort(-out[:, 2])
+               if out[i, 2] > size_ratio * np.median(np.delete(out[:, 2], i))
+               and not any(np.array_equal(out[i], t) for t in tested)]
+        if not big:
+            break
+        i = big[0]
+        tested.append(out[i].copy())
+        others = np.delete(out, i, axis=0)
+        x, y, r = out[i]
+        new = hidden(others)
+        new = new[np.hypot(new[:, 0] - x, new[:, 1] - y) < r] if len(new) else new
+        if len(new) >= 2:
+            out = np.vstack([others, new])
+    return out
+
 def fit_circle(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
     """Algebraic least-squares circle through points ``x, y`` (M,): ``(cx, cy, r)``."""
     A = np.stack([x, y, np.ones_like(x)], 1)
@@ -374,7 +503,14 @@ def detect_tomatoes(channel: np.ndarray, tomato: np.ndarray, px_per_mm: float,
     cand = np.vstack([cand, best_radius(cand, edge_dist, grad, ppm_small, p, small_valid)])
     idx = choose_circles(cand, small_mask, edge_dist, grad, ppm_small, p, small_valid, small_fruit,
                          small_inside)
-    chosen = cand[idx] / f if len(idx) else np.zeros((0, 3))
+    chosen = cand[idx] if len(idx) else np.zeros((0, 3))
+    if small_fruit is not None and p.hidden_pass:  # fruit under their neighbours or the border
+        def hidden(kept: np.ndarray) -> np.ndarray:
+            return hidden_circles(kept, edges, grad, edge_dist, small_mask, small_fruit, ppm_small, p,
+                                  small_valid, small_inside)
+        chosen = split_spanning(chosen, hidden)
+        chosen = np.vstack([chosen, hidden(chosen)])
+    chosen = chosen / f
     if len(chosen) and p.refine:
         edges = cv2.Canny(blurred, p.canny_high / 2, p.canny_high)
         ys, xs = np.nonzero(edges)
