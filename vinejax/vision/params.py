@@ -62,7 +62,8 @@ class VisionParams:
         max_candidates: at most this many Hough candidates per truss are scored.
         hidden_pass: after the choice, look for fruit pressed under or between their neighbours
             or cut by the border in what the chosen circles leave unexplained, and split a
-            circle spanning several fruit (:func:`vinejax.vision.tomatoes.hidden_circles`).
+            circle spanning several fruit or one fitting between neighbours (see
+            :func:`vinejax.vision.tomatoes.hidden_circles`, :func:`~vinejax.vision.tomatoes.retest_odd_sizes`).
     Peduncle:
         prune_tail_mm: junction-tail edges shorter than this are removed (paper: 10 mm).
         merge_junction_mm: junctions joined by an edge shorter than this become one.

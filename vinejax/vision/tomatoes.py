@@ -390,32 +390,35 @@ def hidden_circles(chosen: np.ndarray, edges: np.ndarray, grad: tuple[np.ndarray
             cv2.circle(seen, (int(round(c[0, 0])), int(round(c[0, 1]))), int(round(c[0, 2])), 0, -1)
     return np.array(out, float).reshape(-1, 3)
 
-def split_spanning(chosen: np.ndarray, hidden, size_ratio: float = 1.25) -> np.ndarray:
-    """``chosen`` ``(N, 3)`` with circles that span two or more fruit replaced by those fruit.
+def retest_odd_sizes(chosen: np.ndarray, hidden, size_ratio: float = 1.25) -> np.ndarray:
+    """``chosen`` ``(N, 3)`` with circles much larger or smaller than the others looked at again.
 
-    Where touching fruit show few edges between them, one large circle can run along the rims
-    of two or three of them. A circle more than ``size_ratio`` times the median radius of the
-    others (at least two) is tested: without it, ``hidden(kept)`` (:func:`hidden_circles` of
-    the kept circles) looks for fruit in the area it leaves; two or more found with their
-    centres in its disk replace it. Taken away, a real fruit's own rim votes for it again, and
-    a single circle found leaves it as it was.
+    Fruit of one truss are of a size. Where touching fruit show few edges between them, one
+    large circle can run along the rims of two or three of them; where a fruit lies under its
+    neighbours, a small circle can fit the part of it they leave, along their rims. A circle
+    more than ``size_ratio`` times larger (or smaller) than the median radius of the others (at
+    least two) is taken away and ``hidden(kept)`` (:func:`hidden_circles` of the kept circles)
+    looks for fruit in the area it leaves: two or more found with their centres in its disk
+    replace a large circle, a larger one found there replaces a small one. Taken away, a real
+    fruit's own rim votes for it again, and it stays as it was.
     """
     out = np.asarray(chosen, float).reshape(-1, 3)
     tested: list[np.ndarray] = []
     while len(out) >= 3:
-        big = [i for i in np.argsort(-out[:, 2])
-               if out[i, 2] > size_ratio * np.median(np.delete(out[:, 2], i))
-               and not any(np.array_equal(out[i], t) for t in tested)]
-        if not big:
+        ratio = [out[i, 2] / np.median(np.delete(out[:, 2], i)) for i in range(len(out))]
+        odd = [i for i in np.argsort(-np.abs(np.log(ratio)))
+               if max(ratio[i], 1 / ratio[i]) > size_ratio and not any(np.array_equal(out[i], t) for t in tested)]
+        if not odd:
             break
-        i = big[0]
+        i = odd[0]
         tested.append(out[i].copy())
         others = np.delete(out, i, axis=0)
         x, y, r = out[i]
         new = hidden(others)
         new = new[np.hypot(new[:, 0] - x, new[:, 1] - y) < r] if len(new) else new
-        if len(new) >= 2:
+        if (len(new) >= 2 and ratio[i] > 1) or (len(new) and ratio[i] < 1 and new[:, 2].max() > r):
             out = np.vstack([others, new])
+            tested.extend(new)
     return out
 
 def fit_circle(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
@@ -508,7 +511,7 @@ def detect_tomatoes(channel: np.ndarray, tomato: np.ndarray, px_per_mm: float,
         def hidden(kept: np.ndarray) -> np.ndarray:
             return hidden_circles(kept, edges, grad, edge_dist, small_mask, small_fruit, ppm_small, p,
                                   small_valid, small_inside)
-        chosen = split_spanning(chosen, hidden)
+        chosen = retest_odd_sizes(chosen, hidden)
         chosen = np.vstack([chosen, hidden(chosen)])
     chosen = chosen / f
     if len(chosen) and p.refine:
