@@ -61,7 +61,7 @@ class VisionParams:
         min_seen: least fraction of a circle inside the photo (tomatoes cut by the border).
         max_candidates: at most this many Hough candidates per truss are scored.
         hidden_pass: after the choice, look for fruit pressed under or between their neighbours
-            or cut by the border in what the chosen circles leave unexplained, and split a
+            or cut by the border in what the chosen circles leave unexplained, and retest a
             circle spanning several fruit or one fitting between neighbours (see
             :func:`vinejax.vision.tomatoes.hidden_circles`, :func:`~vinejax.vision.tomatoes.retest_odd_sizes`).
     Peduncle:

@@ -7,7 +7,9 @@ disk lies on the tomato segment (the paper's filter; where the truss segment is 
 fruit with their calyxes, with a clear rim making up for colour the calyx and shade hide).
 Candidates are then accepted greedily, best rim support first, while at least half of their
 tomato pixels (and of their disk) is not explained by an accepted circle yet: a circle bridging
-two touching tomatoes covers little that is new and is dropped.
+two touching tomatoes covers little that is new and is dropped. A second pass
+(:func:`hidden_circles`, :func:`retest_odd_sizes`) finds the fruit this choice leaves out: pressed
+under their neighbours, cut by the border, or taken by one circle spanning two of them.
 """
 
 from __future__ import annotations
