@@ -23,6 +23,7 @@ from vinejax.drivers.safety import TOOL_LINK, fingertip_beyond_tool_m
 from vinejax.errors import InputError, LimitError
 from vinejax.features import Grasp2D, TrussFeatures, choose_planned
 from vinejax.geometry import GripperParams, pack_features, plan_batch
+from vinejax.geometry.gripper import fruit_penetration_3d
 from vinejax.geometry.lift import lift_grasp, roll_for_closing_angle
 from vinejax.geometry.plan import GRASP_CANDIDATES, GRASP_PAD, plan_grasp_padded, warm_grasp_core
 from vinejax.geometry.toy import random_truss
@@ -53,6 +54,15 @@ class MotionParams:
             grasp; None = derived from the gripper so that the fingertips reach exactly
             ``finger_depth_mm`` below the stem's underside, the depth the grasp core's clearance
             test assumes (fingertip offset from the URDF − stem_width/2 − finger_depth = 7.4 mm).
+        stem_depth_is_top: the depth image shows the stem's upper surface (a camera that sees
+            surfaces, as the physics cell's ray-cast one), so the stem's centre line is half a
+            stem width below the reading; False: the reading is the centre line (the emulated
+            camera of ``vinejax.sim`` serves the peduncle plane itself).
+        fruit_check_tries: how many grasps the fruit check in 3D may try
+            (:meth:`Planner.clear_of_fruit`); 0 = none (the grasp core's 2D verdict stands).
+        fruit_margin_m: clearance the fruit check keeps around every tomato ball: the arm's
+            positioning error (the PincherX 150's rated repeatability, 5 mm; the simulated arm
+            misses its grasp targets by 3-4 mm under its own weight) plus the detection's.
     """
 
     approach_m: float = 0.06
@@ -63,6 +73,9 @@ class MotionParams:
     ik_pos_tol_m: float = 0.002
     ik_rot_tol_rad: float = 0.035
     tool_above_stem_m: float | None = None
+    stem_depth_is_top: bool = False
+    fruit_check_tries: int = 5
+    fruit_margin_m: float = 0.005
 
 
 @dataclass
@@ -260,22 +273,15 @@ class Planner:
             return PlanResult(False, "planning", f"no grasp: {grasp.reason or 'no feasible candidate'}",
                               features, grasp, timing_ms=timing)
         t0 = time.perf_counter()
-        depth_at = self.grasp_depth(depth, grasp.xy)
-        source = "nominal"
         try:
-            pose = None
-            if depth_at is not None:
-                pose = lift_grasp(grasp, self.setup, depth_m=depth_at, approach_m=self.motion.approach_m)
-                h = float(pose.position[2]) - self.setup.table_height_m
-                lo, hi = self.motion.height_range_m
-                source = "depth" if lo <= h <= hi else "nominal"
-            if source == "nominal":
-                pose = lift_grasp(grasp, self.setup, grasp_height_m=self.setup.peduncle_z_m,
-                                  approach_m=self.motion.approach_m)
+            pose, source = self._lift(grasp, depth)
+            if self.motion.fruit_check_tries > 0:
+                grasp, pose, source = self.clear_of_fruit(features_for_grasp(features, self.branch_filter),
+                                                          depth, grasp, pose, source)
+                features.grasp = grasp
         except (LimitError, InputError) as e:
             timing["lift"] = (time.perf_counter() - t0) * 1e3
             return PlanResult(False, "planning", f"lift: {e}", features, grasp, timing_ms=timing)
-        pose = self._raise_to_finger_depth(pose)
         timing["lift"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         result = self._solve_targets(features, grasp, pose)
@@ -284,19 +290,124 @@ class Planner:
         result.depth_source = source
         return result
 
-    def _raise_to_finger_depth(self, pose: Any) -> Any:
+    def _lift(self, grasp: Grasp2D, depth: np.ndarray | None) -> tuple[Any, str]:
+        """The 3D tool pose of a 2D grasp (stem height from the depth at the grasp, else the
+        set-up's nominal peduncle height) and where the height came from (``"depth"`` or
+        ``"nominal"``). Raises LimitError / InputError from :func:`lift_grasp`."""
+        depth_at = self.grasp_depth(depth, grasp.xy)
+        if depth_at is not None:
+            pose = lift_grasp(grasp, self.setup, depth_m=depth_at, approach_m=self.motion.approach_m)
+            h = float(pose.position[2]) - self.setup.table_height_m
+            lo, hi = self.motion.height_range_m
+            if lo <= h <= hi:
+                return self._raise_to_finger_depth(pose, "depth"), "depth"
+        pose = lift_grasp(grasp, self.setup, grasp_height_m=self.setup.peduncle_z_m,
+                          approach_m=self.motion.approach_m)
+        return self._raise_to_finger_depth(pose, "nominal"), "nominal"
+
+    def _raise_to_finger_depth(self, pose: Any, source: str = "nominal") -> Any:
         """Shift the lifted grasp (pre-grasp and lift too) up from the stem's centre line so the
         fingertips end ``finger_depth_mm`` below the stem's underside, as the clearance test
-        assumed. (A depth reading of a 3–6 mm stem is taken as its centre line: the D435 does
-        not resolve it better.)"""
+        assumed. A depth reading (``source == "depth"``) is taken as the stem's upper
+        surface where ``motion.stem_depth_is_top`` says so (the centre line is then half a stem
+        width below it), else as its centre line; the nominal peduncle height is the centre line."""
         g = self.gripper
         up = self.motion.tool_above_stem_m
         if up is None:
             up = self.fingertip_beyond_tool_m - 1e-3 * (g.stem_width_mm / 2 + g.finger_depth_mm)
+        if source == "depth" and self.motion.stem_depth_is_top:
+            up -= 1e-3 * g.stem_width_mm / 2
         dz = np.array([0.0, 0.0, up])
         pose.extra["tool_above_stem_m"] = float(up)
         return replace(pose, position=pose.position + dz, pre_grasp=pose.pre_grasp + dz,
                        lift=pose.lift + dz)
+
+    def tomato_balls(self, features: TrussFeatures) -> tuple[np.ndarray, np.ndarray]:
+        """The detected tomatoes as balls resting on the table: centres ``(N, 3)`` m (base frame,
+        where each circle centre's viewing ray meets ``table + radius``) and radii ``(N,)`` m."""
+        ppm = float(features.px_per_mm)
+        radii = np.asarray(features.radii, float).reshape(-1) / ppm / 1000.0
+        if radii.size == 0:
+            return np.zeros((0, 3)), radii
+        xy = np.asarray(features.centers, float).reshape(-1, 2)
+        pts, t = self.setup.pixel_to_plane_depth(xy, self.setup.table_height_m + radii)
+        if not np.all(np.isfinite(t)):
+            raise InputError("plan: a tomato centre is not in front of the camera")
+        return np.asarray(pts, float), radii
+
+    def fruit_penetration(self, grasp: Grasp2D, pose: Any, balls: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        """``(N,)`` m: how deep each tomato ball reaches into the volume the open fingers sweep
+        at this pose (:func:`~vinejax.geometry.gripper.fruit_penetration_3d`; > 0 = contact)."""
+        opening = grasp.opening_mm if grasp.opening_mm is not None else self.gripper.opening_mm
+        g = self.gripper.with_(tomato_margin_mm=1e3 * self.motion.fruit_margin_m)
+        return fruit_penetration_3d(pose.position, float(pose.closing_angle), float(opening), balls[0],
+                                    balls[1], g, self.fingertip_beyond_tool_m)
+
+    def clear_of_fruit(self, features: TrussFeatures, depth: np.ndarray | None, grasp: Grasp2D,
+                       pose: Any, source: str) -> tuple[Grasp2D, Any, str]:
+        """The grasp whose fingers, at the tool height chosen for it, miss every tomato in 3D.
+
+        The grasp core's 2D test takes every tomato's top at the stem's underside; where the stem
+        runs lower (between or beside fruit) the fingers meet fruit it called clear. So each
+        grasp is checked in 3D (:meth:`fruit_penetration`: the fingers' descent and closing
+        sweep against the detected tomatoes as balls on the table, grown by
+        ``motion.fruit_margin_m``, at the height the fingertips reach); while it touches fruit, the core plans again with ``finger_depth_mm``
+        raised to what that grasp showed is needed (and the margin as its
+        ``tomato_margin_mm``): the fingertips' depth below the top of the
+        highest tomato they met, or the depth at which a tomato in the gap between the fingers
+        reaches the finger footprints (its 2D disc grows with the depth). Up to
+        ``motion.fruit_check_tries`` grasps; the first clear one is kept, else the least
+        penetrating, with ``extra["clear"] = False``. ``extra`` gets ``fruit_clear`` (bool),
+        ``fruit_penetration_mm`` and ``fruit_finger_depth_mm`` (the depth the core planned with).
+        """
+        balls = self.tomato_balls(features)
+        g = self.gripper
+        depth_mm = float(g.finger_depth_mm)
+        margin_mm = max(float(g.tomato_margin_mm), 1e3 * self.motion.fruit_margin_m)
+        tried: list[tuple[float, Grasp2D, Any, str, float]] = []
+        for _ in range(int(self.motion.fruit_check_tries)):
+            pen = self.fruit_penetration(grasp, pose, balls)
+            worst = float(pen.max()) if pen.size else -math.inf
+            tried.append((worst, grasp, pose, source, depth_mm))
+            if worst <= 0:
+                break
+            need = self._depth_needed(grasp, pose, balls, pen > 0)
+            depth_mm = max(depth_mm + 0.5, need)
+            nxt = plan_grasp_padded(features, g.with_(finger_depth_mm=depth_mm, tomato_margin_mm=margin_mm))
+            if not nxt.found or not nxt.extra.get("clear", True):
+                break                      # nothing the 2D test calls clear at that depth
+            grasp = nxt
+            pose, source = self._lift(grasp, depth)
+        clear = [t for t in tried if t[0] <= 0]
+        worst, grasp, pose, source, used = clear[0] if clear else min(tried, key=lambda t: t[0])
+        extra = dict(grasp.extra)
+        extra.update(fruit_clear=worst <= 0, fruit_penetration_mm=round(max(worst, 0.0) * 1e3, 2),
+                     fruit_finger_depth_mm=round(used, 2))
+        if worst > 0:
+            extra["clear"] = False
+        return replace(grasp, extra=extra), pose, source
+
+    def _depth_needed(self, grasp: Grasp2D, pose: Any, balls: tuple[np.ndarray, np.ndarray],
+                      hit: np.ndarray) -> float:
+        """The ``finger_depth_mm`` at which the core's 2D discs of the tomatoes ``hit`` (bool
+        ``(N,)``) reach the finger footprints of this grasp (mm)."""
+        g = self.gripper
+        centers, radii = balls[0][hit], balls[1][hit]
+        tip = float(pose.position[2]) - self.fingertip_beyond_tool_m
+        below_top = centers[:, 2] + radii - tip                          # m, true depth below each top
+        a = float(pose.closing_angle)
+        across = np.array([math.cos(a), math.sin(a)])
+        d = centers[:, :2] - pose.position[:2]
+        u = np.abs(d @ np.array([-across[1], across[0]]))
+        v = np.abs(d @ across)
+        opening = grasp.opening_mm if grasp.opening_mm is not None else g.opening_mm
+        inner, outer = 0.5e-3 * opening, 1e-3 * (0.5 * opening + g.finger_thickness_mm)
+        du = np.maximum(u - 0.5e-3 * g.finger_width_mm, 0.0)
+        dv = np.maximum(np.maximum(inner - v, v - outer), 0.0)
+        m = self.motion.fruit_margin_m
+        reach = np.clip(np.hypot(du, dv) - m, 0.0, radii)               # disc radius needed
+        disc_depth = radii - np.sqrt(np.maximum(radii ** 2 - reach ** 2, 0.0))
+        return float(1e3 * np.max(np.maximum(below_top + m, disc_depth))) + 0.5
 
     def _solve_targets(self, features: TrussFeatures, grasp: Grasp2D, pose: Any) -> PlanResult:
         positions = np.stack([np.asarray(pose.pre_grasp, float), np.asarray(pose.position, float),

@@ -135,3 +135,42 @@ def effective_tomato_radius(radius: Any, depth: Any, xp: Any = np) -> Any:
     ``xp`` = ``numpy`` or ``jax.numpy``)."""
     d = xp.minimum(depth, radius)
     return xp.sqrt(d * (2 * radius - d))
+
+
+def fruit_penetration_3d(tool_xyz: Any, closing_angle: float, opening_mm: float, centers_m: Any,
+                         radii_m: Any, gripper: GripperParams, tip_below_tool_m: float) -> np.ndarray:
+    """How deep each tomato ball reaches into the volume the open fingers sweep (base frame, m).
+
+    The fingers come straight down onto the stem and then close across it, so everything they
+    pass through is one box: ``finger_width_mm`` along the stem, ``opening_mm + 2 *
+    finger_thickness_mm`` across it (both fingers and the gap they close through), from the
+    fingertips, ``tip_below_tool_m`` below the tool point, upwards (the fingers and the gripper
+    above them). ``tomato_margin_mm`` is kept around each ball.
+
+    Args:
+        tool_xyz: tool point at the grasp ``(3,)`` m (the fingertips end ``tip_below_tool_m``
+            below it; the tool points straight down).
+        closing_angle: closing direction in the base frame, rad about z.
+        opening_mm: distance between the fingers' inner faces (mm).
+        centers_m / radii_m: tomato balls ``(N, 3)`` / ``(N,)`` m.
+        gripper: the finger dimensions.
+        tip_below_tool_m: fingertip offset below the tool point (m, from the arm's URDF).
+
+    Returns:
+        ``(N,)`` penetration in m: ``radius + margin - distance`` from the ball's centre to the
+        box (> 0: the fingers meet that tomato).
+    """
+    p = np.asarray(tool_xyz, float).reshape(3)
+    c = np.asarray(centers_m, float).reshape(-1, 3)
+    r = np.asarray(radii_m, float).reshape(-1)
+    across = np.array([math.cos(closing_angle), math.sin(closing_angle)])
+    along = np.array([-across[1], across[0]])
+    d = c[:, :2] - p[:2]
+    u, v = d @ along, d @ across
+    half_u = 0.5e-3 * gripper.finger_width_mm
+    half_v = 1e-3 * (0.5 * opening_mm + gripper.finger_thickness_mm)
+    z_tip = p[2] - tip_below_tool_m
+    du = np.maximum(np.abs(u) - half_u, 0.0)
+    dv = np.maximum(np.abs(v) - half_v, 0.0)
+    dz = np.maximum(z_tip - c[:, 2], 0.0)
+    return r + 1e-3 * gripper.tomato_margin_mm - np.sqrt(du * du + dv * dv + dz * dz)

@@ -9,7 +9,8 @@ Grasp rules (``--rule``):
 ``ours``: the Planner as configured (20 gripper variants, clearance from tomatoes and pedicels);
 ``paper``: the paper's rule: stem-aligned, fully open, blind to clearance (the candidate on the
 peduncle between two junctions, ``L`` from them, nearest the centre of mass, whatever the fingers
-meet); the tool height above the stem is the same as ours, so only the choice differs.
+meet; no fruit check in 3D); the tool height above the stem is the same as ours, so only the
+choice differs.
 """
 
 from __future__ import annotations
@@ -60,11 +61,14 @@ def make_planner(rule: str, setup: CameraSetup, gripper: Any = None) -> Any:
         raise InputError(f"--rule must be one of {', '.join(RULES)}, got {rule!r}")
     ours = GripperParams.default()
     up = fingertip_beyond_tool_m() - 1e-3 * (ours.stem_width_mm / 2 + ours.finger_depth_mm)
+    # the cell's ray-cast depth sees the stem's upper surface
     if rule == "ours":
         if gripper is None:
-            return Planner(setup=setup)
-        return Planner(setup=setup, gripper=gripper, motion=MotionParams(tool_above_stem_m=up))
-    return Planner(setup=setup, gripper=paper_gripper(ours), motion=MotionParams(tool_above_stem_m=up))
+            return Planner(setup=setup, motion=MotionParams(stem_depth_is_top=True))
+        return Planner(setup=setup, gripper=gripper,
+                       motion=MotionParams(tool_above_stem_m=up, stem_depth_is_top=True))
+    return Planner(setup=setup, gripper=paper_gripper(ours),
+                   motion=MotionParams(tool_above_stem_m=up, stem_depth_is_top=True, fruit_check_tries=0))
 
 
 def plan_with_rule(planner: Any, rule: str, rgb: np.ndarray, depth: np.ndarray | None) -> Any:
