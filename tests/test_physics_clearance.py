@@ -5,7 +5,7 @@ the fingers' swept box. Then two trusses built by the simulation's own generator
 whole Planner (features and the cell's ray-cast depth) and the physics: one with room around the
 stem (the grasp the Planner calls clear of fruit must meet no fruit and lift the truss), and one
 whose stem runs low between two large tomatoes that rise above it (the grasp core's 2D test calls
-the centre grasp clear; the fruit check must not, and physics shows the fingers meet fruit there).
+the centre grasp clear and physics shows the fingers meet fruit there; the fruit check flags it).
 """
 
 from __future__ import annotations
@@ -104,10 +104,9 @@ def test_a_stem_between_higher_fruit_is_not_called_clear(planners):
     assert plan2d.grasp.extra["clear"]
     assert abs(plan2d.pose.position[1]) < 0.02                     # between the side tomatoes
     assert res2d.outcome == "fruit_contact", res2d.reason
-    # the fruit check: either it is flagged, or the grasp it calls clear meets no fruit
+    # between the junctions (y = -/+30 mm) no grasp keeps the fingers 5 mm off the side tomatoes:
+    # the fruit check flags the grasp it returns, and physics agrees that it meets fruit
     plan, res = plan_and_run(setup, planner, features)
-    if plan.grasp.extra["clear"]:
-        assert plan.grasp.extra["fruit_clear"]
-        assert res.outcome != "fruit_contact", res.reason
-    else:
-        assert not plan.grasp.extra["fruit_clear"] and plan.grasp.extra["fruit_penetration_mm"] > 0
+    assert not plan.grasp.extra["clear"] and not plan.grasp.extra["fruit_clear"]
+    assert plan.grasp.extra["fruit_penetration_mm"] > 0
+    assert res.outcome == "fruit_contact", res.reason
