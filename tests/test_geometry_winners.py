@@ -218,3 +218,19 @@ def test_overflowing_culls_are_rescored_with_the_same_winners(rendered, monkeypa
 def test_a_schedule_must_increase(trusses):
     with pytest.raises(InputError, match="increasing"):
         plan_winners(trusses, schedule=(8, 4))
+
+
+def test_host_packed_batch_plans_as_the_device_batch():
+    """``pack_features(to_device=False)`` (the control loop's one-truss pack): the same arrays as
+    NumPy, and the same winners, bit for bit, as the device-placed batch."""
+    feats = [random_truss(300 + i) for i in range(12)]
+    dev, host = pack_features(feats), pack_features(feats, to_device=False)
+    assert all(isinstance(a, np.ndarray) for a in jax.tree.leaves(host))
+    assert host.shapes == dev.shapes
+    for a, b in zip(jax.tree.leaves(dev), jax.tree.leaves(host)):
+        assert np.asarray(a).dtype == b.dtype
+        np.testing.assert_array_equal(np.asarray(a), b)
+    w_dev, w_host = plan_winners(dev, rescore_full_size=True), plan_winners(host, rescore_full_size=True)
+    assert w_dev.found.any()
+    for f in (*WINNER_FIELDS, "resolved", "ruled_out"):
+        np.testing.assert_array_equal(getattr(w_dev, f), getattr(w_host, f))

@@ -115,10 +115,13 @@ class TrussBatch:
         }
 
 
+#: The array fields of a :class:`TrussBatch`, in order.
+_ARRAY_FIELDS = ("centers", "radii", "tomato_mask", "peduncle", "peduncle_step", "peduncle_valid",
+                 "junction_s", "junction_mask", "segments", "segment_mask", "px_per_mm")
+
 jax.tree_util.register_dataclass(
     TrussBatch,
-    data_fields=["centers", "radii", "tomato_mask", "peduncle", "peduncle_step", "peduncle_valid",
-                 "junction_s", "junction_mask", "segments", "segment_mask", "px_per_mm"],
+    data_fields=list(_ARRAY_FIELDS),
     meta_fields=["n_candidates", "candidate_spacing_mm"],
 )
 
@@ -210,7 +213,8 @@ def window_candidates(junction_s: np.ndarray, px_per_mm: float, space_mm: float,
 def pack_features(features: Sequence[TrussFeatures] | TrussFeatures, *, k: int = DEFAULT_K,
                   n_candidates: int | None = None, min_sizes: dict[str, int] | None = None,
                   candidate_spacing_mm: float = CANDIDATE_SPACING_MM,
-                  space_mm: float | None = None, dtype: Any = jnp.float32) -> TrussBatch:
+                  space_mm: float | None = None, dtype: Any = jnp.float32,
+                  to_device: bool = True) -> TrussBatch:
     """Pack trusses into a :class:`TrussBatch`.
 
     Args:
@@ -225,6 +229,9 @@ def pack_features(features: Sequence[TrussFeatures] | TrussFeatures, *, k: int =
         min_sizes: lower bounds for the padded sizes ``{"N", "J", "S"}`` (to share a compiled
             function between batches).
         dtype: float dtype of the arrays (float32 default).
+        to_device: place the arrays on the default JAX device (default); False keeps them as
+            NumPy arrays, which a compiled function takes as they are (one truss per frame in a
+            control loop: no ``device_put`` of eleven small arrays).
 
     Raises:
         InputError: NaN/inf coordinates, non-positive radii or scale, mismatched shapes.
@@ -265,12 +272,12 @@ def pack_features(features: Sequence[TrussFeatures] | TrussFeatures, *, k: int =
         segs[i, :m], smask[i, :m] = p.segments, True
         ppm[i] = p.px_per_mm
     # device_put, not jnp.asarray: that compiles a copy (and a cast) for every new batch shape
-    # (one device_put for all fields: a control loop packs one truss per frame)
+    # (one device_put for all fields; none at all with to_device False)
     f = lambda a: a.astype(dtype, copy=False)  # noqa: E731
-    (centers, radii, tmask, ped, step, pvalid, js, jmask, segs, smask, ppm) = jax.device_put(
-        (f(centers), f(radii), tmask, f(ped), f(step), pvalid, f(js), jmask, f(segs), smask, f(ppm)))
-    return TrussBatch(centers, radii, tmask, ped, step, pvalid, js, jmask, segs, smask, ppm,
-                      int(n_candidates), float(candidate_spacing_mm))
+    fields: tuple[Any, ...] = (f(centers), f(radii), tmask, f(ped), f(step), pvalid, f(js), jmask,
+                               f(segs), smask, f(ppm))
+    arrays = dict(zip(_ARRAY_FIELDS, jax.device_put(fields) if to_device else fields))
+    return TrussBatch(**arrays, n_candidates=int(n_candidates), candidate_spacing_mm=float(candidate_spacing_mm))
 
 
 def pack_json(records: Sequence[dict[str, Any]], **kwargs: Any) -> TrussBatch:

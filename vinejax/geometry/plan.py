@@ -157,4 +157,4 @@ def warm_grasp_core(features: TrussFeatures, gripper: Any = None) -> None:
 
 def _pack_padded(features: TrussFeatures):
     """One truss as a ``TrussBatch`` at the fixed sizes :data:`GRASP_PAD` / :data:`GRASP_CANDIDATES`."""
-    return pack_features([features], min_sizes=GRASP_PAD, n_candidates=GRASP_CANDIDATES)
+    return pack_features([features], min_sizes=GRASP_PAD, n_candidates=GRASP_CANDIDATES, to_device=False)
