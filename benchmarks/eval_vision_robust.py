@@ -24,9 +24,9 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -106,7 +106,7 @@ def perturbations() -> dict[str, Callable]:
     from vinejax.evaluate import perturb as P
 
     def colour(fn):
-        return lambda img, src: P.Perturbed(fn(img), P._IDENTITY)
+        return lambda img, src: P.same_geometry(fn(img))
 
     def long_side(img):
         return max(img.shape[:2])
@@ -133,9 +133,8 @@ def perturbations() -> dict[str, Callable]:
         "rotate 180": lambda img, src: P.rotate90(img, 2),
         "rotate 7 deg": lambda img, src: P.rotate(img, 7.0),
         "rotate -15 deg": lambda img, src: P.rotate(img, -15.0),
-        "specular": lambda img, src: P.Perturbed(
-            P.specular(img, np.vstack([g[0] for g in src.groups]), np.concatenate([g[1] for g in src.groups])),
-            P._IDENTITY),
+        "specular": lambda img, src: P.same_geometry(
+            P.specular(img, np.vstack([g[0] for g in src.groups]), np.concatenate([g[1] for g in src.groups]))),
     }
 
 
@@ -183,7 +182,6 @@ def evaluate(src: Source, pert, overrides: dict) -> dict:
     ms = 1e3 * (time.perf_counter() - t0)
     found = detected_trusses(pred)
     pc = np.vstack([np.asarray(t.centers, float).reshape(-1, 2) for t in found] + [np.zeros((0, 2))])
-    owner = np.concatenate([[k] * len(t.radii) for k, t in enumerate(found)] + [np.zeros(0)]).astype(int)
     keep_c, keep_g, dont_c = [], [], []
     for k, (c, r) in enumerate(src.groups):
         c2, r2 = pert.points(c), np.asarray(r) * s
@@ -197,12 +195,10 @@ def evaluate(src: Source, pert, overrides: dict) -> dict:
         md = match_points(pc / ppm, dc / ppm, 15.0)
         sel = np.ones(len(pc), bool)
         sel[md.pred_index] = False
-        pc, owner = pc[sel], owner[sel]
+        pc = pc[sel]
     m = match_points(pc / ppm, tc / ppm, 15.0)
-    # A true truss is found when a detected truss holds most of its matched tomatoes... any of them.
-    groups_found = set()
-    for pi, ti in zip(m.pred_index, m.truth_index):
-        groups_found.add(int(tg[ti]))
+    # A true truss is found when at least one of its tomatoes is.
+    groups_found = {int(tg[ti]) for ti in m.truth_index}
     n_true = len({int(g) for g in tg})
     return {"tp": m.tp, "fp": m.fp, "fn": m.fn, "trusses_found": len(groups_found), "trusses_true": n_true,
             "trusses_pred": len(found), "status": pred.status, "ms": ms, "size": (w, h),

@@ -46,7 +46,13 @@ class Perturbed:
         return p @ self.transform[:, :2].T + self.transform[:, 2]
 
 
-_IDENTITY = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+#: The ``(2, 3)`` map of a perturbation that keeps the geometry.
+IDENTITY = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+
+def same_geometry(image: np.ndarray) -> Perturbed:
+    """A colour or noise perturbation's result: points stay where they are."""
+    return Perturbed(image, IDENTITY)
 
 
 def _to_linear(rgb: np.ndarray) -> np.ndarray:
@@ -77,7 +83,10 @@ def gamma(rgb: np.ndarray, g: float) -> np.ndarray:
 def jpeg(rgb: np.ndarray, quality: int) -> np.ndarray:
     """Encoded and decoded as JPEG at ``quality`` (1..100; 4:2:0 chroma)."""
     ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
-    return cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    out = cv2.imdecode(buf, cv2.IMREAD_COLOR) if ok else None
+    if out is None:
+        raise InputError(f"JPEG round trip failed for an image of shape {rgb.shape}")
+    return cv2.cvtColor(out, cv2.COLOR_BGR2RGB)
 
 
 def gaussian_blur(rgb: np.ndarray, sigma_px: float) -> np.ndarray:

@@ -194,7 +194,7 @@ def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (
                      rg_range: tuple[float, float] = (160.0, 180.0), min_a_gap: float = 15.0,
                      min_tomato_saturation: int = 110, min_stem_saturation: int = 55,
                      olive_hue_deg: float = 40.0,
-                     min_value: int = 35, min_chroma: int = 22,
+                     min_value: int = 35, min_chroma: int = 22, noise_chroma: float = 3.5,
                      background_share: float = 0.2) -> ColourModel:
     """Fit the colour model of one RGB uint8 image ``(H, W, 3)`` (see module docstring).
 
@@ -211,6 +211,9 @@ def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (
             saturated, skin and wood of the same hues are not.
         min_stem_saturation: least saturation of an olive-to-green stem pixel.
         min_value / min_chroma: see :class:`ColourModel`.
+        noise_chroma: the least chroma is at least this many times the noise left in the
+            balanced image (:func:`noise_sigma`): the chroma (channel range) of noise alone on
+            a dark or grey surface stays below about 3.5 sigma.
         background_share: a truss-coloured colour mode covering at least this share of the image
             is background.
     """
@@ -218,6 +221,7 @@ def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (
     small = np.ascontiguousarray(rgb[::step, ::step])
     gains = white_balance_gains(small) * exposure_gain(small)
     bal = apply_gains(small, gains)
+    min_chroma = max(min_chroma, int(round(noise_chroma * noise_sigma(bal, row_step=1))))
     hsv = cv2.cvtColor(bal, cv2.COLOR_RGB2HSV_FULL).reshape(-1, 3).astype(int)
     coloured = (hsv[:, 2] >= min_value) & (hsv[:, 1] * hsv[:, 2] >= 255 * min_chroma)
     hue = _hue_deg(hsv[:, 0])
@@ -341,4 +345,98 @@ def shaded_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, fruit_rad
               & (np.abs(_SIGNED_HUE[hsv[:, 0]] - ref_hue) <= hue_tol_deg) & (sat >= ref_sat - sat_tol))
     out = cls.copy()
     out[ys[shaded], xs[shaded]] = TOMATO
+    return out
+
+
+def noise_sigma(rgb: np.ndarray, row_step: int = 16) -> float:
+    """Sensor noise of an RGB uint8 image ``(H, W, 3)``: the standard deviation (0..255 units)
+    of pixel-to-pixel noise, from the median absolute second difference ``x[i-1] - 2 x[i] +
+    x[i+1]`` along every ``row_step``-th row of every channel (``sqrt(6) sigma`` for white
+    noise; the median ignores edges and texture, which hold a minority of the pixels)."""
+    rows = np.ascontiguousarray(rgb[::row_step]).reshape(-1, rgb.shape[1] * rgb.shape[2])
+    d = rows[:, 6:].astype(np.int16) - 2 * rows[:, 3:-3].astype(np.int16) + rows[:, :-6]
+    hist = np.bincount(np.minimum(np.abs(d), 255).ravel(), minlength=256)
+    med = int(np.searchsorted(np.cumsum(hist), 0.5 * hist.sum()))
+    return med / (0.6745 * np.sqrt(6.0))
+
+
+def denoised(rgb: np.ndarray, ppm: float, *, max_noise: float = 4.0, target: float = 2.0,
+             max_sigma_mm: float = 0.75) -> np.ndarray:
+    """``rgb`` (uint8 ``(H, W, 3)``) smoothed when it is noisy (a dim photo brightened by the
+    camera, a small sensor at high gain), else ``rgb`` itself.
+
+    Noise has a random hue in every pixel: on grey paper it scatters stem and fruit colours
+    everywhere (taken for speckle, the truss lost), on wood it hides the background's colour
+    mode. Fruit and stems are millimetres wide, noise is per pixel: a Gaussian of sigma
+    ``s`` divides white noise by ``2 sqrt(pi) s``, chosen to bring :func:`noise_sigma` from
+    above ``max_noise`` down to ``target``, at most ``max_sigma_mm`` (a thin stem stays).
+    """
+    sigma = noise_sigma(rgb)
+    if sigma <= max_noise:
+        return rgb
+    s = min(sigma / (2.0 * np.sqrt(np.pi) * target), max_sigma_mm * ppm)
+    return cv2.GaussianBlur(rgb, (0, 0), max(s, 0.5))
+
+
+
+
+def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min_px: float,
+                radius_max_px: float, *, min_depth: float = 0.8, min_share: float = 0.45,
+                hue_tol_deg: float = 15.0) -> np.ndarray:
+    """Class map ``(H, W)`` uint8 with fruit of stem colour given back to the tomato class.
+
+    Colour alone cannot tell an under-ripe yellow-orange fruit (hue 30–45 deg, a* low) from an
+    olive stem; shape can. A stem (peduncle, pedicel, sepal, calyx) is a few millimetres thick;
+    a fruit is a solid disk at least ``radius_min_px`` in radius. The fruit disks are the local
+    maxima of the truss mask's (stem or tomato class) distance to the background that reach
+    ``min_depth`` times the least radius and stay below the largest (a board is not a fruit),
+    with that distance as radius. A disk mostly of stem colour (at least ``min_share``; a red
+    fruit with its calyx and pedicel on it has less) is a stem-coloured fruit: its stem pixels
+    within ``hue_tol_deg`` of the disk's fruit hue become tomato (the fruit hue: the median hue
+    of the disk's tomato pixels, or of all its pixels when it has few); a green or olive sepal
+    or stem lying on the fruit differs in hue and stays stem.
+
+    Args:
+        rgb: the RGB uint8 image ``(H, W, 3)`` that ``cls`` was computed from.
+        cls: class map of ``rgb`` (:meth:`ColourModel.classify`).
+        model: the image's colour model.
+        radius_min_px / radius_max_px: fruit radius range, px.
+    Returns:
+        ``cls`` itself when no such fruit is found, else a new class map.
+    """
+    truss = np.where(cls > 0, 255, 0).astype(np.uint8)
+    x, y, w, h = cv2.boundingRect(truss)
+    if w == 0 or not np.any(cls == STEM):
+        return cls
+    # The disks are found on a copy about 6 px per least radius (fruit are large).
+    down = max(1, int(radius_min_px / 6.0))
+    size = (max(1, w // down), max(1, h // down))
+    small = cv2.threshold(cv2.resize(truss[y:y + h, x:x + w], size, interpolation=cv2.INTER_AREA),
+                          127, 255, cv2.THRESH_BINARY)[1]
+    depth = cv2.distanceTransform(np.pad(small, 1), cv2.DIST_L2, 3)[1:-1, 1:-1] * down
+    k = 2 * max(1, int(0.5 * radius_min_px / down)) + 1
+    peak = (depth >= cv2.dilate(depth, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))) & \
+        (depth >= min_depth * radius_min_px) & (depth <= radius_max_px)
+    out = cls
+    for cy, cx in zip(*np.nonzero(peak)):
+        r = float(depth[cy, cx])
+        fx, fy = x + (cx + 0.5) * down - 0.5, y + (cy + 0.5) * down - 0.5
+        bx0, by0 = int(max(0, fx - r)), int(max(0, fy - r))
+        bx1, by1 = int(min(cls.shape[1], fx + r + 1)), int(min(cls.shape[0], fy + r + 1))
+        yy, xx = np.mgrid[by0:by1, bx0:bx1]
+        disk_ = (xx - fx) ** 2 + (yy - fy) ** 2 <= r * r
+        c = cls[by0:by1, bx0:bx1][disk_]
+        if (c == STEM).mean() < min_share:
+            continue
+        hue = _SIGNED_HUE[cv2.cvtColor(model.balance(rgb[by0:by1, bx0:bx1][disk_][:, None, :]),
+                                       cv2.COLOR_RGB2HSV_FULL)[:, 0, 0]]
+        tom = c == TOMATO
+        ref = float(np.median(hue[tom] if tom.sum() >= 0.1 * len(c) else hue))
+        change = (c == STEM) & (np.abs(hue - ref) <= hue_tol_deg)
+        if out is cls:
+            out = cls.copy()
+        sub = out[by0:by1, bx0:bx1]
+        vals = sub[disk_]
+        vals[change] = TOMATO
+        sub[disk_] = vals
     return out

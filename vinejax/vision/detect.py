@@ -15,7 +15,7 @@ from vinejax import checks, polyline
 from vinejax.checks import PX_PER_MM_RANGE
 from vinejax.errors import ImageError, InputError
 from vinejax.features import Grasp2D, TrussFeatures, with_chosen_truss
-from vinejax.vision.colour import STEM, TOMATO, ColourModel, fit_colour_model, shaded_fruit
+from vinejax.vision.colour import STEM, TOMATO, ColourModel, denoised, fit_colour_model, round_fruit, shaded_fruit
 from vinejax.vision.crop import (
     RotatedCrop,
     components,
@@ -209,6 +209,7 @@ def _colour_blobs(work: np.ndarray, ppm: float,
         if n_solid < 0.5 * n_raw:
             return [], model, cls, None
     cls = shaded_fruit(work, cls, model, p.radius_min_mm * ppm)
+    cls = round_fruit(work, cls, model, p.radius_min_mm * ppm, p.radius_max_mm * ppm)
     raw_full = equal_to(cls, 0, cv2.CMP_NE)
     # The morphology and components run on the truss colours' bounding box, grown by the reach
     # of the operations (the same masks as on the whole image, at a fraction of the cost).
@@ -409,6 +410,7 @@ def _detect_at(image_rgb: np.ndarray, ppm: float, p: VisionParams, image_name: s
     wppm = ppm * f
     planes = None
     if p.segmentation == "colour":
+        work = denoised(work, wppm)  # a noisy (dim, high-gain) photo: colour per pixel is noise
         blobs, model, *planes = _colour_blobs(work, wppm, p)
     else:
         blobs, model = _hue_blobs(work, wppm, p, warnings)
