@@ -132,7 +132,7 @@ def test_classes_and_blobs_match_the_whole_image_computation(background, border)
     """The colour classes and truss blobs, computed within bounding boxes, equal the same steps
     run on the whole image; also for trusses cut by the image border."""
     from vinejax.synth import generate_scene
-    from vinejax.vision.colour import STEM, TOMATO, fit_colour_model, shaded_fruit
+    from vinejax.vision.colour import STEM, TOMATO, fit_colour_model, round_fruit, shaded_fruit
     from vinejax.vision.crop import components, disk, open_close
     from vinejax.vision.detect import _colour_blobs
     from vinejax.vision.params import VisionParams
@@ -144,6 +144,7 @@ def test_classes_and_blobs_match_the_whole_image_computation(background, border)
     cls = _classes_on_the_whole_image(model, rgb)
     assert np.array_equal(model.classify(rgb), cls)
     cls = shaded_fruit(rgb, cls, model, p.radius_min_mm * ppm)
+    cls = round_fruit(rgb, cls, model, p.radius_min_mm * ppm, p.radius_max_mm * ppm)
     truss = open_close(np.where(cls > 0, 255, 0).astype(np.uint8), p.open_mm * ppm, p.close_mm * ppm)
     labels, _ = components(cv2.dilate(truss, disk(0.5 * p.blob_gap_mm * ppm)))
     blobs = _colour_blobs(rgb, ppm, p)[0]
@@ -160,13 +161,15 @@ def test_classes_and_blobs_match_the_whole_image_computation(background, border)
 def _class_scores(image: np.ndarray, scene, shaded: bool = True) -> dict[str, float]:
     """Pixel classes of ``image`` (as detect's colour step makes them) against the scene's exact
     masks: tomato and stem cores (eroded: blurred borders are ambiguous) and the background."""
-    from vinejax.vision.colour import STEM, TOMATO, fit_colour_model, shaded_fruit
+    from vinejax.vision.colour import STEM, TOMATO, fit_colour_model, round_fruit, shaded_fruit
     from vinejax.vision.params import VisionParams
 
     model = fit_colour_model(image)
     cls = model.classify(image)
     if shaded:
-        cls = shaded_fruit(image, cls, model, VisionParams().radius_min_mm * scene.px_per_mm)
+        p, ppm = VisionParams(), scene.px_per_mm
+        cls = shaded_fruit(image, cls, model, p.radius_min_mm * ppm)
+        cls = round_fruit(image, cls, model, p.radius_min_mm * ppm, p.radius_max_mm * ppm)
     tom = scene.tomato_mask & ~scene.stem_mask
     tom_core = cv2.erode(tom.astype(np.uint8), np.ones((5, 5))) > 0
     stem_core = cv2.erode(scene.stem_mask.astype(np.uint8), np.ones((3, 3))) > 0

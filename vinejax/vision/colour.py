@@ -382,7 +382,7 @@ def denoised(rgb: np.ndarray, ppm: float, *, max_noise: float = 4.0, target: flo
 
 def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min_px: float,
                 radius_max_px: float, *, min_depth: float = 0.8, min_share: float = 0.45,
-                hue_tol_deg: float = 15.0) -> np.ndarray:
+                hue_tol_deg: float = 15.0, sat_tol: float = 40.0) -> np.ndarray:
     """Class map ``(H, W)`` uint8 with fruit of stem colour given back to the tomato class.
 
     Colour alone cannot tell an under-ripe yellow-orange fruit (hue 30–45 deg, a* low) from an
@@ -392,9 +392,10 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
     ``min_depth`` times the least radius and stay below the largest (a board is not a fruit),
     with that distance as radius. A disk mostly of stem colour (at least ``min_share``; a red
     fruit with its calyx and pedicel on it has less) is a stem-coloured fruit: its stem pixels
-    within ``hue_tol_deg`` of the disk's fruit hue become tomato (the fruit hue: the median hue
-    of the disk's tomato pixels, or of all its pixels when it has few); a green or olive sepal
-    or stem lying on the fruit differs in hue and stays stem.
+    within ``hue_tol_deg`` of the disk's fruit hue and at most ``sat_tol`` below its saturation
+    become tomato (the fruit colour: the median of the disk's tomato pixels, or of all its pixels
+    when it has few); a green or olive sepal or stem lying on the fruit differs in hue, a khaki
+    or brown one in saturation, and stays stem.
 
     Args:
         rgb: the RGB uint8 image ``(H, W, 3)`` that ``cls`` was computed from.
@@ -428,11 +429,11 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
         c = cls[by0:by1, bx0:bx1][disk_]
         if (c == STEM).mean() < min_share:
             continue
-        hue = _SIGNED_HUE[cv2.cvtColor(model.balance(rgb[by0:by1, bx0:bx1][disk_][:, None, :]),
-                                       cv2.COLOR_RGB2HSV_FULL)[:, 0, 0]]
-        tom = c == TOMATO
-        ref = float(np.median(hue[tom] if tom.sum() >= 0.1 * len(c) else hue))
-        change = (c == STEM) & (np.abs(hue - ref) <= hue_tol_deg)
+        hsv = cv2.cvtColor(model.balance(rgb[by0:by1, bx0:bx1][disk_][:, None, :]), cv2.COLOR_RGB2HSV_FULL)[:, 0]
+        hue, sat = _SIGNED_HUE[hsv[:, 0]], hsv[:, 1].astype(np.int32)
+        ref = (c == TOMATO) if np.count_nonzero(c == TOMATO) >= 0.1 * len(c) else slice(None)
+        change = ((c == STEM) & (np.abs(hue - float(np.median(hue[ref]))) <= hue_tol_deg)
+                  & (sat >= float(np.median(sat[ref])) - sat_tol))
         if out is cls:
             out = cls.copy()
         sub = out[by0:by1, bx0:bx1]
