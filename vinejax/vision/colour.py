@@ -405,22 +405,28 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
     Returns:
         ``cls`` itself when no such fruit is found, else a new class map.
     """
-    truss = np.where(cls > 0, 255, 0).astype(np.uint8)
+    truss = cv2.compare(cls, 0, cv2.CMP_GT)
     x, y, w, h = cv2.boundingRect(truss)
-    if w == 0 or not np.any(cls == STEM):
+    if w == 0:
         return cls
     # The disks are found on a copy about 6 px per least radius (fruit are large).
     down = max(1, int(radius_min_px / 6.0))
     size = (max(1, w // down), max(1, h // down))
     small = cv2.threshold(cv2.resize(truss[y:y + h, x:x + w], size, interpolation=cv2.INTER_AREA),
                           127, 255, cv2.THRESH_BINARY)[1]
+    stem_share = cv2.resize(cv2.compare(cls[y:y + h, x:x + w], STEM, cv2.CMP_EQ), size,
+                            interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
     depth = cv2.distanceTransform(np.pad(small, 1), cv2.DIST_L2, 3)[1:-1, 1:-1] * down
     k = 2 * max(1, int(0.5 * radius_min_px / down)) + 1
     peak = (depth >= cv2.dilate(depth, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))) & \
         (depth >= min_depth * radius_min_px) & (depth <= radius_max_px)
     out = cls
+    syy, sxx = np.mgrid[0:size[1], 0:size[0]]
     for cy, cx in zip(*np.nonzero(peak)):
         r = float(depth[cy, cx])
+        # Most peaks are red fruit: the stem share on the small copy first.
+        if stem_share[(syy - cy) ** 2 + (sxx - cx) ** 2 <= (r / down) ** 2].mean() < 0.8 * min_share:
+            continue
         fx, fy = x + (cx + 0.5) * down - 0.5, y + (cy + 0.5) * down - 0.5
         bx0, by0 = int(max(0, fx - r)), int(max(0, fy - r))
         bx1, by1 = int(min(cls.shape[1], fx + r + 1)), int(min(cls.shape[0], fy + r + 1))
