@@ -405,7 +405,7 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
     Returns:
         ``cls`` itself when no such fruit is found, else a new class map.
     """
-    truss = cv2.compare(cls, 0, cv2.CMP_GT)
+    truss = cv2.threshold(cls, 0, 255, cv2.THRESH_BINARY)[1]
     x, y, w, h = cv2.boundingRect(truss)
     if w == 0:
         return cls
@@ -414,7 +414,7 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
     size = (max(1, w // down), max(1, h // down))
     small = cv2.threshold(cv2.resize(truss[y:y + h, x:x + w], size, interpolation=cv2.INTER_AREA),
                           127, 255, cv2.THRESH_BINARY)[1]
-    stem_share = cv2.resize(cv2.compare(cls[y:y + h, x:x + w], STEM, cv2.CMP_EQ), size,
+    stem_share = cv2.resize(np.where(cls[y:y + h, x:x + w] == STEM, 255, 0).astype(np.uint8), size,
                             interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
     depth = cv2.distanceTransform(np.pad(small, 1), cv2.DIST_L2, 3)[1:-1, 1:-1] * down
     k = 2 * max(1, int(0.5 * radius_min_px / down)) + 1
