@@ -194,8 +194,8 @@ def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (
                      rg_range: tuple[float, float] = (160.0, 180.0), min_a_gap: float = 15.0,
                      min_tomato_saturation: int = 110, min_stem_saturation: int = 55,
                      olive_hue_deg: float = 40.0,
-                     min_value: int = 35, min_chroma: int = 22, noise_chroma: float = 3.5,
-                     background_share: float = 0.2) -> ColourModel:
+                     min_value: int = 35, min_chroma: int = 22, noise: float = 0.0,
+                     noise_chroma: float = 3.5, background_share: float = 0.2) -> ColourModel:
     """Fit the colour model of one RGB uint8 image ``(H, W, 3)`` (see module docstring).
 
     Args:
@@ -211,9 +211,10 @@ def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (
             saturated, skin and wood of the same hues are not.
         min_stem_saturation: least saturation of an olive-to-green stem pixel.
         min_value / min_chroma: see :class:`ColourModel`.
-        noise_chroma: the least chroma is at least this many times the noise left in the
-            balanced image (:func:`noise_sigma`): the chroma (channel range) of noise alone on
-            a dark or grey surface stays below about 3.5 sigma.
+        noise / noise_chroma: the least chroma is at least ``noise_chroma`` times ``noise``
+            (the noise left in a smoothed noisy image, 0..255 units; :func:`denoised`) times the
+            largest gain: the chroma (channel range) of noise alone on a dark or grey surface
+            stays below about 3.5 sigma.
         background_share: a truss-coloured colour mode covering at least this share of the image
             is background.
     """
@@ -221,7 +222,7 @@ def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (
     small = np.ascontiguousarray(rgb[::step, ::step])
     gains = white_balance_gains(small) * exposure_gain(small)
     bal = apply_gains(small, gains)
-    min_chroma = max(min_chroma, int(round(noise_chroma * noise_sigma(bal, row_step=1))))
+    min_chroma = max(min_chroma, int(round(noise_chroma * noise * float(np.max(gains)))))
     hsv = cv2.cvtColor(bal, cv2.COLOR_RGB2HSV_FULL).reshape(-1, 3).astype(int)
     coloured = (hsv[:, 2] >= min_value) & (hsv[:, 1] * hsv[:, 2] >= 255 * min_chroma)
     hue = _hue_deg(hsv[:, 0])
@@ -361,9 +362,10 @@ def noise_sigma(rgb: np.ndarray, row_step: int = 16) -> float:
 
 
 def denoised(rgb: np.ndarray, ppm: float, *, max_noise: float = 4.0, target: float = 2.0,
-             max_sigma_mm: float = 0.75) -> np.ndarray:
-    """``rgb`` (uint8 ``(H, W, 3)``) smoothed when it is noisy (a dim photo brightened by the
-    camera, a small sensor at high gain), else ``rgb`` itself.
+             max_sigma_mm: float = 0.75) -> tuple[np.ndarray, float]:
+    """``(image, noise_left)``: ``rgb`` (uint8 ``(H, W, 3)``) smoothed when it is noisy (a dim
+    photo brightened by the camera, a small sensor at high gain) and the white noise left in it
+    (0..255 units), else ``(rgb, 0.0)``.
 
     Noise has a random hue in every pixel: on grey paper it scatters stem and fruit colours
     everywhere (taken for speckle, the truss lost), on wood it hides the background's colour
@@ -373,25 +375,28 @@ def denoised(rgb: np.ndarray, ppm: float, *, max_noise: float = 4.0, target: flo
     """
     sigma = noise_sigma(rgb)
     if sigma <= max_noise:
-        return rgb
-    s = min(sigma / (2.0 * np.sqrt(np.pi) * target), max_sigma_mm * ppm)
-    return cv2.GaussianBlur(rgb, (0, 0), max(s, 0.5))
+        return rgb, 0.0
+    s = max(min(sigma / (2.0 * np.sqrt(np.pi) * target), max_sigma_mm * ppm), 0.5)
+    return cv2.GaussianBlur(rgb, (0, 0), s), float(sigma / (2.0 * np.sqrt(np.pi) * s))
 
 
 
 
 def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min_px: float,
                 radius_max_px: float, *, min_depth: float = 0.8, min_share: float = 0.45,
-                hue_tol_deg: float = 15.0, sat_tol: float = 40.0) -> np.ndarray:
+                hue_tol_deg: float = 15.0, sat_tol: float = 40.0, ring: tuple[float, float] = (1.15, 1.35),
+                max_ring_share: float = 0.35) -> np.ndarray:
     """Class map ``(H, W)`` uint8 with fruit of stem colour given back to the tomato class.
 
     Colour alone cannot tell an under-ripe yellow-orange fruit (hue 30–45 deg, a* low) from an
     olive stem; shape can. A stem (peduncle, pedicel, sepal, calyx) is a few millimetres thick;
-    a fruit is a solid disk at least ``radius_min_px`` in radius. The fruit disks are the local
+    a fruit is a solid disk at least ``radius_min_px`` in radius with a circular outline. The fruit disks are the local
     maxima of the truss mask's (stem or tomato class) distance to the background that reach
     ``min_depth`` times the least radius and stay below the largest (a board is not a fruit),
     with that distance as radius. A disk mostly of stem colour (at least ``min_share``; a red
-    fruit with its calyx and pedicel on it has less) is a stem-coloured fruit: its stem pixels
+    fruit with its calyx and pedicel on it has less) and whose surroundings (the ring from
+    ``ring[0]`` to ``ring[1]`` radii) hold at most ``max_ring_share`` of stem colour (thin stems
+    crossing it; a hand or a board goes on) is a stem-coloured fruit: its stem pixels
     within ``hue_tol_deg`` of the disk's fruit hue and at most ``sat_tol`` below its saturation
     become tomato (the fruit colour: the median of the disk's tomato pixels, or of all its pixels
     when it has few); a green or olive sepal or stem lying on the fruit differs in hue, a khaki
@@ -434,6 +439,16 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
         disk_ = (xx - fx) ** 2 + (yy - fy) ** 2 <= r * r
         c = cls[by0:by1, bx0:bx1][disk_]
         if (c == STEM).mean() < min_share:
+            continue
+        # A fruit's outline is a circle: just outside it lie the background or other fruit,
+        # crossed by thin stems at most; a hand or a board goes on in stem colour.
+        r2 = ring[1] * r
+        rx0, ry0 = int(max(0, fx - r2)), int(max(0, fy - r2))
+        rx1, ry1 = int(min(cls.shape[1], fx + r2 + 1)), int(min(cls.shape[0], fy + r2 + 1))
+        ry, rx = np.mgrid[ry0:ry1, rx0:rx1]
+        d2 = (rx - fx) ** 2 + (ry - fy) ** 2
+        band = (d2 >= (ring[0] * r) ** 2) & (d2 <= r2 * r2)
+        if not band.any() or (cls[ry0:ry1, rx0:rx1][band] == STEM).mean() > max_ring_share:
             continue
         hsv = cv2.cvtColor(model.balance(rgb[by0:by1, bx0:bx1][disk_][:, None, :]), cv2.COLOR_RGB2HSV_FULL)[:, 0]
         hue, sat = _SIGNED_HUE[hsv[:, 0]], hsv[:, 1].astype(np.int32)

@@ -193,12 +193,13 @@ class _Blob:
     split: bool = False
 
 
-def _colour_blobs(work: np.ndarray, ppm: float,
-                  p: VisionParams) -> tuple[list[_Blob], ColourModel, np.ndarray, np.ndarray | None]:
+def _colour_blobs(work: np.ndarray, ppm: float, p: VisionParams,
+                  noise: float = 0.0) -> tuple[list[_Blob], ColourModel, np.ndarray, np.ndarray | None]:
     """Truss blobs of the working image by the colour classes, largest first (at most
     ``max_trusses``; a blob needs half a small tomato's worth of solid tomato pixels), the
-    model, and the working image's class map and redness (both uint8 ``(H, W)``)."""
-    model = fit_colour_model(work)
+    model, and the working image's class map and redness (both uint8 ``(H, W)``). ``noise``:
+    the noise left in a smoothed noisy image (:func:`~vinejax.vision.colour.denoised`)."""
+    model = fit_colour_model(work, noise=noise)
     cls = model.classify(work)
     raw_full = equal_to(cls, 0, cv2.CMP_NE)
     n_raw = int(np.count_nonzero(raw_full))
@@ -410,8 +411,8 @@ def _detect_at(image_rgb: np.ndarray, ppm: float, p: VisionParams, image_name: s
     wppm = ppm * f
     planes = None
     if p.segmentation == "colour":
-        work = denoised(work, wppm)  # a noisy (dim, high-gain) photo: colour per pixel is noise
-        blobs, model, *planes = _colour_blobs(work, wppm, p)
+        work, noise = denoised(work, wppm)  # a noisy (dim, high-gain) photo: colour per pixel is noise
+        blobs, model, *planes = _colour_blobs(work, wppm, p, noise)
     else:
         blobs, model = _hue_blobs(work, wppm, p, warnings)
     timer.lap("segment")
