@@ -15,7 +15,7 @@ from vinejax import checks, polyline
 from vinejax.checks import PX_PER_MM_RANGE
 from vinejax.errors import ImageError, InputError
 from vinejax.features import Grasp2D, TrussFeatures, with_chosen_truss
-from vinejax.vision.colour import STEM, TOMATO, ColourModel, fit_colour_model, shaded_fruit
+from vinejax.vision.colour import STEM, TOMATO, ColourModel, denoised, fit_colour_model, round_fruit, shaded_fruit
 from vinejax.vision.crop import (
     RotatedCrop,
     components,
@@ -193,11 +193,12 @@ class _Blob:
     split: bool = False
 
 
-def _colour_blobs(work: np.ndarray, ppm: float, p: VisionParams, shared: dict | None = None
+def _colour_blobs(work: np.ndarray, ppm: float, p: VisionParams, shared: dict | None = None, noise: float = 0.0
                   ) -> tuple[list[_Blob], ColourModel, np.ndarray, np.ndarray | None]:
     """Truss blobs of the working image by the colour classes, largest first (at most
     ``max_trusses``; a blob needs half a small tomato's worth of solid tomato pixels), the
-    model, and the working image's class map and redness (both uint8 ``(H, W)``).
+    model, and the working image's class map and redness (both uint8 ``(H, W)``). ``noise``:
+    the noise left in a smoothed noisy image (:func:`~vinejax.vision.colour.denoised`).
 
     ``shared``: a dict kept between calls on the same image at several scales; the colour model,
     classes and redness depend on the working image alone, and are computed once while the
@@ -205,7 +206,7 @@ def _colour_blobs(work: np.ndarray, ppm: float, p: VisionParams, shared: dict | 
     if shared is not None and shared.get("work") is work:
         model, cls = shared["model"], shared["cls"]
     else:
-        model = fit_colour_model(work)
+        model = fit_colour_model(work, noise=noise)
         cls = model.classify(work)
         if shared is not None:
             shared.clear()
@@ -219,6 +220,7 @@ def _colour_blobs(work: np.ndarray, ppm: float, p: VisionParams, shared: dict | 
         if n_solid < 0.5 * n_raw:
             return [], model, cls, None
     cls = shaded_fruit(work, cls, model, p.radius_min_mm * ppm)
+    cls = round_fruit(work, cls, model, p.radius_min_mm * ppm, p.radius_max_mm * ppm)
     raw_full = equal_to(cls, 0, cv2.CMP_NE)
     # The morphology and components run on the truss colours' bounding box, grown by the reach
     # of the operations (the same masks as on the whole image, at a fraction of the cost).
@@ -426,7 +428,8 @@ def _detect_at(image_rgb: np.ndarray, ppm: float, p: VisionParams, image_name: s
     wppm = ppm * f
     planes = None
     if p.segmentation == "colour":
-        blobs, model, *planes = _colour_blobs(work, wppm, p, shared)
+        work, noise = denoised(work, wppm)  # a noisy (dim, high-gain) photo: colour per pixel is noise
+        blobs, model, *planes = _colour_blobs(work, wppm, p, shared, noise)
     else:
         blobs, model = _hue_blobs(work, wppm, p, warnings)
     timer.lap("segment")
