@@ -11,7 +11,11 @@ import numpy as np  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
+from vinejax import devices  # noqa: E402
 from vinejax.geometry import pack_features, plan_batch, plan_winners  # noqa: E402
+
+# These batches are small (a few hundred rows); split them anyway, to test the split itself.
+devices.MIN_ROWS_PER_DEVICE = 1
 from vinejax.geometry.toy import random_truss  # noqa: E402
 from vinejax.geometry.winners import WINNER_FIELDS  # noqa: E402
 from vinejax.kinematics import load_robot, solve_ik, solve_ik_pose  # noqa: E402

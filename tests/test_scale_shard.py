@@ -15,7 +15,7 @@ import jax
 import numpy as np
 import pytest
 
-from vinejax.devices import BATCH_AXIS, batch_mesh, local_devices, on_rows, padded_rows
+from vinejax.devices import BATCH_AXIS, batch_mesh, local_devices, on_rows, padded_rows, worth_splitting
 from vinejax.errors import InputError
 from vinejax.geometry.winners import WINNER_FIELDS
 
@@ -103,3 +103,9 @@ def test_padding_and_device_arguments():
         local_devices(len(jax.local_devices()) + 1)
     with pytest.raises(InputError):
         local_devices([])
+
+
+def test_small_batches_of_cheap_rows_stay_on_one_device():
+    assert not worth_splitting(32, 4) and not worth_splitting(1023, 4) and worth_splitting(1024, 4)
+    assert worth_splitting(4, 4, min_rows_per_device=1) and not worth_splitting(3, 4, min_rows_per_device=1)
+    assert not worth_splitting(10_000, 1)

@@ -96,15 +96,28 @@ def put_rows(tree: Any, mesh: Mesh, rows: int) -> Any:
     return jax.tree.map(place, tree)
 
 
+#: Fewest rows per device worth splitting a call of cheap rows for (a grasp pass, an FK chunk):
+#: below it every device's share costs less than the transfers and the per-device launch.
+MIN_ROWS_PER_DEVICE = 256
+
+
+def worth_splitting(n: int, n_devices: int, min_rows_per_device: int | None = None) -> bool:
+    """Whether ``n`` rows are split over ``n_devices`` (at least ``min_rows_per_device`` each,
+    default :data:`MIN_ROWS_PER_DEVICE`)."""
+    least = MIN_ROWS_PER_DEVICE if min_rows_per_device is None else min_rows_per_device
+    return n_devices > 1 and n >= max(1, least) * n_devices
+
+
 def on_rows(fn: Callable[..., Any], rows: tuple, mesh: Mesh | None, *args: Any,
-            sizes: Sequence[int] = (), **kwargs: Any) -> Any:
+            sizes: Sequence[int] = (), min_rows_per_device: int | None = None, **kwargs: Any) -> Any:
     """``fn(*rows, *args, **kwargs)`` with the ``rows`` pytrees' leading axis (n rows) split over
     ``mesh``; ``args``/``kwargs`` are passed as they are (replicated). Rows are padded to
     :func:`padded_rows` ``(n, mesh, sizes)`` (a few bucketed sizes: a new n rarely compiles) and
-    every output leaf is cut back to n rows (NumPy arrays). ``mesh=None``, or fewer rows than devices: exactly
-    ``fn(*rows, *args, **kwargs)`` (one row is not worth spreading)."""
+    every output leaf is cut back to n rows (NumPy arrays). ``mesh=None``, or too few rows to be
+    :func:`worth_splitting` (``min_rows_per_device``: 1 where one row is a whole solve): exactly
+    ``fn(*rows, *args, **kwargs)``, on the default device."""
     n = len(jax.tree.leaves(rows)[0]) if mesh is not None else 0
-    if mesh is None or n < mesh.size:
+    if mesh is None or not worth_splitting(n, mesh.size, min_rows_per_device):
         return fn(*rows, *args, **kwargs)
     m = padded_rows(n, mesh, sizes)
     per_shard = _per_shard(fn, mesh, len(rows), len(args), tuple(sorted(kwargs.items())))

@@ -333,12 +333,11 @@ def compiled(fk: FkFn, loss: str):
 
 @functools.lru_cache(maxsize=16)
 def _solvers(fk: FkFn, loss: str):
-    """LM solves for one FK and loss, ``(s, p, iterations) -> State``: one set-up (jitted), many
-    set-ups over a leading axis of ``s`` and ``p`` (plain, for :func:`vinejax.devices.on_rows` to
-    compile per device layout), and the latter jitted for one device."""
+    """Jitted LM solves for one FK and loss, ``(s, p, iterations) -> State``: one set-up, and many
+    set-ups over a leading axis of ``s`` and ``p``."""
     one = jax.jit(lambda s, p, it: _lm_loop(s, p, it, fk, loss))
     many = jax.vmap(lambda s, p, it: _lm_loop(s, p, it, fk, loss, fenced=True), in_axes=(0, 0, None))
-    return one, many, jax.jit(many)
+    return one, jax.jit(many)
 
 
 def levenberg_marquardt(s: State, p: Problem, fk: FkFn, loss: str, iterations: int) -> State:
@@ -352,11 +351,12 @@ def levenberg_marquardt_many(states: State, problems: Problem, fk: FkFn, loss: s
     axis (K, ...) on every leaf (all with the same padded sample count M); the K solves are split over
     ``mesh`` (a one-axis :class:`jax.sharding.Mesh`, or None for one device). Each row stops by its
     own rule, so row k is the one-set-up solve of row k (to float64 rounding)."""
-    _, many, many_jit = _solvers(fk, loss)
+    many_jit = _solvers(fk, loss)[1]
     k = len(np.shape(problems.mask)) and np.shape(problems.mask)[0]
     m = devs.padded_rows(k, mesh, _SETUP_BUCKETS)  # a few row counts, so a sweep compiles them once
     if mesh is not None:
-        return devs.on_rows(many, (states, problems), mesh, np.asarray(iterations), sizes=_SETUP_BUCKETS)
+        return devs.on_rows(many_jit, (states, problems), mesh, np.asarray(iterations), sizes=_SETUP_BUCKETS,
+                            min_rows_per_device=1)   # a row is a whole solve
     rows = jax.tree.map(lambda a: np.concatenate([a, np.repeat(a[:1], m - k, axis=0)]), (states, problems))
     return jax.tree.map(lambda a: a[:k], many_jit(*rows, jnp.asarray(iterations)))
 
