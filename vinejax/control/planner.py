@@ -59,7 +59,11 @@ class MotionParams:
             stem width below the reading; False: the reading is the centre line (the emulated
             camera of ``vinejax.sim`` serves the peduncle plane itself).
         fruit_check_tries: how many grasps the fruit check in 3D may try
-            (:meth:`Planner.clear_of_fruit`); 0 = none (the grasp core's 2D verdict stands).
+            (:meth:`Planner.clear_of_fruit`); 0 = none (the grasp core's 2D verdict stands);
+            1 (default) checks the chosen grasp and flags it, with no re-plan: each re-plan is
+            a grasp-core call (~10 ms, doubling the control loop's plan stage) and rarely finds a
+            grasp clear in 3D among trusses whose stem lies below the fruit tops; the physics
+            check runs 5.
         fruit_margin_m: clearance the fruit check keeps around every tomato ball: the arm's
             positioning error (the PincherX 150's rated repeatability, 5 mm; the simulated arm
             misses its grasp targets by 3-4 mm under its own weight) plus the detection's.
@@ -74,7 +78,7 @@ class MotionParams:
     ik_rot_tol_rad: float = 0.035
     tool_above_stem_m: float | None = None
     stem_depth_is_top: bool = False
-    fruit_check_tries: int = 5
+    fruit_check_tries: int = 1
     fruit_margin_m: float = 0.005
 
 
@@ -365,12 +369,13 @@ class Planner:
         depth_mm = float(g.finger_depth_mm)
         margin_mm = max(float(g.tomato_margin_mm), 1e3 * self.motion.fruit_margin_m)
         tried: list[tuple[float, Grasp2D, Any, str, float]] = []
-        for _ in range(int(self.motion.fruit_check_tries)):
+        tries = int(self.motion.fruit_check_tries)
+        for attempt in range(tries):
             pen = self.fruit_penetration(grasp, pose, balls)
             worst = float(pen.max()) if pen.size else -math.inf
             tried.append((worst, grasp, pose, source, depth_mm))
-            if worst <= 0:
-                break
+            if worst <= 0 or attempt == tries - 1:
+                break                      # clear, or no try left to check a re-plan
             need = self._depth_needed(grasp, pose, balls, pen > 0)
             depth_mm = max(depth_mm + 0.5, need)
             nxt = plan_grasp_padded(features, g.with_(finger_depth_mm=depth_mm, tomato_margin_mm=margin_mm))

@@ -64,9 +64,9 @@ def make_planner(rule: str, setup: CameraSetup, gripper: Any = None) -> Any:
     # the cell's ray-cast depth sees the stem's upper surface
     if rule == "ours":
         if gripper is None:
-            return Planner(setup=setup, motion=MotionParams(stem_depth_is_top=True))
+            return Planner(setup=setup, motion=MotionParams(stem_depth_is_top=True, fruit_check_tries=5))
         return Planner(setup=setup, gripper=gripper,
-                       motion=MotionParams(tool_above_stem_m=up, stem_depth_is_top=True))
+                       motion=MotionParams(tool_above_stem_m=up, stem_depth_is_top=True, fruit_check_tries=5))
     return Planner(setup=setup, gripper=paper_gripper(ours),
                    motion=MotionParams(tool_above_stem_m=up, stem_depth_is_top=True, fruit_check_tries=0))
 
