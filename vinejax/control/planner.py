@@ -155,8 +155,13 @@ def attached_branches(features: TrussFeatures, tol_mm: float = 3.0) -> list[np.n
     if len(ped) < 2:
         return []
     tol = tol_mm * float(features.px_per_mm)
-    return [b for b in features.branches
-            if len(b) and polyline.distance(ped, np.asarray(b, float)[[0, -1]]).min() <= tol]
+    branches = [np.asarray(b, float) for b in features.branches]
+    kept = [b for b in branches if len(b)]
+    if not kept:
+        return []
+    # both ends of every branch against the peduncle in one call (one call per branch cost ~0.25 ms)
+    ends = polyline.distance(ped, np.concatenate([b[[0, -1]] for b in kept])).reshape(-1, 2).min(1)
+    return [b for b, d in zip(kept, ends) if d <= tol]
 
 
 def features_for_grasp(features: TrussFeatures, branch_filter: str = "all") -> TrussFeatures:
@@ -270,7 +275,8 @@ class Planner:
         if features.status != "ok":
             return PlanResult(False, "vision", f"vision: {features.status}", features, timing_ms=timing)
         t0 = time.perf_counter()
-        grasp = plan_grasp_padded(features_for_grasp(features, self.branch_filter), self.gripper)
+        seen = features_for_grasp(features, self.branch_filter)   # once: the fruit check needs it too
+        grasp = plan_grasp_padded(seen, self.gripper)
         timing["grasp"] = (time.perf_counter() - t0) * 1e3
         features.grasp = grasp
         if not grasp.found:
@@ -280,8 +286,7 @@ class Planner:
         try:
             pose, source = self._lift(grasp, depth)
             if self.motion.fruit_check_tries > 0:
-                grasp, pose, source = self.clear_of_fruit(features_for_grasp(features, self.branch_filter),
-                                                          depth, grasp, pose, source)
+                grasp, pose, source = self.clear_of_fruit(seen, depth, grasp, pose, source)
                 features.grasp = grasp
         except (LimitError, InputError) as e:
             timing["lift"] = (time.perf_counter() - t0) * 1e3
