@@ -3,7 +3,8 @@ computes on boxes, blocks and gathered pixels (for speed): the test reference.
 
 ``reference_rg_chromaticity`` is the formula on the whole image at once; ``reference_shaded_fruit``
 tests every pixel of the image (no bounding box, per-pixel fancy indexing), as the first version
-of :func:`vinejax.vision.colour.shaded_fruit` did.
+of :func:`vinejax.vision.colour.shaded_fruit` did; both take the local reference colour from
+:func:`vinejax.vision.colour.fruit_reference`.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from vinejax.vision.colour import TOMATO, ColourModel
+from vinejax.vision.colour import TOMATO, ColourModel, fruit_reference
 
 
 def reference_rg_chromaticity(rgb: np.ndarray) -> np.ndarray:
@@ -34,19 +35,10 @@ def reference_shaded_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel,
     if not tomato.any():
         return cls
     h, w = cls.shape
-    down = max(1, int(fruit_radius_px / 4))
-    size = (max(1, w // down), max(1, h // down))
-    box = 2 * int(2.5 * fruit_radius_px / down) + 1
-
-    def local(x: np.ndarray) -> np.ndarray:
-        return cv2.blur(cv2.resize(x, size, interpolation=cv2.INTER_AREA).astype(np.float32), (box, box))
-
-    support = local(tomato) / 255.0
-    near_small = np.where(support >= min_support, 255, 0).astype(np.uint8)
-    if not near_small.any():
+    local = fruit_reference(rgb, tomato, model, fruit_radius_px, min_support)  # shared: not what is sped up
+    if local is None:
         return cls
-    mean = local(cv2.bitwise_and(rgb, rgb, mask=tomato)) / np.maximum(support, 1e-6)[..., None]
-    ref = cv2.cvtColor(model.balance(np.clip(mean, 0, 255).astype(np.uint8)), cv2.COLOR_RGB2HSV_FULL)
+    size, near_small, ref = local
     near = cv2.resize(near_small, (w, h), interpolation=cv2.INTER_NEAREST) > 0
     bal = model.balance(rgb)
     hsv = cv2.cvtColor(bal, cv2.COLOR_RGB2HSV_FULL).astype(np.int32)

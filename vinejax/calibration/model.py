@@ -352,11 +352,11 @@ def levenberg_marquardt_many(states: State, problems: Problem, fk: FkFn, loss: s
     ``mesh`` (a one-axis :class:`jax.sharding.Mesh`, or None for one device). Each row stops by its
     own rule, so row k is the one-set-up solve of row k (to float64 rounding)."""
     many_jit = _solvers(fk, loss)[1]
-    k = len(np.shape(problems.mask)) and np.shape(problems.mask)[0]
-    m = devs.padded_rows(k, mesh, _SETUP_BUCKETS)  # a few row counts, so a sweep compiles them once
     if mesh is not None:
         return devs.on_rows(many_jit, (states, problems), mesh, np.asarray(iterations), sizes=_SETUP_BUCKETS,
                             min_rows_per_device=1)   # a row is a whole solve
+    k = np.shape(problems.mask)[0]
+    m = devs.padded_rows(k, None, _SETUP_BUCKETS)  # a few row counts, so a sweep compiles them once
     rows = jax.tree.map(lambda a: np.concatenate([a, np.repeat(a[:1], m - k, axis=0)]), (states, problems))
     return jax.tree.map(lambda a: a[:k], many_jit(*rows, jnp.asarray(iterations)))
 

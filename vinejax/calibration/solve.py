@@ -380,7 +380,10 @@ def calibrate_many(setups: Sequence[CalibrationSamples], fk: FkFn, opts: SolveOp
     # steps before its damping saturates), which on one CPU device costs more than solving the
     # set-ups one after another (each a single compiled loop); on several devices or an
     # accelerator the batched solve wins.
-    batched = mesh is not None or jax.default_backend() != "cpu"
+    starts = [None] * len(setups) if initials is None else list(initials)
+    if mesh is None and jax.default_backend() == "cpu":
+        return [_result_or_error(lambda s=s, i=i: calibrate(s, fk, opts, initial=i, joint_limits=joint_limits))
+                for s, i in zip(setups, starts)]
     out: list[CalibrationResult | CalibrationError | None] = [None] * len(setups)
     pending: dict[int, tuple[Steps[CalibrationResult], tuple]] = {}
 
@@ -395,24 +398,27 @@ def calibrate_many(setups: Sequence[CalibrationSamples], fk: FkFn, opts: SolveOp
             pending.pop(k, None)
 
     with jax.enable_x64(True):
-        for k, samples in enumerate(setups):
-            advance(k, _calibrate(samples, fk, opts, None if initials is None else initials[k], joint_limits), None)
+        for k, (samples, start) in enumerate(zip(setups, starts)):
+            advance(k, _calibrate(samples, fk, opts, start, joint_limits), None)
         while pending:
             by_size: dict[int, list[int]] = {}
             for k, (_, (_, p)) in pending.items():
                 by_size.setdefault(int(np.shape(p.joints)[0]), []).append(k)
             for ks in by_size.values():
-                if not batched:
-                    for k in ks:
-                        state, prob = pending[k][1]
-                        advance(k, pending[k][0], levenberg_marquardt(state, prob, fk, opts.loss, opts.iterations))
-                    continue
                 states, problems = _stacked([pending[k][1] for k in ks])
                 solved = levenberg_marquardt_many(states, problems, fk, opts.loss, opts.iterations, mesh)
                 solved = jax.tree.map(np.asarray, solved)
                 for i, k in enumerate(ks):
                     advance(k, pending[k][0], jax.tree.map(lambda a, i=i: jnp.asarray(a[i]), solved))
     return cast(list[CalibrationResult | CalibrationError], out)
+
+
+def _result_or_error(solve) -> CalibrationResult | CalibrationError:
+    """``solve()``'s result, or the CalibrationError it raised."""
+    try:
+        return solve()
+    except CalibrationError as e:
+        return e
 
 
 def _stacked(requests: list[tuple]) -> tuple:

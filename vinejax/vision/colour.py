@@ -317,22 +317,11 @@ def shaded_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, fruit_rad
     tomato = cv2.compare(cls, TOMATO, cv2.CMP_EQ)  # type: ignore[call-overload]  # a scalar is fine
     if not cv2.countNonZero(tomato):
         return cls
-    # The local reference: the mean colour of the tomato pixels within about a fruit radius
-    # (normalised convolution), on a copy a few times smaller; only pixels near fruit are tested.
     h, w = cls.shape
-    down = max(1, int(fruit_radius_px / 4))
-    size = (max(1, w // down), max(1, h // down))
-    box = 2 * int(2.5 * fruit_radius_px / down) + 1  # a square five fruit radii wide
-
-    def local(x: np.ndarray) -> np.ndarray:
-        return cv2.blur(cv2.resize(x, size, interpolation=cv2.INTER_AREA).astype(np.float32), (box, box))
-
-    support = local(tomato) / 255.0
-    near_small = np.where(support >= min_support, 255, 0).astype(np.uint8)
-    if not near_small.any():
+    local = fruit_reference(rgb, tomato, model, fruit_radius_px, min_support)
+    if local is None:
         return cls
-    mean = local(cv2.bitwise_and(rgb, rgb, mask=tomato)) / np.maximum(support, 1e-6)[..., None]
-    ref = cv2.cvtColor(model.balance(np.clip(mean, 0, 255).astype(np.uint8)), cv2.COLOR_RGB2HSV_FULL)
+    size, near_small, ref = local
     near = cv2.resize(near_small, (w, h), interpolation=cv2.INTER_NEAREST)
     # Only pixels near fruit are tested: the per-pixel work runs in the bounding box of those.
     x0, y0, bw, bh = cv2.boundingRect(near)
@@ -360,6 +349,34 @@ def shaded_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, fruit_rad
     out = cls.copy()
     out[ys[shaded], xs[shaded]] = TOMATO
     return out
+
+
+def fruit_reference(rgb: np.ndarray, tomato: np.ndarray, model: ColourModel, fruit_radius_px: float,
+                    min_support: float) -> tuple[tuple[int, int], np.ndarray, np.ndarray] | None:
+    """The local reference colour of :func:`shaded_fruit`: the mean colour of the tomato pixels
+    (``tomato`` uint8 ``(H, W)`` {0, 255}) in a square five fruit radii wide (normalised
+    convolution), on a copy of the image a few times smaller.
+
+    Returns:
+        ``(size, near, ref)``: the small copy's ``(width, height)``; ``near`` uint8 (its shape)
+        255 where at least ``min_support`` of that square is tomato; ``ref`` its balanced HSV
+        (``COLOR_RGB2HSV_FULL``) reference colour. None when no pixel is near fruit.
+    """
+    h, w = tomato.shape
+    down = max(1, int(fruit_radius_px / 4))
+    size = (max(1, w // down), max(1, h // down))
+    box = 2 * int(2.5 * fruit_radius_px / down) + 1  # a square five fruit radii wide
+
+    def local(x: np.ndarray) -> np.ndarray:
+        return cv2.blur(cv2.resize(x, size, interpolation=cv2.INTER_AREA).astype(np.float32), (box, box))
+
+    support = local(tomato) / 255.0
+    near = np.where(support >= min_support, 255, 0).astype(np.uint8)
+    if not near.any():
+        return None
+    mean = local(cv2.bitwise_and(rgb, rgb, mask=tomato)) / np.maximum(support, 1e-6)[..., None]
+    ref = cv2.cvtColor(model.balance(np.clip(mean, 0, 255).astype(np.uint8)), cv2.COLOR_RGB2HSV_FULL)
+    return size, near, ref
 
 
 def noise_sigma(rgb: np.ndarray, row_step: int = 16) -> float:
