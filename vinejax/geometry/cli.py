@@ -98,7 +98,8 @@ def run_plan(args: argparse.Namespace) -> int:
             raise InputError(f"{args.out}: exists and is not a folder")
         targets = [args.out / p.name for p in files]
         pngs = [args.out / f"{p.stem}_grasp.png" for p in files] if args.plot else []
-        clash = [t for t in targets + pngs if t.exists()]   # every output checked before any is written
+        # every output checked before any is written
+        clash = [t for t in [*targets, *pngs] if t is not None and t.exists()]
         if clash and not args.force:
             raise InputError(f"{clash[0]} exists (use --force to overwrite)")
         args.out.mkdir(parents=True, exist_ok=True)

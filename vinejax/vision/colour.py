@@ -134,7 +134,7 @@ def apply_gains(rgb: np.ndarray, gains: np.ndarray) -> np.ndarray:
             over = m if over is None else cv2.bitwise_or(over, m)
     found = None if over is None else cv2.findNonZero(over)
     if found is not None:
-        xs, ys = found.reshape(-1, 2).T
+        xs, ys = np.asarray(found, dtype=np.intp).reshape(-1, 2).T
         px = rgb[ys, xs].astype(np.float32) * gains.astype(np.float32)
         px *= (255.0 / np.maximum(px.max(axis=1), 255.0))[:, None]
         out[ys, xs] = np.round(px).astype(np.uint8)
@@ -481,7 +481,7 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
         if not band.any() or (cls[ry0:ry1, rx0:rx1][band] == STEM).mean() > max_ring_share:
             continue
         hsv = cv2.cvtColor(model.balance(rgb[by0:by1, bx0:bx1][disk_][:, None, :]), cv2.COLOR_RGB2HSV_FULL)[:, 0]
-        hue, sat = _SIGNED_HUE[hsv[:, 0]], hsv[:, 1].astype(np.int32)
+        hue, sat = _SIGNED_HUE[np.asarray(hsv[:, 0], dtype=np.intp)], hsv[:, 1].astype(np.int32)
         ref = (c == TOMATO) if np.count_nonzero(c == TOMATO) >= 0.1 * len(c) else slice(None)
         change = ((c == STEM) & (np.abs(hue - float(np.median(hue[ref]))) <= hue_tol_deg)
                   & (sat >= float(np.median(sat[ref])) - sat_tol))

@@ -116,5 +116,5 @@ def fill_small_holes(mask: np.ndarray, max_area_px: float) -> np.ndarray:
     x, y, w, h, area = (stats[:, i] for i in range(5))
     inner = (x > 0) & (y > 0) & (x + w < W) & (y + h < H) & (area < max_area_px)
     inner[0] = False
-    fill = np.where(inner, 255, 0).astype(np.uint8)[labels]
+    fill = np.where(inner, 255, 0).astype(np.uint8)[np.asarray(labels, dtype=np.int32)]
     return cv2.bitwise_or(mask, fill)

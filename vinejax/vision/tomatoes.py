@@ -84,7 +84,7 @@ def outline_candidates(mask: np.ndarray, px_per_mm: float, p: VisionParams,
     for c in contours:
         if len(c) < min_len:
             continue
-        pts = c[:, 0, :]
+        pts = np.asarray(c[:, 0, :], dtype=np.intp)
         cut = np.zeros(len(pts), bool)       # outline points that end a stretch
         hull = cv2.convexHull(c, returnPoints=False)
         if len(hull) > 3:
@@ -93,7 +93,7 @@ def outline_candidates(mask: np.ndarray, px_per_mm: float, p: VisionParams,
             except cv2.error:                # a self-touching outline
                 defects = None
             if defects is not None:
-                d = defects.reshape(-1, 4)
+                d = np.asarray(defects, dtype=np.intp).reshape(-1, 4)
                 far = d[:, 2][d[:, 3] / 256.0 >= depth]
                 cut[far] = True
         if inside is not None:       # the outline along the border is the border's
