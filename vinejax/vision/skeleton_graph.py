@@ -12,6 +12,7 @@ along the polyline, px. Vertex data: ``xy`` ``(2,)`` px.
 from __future__ import annotations
 
 import itertools
+import math
 
 import cv2
 import networkx as nx
@@ -35,13 +36,14 @@ def polyline_length(pts: np.ndarray, step: int = 4) -> float:
     return float(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]).sum())
 
 
-def _neighbour_count(skel: np.ndarray) -> np.ndarray:
-    k = np.ones((3, 3), np.float32)
-    k[1, 1] = 0
-    return cv2.filter2D(skel.astype(np.float32), -1, k, borderType=cv2.BORDER_CONSTANT).astype(np.int32) * skel
-
-
 _edge_ids = itertools.count()
+
+
+def degree(G: nx.MultiGraph, n: int) -> int:
+    """``G.degree(n)`` (a self-loop counts twice) read from the adjacency dict directly: the
+    degree view costs more than the count itself on these graphs of tens of vertices."""
+    nbrs = G._adj[n]
+    return sum(len(keys) for keys in nbrs.values()) + (len(nbrs[n]) if n in nbrs else 0)
 
 
 def skeleton_graph(skel: np.ndarray) -> nx.MultiGraph:
@@ -51,60 +53,63 @@ def skeleton_graph(skel: np.ndarray) -> nx.MultiGraph:
     ``_OFFSETS``; each branch is traced from the first vertex pixel that reaches it, and edges
     are added in that order. The pixel chains between vertex pixels (pixels with exactly two
     neighbours) are found and ordered with array operations (one depth-first pass over all of
-    them, strung together), not walked pixel by pixel.
+    them, strung together), not walked pixel by pixel; all arrays but two label images hold the
+    skeleton pixels only, and the edges' polylines and lengths are computed for all at once.
     """
     sk = (np.asarray(skel) > 0).astype(np.uint8)
     G = nx.MultiGraph()
     # The graph depends on the skeleton pixels alone: it is built in their bounding box, its
     # corner at even coordinates (connected components are labelled in the raster order of 2×2
-    # blocks: every label and edge order is then the same), coordinates shifted back.
+    # blocks: every label and edge order is then the same), coordinates shifted back. The box
+    # is framed by two zero pixels (neighbours need no bounds checks; the block parity stays).
     bx, by, bw, bh = cv2.boundingRect(sk)
     if bw == 0:
         return G
-    sk = sk[by // 2 * 2:by + bh, bx // 2 * 2:bx + bw]
-    bx, by = bx // 2 * 2, by // 2 * 2
-    H, W = sk.shape
-    nb = _neighbour_count(sk)
-    node_px = (sk > 0) & (nb != 2)
-    n_lab, lab = cv2.connectedComponents(node_px.astype(np.uint8), connectivity=8)
-    ys, xs = np.nonzero(node_px)
-    labels = lab[ys, xs]
-    count = np.maximum(np.bincount(labels, minlength=n_lab), 1)
-    mean_x = np.bincount(labels, weights=xs + bx, minlength=n_lab) / count
-    mean_y = np.bincount(labels, weights=ys + by, minlength=n_lab) / count
-    node_xy = {i: np.array([mean_x[i], mean_y[i]]) for i in range(1, n_lab)}
-    for i, xy in node_xy.items():
-        G.add_node(i, xy=xy)
-    if len(ys) == 0:  # skeleton loops without any vertex (a ring) carry no branch structure
-        return G
-
-    # Flat indices into the image framed by one pixel; neighbour k of f is f + off[k].
-    # lab_f: vertex label > 0, -1 on a chain pixel, 0 off the skeleton.
-    Wp = W + 2
-    lab_p = np.zeros((H + 2, Wp), np.int64)
-    lab_p[1:-1, 1:-1] = np.where(node_px, lab, -sk.astype(np.int64))
-    lab_f = lab_p.ravel()
+    bx, by, bw, bh = bx // 2 * 2, by // 2 * 2, bx + bw - bx // 2 * 2, by + bh - by // 2 * 2
+    Wp = bw + 4
+    img = np.zeros((bh + 4, Wp), np.uint8)
+    img[2:-2, 2:-2] = sk[by:by + bh, bx:bx + bw]
+    flat = img.ravel()
+    pix = np.flatnonzero(flat)                                      # raster order
     off = np.array([dy * Wp + dx for dy, dx in _OFFSETS])
-    node_f = (ys + 1) * Wp + xs + 1
-    node_nbr = node_f[:, None] + off[None, :]                       # (Nn, 8), traversal order
+    nbr_all = pix[:, None] + off[None, :]                           # (P, 8), traversal order
+    on_all = flat[nbr_all] != 0
+    is_node = on_all.sum(axis=1) != 2
+    node_f, chain = pix[is_node], pix[~is_node]
+    flat[chain] = 0
+    n_lab, lab = cv2.connectedComponents(img, connectivity=8)       # vertex pixels only
+    # lab_f: vertex label > 0, -1 on a chain pixel, 0 off the skeleton.
+    lab_f = lab.ravel()
+    labels = lab_f[node_f]
+    count = np.maximum(np.bincount(labels, minlength=n_lab), 1)
+    mean_x = np.bincount(labels, weights=node_f % Wp - 2 + bx, minlength=n_lab) / count
+    mean_y = np.bincount(labels, weights=node_f // Wp - 2 + by, minlength=n_lab) / count
+    node_arr = np.stack([mean_x, mean_y], axis=1)
+    node_xy = {i: node_arr[i].copy() for i in range(1, n_lab)}
+    G.add_nodes_from((i, {"xy": xy}) for i, xy in node_xy.items())
+    if len(node_f) == 0:  # skeleton loops without any vertex (a ring) carry no branch structure
+        return G
+    lab_f[chain] = -1
+    node_nbr = nbr_all[is_node]
     nbr_lab = lab_f[node_nbr]
     u_of = labels[:, None]
 
     # Chain pixels: their two neighbours (in offset order), their chain (8-connected component).
-    cy, cx = np.nonzero(lab_p < 0)
-    chain = cy * Wp + cx
-    pos = np.full(lab_f.size, -1, np.int64)
-    pos[chain] = np.arange(len(chain))
-    n_comp, comp_img = cv2.connectedComponents((lab_p < 0).astype(np.uint8), connectivity=8)
-    comp = comp_img.ravel()[chain]
-    on = lab_f[chain[:, None] + off[None, :]] != 0
+    # ``pos_f`` (the component image, overwritten) maps a chain pixel to its index in ``chain``.
+    flat[:] = 0
+    flat[chain] = 1
+    n_comp, comp_img = cv2.connectedComponents(img, connectivity=8)
+    pos_f = comp_img.ravel()
+    comp = pos_f[chain]
+    pos_f[chain] = np.arange(len(chain), dtype=pos_f.dtype)
+    on = on_all[~is_node]
     nbr1 = chain + off[np.argmax(on, axis=1)]
     nbr2 = chain + off[7 - np.argmax(on[:, ::-1], axis=1)]
 
     # A chain is entered where a vertex pixel first reaches one of its end pixels.
     is_chain = nbr_lab < 0
     ev_i, ev_k = np.nonzero(is_chain)                               # row-major: traversal order
-    ev_comp = comp[pos[node_nbr[ev_i, ev_k]]]
+    ev_comp = comp[pos_f[node_nbr[ev_i, ev_k]]]
     _, first_ev = np.unique(ev_comp, return_index=True)
     entry = np.zeros(is_chain.shape, bool)
     entry[ev_i[first_ev], ev_k[first_ev]] = True
@@ -113,8 +118,8 @@ def skeleton_graph(skel: np.ndarray) -> nx.MultiGraph:
     e_f1 = node_nbr[ev_i[first_ev[order]], ev_k[first_ev[order]]]
     e_comp = ev_comp[first_ev[order]]
     # The far end of each chain: its other end pixel (pixels with one chain neighbour).
-    n_chain_nb = (lab_f[nbr1] < 0).astype(int) + (lab_f[nbr2] < 0)
-    ends = np.flatnonzero(n_chain_nb <= 1)
+    inner1, inner2 = lab_f[nbr1] < 0, lab_f[nbr2] < 0
+    ends = np.flatnonzero(inner1.astype(int) + inner2 <= 1)
     far = np.full(n_comp, -1, np.int64)
     # Each chain has two end pixels (one when it is a single pixel): the one not entered.
     entry_pix = np.full(n_comp, -1, np.int64)
@@ -124,45 +129,70 @@ def skeleton_graph(skel: np.ndarray) -> nx.MultiGraph:
     single = far[e_comp] < 0
     e_far = np.where(single, e_f1, far[e_comp])
     # The vertex pixel after the far end: its vertex neighbour (not the entry's, for a single pixel).
-    a, b = nbr1[pos[e_far]], nbr2[pos[e_far]]
+    a, b = nbr1[pos_f[e_far]], nbr2[pos_f[e_far]]
     e_exit = np.where((lab_f[a] > 0) & ~(single & (a == e_f0)), a, b)
     # All entered chains strung into one path (far end j -> entry j + 1), ordered by one
     # depth-first pass from the first entry: the chains' pixels in walking order.
-    inner1, inner2 = lab_f[nbr1] < 0, lab_f[nbr2] < 0
-    link_a = np.concatenate([np.flatnonzero(inner1), np.flatnonzero(inner2), pos[e_far[:-1]]])
-    link_b = np.concatenate([pos[nbr1[inner1]], pos[nbr2[inner2]], pos[e_f1[1:]]])
-    adj = sp.csr_matrix((np.ones(len(link_a)), (link_a, link_b)), shape=(len(chain), len(chain)))
-    walk = (csgraph.depth_first_order(adj, int(pos[e_f1[0]]), directed=False, return_predecessors=False)
+    link_a = np.concatenate([np.flatnonzero(inner1), np.flatnonzero(inner2), pos_f[e_far[:-1]]])
+    link_b = np.concatenate([pos_f[nbr1[inner1]], pos_f[nbr2[inner2]], pos_f[e_f1[1:]]])
+    # Every link is there in both directions but far end -> next entry, which the walk takes
+    # forwards only: a directed search gives the same order without symmetrising the matrix.
+    srt = np.argsort(link_a, kind="stable")
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(link_a, minlength=len(chain)))])
+    adj = sp.csr_matrix((np.ones(len(link_a)), link_b[srt], indptr), shape=(len(chain), len(chain)))
+    walk = (csgraph.depth_first_order(adj, int(pos_f[e_f1[0]]), directed=True, return_predecessors=False)
             if len(e_f1) else np.zeros(0, np.int64))
     sizes = np.bincount(comp, minlength=n_comp)[e_comp]
-    starts = np.concatenate([[0], np.cumsum(sizes)])
-    walk_xy = np.stack([chain[walk] % Wp - 1 + bx, chain[walk] // Wp - 1 + by], axis=1).astype(float)
+    e_u = labels[ev_i[first_ev[order]]]
+    e_v = lab_f[e_exit]
+    # Every entered chain's polyline (its vertices' points, then its pixels, then the far
+    # vertex's point) in one array, and its length as polyline_length measures it (the same
+    # samples and segment lengths; each edge's sum over its own slice, in the same order).
+    n_pts = sizes + 2
+    o_pts = np.cumsum(n_pts) - n_pts
+    allp = np.empty((int(n_pts.sum()), 2))
+    inside = np.ones(len(allp), bool)
+    inside[o_pts] = inside[o_pts + n_pts - 1] = False
+    wf = chain[walk]
+    allp[inside, 0] = wf % Wp - 2 + bx
+    allp[inside, 1] = wf // Wp - 2 + by
+    allp[o_pts] = node_arr[e_u]
+    allp[o_pts + n_pts - 1] = node_arr[e_v]
+    m = (n_pts - 1) // 4 + 1 + ((n_pts - 1) % 4 != 0)
+    m_first = np.cumsum(m) - m
+    loc = np.minimum(4 * (np.arange(int(m.sum())) - np.repeat(m_first, m)), np.repeat(n_pts - 1, m))
+    q = allp[np.repeat(o_pts, m) + loc]
+    d = q[1:] - q[:-1]
+    seg = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
     chain_of = {int(c): j for j, c in enumerate(e_comp)}
 
     # Edges in traversal order: a chain at its entry, or two vertices touching directly.
     seen_links: set[tuple[int, int]] = set()
+    joined: set[tuple[int, int]] = set()  # vertex pairs with an edge (G.has_edge)
     ev_all_i, ev_all_k = np.nonzero(((nbr_lab > 0) & (nbr_lab != u_of)) | entry)
     ev_f1 = node_nbr[ev_all_i, ev_all_k]
-    ev_chain = np.where(lab_f[ev_f1] < 0, comp[pos[ev_f1]], -1)
-    exit_lab, single_l = lab_f[e_exit].tolist(), single.tolist()
-    sizes_l, starts_l = sizes.tolist(), starts.tolist()
+    ev_chain = np.where(lab_f[ev_f1] < 0, comp[pos_f[ev_f1]], -1)
+    exit_lab, single_l = e_v.tolist(), single.tolist()
+    o_l, n_l, mf_l, m_l = o_pts.tolist(), n_pts.tolist(), m_first.tolist(), m.tolist()
     for f0, f1, u, v1, c in zip(node_f[ev_all_i].tolist(), ev_f1.tolist(), labels[ev_all_i].tolist(),
                                 lab_f[ev_f1].tolist(), ev_chain.tolist()):
         if v1 > 0:  # a one-step edge, once per pixel pair
             key = (min(f0, f1), max(f0, f1))
-            if key in seen_links or G.has_edge(u, v1):
+            if key in seen_links or (min(u, v1), max(u, v1)) in joined:
                 continue
             seen_links.add(key)
             pts = np.array([node_xy[u], node_xy[v1]])
-            v = v1
+            dx, dy = float(pts[1, 0] - pts[0, 0]), float(pts[1, 1] - pts[0, 1])
+            v, weight = v1, math.sqrt(dx * dx + dy * dy)
         else:
             j = chain_of[c]
             v = exit_lab[j]
             if single_l[j] and v == u:  # a pixel touching the start vertex twice: no branch
                 continue
-            pts = np.empty((sizes_l[j] + 2, 2))
-            pts[0], pts[1:-1], pts[-1] = node_xy[u], walk_xy[starts_l[j]:starts_l[j + 1]], node_xy[v]
-        G.add_edge(u, v, key=next(_edge_ids), pts=pts, ends=(u, v), weight=polyline_length(pts))
+            pts = allp[o_l[j]:o_l[j] + n_l[j]]
+            weight = float(seg[mf_l[j]:mf_l[j] + m_l[j] - 1].sum())
+        joined.add((min(u, v), max(u, v)))
+        G.add_edge(u, v, key=next(_edge_ids), pts=pts, ends=(u, v), weight=weight)
     dissolve_degree2(G)
     return G
 
@@ -179,7 +209,7 @@ def dissolve_degree2(G: nx.MultiGraph) -> None:
     while changed:
         changed = False
         for n in list(G.nodes):
-            if n not in G or G.degree(n) != 2 or G.nodes[n].get("keep"):
+            if n not in G or degree(G, n) != 2 or G.nodes[n].get("keep"):
                 continue
             inc = list(G.edges(n, keys=True, data=True))
             if len(inc) != 2 or any(a == b for a, b, _, _ in inc):  # a self-loop: leave it
