@@ -33,8 +33,11 @@ from skimage.morphology import skeletonize
 from vinejax import polyline
 from vinejax.vision.params import VisionParams
 from vinejax.vision.skeleton_graph import (
+    all_edges,
+    degree,
     dissolve_degree2,
     edge_pts_from,
+    incident,
     merge_vertices,
     skeleton_graph,
 )
@@ -104,17 +107,15 @@ def remove_calyx_stars(G: nx.MultiGraph, centers: np.ndarray, radii: np.ndarray,
     if len(radii) == 0 or G.number_of_nodes() == 0:
         return removed
     # Distance of every vertex to every tomato centre, in radii (vertices do not move here).
-    nodes = list(G.nodes)
-    rel_all = _norm(centers[None] - np.array([G.nodes[n]["xy"] for n in nodes])[:, None]) / radii
-    for n, rel in zip(nodes, rel_all):
-        if n not in G or G.degree(n) < 3:
+    nodes = list(G._node)
+    rel_all = _norm(centers[None] - np.array([G._node[n]["xy"] for n in nodes])[:, None]) / radii
+    t_all, inside = rel_all.argmin(axis=1), rel_all.min(axis=1) < inner
+    for n, t, near in zip(nodes, t_all.tolist(), inside.tolist()):
+        if not near or n not in G._adj or degree(G, n) < 3:
             continue
-        t = int(np.argmin(rel))
-        if rel[t] >= inner:
-            continue
-        sepals = [(w, k, d) for _, w, k, d in G.edges(n, keys=True, data=True)
-                  if w != n and G.degree(w) == 1
-                  and np.linalg.norm(G.nodes[w]["xy"] - centers[t]) < 1.05 * radii[t]]
+        sepals = [(w, k, d) for w, k, d in incident(G, n)
+                  if w != n and degree(G, w) == 1
+                  and np.linalg.norm(G._node[w]["xy"] - centers[t]) < 1.05 * radii[t]]
         if len(sepals) < 2:
             continue
         for w, k, d in sepals:
@@ -132,11 +133,11 @@ def prune_spurs(G: nx.MultiGraph, min_len_px: float, keep: set[int]) -> list[np.
     changed = True
     while changed:
         changed = False
-        for n in [n for n, k in G.degree if k == 1 and n not in keep]:
-            if n not in G or G.degree(n) != 1:
+        for n in [n for n in G._adj if n not in keep and degree(G, n) == 1]:
+            if n not in G._adj or degree(G, n) != 1:
                 continue
-            (_, j, k, d), = G.edges(n, keys=True, data=True)
-            if G.degree(j) >= 3 and d["weight"] < min_len_px:
+            (j, k, d), = incident(G, n)
+            if degree(G, j) >= 3 and d["weight"] < min_len_px:
                 removed.append(d["pts"])
                 G.remove_edge(n, j, k)
                 G.remove_node(n)
@@ -150,8 +151,8 @@ def merge_close_junctions(G: nx.MultiGraph, max_len_px: float, protect: set[int]
     """Contract junction–junction edges shorter than ``max_len_px`` (in place); vertices in
     ``protect`` are not merged."""
     while True:
-        deg = dict(G.degree)
-        short = [(d["weight"], u, v, k) for u, v, k, d in G.edges(keys=True, data=True)
+        deg = {n: degree(G, n) for n in G._adj}
+        short = [(d["weight"], u, v, k) for u, v, k, d in all_edges(G)
                  if u != v and d["weight"] < max_len_px and deg[u] >= 3 and deg[v] >= 3
                  and u not in protect and v not in protect]
         if not short:

@@ -39,11 +39,31 @@ def polyline_length(pts: np.ndarray, step: int = 4) -> float:
 _edge_ids = itertools.count()
 
 
+# The graphs here have tens of vertices and are edited and searched many times: NetworkX's
+# views cost more than the work itself. These read its adjacency dicts directly (in the order
+# its views use) and give the same values.
+
 def degree(G: nx.MultiGraph, n: int) -> int:
-    """``G.degree(n)`` (a self-loop counts twice) read from the adjacency dict directly: the
-    degree view costs more than the count itself on these graphs of tens of vertices."""
+    """``G.degree(n)``: a self-loop counts twice."""
     nbrs = G._adj[n]
-    return sum(len(keys) for keys in nbrs.values()) + (len(nbrs[n]) if n in nbrs else 0)
+    return sum(map(len, nbrs.values())) + (len(nbrs[n]) if n in nbrs else 0)
+
+
+def incident(G: nx.MultiGraph, n: int) -> list[tuple[int, int, dict]]:
+    """``[(w, key, data), ...]`` of ``G.edges(n, keys=True, data=True)``, in its order."""
+    return [(w, k, d) for w, kd in G._adj[n].items() for k, d in kd.items()]
+
+
+def all_edges(G: nx.MultiGraph) -> list[tuple[int, int, int, dict]]:
+    """``list(G.edges(keys=True, data=True))``: each edge once, from the vertex met first."""
+    seen: set[int] = set()
+    out = []
+    for n, nbrs in G._adj.items():
+        for w, kd in nbrs.items():
+            if w not in seen:
+                out.extend((n, w, k, d) for k, d in kd.items())
+        seen.add(n)
+    return out
 
 
 def skeleton_graph(skel: np.ndarray) -> nx.MultiGraph:
@@ -208,13 +228,13 @@ def dissolve_degree2(G: nx.MultiGraph) -> None:
     changed = True
     while changed:
         changed = False
-        for n in list(G.nodes):
-            if n not in G or degree(G, n) != 2 or G.nodes[n].get("keep"):
+        for n in list(G._adj):
+            if n not in G._adj or degree(G, n) != 2 or G._node[n].get("keep"):
                 continue
-            inc = list(G.edges(n, keys=True, data=True))
-            if len(inc) != 2 or any(a == b for a, b, _, _ in inc):  # a self-loop: leave it
+            inc = incident(G, n)
+            if len(inc) != 2 or any(a == n for a, _, _ in inc):  # a self-loop: leave it
                 continue
-            (_, a, ka, da), (_, b, kb, db) = inc
+            (a, ka, da), (b, kb, db) = inc
             pa = edge_pts_from(da, a)  # a ... n
             pb = edge_pts_from(db, n)  # n ... b
             G.remove_edge(n, a, ka)
@@ -228,9 +248,9 @@ def dissolve_degree2(G: nx.MultiGraph) -> None:
 def merge_vertices(G: nx.MultiGraph, u: int, v: int, key) -> None:
     """Contract the edge ``(u, v, key)``: ``v`` joins ``u`` at their midpoint (in place)."""
     G.remove_edge(u, v, key)
-    xy = 0.5 * (G.nodes[u]["xy"] + G.nodes[v]["xy"])
-    G.nodes[u]["xy"] = xy
-    for _, w, k, d in list(G.edges(v, keys=True, data=True)):
+    xy = 0.5 * (G._node[u]["xy"] + G._node[v]["xy"])
+    G._node[u]["xy"] = xy
+    for w, k, d in incident(G, v):
         pts = edge_pts_from(d, v).copy()  # v ... w
         G.remove_edge(v, w, k)
         other = u if w == v else w
@@ -239,7 +259,7 @@ def merge_vertices(G: nx.MultiGraph, u: int, v: int, key) -> None:
             pts[-1] = xy
         G.add_edge(u, other, key=next(_edge_ids), pts=pts, ends=(u, other), weight=polyline_length(pts))
     G.remove_node(v)
-    for _, _w, _k, d in G.edges(u, keys=True, data=True):  # keep u's own edges starting at xy
+    for _w, _k, d in incident(G, u):  # keep u's own edges starting at xy
         pts = d["pts"].copy()
         if d["ends"][0] == u:
             pts[0] = xy
