@@ -85,6 +85,22 @@ def _norm(d: np.ndarray) -> np.ndarray:
     return np.sqrt(x * x + y * y)
 
 
+def _cumlen(pts: np.ndarray) -> np.ndarray:
+    """:func:`vinejax.polyline.cumulative_length` of a float ``(M, 2)`` polyline, M >= 1: ``(M,)``
+    px, the same values (the same operations, without the wrapper's overhead)."""
+    d = pts[1:] - pts[:-1]
+    return np.concatenate([[0.0], np.cumsum(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]))])
+
+
+def _median(v: np.ndarray) -> float:
+    """``float(np.median(v))`` of a non-empty 1-D array of finite values, in its dtype (the
+    middle value, or the mean of the middle two), at a fraction of its cost on short arrays."""
+    n = len(v)
+    s = np.sort(v)
+    h = n // 2
+    return float(s[h]) if n % 2 else float((s[h - 1] + s[h]) / 2)
+
+
 def chord_angle(pts: np.ndarray, length_px: float) -> float:
     """Direction (radians) from ``pts[0]`` to the polyline point ``length_px`` further along."""
     cum = polyline.cumulative_length(pts)
@@ -318,8 +334,7 @@ def score_by_width(G: nx.MultiGraph, dist: np.ndarray, power: float) -> None:
     if power <= 0 or G.number_of_edges() == 0:
         return
     H, W = dist.shape
-    edges = list(G.edges(keys=True, data=True))
-    keys = [(u, v, k) for u, v, k, _ in edges]
+    edges = all_edges(G)
     lengths = np.array([d["weight"] for *_, d in edges])
     # Median of dist along each edge, all edges at once: their pixels sorted by (edge, value).
     pts = [d["pts"] for *_, d in edges]
@@ -335,8 +350,8 @@ def score_by_width(G: nx.MultiGraph, dist: np.ndarray, power: float) -> None:
     cum = np.cumsum(lengths[order]) / max(lengths.sum(), 1e-9)
     w_ref = max(float(widths[order][min(int(np.searchsorted(cum, 0.75)), len(order) - 1)]), 1e-9)
     factor = np.minimum(1.0, widths / w_ref) ** power
-    for (u, v, k), f, ln in zip(keys, factor, lengths):
-        G.edges[u, v, k]["score"] = float(ln * f)
+    for (*_, d), f, ln in zip(edges, factor, lengths):
+        d["score"] = float(ln * f)
 
 
 def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_per_mm: float,
@@ -379,7 +394,7 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
     score_by_width(G, dist, p.thin_edge_power)
     edges = longest_bounded_path(G, np.deg2rad(p.max_bend_deg), p.tangent_mm * px_per_mm, calyxes,
                                  np.deg2rad(p.max_turn_deg), p.straightness_power)
-    tails = np.array([G.nodes[n]["xy"] for n in G.nodes if G.degree(n) == 1]).reshape(-1, 2)
+    tails = np.array([G._node[n]["xy"] for n in G._node if degree(G, n) == 1]).reshape(-1, 2)
     if not edges:
         branches = [d["pts"] for _, _, d in G.edges(data=True)] + set_aside
         return PeduncleResult(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)), branches, tails, G)
@@ -388,7 +403,7 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
     path = extend_ends(path, stem_u8, p.tangent_mm * px_per_mm, 15.0 * px_per_mm)
     on_path = {k for _, _, k in edges}
     q = np.clip(np.round(path).astype(int), 0, [stem_u8.shape[1] - 1, stem_u8.shape[0] - 1])
-    width = 2.0 * float(np.median(dist[q[:, 1], q[:, 0]]))
+    width = 2.0 * _median(dist[q[:, 1], q[:, 0]])
     if width > p.max_stem_width_mm * px_per_mm:  # a hand or a board, not a stem
         empty = np.zeros((0, 2))
         return PeduncleResult(empty, empty, empty, graph=G, width_px=width)
@@ -500,7 +515,7 @@ def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: n
     branch_of: dict[int, np.ndarray] = {}
     on_path = {k for _, _, k in edges}
     for n in interior:
-        for _, w, k, d in G.edges(n, keys=True, data=True):
+        for w, k, d in incident(G, n):
             if w == n or k in on_path:
                 continue
             hits = calyx_hits(k, d["pts"])
@@ -509,7 +524,7 @@ def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: n
                 seen, stack, seen_edges = {w}, [w], {k}
                 while stack:
                     x = stack.pop()
-                    for _, y, k2, d2 in G.edges(x, keys=True, data=True):
+                    for y, k2, d2 in incident(G, x):
                         if k2 in seen_edges or k2 in on_path:
                             continue
                         seen_edges.add(k2)
@@ -528,11 +543,11 @@ def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: n
                     and reach_len >= p.prune_tail_mm * px_per_mm:
                 free.append(n)
                 branch_of.setdefault(n, edge_pts_from(d, n))
-            cand.append((G.nodes[n]["xy"], width, min(hits) if hits else -1))
+            cand.append((G._node[n]["xy"], width, min(hits) if hits else -1))
     chosen = {n for _, n in per_tomato.values()} | set(free)
     order = [n for n in interior if n in chosen]
-    xy = [branch_meets_path(G.nodes[n]["xy"], branch_of[n], path, dist, px_per_mm)
-          if p.refine_junctions and n in branch_of else G.nodes[n]["xy"] for n in order]
+    xy = [branch_meets_path(G._node[n]["xy"], branch_of[n], path, dist, px_per_mm)
+          if p.refine_junctions and n in branch_of else G._node[n]["xy"] for n in order]
     merged: list[list[np.ndarray]] = []
     for q in xy:
         if merged and np.linalg.norm(q - np.mean(merged[-1], axis=0)) < p.merge_junction_mm * px_per_mm:
@@ -554,7 +569,7 @@ def branch_meets_path(vertex: np.ndarray, branch: np.ndarray, path: np.ndarray, 
     H, W = dist.shape
     x0, y0 = np.clip(np.round(vertex).astype(int), 0, [W - 1, H - 1])
     half = float(dist[y0, x0])
-    s = polyline.cumulative_length(branch)
+    s = _cumlen(branch)
     sel = (s >= half + 2.0 * px_per_mm) & (s <= half + 10.0 * px_per_mm)
     if sel.sum() < 3:
         return vertex
@@ -586,11 +601,11 @@ def branch_width(pts: np.ndarray, dist: np.ndarray, px_per_mm: float) -> float:
     H, W = dist.shape
     x0, y0 = np.clip(np.round(pts[0]).astype(int), 0, [W - 1, H - 1])
     start = float(dist[y0, x0]) + 1.0 * px_per_mm
-    s = polyline.cumulative_length(pts)
+    s = _cumlen(pts)
     sel = (s >= start) & (s <= start + 4.0 * px_per_mm)
     if not sel.any():
         sel = s >= 0.5 * s[-1]
     q = np.clip(np.round(pts[sel]).astype(int), 0, [W - 1, H - 1])
-    return 2.0 * float(np.median(dist[q[:, 1], q[:, 0]]))
+    return 2.0 * _median(dist[q[:, 1], q[:, 0]])
 
 
