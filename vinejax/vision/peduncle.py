@@ -192,9 +192,51 @@ def trailing_angle(pieces: list[np.ndarray], length_px: float) -> float:
     return chord_angle(back, length_px) + np.pi if len(back) > 1 else 0.0
 
 
+def edge_chords(edges: list, tangent_px: float) -> dict:
+    """Per edge of ``[(u, v, key, data), ...]``: ``key -> (seg, ahead, back, total)``, its
+    segment lengths ``(M - 1,)`` px, the directions (radians) of its chords over ``tangent_px``
+    from its first and from its last point (:func:`chord_angle`), and the sum of ``seg``, px.
+
+    All edges at once: the cumulative lengths of each edge's first segments (from either end)
+    as rows of one array (row-wise cumulative sums add in the same order as one edge's own);
+    an edge whose first ``tangent_px`` the rows do not cover is measured on its own."""
+    if not edges:
+        return {}
+    pts_l = [d["pts"] for *_, d in edges]
+    n = np.array([len(q) for q in pts_l])
+    o = np.cumsum(n) - n
+    P = np.concatenate(pts_l)
+    dd = P[1:] - P[:-1]
+    seg_all = np.sqrt(dd[:, 0] * dd[:, 0] + dd[:, 1] * dd[:, 1])   # across edges: unused
+    m = n - 1
+    zero_below = int(tangent_px > 0)
+    K = max(1, min(int(m.max()), int(tangent_px) + 8))
+    j = np.arange(K)
+    valid = j[None, :] < m[:, None]
+    last = max(len(seg_all) - 1, 0)
+    out = []
+    for idx, first_pt, sign in ((o[:, None] + j, o, 1), (o[:, None] + m[:, None] - 1 - j, o + n - 1, -1)):
+        vals = np.where(valid, seg_all[np.clip(idx, 0, last)] if len(seg_all) else 0.0, 0.0)
+        cum = np.cumsum(vals, axis=1)
+        below = ((cum < tangent_px) & valid).sum(axis=1)
+        short = below == K  # the rows end before tangent_px: count on along the whole edge
+        for e in np.flatnonzero(short & (m > K)).tolist():
+            s = seg_all[o[e]:o[e] + m[e]]
+            below[e] = int(np.cumsum(s if sign > 0 else s[::-1]).searchsorted(tangent_px))
+        at = np.minimum(zero_below + below, n - 1)
+        t = P[first_pt + sign * at] - P[first_pt]
+        out.append(np.arctan2(t[:, 1], t[:, 0]).tolist())
+    res = {}
+    for e, (_, _, k, _d) in enumerate(edges):
+        seg = seg_all[o[e]:o[e] + m[e]]
+        res[k] = (seg, out[0][e], out[1][e], float(seg.sum()))
+    return res
+
+
 def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
                          terminals: set[int], max_turn: float = np.inf,
-                         straightness_power: float = 0.0) -> list[tuple[int, int, int]]:
+                         straightness_power: float = 0.0,
+                         chords: dict | None = None) -> list[tuple[int, int, int]]:
     """Longest path of ``G`` with every bend < ``max_bend`` (radians) and a net turn (the sum of
     its signed bends) within ``±max_turn``, so it never doubles back, as oriented edges
     ``[(u, v, key), ...]``. Vertices are used at most once; ``terminals`` may end a path but
@@ -208,6 +250,9 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
     junction cluster the skeleton split into vertices a few px apart), the check waits for the
     edge after it, so the short link's own direction, which says nothing about the stem, is
     never used; a path may not end on such an unchecked link.
+
+    ``chords``: :func:`edge_chords` of (some of) the edges with this ``tangent_px``, filled in
+    for the others (a later search over part of the same graph reuses it).
     """
     best: tuple[float, list] = (0.0, [])
     expansions = 0
@@ -215,20 +260,19 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
     # Per oriented edge (key, start vertex): its polyline, segment lengths, and the chord
     # directions at its start and end; per vertex its edges. A path ahead made of several
     # short edges is measured from their segments, never re-measured pixel by pixel.
-    pts_from, seg_from, len_from, departure, arrival = {}, {}, {}, {}, {}
+    pts_from, seg_from, departure, arrival = {}, {}, {}, {}
+    edges = all_edges(G)
+    chords = {} if chords is None else chords
+    chords.update(edge_chords([e for e in edges if e[2] not in chords], tangent_px))
 
     # The index of the point ``tangent_px`` along a polyline with segment lengths ``seg``: the
     # number of its cumulative lengths (0, seg[0], seg[0] + seg[1], ...) below ``tangent_px``.
     zero_below = int(tangent_px > 0)
 
-    def chord_of(pts: np.ndarray, seg: np.ndarray) -> float:
-        """:func:`chord_angle` over ``tangent_px`` of ``pts`` whose segment lengths are ``seg``."""
-        t = pts[min(zero_below + int(np.cumsum(seg).searchsorted(tangent_px)), len(pts) - 1)] - pts[0]
-        return float(np.arctan2(t[1], t[0]))
-
     def chord_of_parts(parts: list, seg: np.ndarray) -> float:
-        """:func:`chord_of` of the polyline ``parts[0]``, ``parts[1][1:]``, ... (consecutive
-        pieces sharing their end points), without joining them."""
+        """:func:`chord_angle` over ``tangent_px`` of the polyline ``parts[0]``, ``parts[1][1:]``,
+        ... (consecutive pieces sharing their end points) whose segment lengths are ``seg``,
+        without joining them."""
         i = min(zero_below + int(np.cumsum(seg).searchsorted(tangent_px)), len(seg))
         for q in parts:
             if i < len(q):
@@ -237,23 +281,48 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
             i -= len(q) - 1
         raise AssertionError("segment lengths and pieces disagree")
 
-    for u, v, k, d in G.edges(keys=True, data=True):
+    total_from = {}
+    for u, v, k, d in edges:
         pts = d["pts"]
-        seg = _norm(pts[1:] - pts[:-1])
-        ahead, back = chord_of(pts, seg), chord_of(pts[::-1], seg[::-1])
+        seg, ahead, back, total = chords[k]
         for a in (u, v):
             fwd = d["ends"][0] == a
             key = (k, a)
             pts_from[key], seg_from[key] = (pts, seg) if fwd else (pts[::-1], seg[::-1])
-            len_from[key] = float(seg_from[key].sum()) if len(pts) > 1 else 0.0
+            total_from[key] = total
             departure[key], arrival[key] = (ahead, back + np.pi) if fwd else (back, ahead + np.pi)
     # The turn inside an edge: from its departure to its arrival direction (signed).
     inner = {key: float((arrival[key] - departure[key] + np.pi) % two_pi - np.pi) for key in departure}
-    adj = {n: [(w, k, d["weight"], d.get("score", d["weight"]), pts_from[(k, n)], seg_from[(k, n)],
-                departure[(k, n)], inner[(k, n)]) for _, w, k, d in G.edges(n, keys=True, data=True)]
-           for n in G.nodes}
-    xy = {n: tuple(p.tolist()) for n, p in G.nodes(data="xy")}
-    weight_of = {k: d["weight"] for _, _, k, d in G.edges(keys=True, data=True)}
+    adj = {n: [(w, k, d["weight"], d.get("score", d["weight"]), pts_from[(k, n)], (k, n),
+                departure[(k, n)], inner[(k, n)], total_from[(k, n)]) for w, k, d in incident(G, n)]
+           for n in G._node}
+    xy = {n: tuple(p["xy"].tolist()) for n, p in G._node.items()}
+    weight_of = {k: d["weight"] for _, _, k, d in edges}
+
+    len_from: dict[tuple, float] = {}
+
+    def length_from(key: tuple) -> float:
+        """Sum of the oriented edge's segment lengths, px, summed in that orientation."""
+        if key not in len_from:
+            len_from[key] = float(seg_from[key].sum()) if len(pts_from[key]) > 1 else 0.0
+        return len_from[key]
+
+    seg_list: dict[tuple, list] = {}
+
+    def below(keys: list) -> int:
+        """``np.cumsum(seg).searchsorted(tangent_px)`` of the oriented edges' ``keys`` segment
+        lengths joined: the sums are the same (added one by one, in order), the count stops at
+        ``tangent_px`` and nothing is joined."""
+        acc, i = 0.0, 0
+        for key in keys:
+            if key not in seg_list:
+                seg_list[key] = seg_from[key].tolist()
+            for x in seg_list[key]:
+                acc += x
+                if acc >= tangent_px:
+                    return i
+                i += 1
+        return i
 
     trailing_of: dict[tuple, float] = {}  # the search meets the same path ends many times
 
@@ -262,7 +331,7 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
         rev, total = [], 0.0
         for key in reversed(keys):
             rev.append(key)
-            total += len_from[key]
+            total += length_from(key)
             if total >= tangent_px:
                 break
         end = tuple(rev)
@@ -272,8 +341,13 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
                                 if len(seg) else 0.0)
         return trailing_of[end]
 
+    # A run of short edges ahead is judged when it reaches ``tangent_px``: as the sum of its
+    # segment lengths joined (a pairwise sum); the sum of its edges' own sums, which differs
+    # from that in the last bits, decides unless the two are that close to ``tangent_px``.
+    tol = 1e-9 * max(tangent_px, 1.0)
+
     def dfs(n: int, visited: set[int], path: list, pieces: list, length: float,
-            pending: tuple[list, np.ndarray, float | None] | None, turn: float = 0.0,
+            pending: tuple[list, list, float | None, float] | None, turn: float = 0.0,
             arc: float = 0.0) -> None:
         nonlocal best, expansions
         expansions += 1
@@ -292,35 +366,47 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
             u0, _, k0 = path[-1]
             long_last = weight_of[k0] >= tangent_px
             heading_here = arrival[(k0, u0)] if long_last else trailing(pieces)
-        for w, k, weight, score, q, seg, dep, inn in adj[n]:
+        for w, k, weight, score, q, key, dep, inn, tot in adj[n]:
             if w in visited or w == n:
                 continue
-            if pending is None:
-                ahead, ahead_seg, heading, ahead_len = q, None, heading_here, weight
-                out_dir = dep if ahead_len >= tangent_px else None
-            else:  # ahead: the pending pieces, then this edge
-                ahead, heading = pending[0] + [q], pending[2]
-                ahead_seg = np.concatenate([pending[1], seg])
-                ahead_len = float(ahead_seg.sum())
-                out_dir = chord_of_parts(ahead, ahead_seg) if ahead_len >= tangent_px else None
             nxt, new_turn = None, turn
-            if ahead_len < tangent_px:
-                nxt = ([q], seg, heading) if ahead_seg is None else (ahead, ahead_seg, heading)
-            else:
-                bend = (0.0 if heading is None or out_dir is None
+            if pending is None:
+                heading = heading_here
+                if weight < tangent_px:
+                    nxt = ([q], [key], heading, tot)
+                out_dir = dep
+            else:  # ahead: the pending pieces, then this edge
+                ahead, keys, heading = pending[0] + [q], pending[1] + [key], pending[2]
+                approx = pending[3] + tot
+                if abs(approx - tangent_px) > tol:
+                    is_long = approx >= tangent_px
+                else:
+                    is_long = float(np.concatenate([seg_from[x] for x in keys]).sum()) >= tangent_px
+                if not is_long:
+                    nxt = (ahead, keys, heading, approx)
+                else:
+                    i = min(zero_below + below(keys), sum(len(x) for x in ahead) - len(ahead))
+                    for x in ahead:
+                        if i < len(x):
+                            t = x[i] - ahead[0][0]
+                            break
+                        i -= len(x) - 1
+                    out_dir = math.atan2(t[1], t[0])
+            if nxt is None:
+                bend = (0.0 if heading is None
                         else float((out_dir - heading + np.pi) % two_pi - np.pi))
                 new_turn = turn + bend + (inn if weight >= tangent_px else 0.0)
                 if abs(bend) >= max_bend or abs(new_turn) > max_turn:
                     continue
             visited.add(w)
             path.append((n, w, k))
-            pieces.append((k, n))
+            pieces.append(key)
             dfs(w, visited, path, pieces, length + score, nxt, new_turn, arc + weight)
             pieces.pop()
             path.pop()
             visited.discard(w)
 
-    for s in G.nodes:
+    for s in G._node:
         dfs(s, {s}, [], [], 0.0, None)
     return best[1]
 
