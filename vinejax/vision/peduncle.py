@@ -92,6 +92,13 @@ def _cumlen(pts: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]))])
 
 
+def _px(pts: np.ndarray, W: int, H: int) -> np.ndarray:
+    """``np.clip(np.round(pts).astype(int), 0, [W - 1, H - 1])``: points ``(..., 2)`` rounded to
+    the pixels of a ``(H, W)`` image (np.clip's wrapper costs more than the clipping here)."""
+    q = np.round(pts).astype(int)
+    return np.minimum(np.maximum(q, 0, out=q), [W - 1, H - 1], out=q)
+
+
 def _median(v: np.ndarray) -> float:
     """``float(np.median(v))`` of a non-empty 1-D array of finite values, in its dtype (the
     middle value, or the mean of the middle two), at a fraction of its cost on short arrays."""
@@ -425,7 +432,7 @@ def score_by_width(G: nx.MultiGraph, dist: np.ndarray, power: float) -> None:
     # Median of dist along each edge, all edges at once: their pixels sorted by (edge, value).
     pts = [d["pts"] for *_, d in edges]
     n = np.array([len(q) for q in pts])
-    q = np.clip(np.round(np.concatenate(pts)).astype(int), 0, [W - 1, H - 1])
+    q = _px(np.concatenate(pts), W, H)
     edge = np.repeat(np.arange(len(pts)), n)
     vals = dist[q[:, 1], q[:, 0]]
     srt = vals[np.lexsort((vals, edge))]
@@ -478,8 +485,9 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
     calyxes &= set(G.nodes)
     dist = cv2.distanceTransform(stem_u8, cv2.DIST_L2, 3)
     score_by_width(G, dist, p.thin_edge_power)
+    chords: dict = {}
     edges = longest_bounded_path(G, np.deg2rad(p.max_bend_deg), p.tangent_mm * px_per_mm, calyxes,
-                                 np.deg2rad(p.max_turn_deg), p.straightness_power)
+                                 np.deg2rad(p.max_turn_deg), p.straightness_power, chords)
     tails = np.array([G._node[n]["xy"] for n in G._node if degree(G, n) == 1]).reshape(-1, 2)
     if not edges:
         branches = [d["pts"] for _, _, d in G.edges(data=True)] + set_aside
@@ -488,7 +496,7 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
     path = np.vstack([pieces[0]] + [q[1:] for q in pieces[1:]])
     path = extend_ends(path, stem_u8, p.tangent_mm * px_per_mm, 15.0 * px_per_mm)
     on_path = {k for _, _, k in edges}
-    q = np.clip(np.round(path).astype(int), 0, [stem_u8.shape[1] - 1, stem_u8.shape[0] - 1])
+    q = _px(path, stem_u8.shape[1], stem_u8.shape[0])
     width = 2.0 * _median(dist[q[:, 1], q[:, 0]])
     if width > p.max_stem_width_mm * px_per_mm:  # a hand or a board, not a stem
         empty = np.zeros((0, 2))
@@ -497,19 +505,49 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
     # A second truss touching this one leaves another long stem once the peduncle is removed.
     # Only parts of the rest with enough stem in them can hold such a path: the search runs
     # on those alone (the same answer, without searching the many short pieces).
-    rest = G.copy()
-    rest.remove_nodes_from({edges[0][0]} | {v for _, v, _ in edges})
-    keep = set()
-    for comp in nx.connected_components(rest):
-        if rest.subgraph(comp).size(weight="weight") >= p.second_stem_mm * px_per_mm:
-            keep |= comp
-    rest = rest.subgraph(keep).copy()
-    second = longest_bounded_path(rest, np.deg2rad(p.max_bend_deg), p.tangent_mm * px_per_mm, calyxes,
-                                  np.deg2rad(p.max_turn_deg), p.straightness_power) if keep else []
-    second_len = sum(rest.edges[u, v, k]["weight"] for u, v, k in second)
+    removed = {edges[0][0]} | {v for _, v, _ in edges}
+    second_len = 0
+    if _longest_part(G, removed) >= (1.0 - 1e-9) * p.second_stem_mm * px_per_mm:
+        rest = G.copy()
+        rest.remove_nodes_from(removed)
+        keep = set()
+        for comp in nx.connected_components(rest):
+            if rest.subgraph(comp).size(weight="weight") >= p.second_stem_mm * px_per_mm:
+                keep |= comp
+        rest = rest.subgraph(keep).copy()
+        second = longest_bounded_path(rest, np.deg2rad(p.max_bend_deg), p.tangent_mm * px_per_mm, calyxes,
+                                      np.deg2rad(p.max_turn_deg), p.straightness_power, chords) if keep else []
+        second_len = sum(rest.edges[u, v, k]["weight"] for u, v, k in second)
     branches = [d["pts"] for _, _, k, d in G.edges(keys=True, data=True) if k not in on_path]
     return PeduncleResult(path, junctions, np.array([path[0], path[-1]]), branches + set_aside, tails, G,
                           cand, second_len, width_px=width)
+
+
+def _longest_part(G: nx.MultiGraph, removed: set[int]) -> float:
+    """The most edge length (px) in one connected part of ``G`` without the vertices
+    ``removed``: when no part holds ``second_stem_mm``, no second stem can be there and the
+    search for one is skipped (only then: the sums here may differ from NetworkX's in the
+    last bits, which the caller allows for)."""
+    adj = G._adj
+    seen = set(removed)
+    best = 0.0
+    for s in adj:
+        if s in seen:
+            continue
+        seen.add(s)
+        stack, total = [s], 0.0
+        while stack:
+            n = stack.pop()
+            for w, kd in adj[n].items():
+                if w in removed:
+                    continue
+                if w not in seen:
+                    seen.add(w)
+                    stack.append(w)
+                for d in kd.values():
+                    total += 0.5 * d["weight"] if w != n else d["weight"]
+        best = max(best, total)
+    return best
 
 
 def clear_of_path(branches: list[np.ndarray], path: np.ndarray, stem: np.ndarray,
@@ -547,13 +585,13 @@ def extend_ends(path: np.ndarray, stem: np.ndarray, tangent_px: float, max_px: f
 
     def march(p_end: np.ndarray, direction: float) -> np.ndarray | None:
         u = np.array([np.cos(direction), np.sin(direction)])
-        last = None
-        for t in np.arange(1.0, max_px, 1.0):
-            x, y = np.round(p_end + t * u).astype(int)
-            if not (0 <= x < W and 0 <= y < H) or not stem[y, x]:
-                break
-            last = p_end + t * u
-        return last
+        # Every step's point at once; the last one before the first step off the image or stem.
+        pts = p_end + np.arange(1.0, max_px, 1.0)[:, None] * u
+        x, y = np.round(pts).astype(int).T
+        ok = (x >= 0) & (x < W) & (y >= 0) & (y < H)
+        ok[ok] = stem[y[ok], x[ok]] != 0
+        n_ok = len(ok) if ok.all() else int(np.argmin(ok))
+        return pts[n_ok - 1] if n_ok else None
 
     if len(path) < 2:
         return path
@@ -580,15 +618,20 @@ def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: n
     interior = [v for _, v, _ in edges[:-1]]
     reach = p.calyx_reach * radii
 
-    hits_of: dict = {}  # per edge key: a branch beyond a vertex is reached from several
+    on_path = {k for _, _, k in edges}
+    # Per edge key off the path, the tomatoes whose calyx it reaches: all edges at once (a
+    # branch beyond a vertex is reached from several).
+    hits_of: dict = {}
+    if len(radii):
+        off_path = [(k, d["pts"]) for _, _, k, d in all_edges(G) if k not in on_path]
+        if off_path:
+            n_pts = np.array([len(q) for _, q in off_path])
+            d_all = _norm(np.concatenate([q for _, q in off_path])[:, None, :] - centers[None])
+            near = np.minimum.reduceat(d_all, np.cumsum(n_pts) - n_pts, axis=0) < reach
+            hits_of = {k: frozenset(np.flatnonzero(row).tolist()) for (k, _), row in zip(off_path, near)}
 
     def calyx_hits(key, pts: np.ndarray) -> set[int]:
-        if len(radii) == 0:
-            return set()
-        if key not in hits_of:
-            d = _norm(pts[:, None, :] - centers[None]).min(0)
-            hits_of[key] = frozenset(int(t) for t in np.nonzero(d < reach)[0])
-        return set(hits_of[key])
+        return set(hits_of[key]) if len(radii) else set()
 
     if len(radii):  # tomatoes whose calyx the peduncle itself runs into
         d_path = _norm(path[:, None, :] - centers[None]).min(0)
@@ -599,7 +642,6 @@ def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: n
     free: list[int] = []
     cand = []
     branch_of: dict[int, np.ndarray] = {}
-    on_path = {k for _, _, k in edges}
     for n in interior:
         for w, k, d in incident(G, n):
             if w == n or k in on_path:
@@ -653,7 +695,7 @@ def branch_meets_path(vertex: np.ndarray, branch: np.ndarray, path: np.ndarray, 
     the line is degenerate or the crossing lies more than 1.5 stem widths (at least 4 mm) away.
     """
     H, W = dist.shape
-    x0, y0 = np.clip(np.round(vertex).astype(int), 0, [W - 1, H - 1])
+    x0, y0 = _px(vertex, W, H)
     half = float(dist[y0, x0])
     s = _cumlen(branch)
     sel = (s >= half + 2.0 * px_per_mm) & (s <= half + 10.0 * px_per_mm)
@@ -685,13 +727,13 @@ def branch_width(pts: np.ndarray, dist: np.ndarray, px_per_mm: float) -> float:
     along ``pts`` (starting at the vertex) over 4 mm, beginning 1 mm beyond the vertex's own
     half width (so the peduncle's thickness is not measured)."""
     H, W = dist.shape
-    x0, y0 = np.clip(np.round(pts[0]).astype(int), 0, [W - 1, H - 1])
+    x0, y0 = _px(pts[0], W, H)
     start = float(dist[y0, x0]) + 1.0 * px_per_mm
     s = _cumlen(pts)
     sel = (s >= start) & (s <= start + 4.0 * px_per_mm)
     if not sel.any():
         sel = s >= 0.5 * s[-1]
-    q = np.clip(np.round(pts[sel]).astype(int), 0, [W - 1, H - 1])
+    q = _px(pts[sel], W, H)
     return 2.0 * _median(dist[q[:, 1], q[:, 0]])
 
 
