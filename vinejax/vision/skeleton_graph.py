@@ -76,7 +76,8 @@ def skeleton_graph(skel: np.ndarray) -> nx.MultiGraph:
     them, strung together), not walked pixel by pixel; all arrays but two label images hold the
     skeleton pixels only, and the edges' polylines and lengths are computed for all at once.
     """
-    sk = (np.asarray(skel) > 0).astype(np.uint8)
+    sk = np.asarray(skel)
+    sk = sk.view(np.uint8) if sk.dtype == bool else (sk > 0).astype(np.uint8)
     G = nx.MultiGraph()
     # The graph depends on the skeleton pixels alone: it is built in their bounding box, its
     # corner at even coordinates (connected components are labelled in the raster order of 2×2
@@ -90,7 +91,8 @@ def skeleton_graph(skel: np.ndarray) -> nx.MultiGraph:
     img = np.zeros((bh + 4, Wp), np.uint8)
     img[2:-2, 2:-2] = sk[by:by + bh, bx:bx + bw]
     flat = img.ravel()
-    pix = np.flatnonzero(flat)                                      # raster order
+    xy = cv2.findNonZero(img).reshape(-1, 2).astype(np.int64)      # raster order (np.flatnonzero's
+    pix = xy[:, 1] * Wp + xy[:, 0]                                  # order, several times faster)
     off = np.array([dy * Wp + dx for dy, dx in _OFFSETS])
     nbr_all = pix[:, None] + off[None, :]                           # (P, 8), traversal order
     on_all = flat[nbr_all] != 0
@@ -184,34 +186,37 @@ def skeleton_graph(skel: np.ndarray) -> nx.MultiGraph:
     q = allp[np.repeat(o_pts, m) + loc]
     d = q[1:] - q[:-1]
     seg = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
-    chain_of = {int(c): j for j, c in enumerate(e_comp)}
-
-    # Edges in traversal order: a chain at its entry, or two vertices touching directly.
-    seen_links: set[tuple[int, int]] = set()
-    joined: set[tuple[int, int]] = set()  # vertex pairs with an edge (G.has_edge)
+    # Edges in traversal order: a chain at its entry (not a pixel touching its start vertex
+    # twice), or two vertices touching directly: that one only where no earlier edge joins the
+    # two vertices (the first pixel pair; G.has_edge), i.e. the first of its vertex pair.
     ev_all_i, ev_all_k = np.nonzero(((nbr_lab > 0) & (nbr_lab != u_of)) | entry)
     ev_f1 = node_nbr[ev_all_i, ev_all_k]
-    ev_chain = np.where(lab_f[ev_f1] < 0, comp[pos_f[ev_f1]], -1)
-    exit_lab, single_l = e_v.tolist(), single.tolist()
+    ev_u, ev_v = labels[ev_all_i], lab_f[ev_f1]
+    direct = ev_v > 0
+    chain_j = np.full(n_comp, -1, np.int64)
+    chain_j[e_comp] = np.arange(len(e_comp))
+    ev_j = np.where(direct, -1, chain_j[np.where(direct, 0, comp[pos_f[ev_f1]])])
+    if len(e_comp):
+        ev_v = np.where(direct, ev_v, e_v[ev_j])
+        added = direct | ~(single[ev_j] & (ev_v == ev_u))
+    else:
+        added = direct
+    cand = np.flatnonzero(added)
+    pair = np.minimum(ev_u, ev_v)[cand] * (n_lab + 1) + np.maximum(ev_u, ev_v)[cand]
+    first = np.zeros(len(cand), bool)
+    first[np.unique(pair, return_index=True)[1]] = True
+    take = cand[first | ~direct[cand]]
+    # The one-step edges' polylines (their two vertices) and lengths, all at once.
+    dpts = np.stack([node_arr[ev_u], node_arr[ev_v]], axis=1)       # (events, 2, 2)
+    dd = dpts[:, 1] - dpts[:, 0]
+    dlen = np.sqrt(dd[:, 0] * dd[:, 0] + dd[:, 1] * dd[:, 1]).tolist()
     o_l, n_l, mf_l, m_l = o_pts.tolist(), n_pts.tolist(), m_first.tolist(), m.tolist()
-    for f0, f1, u, v1, c in zip(node_f[ev_all_i].tolist(), ev_f1.tolist(), labels[ev_all_i].tolist(),
-                                lab_f[ev_f1].tolist(), ev_chain.tolist()):
-        if v1 > 0:  # a one-step edge, once per pixel pair
-            key = (min(f0, f1), max(f0, f1))
-            if key in seen_links or (min(u, v1), max(u, v1)) in joined:
-                continue
-            seen_links.add(key)
-            pts = np.array([node_xy[u], node_xy[v1]])
-            dx, dy = float(pts[1, 0] - pts[0, 0]), float(pts[1, 1] - pts[0, 1])
-            v, weight = v1, math.sqrt(dx * dx + dy * dy)
+    for e, u, v, j in zip(take.tolist(), ev_u[take].tolist(), ev_v[take].tolist(), ev_j[take].tolist()):
+        if j < 0:
+            pts, weight = dpts[e], dlen[e]
         else:
-            j = chain_of[c]
-            v = exit_lab[j]
-            if single_l[j] and v == u:  # a pixel touching the start vertex twice: no branch
-                continue
             pts = allp[o_l[j]:o_l[j] + n_l[j]]
             weight = float(seg[mf_l[j]:mf_l[j] + m_l[j] - 1].sum())
-        joined.add((min(u, v), max(u, v)))
         G.add_edge(u, v, key=next(_edge_ids), pts=pts, ends=(u, v), weight=weight)
     dissolve_degree2(G)
     return G
@@ -228,7 +233,9 @@ def dissolve_degree2(G: nx.MultiGraph) -> None:
     changed = True
     while changed:
         changed = False
-        for n in list(G._adj):
+        # Dissolving a vertex changes no other vertex's degree: the candidates of a pass are
+        # the degree-2 vertices at its start (a vertex of degree 2 has at most two neighbours).
+        for n in [n for n, nbrs in G._adj.items() if len(nbrs) <= 2 and degree(G, n) == 2]:
             if n not in G._adj or degree(G, n) != 2 or G._node[n].get("keep"):
                 continue
             inc = incident(G, n)
