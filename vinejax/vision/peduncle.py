@@ -674,7 +674,8 @@ def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: n
             cand.append((G._node[n]["xy"], width, min(hits) if hits else -1))
     chosen = {n for _, n in per_tomato.values()} | set(free)
     order = [n for n in interior if n in chosen]
-    xy = [branch_meets_path(G._node[n]["xy"], branch_of[n], path, dist, px_per_mm)
+    seg_len = _norm(path[1:] - path[:-1])
+    xy = [branch_meets_path(G._node[n]["xy"], branch_of[n], path, dist, px_per_mm, seg_len)
           if p.refine_junctions and n in branch_of else G._node[n]["xy"] for n in order]
     merged: list[list[np.ndarray]] = []
     for q in xy:
@@ -686,13 +687,14 @@ def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: n
 
 
 def branch_meets_path(vertex: np.ndarray, branch: np.ndarray, path: np.ndarray, dist: np.ndarray,
-                      px_per_mm: float) -> np.ndarray:
+                      px_per_mm: float, seg_len: np.ndarray | None = None) -> np.ndarray:
     """Where a side branch's centre line, carried straight on, crosses the peduncle polyline.
 
     The skeleton's junction vertex is pulled towards the branch side of the stem; the branch
     beyond the peduncle's body (from its half width + 2 mm, over 8 mm) gives a line whose
     intersection with the path is the junction as one would mark it. The vertex is kept when
     the line is degenerate or the crossing lies more than 1.5 stem widths (at least 4 mm) away.
+    ``seg_len``: the path's segment lengths ``(K - 1,)`` px, when known.
     """
     H, W = dist.shape
     x0, y0 = _px(vertex, W, H)
@@ -704,8 +706,15 @@ def branch_meets_path(vertex: np.ndarray, branch: np.ndarray, path: np.ndarray, 
     pts = branch[sel]
     c = pts.mean(0)
     u = np.linalg.svd(pts - c)[2][0]  # branch direction
-    # Intersect the line c + t u with each path segment a + s (b - a), 0 <= s <= 1.
-    a, b = path[:-1], path[1:]
+    # Intersect the line c + t u with each path segment a + s (b - a), 0 <= s <= 1: those
+    # segments alone that a crossing within the distance kept below can lie on (an end within
+    # that distance plus the segment's length; the nearest crossing is the same).
+    reach = max(3.0 * half, 4.0 * px_per_mm)
+    if seg_len is None:
+        seg_len = _norm(path[1:] - path[:-1])
+    dv = _norm(path - vertex)
+    near = np.flatnonzero(np.minimum(dv[:-1], dv[1:]) <= reach + seg_len + 1e-6)
+    a, b = path[near], path[near + 1]
     e = b - a
     den = u[0] * e[:, 1] - u[1] * e[:, 0]
     ok = np.abs(den) > 1e-9
@@ -719,7 +728,7 @@ def branch_meets_path(vertex: np.ndarray, branch: np.ndarray, path: np.ndarray, 
         return vertex
     pts_hit = c + t[hit, None] * u
     q = pts_hit[np.argmin(_norm(pts_hit - vertex))]
-    return q if np.linalg.norm(q - vertex) <= max(3.0 * half, 4.0 * px_per_mm) else vertex
+    return q if np.linalg.norm(q - vertex) <= reach else vertex
 
 
 def branch_width(pts: np.ndarray, dist: np.ndarray, px_per_mm: float) -> float:
