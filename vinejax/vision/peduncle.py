@@ -172,17 +172,35 @@ def prune_spurs(G: nx.MultiGraph, min_len_px: float, keep: set[int]) -> list[np.
 
 def merge_close_junctions(G: nx.MultiGraph, max_len_px: float, protect: set[int]) -> None:
     """Contract junction–junction edges shorter than ``max_len_px`` (in place); vertices in
-    ``protect`` are not merged."""
+    ``protect`` are not merged. The shortest such edge first, ties broken by its vertices as
+    ``G.edges`` reports them (the one met first first), then its key."""
+    pos = {n: i for i, n in enumerate(G._adj)}  # vertex order; removing vertices keeps it
+
+    def short_at(n: int) -> dict:
+        return {k: ((n, w) if pos[n] < pos[w] else (w, n)) for w, k, d in incident(G, n)
+                if w != n and d["weight"] < max_len_px}
+
+    # The short edges, kept up to date: a contraction changes the edges at its two vertices
+    # only, unless dissolving degree-2 vertices changed others (then they are found again).
+    short: dict = {}
+    for n in G._adj:
+        short.update(short_at(n))
     while True:
-        deg = {n: degree(G, n) for n in G._adj}
-        short = [(d["weight"], u, v, k) for u, v, k, d in all_edges(G)
-                 if u != v and d["weight"] < max_len_px and deg[u] >= 3 and deg[v] >= 3
-                 and u not in protect and v not in protect]
-        if not short:
+        cands = [(G._adj[u][v][k]["weight"], u, v, k) for k, (u, v) in short.items()
+                 if u not in protect and v not in protect and degree(G, u) >= 3 and degree(G, v) >= 3]
+        if not cands:
             return
-        _, u, v, k = min(short)
+        _, u, v, k = min(cands)
+        n_before = len(G._adj)
         merge_vertices(G, u, v, k)
         dissolve_degree2(G)
+        if len(G._adj) == n_before - 1:
+            short = {k2: uv for k2, uv in short.items() if u not in uv and v not in uv}
+            short.update(short_at(u))
+        else:
+            short = {}
+            for n in G._adj:
+                short.update(short_at(n))
 
 
 def trailing_angle(pieces: list[np.ndarray], length_px: float) -> float:
@@ -301,7 +319,8 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
     # The turn inside an edge: from its departure to its arrival direction (signed).
     inner = {key: float((arrival[key] - departure[key] + np.pi) % two_pi - np.pi) for key in departure}
     adj = {n: [(w, k, d["weight"], d.get("score", d["weight"]), pts_from[(k, n)], (k, n),
-                departure[(k, n)], inner[(k, n)], total_from[(k, n)]) for w, k, d in incident(G, n)]
+                departure[(k, n)], inner[(k, n)], total_from[(k, n)], len(d["pts"]) - 1)
+               for w, k, d in incident(G, n) if w != n]
            for n in G._node}
     xy = {n: tuple(p["xy"].tolist()) for n, p in G._node.items()}
     weight_of = {k: d["weight"] for _, _, k, d in edges}
@@ -354,7 +373,7 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
     tol = 1e-9 * max(tangent_px, 1.0)
 
     def dfs(n: int, visited: set[int], path: list, pieces: list, length: float,
-            pending: tuple[list, list, float | None, float] | None, turn: float = 0.0,
+            pending: tuple[list, list, float | None, float, int] | None, turn: float = 0.0,
             arc: float = 0.0) -> None:
         nonlocal best, expansions
         expansions += 1
@@ -373,14 +392,14 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
             u0, _, k0 = path[-1]
             long_last = weight_of[k0] >= tangent_px
             heading_here = arrival[(k0, u0)] if long_last else trailing(pieces)
-        for w, k, weight, score, q, key, dep, inn, tot in adj[n]:
-            if w in visited or w == n:
+        for w, k, weight, score, q, key, dep, inn, tot, n_seg in adj[n]:
+            if w in visited:
                 continue
             nxt, new_turn = None, turn
             if pending is None:
                 heading = heading_here
                 if weight < tangent_px:
-                    nxt = ([q], [key], heading, tot)
+                    nxt = ([q], [key], heading, tot, n_seg)
                 out_dir = dep
             else:  # ahead: the pending pieces, then this edge
                 ahead, keys, heading = pending[0] + [q], pending[1] + [key], pending[2]
@@ -390,9 +409,9 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
                 else:
                     is_long = float(np.concatenate([seg_from[x] for x in keys]).sum()) >= tangent_px
                 if not is_long:
-                    nxt = (ahead, keys, heading, approx)
+                    nxt = (ahead, keys, heading, approx, pending[4] + n_seg)
                 else:
-                    i = min(zero_below + below(keys), sum(len(x) for x in ahead) - len(ahead))
+                    i = min(zero_below + below(keys), pending[4] + n_seg)
                     for x in ahead:
                         if i < len(x):
                             t = x[i] - ahead[0][0]
