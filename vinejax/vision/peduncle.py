@@ -99,6 +99,12 @@ def _px(pts: np.ndarray, W: int, H: int) -> np.ndarray:
     return np.minimum(np.maximum(q, 0, out=q), [W - 1, H - 1], out=q)
 
 
+def _px1(pt: np.ndarray, W: int, H: int) -> tuple[int, int]:
+    """:func:`_px` of one point ``(2,)``: Python's round halves to even like np.round."""
+    x, y = pt.tolist()
+    return min(max(round(x), 0), W - 1), min(max(round(y), 0), H - 1)
+
+
 def _median(v: np.ndarray) -> float:
     """``float(np.median(v))`` of a non-empty 1-D array of finite values, in its dtype (the
     middle value, or the mean of the middle two), at a fraction of its cost on short arrays."""
@@ -716,14 +722,16 @@ def branch_meets_path(vertex: np.ndarray, branch: np.ndarray, path: np.ndarray, 
     ``seg_len``: the path's segment lengths ``(K - 1,)`` px, when known.
     """
     H, W = dist.shape
-    x0, y0 = _px(vertex, W, H)
+    x0, y0 = _px1(vertex, W, H)
     half = float(dist[y0, x0])
+    # The points from half + 2 mm to half + 10 mm along the branch: one run, its arc length
+    # rising (np.mean's sum and division, without its wrapper).
     s = _cumlen(branch)
-    sel = (s >= half + 2.0 * px_per_mm) & (s <= half + 10.0 * px_per_mm)
-    if sel.sum() < 3:
+    i0, i1 = s.searchsorted(half + 2.0 * px_per_mm), s.searchsorted(half + 10.0 * px_per_mm, "right")
+    if i1 - i0 < 3:
         return vertex
-    pts = branch[sel]
-    c = pts.mean(0)
+    pts = branch[i0:i1]
+    c = np.add.reduce(pts, axis=0) / len(pts)
     u = np.linalg.svd(pts - c)[2][0]  # branch direction
     # Intersect the line c + t u with each path segment a + s (b - a), 0 <= s <= 1: those
     # segments alone that a crossing within the distance kept below can lie on (an end within
@@ -755,13 +763,13 @@ def branch_width(pts: np.ndarray, dist: np.ndarray, px_per_mm: float) -> float:
     along ``pts`` (starting at the vertex) over 4 mm, beginning 1 mm beyond the vertex's own
     half width (so the peduncle's thickness is not measured)."""
     H, W = dist.shape
-    x0, y0 = _px(pts[0], W, H)
+    x0, y0 = _px1(pts[0], W, H)
     start = float(dist[y0, x0]) + 1.0 * px_per_mm
-    s = _cumlen(pts)
-    sel = (s >= start) & (s <= start + 4.0 * px_per_mm)
-    if not sel.any():
-        sel = s >= 0.5 * s[-1]
-    q = _px(pts[sel], W, H)
+    s = _cumlen(pts)  # rising: the points between two arc lengths are one run
+    i0, i1 = s.searchsorted(start), s.searchsorted(start + 4.0 * px_per_mm, "right")
+    if i1 <= i0:
+        i0, i1 = s.searchsorted(0.5 * s[-1]), len(s)
+    q = _px(pts[i0:i1], W, H)
     return 2.0 * _median(dist[q[:, 1], q[:, 0]])
 
 

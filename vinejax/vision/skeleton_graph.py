@@ -107,8 +107,12 @@ def skeleton_graph(skel: np.ndarray) -> nx.MultiGraph:
     mean_x = np.bincount(labels, weights=node_f % Wp - 2 + bx, minlength=n_lab) / count
     mean_y = np.bincount(labels, weights=node_f // Wp - 2 + by, minlength=n_lab) / count
     node_arr = np.stack([mean_x, mean_y], axis=1)
-    node_xy = {i: node_arr[i].copy() for i in range(1, n_lab)}
-    G.add_nodes_from((i, {"xy": xy}) for i, xy in node_xy.items())
+    # The new graph's dicts are filled directly (as add_node / add_edge fill them, without
+    # their per-call checks): nothing else refers to this graph yet.
+    g_adj, g_node = G._adj, G._node
+    for i in range(1, n_lab):
+        g_adj[i] = {}
+        g_node[i] = {"xy": node_arr[i].copy()}
     if len(node_f) == 0:  # skeleton loops without any vertex (a ring) carry no branch structure
         return G
     lab_f[chain] = -1
@@ -217,7 +221,10 @@ def skeleton_graph(skel: np.ndarray) -> nx.MultiGraph:
         else:
             pts = allp[o_l[j]:o_l[j] + n_l[j]]
             weight = float(seg[mf_l[j]:mf_l[j] + m_l[j] - 1].sum())
-        G.add_edge(u, v, key=next(_edge_ids), pts=pts, ends=(u, v), weight=weight)
+        keys = g_adj[u].get(v)
+        if keys is None:
+            keys = g_adj[u][v] = g_adj[v][u] = {}
+        keys[next(_edge_ids)] = {"pts": pts, "ends": (u, v), "weight": weight}
     dissolve_degree2(G)
     return G
 
