@@ -618,10 +618,21 @@ def extend_ends(path: np.ndarray, stem: np.ndarray, tangent_px: float, max_px: f
         n_ok = len(ok) if ok.all() else int(np.argmin(ok))
         return pts[n_ok - 1] if n_ok else None
 
+    def outward(pts: np.ndarray) -> float:
+        """``trailing_angle([pts[::-1]], tangent_px)``: chord_angle(pts, tangent_px) + pi, its
+        cumulative lengths over a prefix of ``pts`` that reaches ``tangent_px`` (the same
+        running sums) rather than the whole path."""
+        k = min(len(pts), int(tangent_px) + 16)
+        i = int(_cumlen(pts[:k]).searchsorted(tangent_px))
+        if i >= k and k < len(pts):
+            i = int(_cumlen(pts).searchsorted(tangent_px))
+        d = pts[min(i, len(pts) - 1)] - pts[0]
+        return float(np.arctan2(d[1], d[0])) + np.pi
+
     if len(path) < 2:
         return path
-    head = march(path[0], trailing_angle([path[::-1]], tangent_px))
-    tail = march(path[-1], trailing_angle([path], tangent_px))
+    head = march(path[0], outward(path))
+    tail = march(path[-1], outward(path[::-1]))
     parts = ([head[None]] if head is not None else []) + [path] + ([tail[None]] if tail is not None else [])
     return np.vstack(parts)
 
