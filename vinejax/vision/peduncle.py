@@ -743,7 +743,7 @@ def branch_meets_path(vertex: np.ndarray, branch: np.ndarray, path: np.ndarray, 
         return vertex
     pts = branch[i0:i1]
     c = np.add.reduce(pts, axis=0) / len(pts)
-    u = np.linalg.svd(pts - c)[2][0]  # branch direction
+    u = np.linalg.svd(pts - c, full_matrices=False)[2][0]  # branch direction (V only is used)
     # Intersect the line c + t u with each path segment a + s (b - a), 0 <= s <= 1: those
     # segments alone that a crossing within the distance kept below can lie on (an end within
     # that distance plus the segment's length; the nearest crossing is the same).
