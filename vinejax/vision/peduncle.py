@@ -162,7 +162,8 @@ def prune_spurs(G: nx.MultiGraph, min_len_px: float, keep: set[int]) -> list[np.
     changed = True
     while changed:
         changed = False
-        for n in [n for n in G._adj if n not in keep and degree(G, n) == 1]:
+        # (a vertex of degree 1 has one neighbour)
+        for n in [n for n, nbrs in G._adj.items() if len(nbrs) == 1 and n not in keep and degree(G, n) == 1]:
             if n not in G._adj or degree(G, n) != 1:
                 continue
             (j, k, d), = incident(G, n)
@@ -449,10 +450,10 @@ def score_by_width(G: nx.MultiGraph, dist: np.ndarray, power: float) -> None:
     ``w_ref`` the length-weighted 75th percentile of the edges' widths. The peduncle is the
     thickest stem; on a truss whose sepals and pedicels form a dense net, a long path through
     thin ones then no longer outscores it (``power`` 0: plain lengths)."""
-    if power <= 0 or G.number_of_edges() == 0:
+    edges = all_edges(G) if power > 0 else []
+    if not edges:
         return
     H, W = dist.shape
-    edges = all_edges(G)
     lengths = np.array([d["weight"] for *_, d in edges])
     # Median of dist along each edge, all edges at once: their pixels sorted by (edge, value).
     pts = [d["pts"] for *_, d in edges]
