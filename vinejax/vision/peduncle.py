@@ -325,10 +325,14 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
             departure[key], arrival[key] = (ahead, back + np.pi) if fwd else (back, ahead + np.pi)
     # The turn inside an edge: from its departure to its arrival direction (signed).
     inner = {key: float((arrival[key] - departure[key] + np.pi) % two_pi - np.pi) for key in departure}
+    # Per vertex its edges (self-loops never extend a path), with what the search asks of
+    # them: whether the edge is short of tangent_px (its turn then does not count).
     adj = {n: [(w, k, d["weight"], d.get("score", d["weight"]), pts_from[(k, n)], (k, n),
-                departure[(k, n)], inner[(k, n)], total_from[(k, n)], len(d["pts"]) - 1)
+                departure[(k, n)], inner[(k, n)] if d["weight"] >= tangent_px else 0.0,
+                total_from[(k, n)], len(d["pts"]) - 1, d["weight"] < tangent_px)
                for w, k, d in incident(G, n) if w != n]
            for n in G._node}
+    pi = math.pi
     xy = {n: tuple(p["xy"].tolist()) for n, p in G._node.items()}
     weight_of = {k: d["weight"] for _, _, k, d in edges}
 
@@ -399,13 +403,13 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
             u0, _, k0 = path[-1]
             long_last = weight_of[k0] >= tangent_px
             heading_here = arrival[(k0, u0)] if long_last else trailing(pieces)
-        for w, k, weight, score, q, key, dep, inn, tot, n_seg in adj[n]:
+        for w, k, weight, score, q, key, dep, inn, tot, n_seg, short in adj[n]:
             if w in visited:
                 continue
             nxt, new_turn = None, turn
             if pending is None:
                 heading = heading_here
-                if weight < tangent_px:
+                if short:
                     nxt = ([q], [key], heading, tot, n_seg)
                 out_dir = dep
             else:  # ahead: the pending pieces, then this edge
@@ -425,10 +429,9 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
                             break
                         i -= len(x) - 1
                     out_dir = math.atan2(t[1], t[0])
-            if nxt is None:
-                bend = (0.0 if heading is None
-                        else float((out_dir - heading + np.pi) % two_pi - np.pi))
-                new_turn = turn + bend + (inn if weight >= tangent_px else 0.0)
+            if nxt is None:  # (Python floats throughout)
+                bend = 0.0 if heading is None else (out_dir - heading + pi) % two_pi - pi
+                new_turn = turn + bend + inn
                 if abs(bend) >= max_bend or abs(new_turn) > max_turn:
                     continue
             visited.add(w)
