@@ -227,7 +227,8 @@ def trailing_angle(pieces: list[np.ndarray], length_px: float) -> float:
 def edge_chords(edges: list, tangent_px: float) -> dict:
     """Per edge of ``[(u, v, key, data), ...]``: ``key -> (seg, ahead, back, total)``, its
     segment lengths ``(M - 1,)`` px, the directions (radians) of its chords over ``tangent_px``
-    from its first and from its last point (:func:`chord_angle`), and the sum of ``seg``, px.
+    from its first and from its last point (:func:`chord_angle`), and the sum of ``seg``, px
+    (to within rounding).
 
     All edges at once: the cumulative lengths of each edge's first segments (from either end)
     as rows of one array (row-wise cumulative sums add in the same order as one edge's own);
@@ -241,27 +242,31 @@ def edge_chords(edges: list, tangent_px: float) -> dict:
     dd = P[1:] - P[:-1]
     seg_all = np.sqrt(dd[:, 0] * dd[:, 0] + dd[:, 1] * dd[:, 1])   # across edges: unused
     m = n - 1
+    E = len(edges)
     zero_below = int(tangent_px > 0)
     K = max(1, min(int(m.max()), int(tangent_px) + 8))
     j = np.arange(K)
-    valid = j[None, :] < m[:, None]
-    last = max(len(seg_all) - 1, 0)
-    out = []
-    for idx, first_pt, sign in ((o[:, None] + j, o, 1), (o[:, None] + m[:, None] - 1 - j, o + n - 1, -1)):
-        vals = np.where(valid, seg_all[np.clip(idx, 0, last)] if len(seg_all) else 0.0, 0.0)
-        cum = np.cumsum(vals, axis=1)
-        below = ((cum < tangent_px) & valid).sum(axis=1)
-        short = below == K  # the rows end before tangent_px: count on along the whole edge
-        for e in np.flatnonzero(short & (m > K)).tolist():
-            s = seg_all[o[e]:o[e] + m[e]]
-            below[e] = int(np.cumsum(s if sign > 0 else s[::-1]).searchsorted(tangent_px))
-        at = np.minimum(zero_below + below, n - 1)
-        t = P[first_pt + sign * at] - P[first_pt]
-        out.append(np.arctan2(t[:, 1], t[:, 0]).tolist())
+    valid = np.tile(j[None, :] < m[:, None], (2, 1))                 # rows: forward, then back
+    seg_pad = np.append(seg_all, 0.0)                               # read where a row has ended
+    idx = np.concatenate([o[:, None] + j, o[:, None] + m[:, None] - 1 - j])
+    cum = np.cumsum(seg_pad[np.where(valid, idx, len(seg_all))], axis=1)
+    below = ((cum < tangent_px) & valid).sum(axis=1)
+    m2 = np.concatenate([m, m])
+    for r in np.flatnonzero((below == K) & (m2 > K)).tolist():  # tangent_px beyond the rows
+        e = r % E
+        sg = seg_all[o[e]:o[e] + m[e]]
+        below[r] = int(np.cumsum(sg if r < E else sg[::-1]).searchsorted(tangent_px))
+    first_pt = np.concatenate([o, o + n - 1])
+    at = np.minimum(zero_below + below, m2)
+    t = P[first_pt + np.repeat([1, -1], E) * at] - P[first_pt]
+    ang = np.arctan2(t[:, 1], t[:, 0]).tolist()
+    # Approximate sums (the caller compares them with tangent_px allowing for the last bits).
+    bounds = np.empty(2 * E, np.int64)
+    bounds[0::2], bounds[1::2] = o, o + m
+    total = np.where(m > 0, np.add.reduceat(seg_pad, bounds)[0::2], 0.0).tolist()
     res = {}
-    for e, (_, _, k, _d) in enumerate(edges):
-        seg = seg_all[o[e]:o[e] + m[e]]
-        res[k] = (seg, out[0][e], out[1][e], float(seg.sum()))
+    for e, (o_e, m_e, (_, _, k, _d)) in enumerate(zip(o.tolist(), m.tolist(), edges)):
+        res[k] = (seg_all[o_e:o_e + m_e], ang[e], ang[E + e], total[e])
     return res
 
 
