@@ -505,10 +505,11 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
     radii = np.asarray(radii, float).reshape(-1)
     calyxes = set()
     if len(radii) and G.number_of_nodes():
-        nodes, xy = zip(*G.nodes(data="xy"))
-        near = _norm(centers[None] - np.array(xy)[:, None]) < p.calyx_core * radii
+        nodes = list(G._node)
+        xy = np.array([d["xy"] for d in G._node.values()])
+        near = _norm(centers[None] - xy[:, None]) < p.calyx_core * radii
         for n in np.asarray(nodes)[near.any(axis=1)].tolist():
-            G.nodes[n]["keep"] = True
+            G._node[n]["keep"] = True
             calyxes.add(n)
     # Pruned spurs are skeleton artefacts of a thick stem, not stem parts: they are dropped.
     # Sepals are real (they can block fingers) and stay in the branches.
@@ -522,9 +523,10 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
     chords: dict = {}
     edges = longest_bounded_path(G, np.deg2rad(p.max_bend_deg), p.tangent_mm * px_per_mm, calyxes,
                                  np.deg2rad(p.max_turn_deg), p.straightness_power, chords)
-    tails = np.array([G._node[n]["xy"] for n in G._node if degree(G, n) == 1]).reshape(-1, 2)
+    tails = np.array([G._node[n]["xy"] for n, nbrs in G._adj.items()
+                      if len(nbrs) == 1 and degree(G, n) == 1]).reshape(-1, 2)
     if not edges:
-        branches = [d["pts"] for _, _, d in G.edges(data=True)] + set_aside
+        branches = [d["pts"] for *_, d in all_edges(G)] + set_aside
         return PeduncleResult(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)), branches, tails, G)
     pieces = [edge_pts_from(G.edges[u, v, k], u) for u, v, k in edges]
     path = np.vstack([pieces[0]] + [q[1:] for q in pieces[1:]])
@@ -552,7 +554,7 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
         second = longest_bounded_path(rest, np.deg2rad(p.max_bend_deg), p.tangent_mm * px_per_mm, calyxes,
                                       np.deg2rad(p.max_turn_deg), p.straightness_power, chords) if keep else []
         second_len = sum(rest.edges[u, v, k]["weight"] for u, v, k in second)
-    branches = [d["pts"] for _, _, k, d in G.edges(keys=True, data=True) if k not in on_path]
+    branches = [d["pts"] for _, _, k, d in all_edges(G) if k not in on_path]
     return PeduncleResult(path, junctions, np.array([path[0], path[-1]]), branches + set_aside, tails, G,
                           cand, second_len, width_px=width)
 
