@@ -689,36 +689,35 @@ def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: n
     free: list[int] = []
     cand = []
     branch_of: dict[int, np.ndarray] = {}
-    for n in interior:
-        for w, k, d in incident(G, n):
-            if w == n or k in on_path:
-                continue
-            hits = calyx_hits(k, d["pts"])
-            reach_len = d["weight"]
-            if w not in path_nodes:  # follow the branch beyond its first vertex, off the path
-                seen, stack, seen_edges = {w}, [w], {k}
-                while stack:
-                    x = stack.pop()
-                    for y, k2, d2 in incident(G, x):
-                        if k2 in seen_edges or k2 in on_path:
-                            continue
-                        seen_edges.add(k2)
-                        hits |= calyx_hits(k2, d2["pts"])
-                        reach_len += d2["weight"]
-                        if y not in seen and y not in path_nodes:
-                            seen.add(y)
-                            stack.append(y)
-            width = branch_width(edge_pts_from(d, n), dist, px_per_mm) / px_per_mm
-            hits -= terminal_tomatoes
-            for t in hits:
-                if width > per_tomato.get(t, (-1.0, -1))[0]:
-                    per_tomato[t] = (width, n)
-                    branch_of[n] = edge_pts_from(d, n)
-            if not hits and w not in path_nodes and width >= p.min_pedicel_width_mm \
-                    and reach_len >= p.prune_tail_mm * px_per_mm:
-                free.append(n)
-                branch_of.setdefault(n, edge_pts_from(d, n))
-            cand.append((G._node[n]["xy"], width, min(hits) if hits else -1))
+    sides = [(n, w, k, d) for n in interior for w, k, d in incident(G, n) if w != n and k not in on_path]
+    widths = branch_widths([edge_pts_from(d, n) for n, _, _, d in sides], dist, px_per_mm)
+    for (n, w, k, d), width_px in zip(sides, widths):
+        hits = calyx_hits(k, d["pts"])
+        reach_len = d["weight"]
+        if w not in path_nodes:  # follow the branch beyond its first vertex, off the path
+            seen, stack, seen_edges = {w}, [w], {k}
+            while stack:
+                x = stack.pop()
+                for y, k2, d2 in incident(G, x):
+                    if k2 in seen_edges or k2 in on_path:
+                        continue
+                    seen_edges.add(k2)
+                    hits |= calyx_hits(k2, d2["pts"])
+                    reach_len += d2["weight"]
+                    if y not in seen and y not in path_nodes:
+                        seen.add(y)
+                        stack.append(y)
+        width = width_px / px_per_mm
+        hits -= terminal_tomatoes
+        for t in hits:
+            if width > per_tomato.get(t, (-1.0, -1))[0]:
+                per_tomato[t] = (width, n)
+                branch_of[n] = edge_pts_from(d, n)
+        if not hits and w not in path_nodes and width >= p.min_pedicel_width_mm \
+                and reach_len >= p.prune_tail_mm * px_per_mm:
+            free.append(n)
+            branch_of.setdefault(n, edge_pts_from(d, n))
+        cand.append((G._node[n]["xy"], width, min(hits) if hits else -1))
     chosen = {n for _, n in per_tomato.values()} | set(free)
     order = [n for n in interior if n in chosen]
     seg_len = _norm(path[1:] - path[:-1])
@@ -778,6 +777,43 @@ def branch_meets_path(vertex: np.ndarray, branch: np.ndarray, path: np.ndarray, 
     pts_hit = c + t[hit, None] * u
     q = pts_hit[np.argmin(_norm(pts_hit - vertex))]
     return q if np.linalg.norm(q - vertex) <= reach else vertex
+
+
+def branch_widths(branches: list[np.ndarray], dist: np.ndarray, px_per_mm: float) -> list[float]:
+    """:func:`branch_width` of each polyline ``(M_i, 2)`` of ``branches``, px, all at once (the
+    same values: each branch's cumulative lengths a row of one array, added in its order; the
+    medians of the distance values sorted per branch)."""
+    if not branches:
+        return []
+    H, W = dist.shape
+    n = np.array([len(b) for b in branches])
+    o = np.cumsum(n) - n
+    P = np.concatenate(branches)
+    q0 = _px(P[o], W, H)
+    start = dist[q0[:, 1], q0[:, 0]].astype(float) + 1.0 * px_per_mm
+    dd = P[1:] - P[:-1]
+    seg = np.append(np.sqrt(dd[:, 0] * dd[:, 0] + dd[:, 1] * dd[:, 1]), 0.0)
+    j = np.arange(int(n.max()))
+    valid = j[None, :] < n[:, None]
+    # Row i: 0, then branch i's segment lengths (0 where the row has ended), summed along.
+    rows = np.where((j[None, :] >= 1) & valid, seg[np.minimum(o[:, None] + j[None, :] - 1, len(seg) - 1)], 0.0)
+    s = np.cumsum(rows, axis=1)
+    i0 = ((s < start[:, None]) & valid).sum(axis=1)
+    i1 = ((s <= start[:, None] + 4.0 * px_per_mm) & valid).sum(axis=1)
+    empty = i1 <= i0
+    if empty.any():
+        half = 0.5 * s[np.arange(len(n)), n - 1]
+        i0 = np.where(empty, ((s < half[:, None]) & valid).sum(axis=1), i0)
+        i1 = np.where(empty, n, i1)
+    k = i1 - i0
+    idx = np.repeat(o + i0 - np.cumsum(k) + k, k) + np.arange(int(k.sum()))
+    q = _px(P[idx], W, H)
+    vals = dist[q[:, 1], q[:, 0]]
+    b = np.repeat(np.arange(len(n)), k)
+    srt = vals[np.lexsort((vals, b))]
+    mid = np.cumsum(k) - k + k // 2
+    med = np.where(k % 2 == 1, srt[mid], (srt[mid - 1 + (k % 2)] + srt[mid]) / np.asarray(2, srt.dtype))
+    return (2.0 * med.astype(float)).tolist()
 
 
 def branch_width(pts: np.ndarray, dist: np.ndarray, px_per_mm: float) -> float:
