@@ -149,3 +149,62 @@ def test_skeleton_graph_of_a_truss_matches_the_pixel_walk():
     G = skeleton_graph(sk)
     assert G.number_of_nodes() > 10
     _same_graph(G, reference_skeleton_graph(sk))
+
+
+def _adjacency(G) -> list:
+    """Vertices, neighbours and edge keys in their iteration orders, with the edge data."""
+    return [(n, G.nodes[n], [(w, [(k, dict(d)) for k, d in kd.items()]) for w, kd in G.adj[n].items()])
+            for n in G.nodes]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_copy_without_is_networkx_copy_and_removal(seed):
+    """copy_without builds what G.copy() then remove_nodes_from builds, orders included (the
+    second-stem search visits vertices and edges in those orders): on random multigraphs with
+    self-loops and parallel edges, vertices inserted out of order."""
+    import networkx as nx
+
+    from vinejax.vision.peduncle import copy_without
+
+    rng = np.random.default_rng(seed)
+    G = nx.MultiGraph()
+    labels = rng.permutation(40).tolist()
+    for n in labels:
+        G.add_node(n, xy=rng.random(2))
+    for i in range(int(rng.integers(20, 90))):
+        u, v = (int(x) for x in rng.choice(labels, 2))
+        if rng.random() < 0.1:
+            v = u
+        G.add_edge(u, v, key=1000 + i, weight=float(rng.random()))
+    removed = {int(x) for x in rng.choice(labels, int(rng.integers(0, 20)), replace=False)}
+    H = G.copy()
+    H.remove_nodes_from(removed)
+    assert _adjacency(copy_without(G, removed)) == _adjacency(H)
+
+
+def test_branch_widths_match_branch_width():
+    """The all-at-once widths equal branch_width's, branch by branch (odd and even counts,
+    windows past a branch's end, branches starting off the stem)."""
+    from vinejax.vision.peduncle import branch_width, branch_widths
+
+    rng = np.random.default_rng(3)
+    m = _draw([((20, 100), (280, 100)), ((80, 100), (80, 20)), ((160, 100), (200, 180))], width=7)
+    dist = cv2.distanceTransform(m, cv2.DIST_L2, 3)
+    branches = []
+    for _ in range(60):
+        n = int(rng.integers(2, 120))
+        start = rng.uniform([0, 0], [300, 200])
+        steps = rng.choice([-1.0, 0.0, 1.0], size=(n - 1, 2)) + rng.normal(0, 0.2, (n - 1, 2))
+        branches.append(np.vstack([start, start + np.cumsum(steps, axis=0)]))
+    for ppm in (1.0, 2.3):
+        assert branch_widths(branches, dist, ppm) == [branch_width(b, dist, ppm) for b in branches]
+
+
+def test_median_is_numpys():
+    from vinejax.vision.peduncle import _median
+
+    rng = np.random.default_rng(5)
+    for n in range(1, 40):
+        v = (rng.random(n) * 10).astype(np.float32)
+        assert _median(v) == float(np.median(v))
+        assert _median(v.astype(float)) == float(np.median(v.astype(float)))

@@ -543,20 +543,47 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
     # on those alone (the same answer, without searching the many short pieces).
     removed = {edges[0][0]} | {v for _, v, _ in edges}
     second_len = 0
-    if _longest_part(G, removed) >= (1.0 - 1e-9) * p.second_stem_mm * px_per_mm:
-        rest = G.copy()
-        rest.remove_nodes_from(removed)
+    second_px = p.second_stem_mm * px_per_mm
+    if _longest_part(G, removed) >= (1.0 - 1e-9) * second_px:
+        rest = copy_without(G, removed)
         keep = set()
         for comp in nx.connected_components(rest):
-            if rest.subgraph(comp).size(weight="weight") >= p.second_stem_mm * px_per_mm:
+            total = sum(d["weight"] * (1.0 if w == n else 0.5)
+                        for n in comp for w, kd in rest._adj[n].items() for d in kd.values())
+            if abs(total - second_px) <= 1e-9 * second_px:  # too close to call: NetworkX's sum
+                total = rest.subgraph(comp).size(weight="weight")
+            if total >= second_px:
                 keep |= comp
-        rest = rest.subgraph(keep).copy()
+        if len(keep) < len(rest):  # (a copy of all of it is the same graph)
+            rest = rest.subgraph(keep).copy()
         second = longest_bounded_path(rest, np.deg2rad(p.max_bend_deg), p.tangent_mm * px_per_mm, calyxes,
                                       np.deg2rad(p.max_turn_deg), p.straightness_power, chords) if keep else []
         second_len = sum(rest.edges[u, v, k]["weight"] for u, v, k in second)
     branches = [d["pts"] for _, _, k, d in all_edges(G) if k not in on_path]
     return PeduncleResult(path, junctions, np.array([path[0], path[-1]]), branches + set_aside, tails, G,
                           cand, second_len, width_px=width)
+
+
+def copy_without(G: nx.MultiGraph, removed: set[int]) -> nx.MultiGraph:
+    """``H = G.copy(); H.remove_nodes_from(removed)``: the same graph, its vertices, neighbours
+    and edge keys in the same orders (a copy creates each edge where it first meets it, from
+    the vertex met first), built by filling its dicts directly instead of edge by edge."""
+    H = nx.MultiGraph()
+    H.graph.update(G.graph)
+    adj, node = H._adj, H._node
+    for n, d in G._node.items():
+        if n not in removed:
+            adj[n] = {}
+            node[n] = d.copy()
+    for u, nbrs in G._adj.items():
+        if u in removed:
+            continue
+        for v, keydict in nbrs.items():
+            if v not in removed and v not in adj[u]:
+                kd = adj[u][v] = adj[v][u] = {}
+                for key, data in keydict.items():
+                    kd[key] = data.copy()
+    return H
 
 
 def _longest_part(G: nx.MultiGraph, removed: set[int]) -> float:
