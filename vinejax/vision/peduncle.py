@@ -192,6 +192,7 @@ def merge_close_junctions(G: nx.MultiGraph, max_len_px: float, protect: set[int]
     short: dict = {}
     for n in G._adj:
         short.update(short_at(n))
+    swept = False  # the degree-2 vertices dissolved since the last sweep of the whole graph
     while True:
         cands = [(G._adj[u][v][k]["weight"], u, v, k) for k, (u, v) in short.items()
                  if u not in protect and v not in protect and degree(G, u) >= 3 and degree(G, v) >= 3]
@@ -200,7 +201,11 @@ def merge_close_junctions(G: nx.MultiGraph, max_len_px: float, protect: set[int]
         _, u, v, k = min(cands)
         n_before = len(G._adj)
         merge_vertices(G, u, v, k)
-        dissolve_degree2(G)
+        # A contraction changes the degree of u alone (to at least 4): after one sweep of the
+        # whole graph, the next find nothing to dissolve unless u has degree 2.
+        if not swept or degree(G, u) == 2:
+            dissolve_degree2(G)
+            swept = True
         if len(G._adj) == n_before - 1:
             short = {k2: uv for k2, uv in short.items() if u not in uv and v not in uv}
             short.update(short_at(u))
