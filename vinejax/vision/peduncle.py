@@ -356,20 +356,21 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
 
     seg_list: dict[tuple, list] = {}
 
-    def below(keys: list) -> int:
-        """``np.cumsum(seg).searchsorted(tangent_px)`` of the oriented edges' ``keys`` segment
-        lengths joined: the sums are the same (added one by one, in order), the count stops at
-        ``tangent_px`` and nothing is joined."""
-        acc, i = 0.0, 0
-        for key in keys:
-            if key not in seg_list:
-                seg_list[key] = seg_from[key].tolist()
-            for x in seg_list[key]:
-                acc += x
-                if acc >= tangent_px:
-                    return i
-                i += 1
-        return i
+    def advance(key: tuple, acc: float, i: int) -> tuple[float, int, int | None]:
+        """The running sum ``acc`` of ``i`` segment lengths carried on over the oriented edge
+        ``key``'s: ``(acc, i, hit)``, ``hit`` the number of lengths summed before the sum first
+        reached ``tangent_px`` (None if it did not). Over a run of edges from ``(0.0, 0)``, the
+        hit is ``np.cumsum(seg).searchsorted(tangent_px)`` of their segments joined: the same
+        sums, added one by one in order, and nothing is joined."""
+        sl = seg_list.get(key)
+        if sl is None:
+            sl = seg_list[key] = seg_from[key].tolist()
+        for x in sl:
+            acc += x
+            if acc >= tangent_px:
+                return acc, i, i
+            i += 1
+        return acc, i, None
 
     trailing_of: dict[tuple, float] = {}  # the search meets the same path ends many times
 
@@ -394,7 +395,7 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
     tol = 1e-9 * max(tangent_px, 1.0)
 
     def dfs(n: int, visited: set[int], path: list, pieces: list, length: float,
-            pending: tuple[list, list, float | None, float, int] | None, turn: float = 0.0,
+            pending: tuple | None, turn: float = 0.0,
             arc: float = 0.0) -> None:
         nonlocal best, expansions
         expansions += 1
@@ -420,7 +421,7 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
             if pending is None:
                 heading = heading_here
                 if short:
-                    nxt = ([q], [key], heading, tot, n_seg)
+                    nxt = ([q], [key], heading, tot, n_seg, *advance(key, 0.0, 0))
                 out_dir = dep
             else:  # ahead: the pending pieces, then this edge
                 ahead, keys, heading = pending[0] + [q], pending[1] + [key], pending[2]
@@ -429,10 +430,12 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
                     is_long = approx >= tangent_px
                 else:
                     is_long = float(np.concatenate([seg_from[x] for x in keys]).sum()) >= tangent_px
+                # (the pending run's running sum and count carried on over this edge)
+                run = pending[5:] if pending[7] is not None else advance(key, pending[5], pending[6])
                 if not is_long:
-                    nxt = (ahead, keys, heading, approx, pending[4] + n_seg)
+                    nxt = (ahead, keys, heading, approx, pending[4] + n_seg, *run)
                 else:
-                    i = min(zero_below + below(keys), pending[4] + n_seg)
+                    i = min(zero_below + (run[1] if run[2] is None else run[2]), pending[4] + n_seg)
                     for x in ahead:
                         if i < len(x):
                             t = x[i] - ahead[0][0]
