@@ -859,9 +859,9 @@ def branch_width(pts: np.ndarray, dist: np.ndarray, px_per_mm: float) -> float:
     x0, y0 = _px1(pts[0], W, H)
     start = float(dist[y0, x0]) + 1.0 * px_per_mm
     s = _cumlen(pts)  # rising: the points between two arc lengths are one run
-    i0, i1 = s.searchsorted(start), s.searchsorted(start + 4.0 * px_per_mm, "right")
+    i0, i1 = int(s.searchsorted(start)), int(s.searchsorted(start + 4.0 * px_per_mm, "right"))
     if i1 <= i0:
-        i0, i1 = s.searchsorted(0.5 * s[-1]), len(s)
+        i0, i1 = int(s.searchsorted(0.5 * s[-1])), len(s)
     q = _px(pts[i0:i1], W, H)
     return 2.0 * _median(dist[q[:, 1], q[:, 0]])
 

@@ -12,7 +12,6 @@ along the polyline, px. Vertex data: ``xy`` ``(2,)`` px.
 from __future__ import annotations
 
 import itertools
-import math
 
 import cv2
 import networkx as nx
@@ -57,7 +56,7 @@ def incident(G: nx.MultiGraph, n: int) -> list[tuple[int, int, dict]]:
 def all_edges(G: nx.MultiGraph) -> list[tuple[int, int, int, dict]]:
     """``list(G.edges(keys=True, data=True))``: each edge once, from the vertex met first."""
     seen: set[int] = set()
-    out = []
+    out: list[tuple[int, int, int, dict]] = []
     for n, nbrs in G._adj.items():
         for w, kd in nbrs.items():
             if w not in seen:
