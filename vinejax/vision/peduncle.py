@@ -710,7 +710,10 @@ def select_junctions(G: nx.MultiGraph, edges: list, path: np.ndarray, centers: n
             n_pts = np.array([len(q) for _, q in off_path])
             d_all = _norm(np.concatenate([q for _, q in off_path])[:, None, :] - centers[None])
             near = np.minimum.reduceat(d_all, np.cumsum(n_pts) - n_pts, axis=0) < reach
-            hits_of = {k: frozenset(np.flatnonzero(row).tolist()) for (k, _), row in zip(off_path, near)}
+            found: list[list[int]] = [[] for _ in off_path]
+            for e, t in zip(*(ix.tolist() for ix in np.nonzero(near))):
+                found[e].append(t)
+            hits_of = {k: frozenset(f) for (k, _), f in zip(off_path, found)}
 
     def calyx_hits(key, pts: np.ndarray) -> set[int]:
         return set(hits_of[key]) if len(radii) else set()
