@@ -208,3 +208,24 @@ def test_median_is_numpys():
         v = (rng.random(n) * 10).astype(np.float32)
         assert _median(v) == float(np.median(v))
         assert _median(v.astype(float)) == float(np.median(v.astype(float)))
+
+
+@pytest.mark.parametrize("tangent", [0.0, 5.0, 24.0])
+def test_edge_chords_match_chord_angle(tangent):
+    """The all-at-once chord directions equal chord_angle's from either end of each edge,
+    edges whose first tangent_px spans more points than the rows hold (tiny steps) included."""
+    from vinejax.vision.peduncle import chord_angle, edge_chords
+
+    rng = np.random.default_rng(11)
+    edges = []
+    for k in range(80):
+        n = int(rng.integers(2, 200))
+        step = rng.choice([1.0, 0.05]) * rng.normal(0, 1, (n - 1, 2))
+        pts = np.vstack([[0.0, 0.0], np.cumsum(step, axis=0)]) + rng.uniform(0, 100, 2)
+        edges.append((0, 1, k, {"pts": pts}))
+    chords = edge_chords(edges, tangent)
+    for *_, k, d in edges:
+        seg, ahead, back, total = chords[k]
+        assert ahead == chord_angle(d["pts"], tangent)
+        assert back == chord_angle(d["pts"][::-1], tangent)
+        assert total == pytest.approx(float(seg.sum()), rel=1e-12)
