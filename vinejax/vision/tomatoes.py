@@ -23,6 +23,11 @@ from vinejax.vision.params import VisionParams
 
 _RIM_SAMPLES = 72
 _DISK_BATCH = 8  # circles per batch in disk_fraction
+_T = np.linspace(0, 2 * np.pi, _RIM_SAMPLES, endpoint=False)  # rim sample angles
+_UX, _UY = np.cos(_T), np.sin(_T)
+_J = np.arange(_RIM_SAMPLES, dtype=np.int32)
+# numpy >= 2 names its least-squares gufunc `lstsq` (1.x: lstsq_m / lstsq_n, not used).
+_FAST_LSTSQ = int(np.__version__.split(".")[0]) >= 2
 
 
 @dataclass
@@ -116,59 +121,166 @@ def outline_candidates(mask: np.ndarray, px_per_mm: float, p: VisionParams,
     return np.array(out, float).reshape(-1, 3)
 
 
+class RowPrefix:
+    """Running counts of ``mask`` != 0 (uint8 or bool (H, W)) along each row, per column class
+    modulo ``stride``: ``P[q, y, t]`` = pixels ``(y, q + stride * u)``, ``u < t``, on the mask.
+    The count on any run of grid columns of one row is then a difference of two entries."""
+
+    def __init__(self, mask: np.ndarray, stride: int):
+        H, W = mask.shape
+        self.stride, self.shape = stride, (H, W)
+        self.cols = -(-W // stride)              # columns of class 0 (the most)
+        P = np.zeros((stride, H, self.cols + 1), np.int32)
+        on = mask.view(np.uint8) if mask.dtype == bool else mask
+        for q in range(stride):
+            part = on[:, q::stride]
+            np.cumsum(part != 0, axis=1, dtype=np.int32, out=P[q, :, 1:1 + part.shape[1]])
+            P[q, :, 1 + part.shape[1]:] = P[q, :, part.shape[1]:part.shape[1] + 1]
+        self.flat = P.reshape(-1)
+
+
+class DiskRows:
+    """The sampling grid of :func:`disk_fraction` for circles ``(C, 3)`` on an (H, W) image, as
+    one run of grid points per grid row and circle.
+
+    The grid of a circle ``(x, y, r)`` is the points ``(x0 + stride i, y0 + stride j)``,
+    ``x0, y0 = floor(x - r), floor(y - r)``; a point is on the disk when ``(gx - x)^2 +
+    (gy - y)^2 <= r^2`` (float64, as written). On one row that holds on a run of ``i`` (it
+    holds the nearer a point is to ``x``): its ends are estimated from the circle's chord and
+    then checked (and moved) with that same test, so every count equals a point-by-point
+    count's. Mask counts on a run come from :class:`RowPrefix`.
+    """
+
+    def __init__(self, circles: np.ndarray, stride: int, shape: tuple[int, int]):
+        H, W = shape
+        self.stride, self.shape = stride, shape
+        c = np.asarray(circles, float).reshape(-1, 3)
+        self.n_circles = C = len(c)
+        x, y, r = c[:, 0], c[:, 1], c[:, 2]
+        x0 = np.floor(x - r).astype(int)
+        y0 = np.floor(y - r).astype(int)
+        ny = -(-(np.ceil(y + r).astype(int) + 1 - y0) // stride)
+        nx = -(-(np.ceil(x + r).astype(int) + 1 - x0) // stride)
+        self.starts = np.r_[0, np.cumsum(ny)[:-1]].astype(np.intp)
+        ids = np.repeat(np.arange(C), ny)
+        jy = np.arange(len(ids)) - self.starts[ids]
+        gy = y0[ids] + stride * jy
+        xs, x0r, rr = x[ids], x0[ids], (r * r)[ids]
+        dy2 = (gy - y[ids]) ** 2
+
+        def on(k: np.ndarray) -> np.ndarray:     # the point-by-point test at grid column k
+            return ((x0r + stride * k) - xs) ** 2 + dy2 <= rr
+
+        w = np.sqrt(np.maximum(rr - dy2, 0.0))
+        lo = np.ceil((xs - w - x0r) / stride).astype(int)
+        hi = np.floor((xs + w - x0r) / stride).astype(int)
+        kc = np.floor((xs - x0r) / stride).astype(int)
+        ok = self._checked(on, lo, hi, kc)
+        for _ in range(2):                       # an end one column off: moved, checked again
+            if ok.all():
+                break
+            bad = ~ok
+            lo = np.where(bad, np.where(on(lo - 1), lo - 1, np.where(on(lo), lo, lo + 1)), lo)
+            hi = np.where(bad, np.where(on(hi + 1), hi + 1, np.where(on(hi), hi, hi - 1)), hi)
+            ok = self._checked(on, lo, hi, kc)
+        for i in np.flatnonzero(~ok):            # (not seen) every column of the row tested
+            k = np.arange(-1, nx[ids[i]] + 1)
+            hit = k[((x0r[i] + stride * k) - xs[i]) ** 2 + dy2[i] <= rr[i]]
+            lo[i], hi[i] = (hit[0], hit[-1]) if len(hit) else (0, -1)
+        lo, hi = np.where(lo <= hi, lo, 0), np.where(lo <= hi, hi, -1)
+        self.size = np.add.reduceat(hi - lo + 1, self.starts) if C else np.zeros(0, int)
+        # The run's columns of the image, (class q, index from t0 to t1 excluded), and rows
+        # clipped to it: off the image is off every mask.
+        q = x0r % stride
+        cols_q = -(-(W - q) // stride)
+        t0 = np.clip((x0r + stride * lo - q) // stride, 0, cols_q)
+        t1 = np.clip((x0r + stride * hi - q) // stride + 1, 0, cols_q)
+        t1 = np.where((gy >= 0) & (gy < H), np.maximum(t1, t0), t0)
+        base = (q * H + np.clip(gy, 0, H - 1)) * (-(-W // stride) + 1)
+        self._lo, self._hi = base + t0, base + t1
+        self._q, self._t0, self._len, self._gy, self._ids = q, t0, t1 - t0, gy, ids
+
+    @staticmethod
+    def _checked(on, lo: np.ndarray, hi: np.ndarray, kc: np.ndarray) -> np.ndarray:
+        """Rows whose run ``lo..hi`` is certain: its ends on the disk and their outer neighbours
+        off it; an empty run, no point on the disk near the centre column ``kc``."""
+        empty = lo > hi
+        full = on(lo) & on(hi) & ~on(lo - 1) & ~on(hi + 1)
+        none = ~(on(kc - 1) | on(kc) | on(kc + 1) | on(kc + 2))
+        return np.where(empty, none, full)
+
+    def counts(self, prefix: RowPrefix) -> np.ndarray:
+        """``(C,)`` grid points of each disk on the image and on ``prefix``'s mask."""
+        if self.n_circles == 0:
+            return np.zeros(0, int)
+        run = prefix.flat.take(self._hi) - prefix.flat.take(self._lo)
+        return np.add.reduceat(run.astype(np.int64), self.starts)
+
+    def fraction(self, mask: np.ndarray | RowPrefix, valid: np.ndarray | RowPrefix | None = None,
+                 both: RowPrefix | None = None) -> np.ndarray:
+        """:func:`disk_fraction` of these circles: ``mask`` and ``valid`` as images or their
+        :class:`RowPrefix` (``both``: that of ``mask & valid``, where made already)."""
+        def pre(a: np.ndarray | RowPrefix) -> RowPrefix:
+            return a if isinstance(a, RowPrefix) else RowPrefix(a, self.stride)
+        if valid is None:
+            return self.counts(pre(mask)) / np.maximum(self.size, 1)
+        if both is None:
+            m = mask if not isinstance(mask, RowPrefix) else None
+            v = valid if not isinstance(valid, RowPrefix) else None
+            if m is None or v is None:
+                raise ValueError("give mask & valid as a RowPrefix, or both as images")
+            both = RowPrefix(cv2.bitwise_and(m, v) if m.dtype == v.dtype == np.uint8
+                             else (m != 0) & (v != 0), self.stride)
+        return self.counts(both) / np.maximum(self.counts(pre(valid)), 1)
+
+    def _runs_points(self, sl: slice) -> tuple[np.ndarray, np.ndarray]:
+        """Flat pixel indices ``y * W + x`` of the grid points of the rows ``sl`` on their disk
+        and on the image, row by row, and each one's row."""
+        W = self.shape[1]
+        n, q, t0, gy = self._len[sl], self._q[sl], self._t0[sl], self._gy[sl]
+        total = int(n.sum())
+        if total == 0:
+            return np.zeros(0, np.intp), np.zeros(0, np.intp)
+        row = np.repeat(np.arange(len(n)), n)
+        step = np.arange(total) - (np.cumsum(n) - n)[row]
+        return (gy * W + q + self.stride * t0)[row] + self.stride * step, row
+
+    def points(self, i: int) -> np.ndarray:
+        """Flat pixel indices ``y * W + x`` of circle ``i``'s grid points on its disk and on the
+        image, row by row."""
+        end = self.starts[i + 1] if i + 1 < self.n_circles else None
+        return self._runs_points(slice(self.starts[i], end))[0].astype(np.intp)
+
+    def fraction_by_points(self, mask: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+        """:func:`disk_fraction` of these circles from their grid points one by one (for few
+        circles on a large image, where running counts of whole rows cost more)."""
+        pts, row = self._runs_points(slice(None))
+        which = self._ids[row]
+        on = mask.reshape(-1).take(pts) != 0
+        if valid is None:
+            n = self.size
+        else:
+            seen = valid.reshape(-1).take(pts) != 0
+            on &= seen
+            n = np.bincount(which, weights=seen, minlength=self.n_circles).astype(np.int64)
+        return np.bincount(which, weights=on, minlength=self.n_circles).astype(np.int64) / np.maximum(n, 1)
+
+
 def disk_fraction(mask: np.ndarray, circles: np.ndarray, stride: int = 2,
                   valid: np.ndarray | None = None) -> np.ndarray:
     """``(C,)`` fraction of each circle's disk (sampled on a ``stride`` grid) on ``mask`` != 0.
 
     Pixels outside the array count as off the mask. With ``valid`` (H, W) given, only the disk's
     part on ``valid`` != 0 counts (a fruit cut by the photo's border is judged on what is seen).
-    The grid of each circle starts at ``(floor(x - r), floor(y - r))``; circles of similar size
-    are sampled in batches, each on a grid the size of its largest circle's.
+    The grid of each circle starts at ``(floor(x - r), floor(y - r))`` (see :class:`DiskRows`).
     """
-    H, W = mask.shape
     circles = np.asarray(circles, float).reshape(-1, 3)
-    out = np.zeros(len(circles))
     if len(circles) == 0:
-        return out
-    x0_all = np.floor(circles[:, 0] - circles[:, 2]).astype(int)
-    y0_all = np.floor(circles[:, 1] - circles[:, 2]).astype(int)
-    nx_all = -(-(np.ceil(circles[:, 0] + circles[:, 2]).astype(int) + 1 - x0_all) // stride)
-    ny_all = -(-(np.ceil(circles[:, 1] + circles[:, 2]).astype(int) + 1 - y0_all) // stride)
-    # Masks framed by zeros wide enough for every grid point: off the array is off the mask
-    # (and off valid), with no bounds tests.
-    reach = max(0, stride * (max(nx_all.max(), ny_all.max()) - 1))
-    pad = int(max(0, -x0_all.min(), -y0_all.min(), (x0_all + reach).max() - W + 1,
-                  (y0_all + reach).max() - H + 1))
-    Wp = W + 2 * pad
-
-    def framed(a: np.ndarray) -> np.ndarray:
-        if pad == 0:
-            return a.reshape(-1)
-        out = np.zeros((H + 2 * pad, Wp), a.dtype)
-        out[pad:pad + H, pad:pad + W] = a
-        return out.reshape(-1)
-
-    mask_f = framed(mask)
-    valid_f = None if valid is None else framed(valid)
-    by_size = np.argsort(circles[:, 2], kind="stable")  # batches of similar grids
-    for s0 in range(0, len(circles), _DISK_BATCH):
-        batch = by_size[s0:s0 + _DISK_BATCH]
-        c = circles[batch]
-        x, y, r = c[:, 0, None, None], c[:, 1, None, None], c[:, 2, None, None]
-        x0, y0, nx, ny = x0_all[batch], y0_all[batch], nx_all[batch], ny_all[batch]
-        jx, jy = np.arange(max(nx.max(), 0)), np.arange(max(ny.max(), 0))
-        gx = x0[:, None, None] + stride * jx[None, None, :]                   # (B, 1, nx)
-        gy = y0[:, None, None] + stride * jy[None, :, None]                   # (B, ny, 1)
-        dx2, dy2 = (gx - x) ** 2, (gy - y) ** 2
-        dx2[jx[None, None, :] >= nx[:, None, None]] = np.inf  # beyond a circle's own grid
-        dy2[jy[None, :, None] >= ny[:, None, None]] = np.inf
-        inside = dx2 + dy2 <= r * r
-        flat = (gy + pad) * Wp + (gx + pad)
-        if valid_f is not None:
-            inside &= valid_f.take(flat) > 0
-        n = np.count_nonzero(inside, axis=(1, 2))
-        out[batch] = np.count_nonzero(inside & (mask_f.take(flat) > 0), axis=(1, 2)) / np.maximum(n, 1)
-    return out
+        return np.zeros(0)
+    rows = DiskRows(circles, stride, mask.shape)
+    if 4 * rows.size.sum() < mask.size:      # few points: read them; many: count whole rows
+        return rows.fraction_by_points(mask, valid)
+    return rows.fraction(mask, valid)
 
 
 def seen_fraction(valid: np.ndarray, circles: np.ndarray) -> np.ndarray:
@@ -189,8 +301,139 @@ def rim_fraction(mask: np.ndarray, circles: np.ndarray) -> np.ndarray:
     return on.mean(1)
 
 
+def _arc_table() -> np.ndarray:
+    """``(72 * 73 * 72,)`` bool: row ``jlo * 73 + cnt`` is the cyclic run of ``cnt`` rim angles
+    from ``jlo`` (row 0: none)."""
+    j = np.arange(_RIM_SAMPLES)
+    jlo, cnt = np.divmod(np.arange(_RIM_SAMPLES * (_RIM_SAMPLES + 1)), _RIM_SAMPLES + 1)
+    return ((j[None] - jlo[:, None]) % _RIM_SAMPLES < cnt[:, None]).reshape(-1)
+
+
+_ARCS = _arc_table()
+
+
+def _inward(j: np.ndarray, g1: np.ndarray, g2: np.ndarray, thr: np.ndarray) -> np.ndarray:
+    """:func:`rim_support`'s per-sample test at rim angles ``j`` (K,) of gradients ``g1, g2``
+    (K,) float32 with ``thr = 0.7 * hypot(g1, g2)``: the gradient points inwards."""
+    j = j % _RIM_SAMPLES
+    return -(g1 * _UX.take(j) + g2 * _UY.take(j)) >= thr
+
+
+def _is_run(lo: np.ndarray, hi: np.ndarray, g1: np.ndarray, g2: np.ndarray, thr: np.ndarray) -> np.ndarray:
+    """(K,) bool: angles ``lo..hi`` pass :func:`_inward`'s test at their ends, ``lo - 1`` and
+    ``hi + 1`` fail it."""
+    return (~_inward(lo - 1, g1, g2, thr) & _inward(lo, g1, g2, thr) & _inward(hi, g1, g2, thr)
+            & ~_inward(hi + 1, g1, g2, thr))
+
+
+class RimLookup:
+    """The inward-edge test of :func:`rim_support` for every pixel near an edge and every rim
+    angle, made once per image and looked up per rim sample.
+
+    A pixel passes the test for a run of neighbouring rim angles (those within 45 deg of its
+    inward gradient; all where the gradient is zero): the run's first angle and length are
+    found per pixel, their ends checked with the per-sample arithmetic (float64 dot product,
+    float32 norm), so the answers are the per-sample test's. ``code`` ((H + 2m) * (W + 2m),)
+    holds each pixel's row of the run table times 72 (0: no edge within ``tol_px``), framed by
+    ``m`` copies of the border pixels: a sample beyond the image reads the border pixel, as if
+    clipped to the image.
+    """
+
+    def __init__(self, edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray], tol_px: float):
+        self.shape = edge_dist.shape
+        self.tol_px = tol_px
+        near = np.flatnonzero(edge_dist.reshape(-1) <= tol_px)
+        g1, g2 = grad[0].reshape(-1).take(near), grad[1].reshape(-1).take(near)
+        thr = 0.7 * np.hypot(g1, g2)
+        # The run around the inward direction, from the continuous angle, then its ends checked.
+        phi = np.arctan2(-g2.astype(float), -g1.astype(float))
+        half, step = np.arccos(0.7), 2 * np.pi / _RIM_SAMPLES
+        lo = np.ceil((phi - half) / step).astype(np.int64)
+        hi = np.floor((phi + half) / step).astype(np.int64)
+        good = _is_run(lo, hi, g1, g2, thr)
+        bad = np.flatnonzero(~good)
+        if len(bad):                      # an estimate one angle off: moved, checked again
+            b1, b2, bt, lb, hb = g1[bad], g2[bad], thr[bad], lo[bad], hi[bad]
+            for _ in range(2):
+                lb = np.where(_inward(lb - 1, b1, b2, bt), lb - 1, np.where(_inward(lb, b1, b2, bt), lb, lb + 1))
+                hb = np.where(_inward(hb + 1, b1, b2, bt), hb + 1, np.where(_inward(hb, b1, b2, bt), hb, hb - 1))
+            lo[bad], hi[bad] = lb, hb
+            good[bad] = _is_run(lb, hb, b1, b2, bt)
+        good &= hi - lo + 1 < _RIM_SAMPLES
+        row = (lo % _RIM_SAMPLES) * (_RIM_SAMPLES + 1) + (hi - lo + 1)
+        flat = (g1 == 0) & (g2 == 0)      # no gradient: 0 >= 0 at every angle (jlo 0, all 72)
+        row[flat] = _RIM_SAMPLES
+        good |= flat
+        table = _ARCS
+        odd = np.flatnonzero(~good)
+        if len(odd):                      # (not seen) a pixel whose test is no single run
+            extra = -(g1[odd, None] * _UX[None] + g2[odd, None] * _UY[None]) >= thr[odd, None]
+            row[odd] = len(_ARCS) // _RIM_SAMPLES + np.arange(len(odd))
+            table = np.concatenate([_ARCS, extra.reshape(-1)])
+        self.table = table
+        kind = np.intp  # take() wants intp indices: no conversion per call
+        code = np.zeros(edge_dist.size, kind)
+        code[near] = row * _RIM_SAMPLES
+        self._code = code.reshape(self.shape)
+        self._margin = -1
+        self._framed = code
+
+    def framed(self, m: int) -> np.ndarray:
+        """``code`` framed by at least ``m`` border copies on each side (flat), and that margin."""
+        if m > self._margin:
+            m = max(m, 2 * self._margin)
+            self._framed = np.pad(self._code, m, mode="edge").reshape(-1)
+            self._margin = m
+        return self._framed
+
+    def hits(self, cx: np.ndarray, cy: np.ndarray, offx: np.ndarray, offy: np.ndarray) -> np.ndarray:
+        """Bool, the broadcast shape of ``cx + offx`` (last axis: the rim angles): whether the
+        sample at pixel ``(round(cx + offx), round(cy + offy))``, clipped to the image, is
+        within ``tol_px`` of an edge whose gradient points inwards along its angle."""
+        H, W = self.shape
+        if np.size(cx) == 0 or np.size(offx) == 0:
+            return np.zeros(np.broadcast_shapes(np.shape(cx), np.shape(offx)), bool)
+        # Margin that takes every sample (with a pixel to spare) into the framed map.
+        lo_x, hi_x = np.min(cx) + np.min(offx), np.max(cx) + np.max(offx)
+        lo_y, hi_y = np.min(cy) + np.min(offy), np.max(cy) + np.max(offy)
+        need = max(0.0, -lo_x, -lo_y, hi_x - (W - 1), hi_y - (H - 1))
+        x = np.add(cx, offx)
+        np.rint(x, out=x)
+        y = np.add(cy, offy)
+        np.rint(y, out=y)
+        if not np.isfinite(need) or need > 4 * (H + W):  # far off the image: clip instead
+            np.clip(x, 0, W - 1, out=x)
+            np.clip(y, 0, H - 1, out=y)
+            m = 0
+            code = self._code.reshape(-1)
+        else:
+            m = int(np.ceil(need)) + 1
+            code = self.framed(m)
+            m = self._margin
+        Wp = W + 2 * m
+        y *= Wp
+        y += x
+        y += m * Wp + m
+        key = code.take(y.astype(code.dtype))
+        key += _J
+        return self.table.take(key)
+
+
+def _rim_seen(valid: np.ndarray, circles: np.ndarray) -> np.ndarray:
+    """``(C, _RIM_SAMPLES)`` bool: rim samples of ``circles`` on ``valid`` != 0 (off the array:
+    not)."""
+    H, W = valid.shape
+    xi = np.round(circles[:, :1] + circles[:, 2:3] * _UX[None]).astype(int)
+    yi = np.round(circles[:, 1:2] + circles[:, 2:3] * _UY[None]).astype(int)
+    inside = (xi >= 0) & (xi < W) & (yi >= 0) & (yi < H)
+    seen = np.zeros_like(inside)
+    seen[inside] = valid[yi[inside], xi[inside]] > 0
+    return seen
+
+
 def rim_support(edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray], circles: np.ndarray,
-                tol_px: float, valid: np.ndarray | None = None) -> np.ndarray:
+                tol_px: float, valid: np.ndarray | None = None,
+                lookup: RimLookup | None = None) -> np.ndarray:
     """``(C,)`` fraction of each circle's rim that lies on a tomato's own edge.
 
     A rim sample counts when an edge pixel (``edge_dist`` = distance transform of the edge-free
@@ -198,58 +441,106 @@ def rim_support(edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray], circ
     points inwards, within 45 deg of the radius: a tomato is brighter than the belt, the stem and
     the shadow around it. A circle bridging touching tomatoes crosses their inside, where edges
     (if any) run every which way, and scores low. With ``valid`` (H, W) given, rim samples off it
-    (beyond the photo's border) are left out of the fraction.
+    (beyond the photo's border) are left out of the fraction. ``lookup``: the same image's
+    :class:`RimLookup` at ``tol_px``, made once for many calls (None: made here).
     """
-    H, W = edge_dist.shape
-    gx, gy = grad
-    t = np.linspace(0, 2 * np.pi, _RIM_SAMPLES, endpoint=False)
-    ux, uy = np.cos(t)[None], np.sin(t)[None]
+    circles = np.asarray(circles, float).reshape(-1, 3)
+    if lookup is None or lookup.tol_px != tol_px or lookup.shape != edge_dist.shape:
+        lookup = RimLookup(edge_dist, grad, tol_px)
     ok = np.zeros((len(circles), _RIM_SAMPLES), bool)
-    if valid is not None:
-        xi = np.round(circles[:, :1] + circles[:, 2:3] * ux).astype(int)
-        yi = np.round(circles[:, 1:2] + circles[:, 2:3] * uy).astype(int)
-        inside = (xi >= 0) & (xi < W) & (yi >= 0) & (yi < H)
-        seen = np.zeros_like(inside)
-        seen[inside] = valid[yi[inside], xi[inside]] > 0
-    # Only rim samples near an edge need the gradient test: it runs on those alone.
-    near_edge = (edge_dist <= tol_px).ravel()
-    gx_f, gy_f = gx.ravel(), gy.ravel()
-    ux_f, uy_f = ux.ravel(), uy.ravel()
-    ok_f = ok.reshape(-1)
-    buf = np.empty(ok.shape)
-    xi, yi = np.empty(ok.shape, np.int32), np.empty(ok.shape, np.int32)
     for dr in (-tol_px, 0.0, tol_px):
         rr = circles[:, 2:3] + dr
-        # Pixel of each sample: round(centre + rr u), clipped to the image (in place).
-        for c, u, out, hi in ((circles[:, :1], ux, xi, W - 1), (circles[:, 1:2], uy, yi, H - 1)):
-            np.multiply(rr, u, out=buf)
-            np.add(c, buf, out=buf)
-            np.rint(buf, out=buf)
-            np.clip(buf, 0, hi, out=buf)
-            out[...] = buf
-        flat = (yi * W + xi).reshape(-1)
-        idx = np.flatnonzero(near_edge.take(flat))
-        f = flat.take(idx)
-        g1, g2 = gx_f.take(f), gy_f.take(f)
-        j = idx % _RIM_SAMPLES
-        ok_f[idx] |= -(g1 * ux_f.take(j) + g2 * uy_f.take(j)) >= 0.7 * np.hypot(g1, g2)
+        ok |= lookup.hits(circles[:, :1], circles[:, 1:2], rr * _UX[None], rr * _UY[None])
     if valid is None:
         return ok.mean(1)
+    seen = _rim_seen(valid, circles)
     return (ok & seen).sum(1) / np.maximum(seen.sum(1), 1)
 
 
 def best_radius(candidates: np.ndarray, edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray],
-                px_per_mm: float, p: VisionParams, valid: np.ndarray | None = None) -> np.ndarray:
+                px_per_mm: float, p: VisionParams, valid: np.ndarray | None = None,
+                lookup: RimLookup | None = None) -> np.ndarray:
     """``(C, 3)``: each candidate centre with the radius (within the bounds) whose rim has the
     most inward-facing edge support. The Hough transform finds centres well but sometimes pairs
-    a right centre with a wrong radius; both versions then compete in :func:`choose_circles`."""
+    a right centre with a wrong radius; both versions then compete in :func:`choose_circles`.
+
+    The support of every (centre, radius) pair is :func:`rim_support`'s, in one pass over all
+    of them: the rim offsets ``radius * (cos, sin)`` are shared by all centres.
+    """
     if len(candidates) == 0:
         return candidates
     radii = np.arange(p.radius_min_mm * px_per_mm, p.radius_max_mm * px_per_mm + 1.0, 1.0)
+    tol = 1.0 * px_per_mm
+    if lookup is None or lookup.tol_px != tol or lookup.shape != edge_dist.shape:
+        lookup = RimLookup(edge_dist, grad, tol)
     C, R = len(candidates), len(radii)
-    trial = np.repeat(candidates[:, None, :2], R, axis=1).reshape(-1, 2)
-    trial = np.c_[trial, np.tile(radii, C)]
-    support = rim_support(edge_dist, grad, trial, 1.0 * px_per_mm, valid).reshape(C, R)
+    offs = [((radii + dr)[:, None] * _UX[None], (radii + dr)[:, None] * _UY[None]) for dr in (-tol, 0.0, tol)]
+    # A sample's pixel is round(centre + offset). Centres of the gradient Hough transform lie
+    # on a lattice: few distinct fractional parts. With the centre's whole part taken out, the
+    # rounded offsets are made once per fractional part and shared: round(whole + frac + off)
+    # = whole + round(frac + off), except where frac + off is close to a half (a tie that the
+    # rounding of the full sum may break either way): those samples are made per centre.
+    whole = np.floor(candidates[:, :2])
+    frac = candidates[:, :2] - whole         # exact
+    whole = whole.astype(np.intp)
+    uniq, group = np.unique(frac, axis=0, return_inverse=True)
+    group = group.reshape(-1)
+    order = np.argsort(group, kind="stable")  # candidates of a fractional part together
+    bounds = np.searchsorted(group[order], np.arange(len(uniq) + 1))
+    H, W = lookup.shape
+    # A margin for the framed code map that takes every sample (ties: one pixel either way).
+    reach = max(max(np.abs(ox).max(), np.abs(oy).max()) for ox, oy in offs) + 3
+    m = int(max(0, -whole.min() + reach, whole[:, 0].max() + reach - (W - 1),
+                whole[:, 1].max() + reach - (H - 1)))
+    code = lookup.framed(m)
+    m = lookup._margin
+    Wp = W + 2 * m
+    # Off the image: the border pixel's code (clipped, as rim_support), and off valid.
+    vpad = None if valid is None else \
+        cv2.copyMakeBorder(valid, m, m, m, m, cv2.BORDER_CONSTANT, value=0).reshape(-1)
+    ok = np.zeros((C, R * _RIM_SAMPLES), bool)   # in the order `order`
+    seen = None if valid is None else np.zeros((C, R * _RIM_SAMPLES), bool)
+    J = np.tile(_J, R)
+    sizes = np.diff(bounds)
+    alone = np.flatnonzero(sizes == 1)        # a fractional part of its own: made directly
+    for g in [*np.flatnonzero(sizes > 1), None]:
+        if g is None:
+            if not len(alone):
+                break
+            rows = bounds[alone]
+            sl = rows if len(alone) < C else slice(None)
+        else:
+            sl = slice(bounds[g], bounds[g + 1])
+            rows = np.arange(bounds[g], bounds[g + 1])
+        mem = order[sl]
+        cx, cy = candidates[mem, 0, None], candidates[mem, 1, None]
+        base = (whole[mem, 1] + m) * Wp + whole[mem, 0] + m
+        for k, (ox, oy) in enumerate(offs):
+            ox, oy = ox.reshape(-1), oy.reshape(-1)
+            if g is None:                 # round(centre + off) as rim_support makes it
+                flat = (np.rint(cy + oy[None]).astype(np.intp) + m) * Wp + np.rint(cx + ox[None]).astype(np.intp) + m
+            else:
+                fx, fy = uniq[g]
+                X, Y = fx + ox, fy + oy
+                flat = base[:, None] + (np.rint(Y).astype(np.intp) * Wp + np.rint(X).astype(np.intp))[None]
+                tie = np.flatnonzero((np.abs(X - np.floor(X) - 0.5) < 1e-6) | (np.abs(Y - np.floor(Y) - 0.5) < 1e-6))
+                if len(tie):              # these samples as rim_support makes them
+                    xt = np.rint(cx + ox[tie][None]).astype(np.intp)
+                    yt = np.rint(cy + oy[tie][None]).astype(np.intp)
+                    flat[:, tie] = (yt + m) * Wp + xt + m
+            key = code.take(flat)
+            key += J
+            ok[sl] |= lookup.table.take(key)
+            if k == 1 and vpad is not None and seen is not None:   # the rim itself (offset 0)
+                seen[sl] = vpad.take(flat) != 0
+    back = np.empty(C, np.intp)
+    back[order] = np.arange(C)
+    ok = ok.reshape(C, R, _RIM_SAMPLES)[back]
+    if seen is None:
+        support = ok.mean(2)
+    else:
+        seen = seen.reshape(C, R, _RIM_SAMPLES)[back]
+        support = (ok & seen).sum(2) / np.maximum(seen.sum(2), 1)
     best = radii[np.argmax(support * radii[None] ** p.score_radius_power, axis=1)]
     return np.c_[candidates[:, :2], best]
 
@@ -257,7 +548,7 @@ def best_radius(candidates: np.ndarray, edge_dist: np.ndarray, grad: tuple[np.nd
 def choose_circles(candidates: np.ndarray, tomato: np.ndarray, edge_dist: np.ndarray,
                    grad: tuple[np.ndarray, np.ndarray], px_per_mm: float, p: VisionParams,
                    valid: np.ndarray | None = None, fruit: np.ndarray | None = None,
-                   inside: np.ndarray | None = None) -> np.ndarray:
+                   inside: np.ndarray | None = None, lookup: RimLookup | None = None) -> np.ndarray:
     """Indices of the accepted candidates (see module docstring). With ``valid`` (the crop's
     pixels inside the photo, less a safety band along the border), a circle is judged on its
     part inside the photo, which must be at least ``min_seen`` of it (measured on ``inside``,
@@ -272,31 +563,46 @@ def choose_circles(candidates: np.ndarray, tomato: np.ndarray, edge_dist: np.nda
     """
     if len(candidates) == 0:
         return np.zeros(0, int)
-    on_tomato = disk_fraction(tomato, candidates, valid=valid)
-    on_mask = on_tomato if fruit is None else disk_fraction(fruit, candidates, valid=valid)
-    support = rim_support(edge_dist, grad, candidates, 1.0 * px_per_mm, valid)
+    # Every disk count below on one grid per candidate (disk_fraction's), read off row counts.
+    rows = DiskRows(candidates, 2, tomato.shape)
+    if valid is None:
+        n_valid = np.maximum(rows.size, 1)
+        on_tomato = rows.counts(RowPrefix(tomato, 2)) / n_valid
+        on_mask = on_tomato if fruit is None else rows.counts(RowPrefix(fruit, 2)) / n_valid
+    else:
+        n_valid = np.maximum(rows.counts(RowPrefix(valid, 2)), 1)
+        on_tomato = rows.counts(RowPrefix(cv2.bitwise_and(tomato, valid), 2)) / n_valid
+        on_mask = on_tomato if fruit is None else \
+            rows.counts(RowPrefix(cv2.bitwise_and(fruit, valid), 2)) / n_valid
+    support = rim_support(edge_dist, grad, candidates, 1.0 * px_per_mm, valid, lookup)
     seen = np.ones(len(candidates)) if valid is None else \
-        seen_fraction(valid if inside is None else inside, candidates)
+        rows.fraction(valid if inside is None else inside)
     score = support * candidates[:, 2] ** p.score_radius_power * np.sqrt(seen)
-    order = [i for i in np.argsort(-score) if on_mask[i] >= p.min_overlap
-             and support[i] >= (p.min_rim_support if on_tomato[i] >= p.min_overlap else
-                                 p.hidden_rim_support if on_tomato[i] >= p.min_tomato_share else np.inf)
-             and seen[i] >= p.min_seen]
+    need = np.where(on_tomato >= p.min_overlap, p.min_rim_support,
+                    np.where(on_tomato >= p.min_tomato_share, p.hidden_rim_support, np.inf))
+    keep = (on_mask >= p.min_overlap) & (support >= need) & (seen >= p.min_seen)
+    order = [i for i in np.argsort(-score) if keep[i]]
     # Tomato (and fruit) pixels no accepted circle explains yet: accepted disks are cleared.
     free_tomato = tomato.copy()
     free_fruit = None if fruit is None else fruit.copy()
+    free_t, free_f = free_tomato.reshape(-1), None if free_fruit is None else free_fruit.reshape(-1)
+    valid_f = None if valid is None else valid.reshape(-1)
+    cx, cy, cr = candidates[:, 0], candidates[:, 1], candidates[:, 2]
+    near_chosen = np.zeros(len(candidates), bool)  # too close to an accepted circle
     chosen: list[int] = []
     for i in order:
+        if near_chosen[i]:
+            continue
         x, y, r = candidates[i]
-        if any(np.hypot(x - candidates[j, 0], y - candidates[j, 1]) < 0.7 * (r + candidates[j, 2])
-               for j in chosen):
+        pts = rows.points(i)                 # the disk's grid points on valid
+        if valid_f is not None:
+            pts = pts[valid_f.take(pts) != 0]
+        if np.count_nonzero(free_t.take(pts)) / n_valid[i] < p.min_overlap * on_tomato[i]:
             continue
-        if disk_fraction(free_tomato, candidates[i:i + 1], valid=valid)[0] < p.min_overlap * on_tomato[i]:
-            continue
-        if free_fruit is not None and \
-                disk_fraction(free_fruit, candidates[i:i + 1], valid=valid)[0] < p.min_overlap:
+        if free_f is not None and np.count_nonzero(free_f.take(pts)) / n_valid[i] < p.min_overlap:
             continue
         chosen.append(int(i))
+        near_chosen |= np.hypot(cx - x, cy - y) < 0.7 * (cr + r)
         centre, radius = (int(round(x)), int(round(y))), int(round(r))
         cv2.circle(free_tomato, centre, radius, 0, -1)
         if free_fruit is not None:
@@ -307,7 +613,7 @@ def choose_circles(candidates: np.ndarray, tomato: np.ndarray, edge_dist: np.nda
 def hidden_circles(chosen: np.ndarray, edges: np.ndarray, grad: tuple[np.ndarray, np.ndarray],
                    edge_dist: np.ndarray, tomato: np.ndarray, fruit: np.ndarray, px_per_mm: float,
                    p: VisionParams, valid: np.ndarray | None = None,
-                   inside: np.ndarray | None = None) -> np.ndarray:
+                   inside: np.ndarray | None = None, lookup: RimLookup | None = None) -> np.ndarray:
     """``(K, 3)`` circles ``(x, y, r)`` px of fruit that the circles ``chosen`` ``(N, 3)`` leave
     out: fruit pressed under or between their neighbours, or cut by the photo's border.
 
@@ -334,11 +640,15 @@ def hidden_circles(chosen: np.ndarray, edges: np.ndarray, grad: tuple[np.ndarray
     k = max(3, int(round(0.25 * rmin)) | 1)
     free = cv2.morphologyEx(cv2.bitwise_and(tomato, seen), cv2.MORPH_OPEN,
                             cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(free, connectivity=8)
+    # (16-bit labels where they cannot run out: each piece holds a whole opening kernel, >= 5 px.)
+    ltype = cv2.CV_16U if H * W < 5 * 65535 else cv2.CV_32S
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(free, connectivity=8, ltype=ltype)
     big = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= p.min_seen * np.pi * rmin * rmin) + 1
     if len(big) == 0:
         return np.zeros((0, 3))
-    near = cv2.dilate(np.isin(lab, big).astype(np.uint8),
+    is_big = np.zeros(n, np.uint8)
+    is_big[big] = 1
+    near = cv2.dilate(is_big.take(np.asarray(lab, np.intp)),
                       cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * int(tol) + 3,) * 2))
     ys, xs = np.nonzero((edges > 0) & (near > 0) & (seen > 0))
     gx, gy = grad[0][ys, xs], grad[1][ys, xs]
@@ -348,7 +658,7 @@ def hidden_circles(chosen: np.ndarray, edges: np.ndarray, grad: tuple[np.ndarray
         ok &= np.hypot(xs - x, ys - y) > r + tol
     xs, ys, ux, uy = xs[ok], ys[ok], gx[ok] / g[ok], gy[ok] / g[ok]
     out: list[tuple[float, float, float]] = []
-    cell = 2.0                           # px of the vote grid, in x, y and r
+    cell = 2.0                           # px of the vote grid, in x, y and r (a power of two)
     radii = np.arange(np.ceil(rmin) - cell, np.floor(rmax) + 2 * cell, cell)     # (R,)
     for _ in range(len(big) + 1):
         if len(xs) < 0.25 * np.pi * rmin:    # less than an eighth of the smallest rim
@@ -358,39 +668,62 @@ def hidden_circles(chosen: np.ndarray, edges: np.ndarray, grad: tuple[np.ndarray
         x0, y0 = max(cx.min(), -rmax), max(cy.min(), -rmax)
         nx = int((min(cx.max(), W + rmax) - x0) // cell) + 1
         ny = int((min(cy.max(), H + rmax) - y0) // cell) + 1
-        ix, iy = ((cx - x0) // cell).astype(np.int32), ((cy - y0) // cell).astype(np.int32)
+        # floor((c - c0) / cell), with the division by a power of two exact as a product
+        ix = np.floor(np.subtract(cx, x0, out=cx) * (1 / cell), out=cx).astype(np.int32)
+        iy = np.floor(np.subtract(cy, y0, out=cy) * (1 / cell), out=cy).astype(np.int32)
         on = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+        R2 = len(radii) - 2
+        # A rim's votes spread over neighbouring cells and radii: each vote counts for the
+        # three radii around its own (acc[j] gathers radii j .. j + 2) ...
         ir = np.broadcast_to(np.arange(len(radii), dtype=np.int32), ix.shape)[on]
-        acc = np.bincount((ir * ny + iy[on]) * nx + ix[on], minlength=len(radii) * ny * nx)
-        acc = acc.reshape(len(radii), ny, nx).astype(np.float32)
-        # A rim's votes spread over neighbouring cells and radii.
-        acc = acc[:-2] + acc[1:-1] + acc[2:]
-        for axis in (1, 2):
-            a = acc.copy()
-            lo, hi = [slice(None)] * 3, [slice(None)] * 3
-            lo[axis], hi[axis] = slice(1, None), slice(None, -1)
-            a[tuple(lo)] += acc[tuple(hi)]
-            a[tuple(hi)] += acc[tuple(lo)]
-            acc = a
+        cell_of = iy[on].astype(np.intp) * nx + ix[on]
+        keys = np.concatenate([((ir - d) * (ny * nx) + cell_of)[(ir >= d) & (ir - d < R2)] for d in (0, 1, 2)])
+        acc = np.bincount(keys, minlength=R2 * ny * nx).astype(np.float32).reshape(R2, ny, nx)
+        for a in acc:                    # ... and for the 3 x 3 cells around its own
+            cv2.boxFilter(a, -1, (3, 3), dst=a, normalize=False, borderType=cv2.BORDER_CONSTANT)
         r_acc = radii[1:-1]
-        frac = acc / (3 * 2 * np.pi * r_acc[:, None, None])  # ~ the share of the rim voting
-        j, jy, jx = np.unravel_index(np.argmax(frac * r_acc[:, None, None] ** p.score_radius_power), frac.shape)
-        if frac[j, jy, jx] < 0.1:
+        # The best cell of all: the best of each radius's best (the score grows with the
+        # count, so that is its largest count, the first one in row order).
+        top = acc.reshape(R2, -1).max(axis=1)
+        frac_top = top / (3 * 2 * np.pi * r_acc)  # ~ the share of the rim voting
+        j = int(np.argmax(frac_top * r_acc ** p.score_radius_power))
+        jy, jx = divmod(int(np.argmax(acc[j].reshape(-1))), nx)
+        if frac_top[j] < 0.1:
             break
         c = np.array([[x0 + (jx + 0.5) * cell, y0 + (jy + 0.5) * cell, r_acc[j]]])
-        sup = rim_support(edge_dist, grad, c, tol, seen)[0]
-        vis = seen_fraction(seen if inside is None else cv2.bitwise_and(seen, inside), c)[0]
-        on_fruit = disk_fraction(fruit, c, valid=seen)[0]
-        on_tomato = disk_fraction(tomato, c, valid=seen)[0]
-        far = all(np.hypot(c[0, 0] - x, c[0, 1] - y) >= 0.7 * (c[0, 2] + r) for x, y, r in [*chosen, *out])
-        good = (far and vis >= p.min_seen and on_fruit >= p.min_overlap and sup >= p.hidden_rim_support
-                and sup * rim_fraction(seen, c)[0] >= p.min_rim_support and on_tomato >= p.min_tomato_share)
+        good = _hidden_good(c, chosen, out, seen, inside, fruit, tomato, edge_dist, grad, tol, p, lookup)
         mine = np.hypot(xs - c[0, 0], ys - c[0, 1]) <= c[0, 2] + tol
         xs, ys, ux, uy = xs[~mine], ys[~mine], ux[~mine], uy[~mine]
         if good:
             out.append((float(c[0, 0]), float(c[0, 1]), float(c[0, 2])))
             cv2.circle(seen, (int(round(c[0, 0])), int(round(c[0, 1]))), int(round(c[0, 2])), 0, -1)
     return np.array(out, float).reshape(-1, 3)
+
+def _hidden_good(c: np.ndarray, chosen: np.ndarray, out: list, seen: np.ndarray,
+                 inside: np.ndarray | None, fruit: np.ndarray, tomato: np.ndarray, edge_dist: np.ndarray,
+                 grad: tuple[np.ndarray, np.ndarray], tol: float, p: VisionParams,
+                 lookup: RimLookup | None) -> bool:
+    """:func:`hidden_circles`' test of a voted circle ``c`` (1, 3): far from the circles kept,
+    seen by ``min_seen``, on the fruit, on the tomato and with a clear rim (each as
+    :func:`seen_fraction`, :func:`disk_fraction` and :func:`rim_support` measure it), tested
+    in turn until one fails."""
+    x, y, r = c[0]
+    if not all(np.hypot(x - a, y - b) >= 0.7 * (r + q) for a, b, q in [*chosen, *out]):
+        return False
+    rows = DiskRows(c, 2, seen.shape)       # one sampling grid for every disk count
+    pts = rows.points(0)
+    on_seen = seen.reshape(-1).take(pts) != 0
+    n_seen = max(int(np.count_nonzero(on_seen)), 1)
+    vis_px = on_seen if inside is None else on_seen & (inside.reshape(-1).take(pts) != 0)
+    if np.count_nonzero(vis_px) / max(int(rows.size[0]), 1) < p.min_seen:
+        return False
+    if np.count_nonzero(on_seen & (fruit.reshape(-1).take(pts) != 0)) / n_seen < p.min_overlap:
+        return False
+    sup = rim_support(edge_dist, grad, c, tol, seen, lookup)[0]
+    if sup < p.hidden_rim_support or sup * rim_fraction(seen, c)[0] < p.min_rim_support:
+        return False
+    return bool(np.count_nonzero(on_seen & (tomato.reshape(-1).take(pts) != 0)) / n_seen >= p.min_tomato_share)
+
 
 def retest_odd_sizes(chosen: np.ndarray, hidden, size_ratio: float = 1.25) -> np.ndarray:
     """``chosen`` ``(N, 3)`` with circles much larger or smaller than the others looked at again.
@@ -423,11 +756,26 @@ def retest_odd_sizes(chosen: np.ndarray, hidden, size_ratio: float = 1.25) -> np
             tested.extend(new)
     return out
 
+def _lstsq(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.linalg.lstsq(A, b, rcond=None)[0]`` for float64 ``A`` (M, N), ``b`` (M,), M > 0: the
+    same LAPACK call (the same numbers), less its checks and wrapping (most of its time on a
+    few hundred points)."""
+    gufunc = getattr(np.linalg._umath_linalg, "lstsq", None) if _FAST_LSTSQ else None
+    if gufunc is None or A.dtype != np.float64 or b.dtype != np.float64 or len(A) == 0:
+        return np.linalg.lstsq(A, b, rcond=None)[0]
+    with np.errstate(invalid="raise", over="ignore", divide="ignore", under="ignore"):
+        try:
+            x = gufunc(A, b[:, None], np.finfo(np.float64).eps * max(A.shape), signature="ddd->ddid")[0]
+        except FloatingPointError:            # (SVD did not converge): numpy's own error
+            return np.linalg.lstsq(A, b, rcond=None)[0]
+    return x[:, 0]
+
+
 def fit_circle(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
     """Algebraic least-squares circle through points ``x, y`` (M,): ``(cx, cy, r)``."""
     A = np.stack([x, y, np.ones_like(x)], 1)
     b = x * x + y * y
-    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+    sol = _lstsq(A, b)
     cx, cy = sol[0] / 2, sol[1] / 2
     return float(cx), float(cy), float(np.sqrt(max(sol[2] + cx * cx + cy * cy, 0.0)))
 
@@ -442,14 +790,22 @@ def refine_circles(circles: np.ndarray, edge_xy: np.ndarray, edge_dir: np.ndarra
     less than a quarter of the rim is not taken.
     """
     out = circles.copy()
+    ys = edge_xy[:, 1]
+    rows_sorted = len(ys) < 2 or bool((ys[1:] >= ys[:-1]).all())  # (np.nonzero's order)
     for i, (cx, cy, r) in enumerate(circles):
         c = np.array([cx, cy, r])
         # Every pixel a refit can select lies within r (1 + 3 band) of the first centre (a
-        # refit moving farther is not taken): the others are left out at once.
+        # refit moving farther is not taken): the others are left out at once. Rows sorted:
+        # only those of a band of rows (a pixel wider) are tested.
         reach = r * (1 + 3 * band) + 1.0
-        near = (np.abs(edge_xy[:, 0] - cx) <= reach) & (np.abs(edge_xy[:, 1] - cy) <= reach)
-        px, py = edge_xy[near, 0], edge_xy[near, 1]
-        qx, qy = edge_dir[near, 0], edge_dir[near, 1]
+        if rows_sorted:
+            a, b = np.searchsorted(ys, [cy - reach - 1.0, cy + reach + 1.0])
+            xy, d = edge_xy[a:b], edge_dir[a:b]
+        else:
+            xy, d = edge_xy, edge_dir
+        near = (np.abs(xy[:, 0] - cx) <= reach) & (np.abs(xy[:, 1] - cy) <= reach)
+        px, py = xy[near, 0], xy[near, 1]
+        qx, qy = d[near, 0], d[near, 1]
         for _ in range(iters):
             dx, dy = px - c[0], py - c[1]
             rho = np.hypot(dx, dy)
@@ -505,14 +861,15 @@ def detect_tomatoes(channel: np.ndarray, tomato: np.ndarray, px_per_mm: float,
         cand = cand[:p.max_candidates]
     if small_fruit is not None:  # arcs of the fruit's outline: hidden and border-cut fruit
         cand = np.vstack([cand, outline_candidates(small_fruit, ppm_small, p, small_valid)])
-    cand = np.vstack([cand, best_radius(cand, edge_dist, grad, ppm_small, p, small_valid)])
+    lookup = RimLookup(edge_dist, grad, 1.0 * ppm_small)  # shared by every rim_support below
+    cand = np.vstack([cand, best_radius(cand, edge_dist, grad, ppm_small, p, small_valid, lookup)])
     idx = choose_circles(cand, small_mask, edge_dist, grad, ppm_small, p, small_valid, small_fruit,
-                         small_inside)
+                         small_inside, lookup)
     chosen = cand[idx] if len(idx) else np.zeros((0, 3))
     if small_fruit is not None and p.hidden_pass:  # fruit under their neighbours or the border
         def hidden(kept: np.ndarray) -> np.ndarray:
             return hidden_circles(kept, edges, grad, edge_dist, small_mask, small_fruit, ppm_small, p,
-                                  small_valid, small_inside)
+                                  small_valid, small_inside, lookup)
         chosen = retest_odd_sizes(chosen, hidden)
         chosen = np.vstack([chosen, hidden(chosen)])
     chosen = chosen / f
