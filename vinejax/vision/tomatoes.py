@@ -457,23 +457,14 @@ def rim_support(edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray], circ
     return (ok & seen).sum(1) / np.maximum(seen.sum(1), 1)
 
 
-def best_radius(candidates: np.ndarray, edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray],
-                px_per_mm: float, p: VisionParams, valid: np.ndarray | None = None,
-                lookup: RimLookup | None = None) -> np.ndarray:
-    """``(C, 3)``: each candidate centre with the radius (within the bounds) whose rim has the
-    most inward-facing edge support. The Hough transform finds centres well but sometimes pairs
-    a right centre with a wrong radius; both versions then compete in :func:`choose_circles`.
-
-    The support of every (centre, radius) pair is :func:`rim_support`'s, in one pass over all
-    of them: the rim offsets ``radius * (cos, sin)`` are shared by all centres.
-    """
-    if len(candidates) == 0:
-        return candidates
-    radii = np.arange(p.radius_min_mm * px_per_mm, p.radius_max_mm * px_per_mm + 1.0, 1.0)
-    tol = 1.0 * px_per_mm
-    if lookup is None or lookup.tol_px != tol or lookup.shape != edge_dist.shape:
-        lookup = RimLookup(edge_dist, grad, tol)
+def radius_support(candidates: np.ndarray, radii: np.ndarray, lookup: RimLookup,
+                   valid: np.ndarray | None = None) -> np.ndarray:
+    """``(C, R)``: :func:`rim_support` (at ``lookup``'s ``tol_px``) of every circle with a
+    centre of ``candidates`` (C, 2+) and a radius of ``radii`` (R,), in one pass."""
+    tol = lookup.tol_px
     C, R = len(candidates), len(radii)
+    if C == 0 or R == 0:
+        return np.zeros((C, R))
     offs = [((radii + dr)[:, None] * _UX[None], (radii + dr)[:, None] * _UY[None]) for dr in (-tol, 0.0, tol)]
     # A sample's pixel is round(centre + offset). Centres of the gradient Hough transform lie
     # on a lattice: few distinct fractional parts. With the centre's whole part taken out, the
@@ -541,6 +532,26 @@ def best_radius(candidates: np.ndarray, edge_dist: np.ndarray, grad: tuple[np.nd
     else:
         seen = seen.reshape(C, R, _RIM_SAMPLES)[back]
         support = (ok & seen).sum(2) / np.maximum(seen.sum(2), 1)
+    return support
+
+
+def best_radius(candidates: np.ndarray, edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray],
+                px_per_mm: float, p: VisionParams, valid: np.ndarray | None = None,
+                lookup: RimLookup | None = None) -> np.ndarray:
+    """``(C, 3)``: each candidate centre with the radius (within the bounds) whose rim has the
+    most inward-facing edge support. The Hough transform finds centres well but sometimes pairs
+    a right centre with a wrong radius; both versions then compete in :func:`choose_circles`.
+
+    The support of every (centre, radius) pair is :func:`rim_support`'s, in one pass over all
+    of them (:func:`radius_support`).
+    """
+    if len(candidates) == 0:
+        return candidates
+    radii = np.arange(p.radius_min_mm * px_per_mm, p.radius_max_mm * px_per_mm + 1.0, 1.0)
+    tol = 1.0 * px_per_mm
+    if lookup is None or lookup.tol_px != tol or lookup.shape != edge_dist.shape:
+        lookup = RimLookup(edge_dist, grad, tol)
+    support = radius_support(candidates, radii, lookup, valid)
     best = radii[np.argmax(support * radii[None] ** p.score_radius_power, axis=1)]
     return np.c_[candidates[:, :2], best]
 
@@ -672,24 +683,12 @@ def hidden_circles(chosen: np.ndarray, edges: np.ndarray, grad: tuple[np.ndarray
         ix = np.floor(np.subtract(cx, x0, out=cx) * (1 / cell), out=cx).astype(np.int32)
         iy = np.floor(np.subtract(cy, y0, out=cy) * (1 / cell), out=cy).astype(np.int32)
         on = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-        R2 = len(radii) - 2
-        # A rim's votes spread over neighbouring cells and radii: each vote counts for the
-        # three radii around its own (acc[j] gathers radii j .. j + 2) ...
-        ir = np.broadcast_to(np.arange(len(radii), dtype=np.int32), ix.shape)[on]
-        cell_of = iy[on].astype(np.intp) * nx + ix[on]
-        keys = np.concatenate([((ir - d) * (ny * nx) + cell_of)[(ir >= d) & (ir - d < R2)] for d in (0, 1, 2)])
-        acc = np.bincount(keys, minlength=R2 * ny * nx).astype(np.float32).reshape(R2, ny, nx)
-        for a in acc:                    # ... and for the 3 x 3 cells around its own
-            cv2.boxFilter(a, -1, (3, 3), dst=a, normalize=False, borderType=cv2.BORDER_CONSTANT)
-        r_acc = radii[1:-1]
-        # The best cell of all: the best of each radius's best (the score grows with the
-        # count, so that is its largest count, the first one in row order).
-        top = acc.reshape(R2, -1).max(axis=1)
-        frac_top = top / (3 * 2 * np.pi * r_acc)  # ~ the share of the rim voting
-        j = int(np.argmax(frac_top * r_acc ** p.score_radius_power))
-        jy, jx = divmod(int(np.argmax(acc[j].reshape(-1))), nx)
-        if frac_top[j] < 0.1:
+        best = _best_vote_cell(ix[on], iy[on], np.nonzero(on)[1], (len(radii), ny, nx),
+                               radii[1:-1], p.score_radius_power)
+        if best is None:
             break
+        j, jy, jx = best
+        r_acc = radii[1:-1]
         c = np.array([[x0 + (jx + 0.5) * cell, y0 + (jy + 0.5) * cell, r_acc[j]]])
         good = _hidden_good(c, chosen, out, seen, inside, fruit, tomato, edge_dist, grad, tol, p, lookup)
         mine = np.hypot(xs - c[0, 0], ys - c[0, 1]) <= c[0, 2] + tol
@@ -698,6 +697,35 @@ def hidden_circles(chosen: np.ndarray, edges: np.ndarray, grad: tuple[np.ndarray
             out.append((float(c[0, 0]), float(c[0, 1]), float(c[0, 2])))
             cv2.circle(seen, (int(round(c[0, 0])), int(round(c[0, 1]))), int(round(c[0, 2])), 0, -1)
     return np.array(out, float).reshape(-1, 3)
+
+def _best_vote_cell(ix: np.ndarray, iy: np.ndarray, ir: np.ndarray, shape: tuple[int, int, int],
+                    r_acc: np.ndarray, power: float) -> tuple[int, int, int] | None:
+    """The best cell ``(j, jy, jx)`` of :func:`hidden_circles`' vote grid, or None (too few votes).
+
+    Votes at cells ``ix, iy`` (V,) and radius indices ``ir`` (V,) of a ``shape = (R, ny, nx)``
+    grid are summed over each cell's 3 x 3 x 3 neighbourhood (zero beyond the grid; ``j``
+    indexes radii ``1 .. R - 2``, ``r_acc`` (R - 2,)). The best cell has the largest ``frac *
+    r_acc ** power``, ``frac = sum / (3 * 2 pi r)`` (~ the share of the rim voting), the first
+    in C order on a tie; None where its ``frac`` is below 0.1.
+    """
+    R, ny, nx = shape
+    R2 = R - 2
+    # Each vote counts for the three radii around its own (slice j gathers radii j .. j + 2) ...
+    cell_of = iy.astype(np.intp) * nx + ix
+    keys = np.concatenate([((ir - d) * (ny * nx) + cell_of)[(ir >= d) & (ir - d < R2)] for d in (0, 1, 2)])
+    acc = np.bincount(keys, minlength=R2 * ny * nx).astype(np.float32).reshape(R2, ny, nx)
+    for a in acc:                        # ... and for the 3 x 3 cells around its own
+        cv2.boxFilter(a, -1, (3, 3), dst=a, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    # The score grows with the count within a radius: the best cell is the best of each
+    # radius's largest count (its first cell in row order). Float32 sums of counts are exact.
+    top = acc.reshape(R2, -1).max(axis=1)
+    frac_top = top / (3 * 2 * np.pi * r_acc)
+    j = int(np.argmax(frac_top * r_acc ** power))
+    if frac_top[j] < 0.1:
+        return None
+    jy, jx = divmod(int(np.argmax(acc[j].reshape(-1))), nx)
+    return j, jy, jx
+
 
 def _hidden_good(c: np.ndarray, chosen: np.ndarray, out: list, seen: np.ndarray,
                  inside: np.ndarray | None, fruit: np.ndarray, tomato: np.ndarray, edge_dist: np.ndarray,
@@ -773,7 +801,8 @@ def _lstsq(A: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def fit_circle(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
     """Algebraic least-squares circle through points ``x, y`` (M,): ``(cx, cy, r)``."""
-    A = np.stack([x, y, np.ones_like(x)], 1)
+    A = np.empty((len(x), 3))
+    A[:, 0], A[:, 1], A[:, 2] = x, y, 1.0
     b = x * x + y * y
     sol = _lstsq(A, b)
     cx, cy = sol[0] / 2, sol[1] / 2
@@ -804,8 +833,13 @@ def refine_circles(circles: np.ndarray, edge_xy: np.ndarray, edge_dir: np.ndarra
         else:
             xy, d = edge_xy, edge_dir
         near = (np.abs(xy[:, 0] - cx) <= reach) & (np.abs(xy[:, 1] - cy) <= reach)
-        px, py = xy[near, 0], xy[near, 1]
-        qx, qy = d[near, 0], d[near, 1]
+        xy, d = xy[near], d[near]
+        # A refit stays within band r of the first circle (centre and radius) and selects
+        # pixels within band r of its own rim: all lie within 3 band r of the first rim (a
+        # hair more for rounding). The others are left out at once too, the order kept.
+        ring = np.abs(np.hypot(xy[:, 0] - cx, xy[:, 1] - cy) - r) <= 3 * band * r * (1 + 1e-9) + 1e-6
+        px, py = xy[ring, 0], xy[ring, 1]
+        qx, qy = d[ring, 0], d[ring, 1]
         for _ in range(iters):
             dx, dy = px - c[0], py - c[1]
             rho = np.hypot(dx, dy)
