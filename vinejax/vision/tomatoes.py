@@ -27,6 +27,7 @@ _T = np.linspace(0, 2 * np.pi, _RIM_SAMPLES, endpoint=False)  # rim sample angle
 _UX, _UY = np.cos(_T), np.sin(_T)
 _J = np.arange(_RIM_SAMPLES, dtype=np.int32)
 # numpy >= 2 names its least-squares gufunc `lstsq` (1.x: lstsq_m / lstsq_n, not used).
+_CODE_DTYPE = np.int32  # RimLookup's code map
 _FAST_LSTSQ = int(np.__version__.split(".")[0]) >= 2
 
 
@@ -370,10 +371,17 @@ class RimLookup:
             extra = -(g1[odd, None] * _UX[None] + g2[odd, None] * _UY[None]) >= thr[odd, None]
             row[odd] = len(_ARCS) // _RIM_SAMPLES + np.arange(len(odd))
             table = np.concatenate([_ARCS, extra.reshape(-1)])
-        self.table = table
-        kind = np.intp  # take() wants intp indices: no conversion per call
+        # Only the runs in use, the table small enough to stay in cache (row 0: none).
+        used = np.zeros(len(table) // _RIM_SAMPLES, bool)
+        used[0] = True
+        used[row] = True
+        ids = np.flatnonzero(used)
+        new_row = np.zeros(len(used), np.intp)
+        new_row[ids] = np.arange(len(ids))
+        self.table = table.reshape(-1, _RIM_SAMPLES)[ids].reshape(-1)
+        kind = _CODE_DTYPE if len(self.table) < np.iinfo(_CODE_DTYPE).max else np.intp
         code = np.zeros(edge_dist.size, kind)
-        code[near] = row * _RIM_SAMPLES
+        code[near] = new_row[row] * _RIM_SAMPLES
         self._code = code.reshape(self.shape)
         self._margin = -1
         self._framed = code
@@ -414,7 +422,7 @@ class RimLookup:
         y *= Wp
         y += x
         y += m * Wp + m
-        key = code.take(y.astype(code.dtype))
+        key = code.take(y.astype(np.intp))
         key += _J
         return self.table.take(key)
 
@@ -447,6 +455,12 @@ def rim_support(edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray], circ
     circles = np.asarray(circles, float).reshape(-1, 3)
     if lookup is None or lookup.tol_px != tol_px or lookup.shape != edge_dist.shape:
         lookup = RimLookup(edge_dist, grad, tol_px)
+    return _rim_support_with(lookup, circles, valid)
+
+
+def _rim_support_with(lookup: RimLookup, circles: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
+    """:func:`rim_support` of ``circles`` (C, 3) through ``lookup`` (its ``tol_px``)."""
+    tol_px = lookup.tol_px
     ok = np.zeros((len(circles), _RIM_SAMPLES), bool)
     for dr in (-tol_px, 0.0, tol_px):
         rr = circles[:, 2:3] + dr
@@ -465,6 +479,17 @@ def radius_support(candidates: np.ndarray, radii: np.ndarray, lookup: RimLookup,
     C, R = len(candidates), len(radii)
     if C == 0 or R == 0:
         return np.zeros((C, R))
+    H, W = lookup.shape
+    # Centres far off the image (a degenerate fit) would need a huge frame: one at a time.
+    far = ~(np.abs(candidates[:, :2] - [W / 2, H / 2]) <= 2 * (H + W)).all(1)
+    if far.any():
+        support = np.zeros((C, R))
+        if not far.all():
+            support[~far] = radius_support(candidates[~far], radii, lookup, valid)
+        for i in np.flatnonzero(far):
+            trial = np.c_[np.repeat(candidates[i:i + 1, :2], R, axis=0), radii]
+            support[i] = _rim_support_with(lookup, trial, valid)
+        return support
     offs = [((radii + dr)[:, None] * _UX[None], (radii + dr)[:, None] * _UY[None]) for dr in (-tol, 0.0, tol)]
     # A sample's pixel is round(centre + offset). Centres of the gradient Hough transform lie
     # on a lattice: few distinct fractional parts. With the centre's whole part taken out, the
@@ -478,7 +503,6 @@ def radius_support(candidates: np.ndarray, radii: np.ndarray, lookup: RimLookup,
     group = group.reshape(-1)
     order = np.argsort(group, kind="stable")  # candidates of a fractional part together
     bounds = np.searchsorted(group[order], np.arange(len(uniq) + 1))
-    H, W = lookup.shape
     # A margin for the framed code map that takes every sample (ties: one pixel either way).
     reach = max(max(np.abs(ox).max(), np.abs(oy).max()) for ox, oy in offs) + 3
     m = int(max(0, -whole.min() + reach, whole[:, 0].max() + reach - (W - 1),
@@ -498,11 +522,9 @@ def radius_support(candidates: np.ndarray, radii: np.ndarray, lookup: RimLookup,
         if g is None:
             if not len(alone):
                 break
-            rows = bounds[alone]
-            sl = rows if len(alone) < C else slice(None)
+            sl = bounds[alone] if len(alone) < C else slice(None)
         else:
             sl = slice(bounds[g], bounds[g + 1])
-            rows = np.arange(bounds[g], bounds[g + 1])
         mem = order[sl]
         cx, cy = candidates[mem, 0, None], candidates[mem, 1, None]
         base = (whole[mem, 1] + m) * Wp + whole[mem, 0] + m
