@@ -302,6 +302,20 @@ def rim_fraction(mask: np.ndarray, circles: np.ndarray) -> np.ndarray:
     return on.mean(1)
 
 
+def _nonzero(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.nonzero(mask)`` of a 2-D uint8 or bool array (rows, then columns, in scan order),
+    as intp ``(ys, xs)``, through OpenCV's scan (several times faster)."""
+    m = mask.view(np.uint8) if mask.dtype == bool else mask
+    if m.dtype != np.uint8 or m.ndim != 2 or m.size == 0:
+        ys, xs = np.nonzero(mask)
+        return ys, xs
+    pts = cv2.findNonZero(m)
+    if pts is None:
+        return np.zeros(0, np.intp), np.zeros(0, np.intp)
+    pts = np.asarray(pts, np.intp).reshape(-1, 2)
+    return pts[:, 1].copy(), pts[:, 0].copy()
+
+
 def _arc_table() -> np.ndarray:
     """``(72 * 73 * 72,)`` bool: row ``jlo * 73 + cnt`` is the cyclic run of ``cnt`` rim angles
     from ``jlo`` (row 0: none)."""
@@ -343,11 +357,12 @@ class RimLookup:
     def __init__(self, edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray], tol_px: float):
         self.shape = edge_dist.shape
         self.tol_px = tol_px
-        near = np.flatnonzero(edge_dist.reshape(-1) <= tol_px)
+        ny_, nx_ = _nonzero(edge_dist <= tol_px)
+        near = ny_ * edge_dist.shape[1] + nx_
         g1, g2 = grad[0].reshape(-1).take(near), grad[1].reshape(-1).take(near)
         thr = 0.7 * np.hypot(g1, g2)
         # The run around the inward direction, from the continuous angle, then its ends checked.
-        phi = np.arctan2(-g2.astype(float), -g1.astype(float))
+        phi = np.arctan2(-g2, -g1)           # (float32: an estimate, checked below)
         half, step = np.arccos(0.7), 2 * np.pi / _RIM_SAMPLES
         lo = np.ceil((phi - half) / step).astype(np.int64)
         hi = np.floor((phi + half) / step).astype(np.int64)
@@ -683,7 +698,7 @@ def hidden_circles(chosen: np.ndarray, edges: np.ndarray, grad: tuple[np.ndarray
     is_big[big] = 1
     near = cv2.dilate(is_big.take(np.asarray(lab, np.intp)),
                       cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * int(tol) + 3,) * 2))
-    ys, xs = np.nonzero((edges > 0) & (near > 0) & (seen > 0))
+    ys, xs = _nonzero((edges > 0) & (near > 0) & (seen > 0))
     gx, gy = grad[0][ys, xs], grad[1][ys, xs]
     g = np.hypot(gx, gy)
     ok = g > 0
@@ -931,7 +946,7 @@ def detect_tomatoes(channel: np.ndarray, tomato: np.ndarray, px_per_mm: float,
     chosen = chosen / f
     if len(chosen) and p.refine:
         edges = cv2.Canny(blurred, p.canny_high / 2, p.canny_high)
-        ys, xs = np.nonzero(edges)
+        ys, xs = _nonzero(edges)
         g = np.stack([cv2.Sobel(blurred, cv2.CV_32F, 1, 0)[ys, xs],
                       cv2.Sobel(blurred, cv2.CV_32F, 0, 1)[ys, xs]], 1)
         g /= np.maximum(np.linalg.norm(g, axis=1), 1e-9)[:, None]
