@@ -699,7 +699,8 @@ def hidden_circles(chosen: np.ndarray, edges: np.ndarray, grad: tuple[np.ndarray
     near = cv2.dilate(is_big.take(np.asarray(lab, np.intp)),
                       cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * int(tol) + 3,) * 2))
     ys, xs = _nonzero((edges > 0) & (near > 0) & (seen > 0))
-    gx, gy = grad[0][ys, xs], grad[1][ys, xs]
+    at = ys * W + xs
+    gx, gy = grad[0].reshape(-1).take(at), grad[1].reshape(-1).take(at)
     g = np.hypot(gx, gy)
     ok = g > 0
     for x, y, r in chosen:               # on or inside an accepted rim: explained
@@ -947,11 +948,12 @@ def detect_tomatoes(channel: np.ndarray, tomato: np.ndarray, px_per_mm: float,
     if len(chosen) and p.refine:
         edges = cv2.Canny(blurred, p.canny_high / 2, p.canny_high)
         ys, xs = _nonzero(edges)
-        g = np.stack([cv2.Sobel(blurred, cv2.CV_32F, 1, 0)[ys, xs],
-                      cv2.Sobel(blurred, cv2.CV_32F, 0, 1)[ys, xs]], 1)
+        at = ys * blurred.shape[1] + xs
+        g = np.stack([cv2.Sobel(blurred, cv2.CV_32F, 1, 0).reshape(-1).take(at),
+                      cv2.Sobel(blurred, cv2.CV_32F, 0, 1).reshape(-1).take(at)], 1)
         g /= np.maximum(np.linalg.norm(g, axis=1), 1e-9)[:, None]
         if valid is not None:  # the black margin beyond the photo's border has edges too
-            keep = cv2.erode(valid, np.ones((5, 5), np.uint8))[ys, xs] > 0
+            keep = cv2.erode(valid, np.ones((5, 5), np.uint8)).reshape(-1).take(at) > 0
             xs, ys, g = xs[keep], ys[keep], g[keep]
         chosen = refine_circles(chosen, np.stack([xs, ys], 1).astype(float), g)
     if valid is None or len(chosen) == 0:
