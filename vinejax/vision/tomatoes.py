@@ -10,6 +10,10 @@ tomato pixels (and of their disk) is not explained by an accepted circle yet: a 
 two touching tomatoes covers little that is new and is dropped. A second pass
 (:func:`hidden_circles`, :func:`retest_odd_sizes`) finds the fruit this choice leaves out: pressed
 under their neighbours, cut by the border, or taken by one circle spanning two of them.
+
+The rim and disk counts run over all candidates at once (:class:`RimLookup`,
+:func:`radius_support`, :class:`DiskRows`) and equal the one-sample-at-a-time counts exactly
+(``tests/test_vision_tomatoes_exact.py``): the same circles, in less time.
 """
 
 from __future__ import annotations
@@ -22,12 +26,11 @@ import numpy as np
 from vinejax.vision.params import VisionParams
 
 _RIM_SAMPLES = 72
-_DISK_BATCH = 8  # circles per batch in disk_fraction
 _T = np.linspace(0, 2 * np.pi, _RIM_SAMPLES, endpoint=False)  # rim sample angles
 _UX, _UY = np.cos(_T), np.sin(_T)
 _J = np.arange(_RIM_SAMPLES, dtype=np.int32)
-# numpy >= 2 names its least-squares gufunc `lstsq` (1.x: lstsq_m / lstsq_n, not used).
 _CODE_DTYPE = np.int32  # RimLookup's code map
+# numpy >= 2 names its least-squares gufunc `lstsq` (1.x: lstsq_m / lstsq_n, not used).
 _FAST_LSTSQ = int(np.__version__.split(".")[0]) >= 2
 
 
