@@ -881,11 +881,15 @@ def refine_circles(circles: np.ndarray, edge_xy: np.ndarray, edge_dir: np.ndarra
         ring = np.abs(np.hypot(xy[:, 0] - cx, xy[:, 1] - cy) - r) <= 3 * band * r * (1 + 1e-9) + 1e-6
         px, py = xy[ring, 0], xy[ring, 1]
         qx, qy = d[ring, 0], d[ring, 1]
+        last = None
         for _ in range(iters):
             dx, dy = px - c[0], py - c[1]
             rho = np.hypot(dx, dy)
             m = np.maximum(rho, 1e-9)
             sel = (np.abs(rho - c[2]) < band * r) & (-(dx / m * qx + dy / m * qy) >= 0.7)
+            if last is not None and np.array_equal(sel, last):
+                break                        # the same pixels: the same fit, c already is it
+            last = sel
             if np.count_nonzero(sel) < 0.25 * 2 * np.pi * r:
                 break
             new = np.array(fit_circle(px[sel], py[sel]))
