@@ -333,8 +333,8 @@ _ARCS = _arc_table()
 def _inward(j: np.ndarray, g1: np.ndarray, g2: np.ndarray, thr: np.ndarray) -> np.ndarray:
     """:func:`rim_support`'s per-sample test at rim angles ``j`` (K,) of gradients ``g1, g2``
     (K,) float32 with ``thr = 0.7 * hypot(g1, g2)``: the gradient points inwards."""
-    j = j % _RIM_SAMPLES
-    return -(g1 * _UX.take(j) + g2 * _UY.take(j)) >= thr
+    # (take's wrap mode is j mod 72: the angles of a turn either way)
+    return -(g1 * _UX.take(j, mode="wrap") + g2 * _UY.take(j, mode="wrap")) >= thr
 
 
 def _is_run(lo: np.ndarray, hi: np.ndarray, g1: np.ndarray, g2: np.ndarray, thr: np.ndarray) -> np.ndarray:
