@@ -30,8 +30,6 @@ _T = np.linspace(0, 2 * np.pi, _RIM_SAMPLES, endpoint=False)  # rim sample angle
 _UX, _UY = np.cos(_T), np.sin(_T)
 _J = np.arange(_RIM_SAMPLES, dtype=np.int32)
 _CODE_DTYPE = np.int32  # RimLookup's code map
-# numpy >= 2 names its least-squares gufunc `lstsq` (1.x: lstsq_m / lstsq_n, not used).
-_FAST_LSTSQ = int(np.__version__.split(".")[0]) >= 2
 
 
 @dataclass
@@ -825,27 +823,12 @@ def retest_odd_sizes(chosen: np.ndarray, hidden, size_ratio: float = 1.25) -> np
             tested.extend(new)
     return out
 
-def _lstsq(A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``np.linalg.lstsq(A, b, rcond=None)[0]`` for float64 ``A`` (M, N), ``b`` (M,), M > 0: the
-    same LAPACK call (the same numbers), less its checks and wrapping (most of its time on a
-    few hundred points)."""
-    gufunc = getattr(np.linalg._umath_linalg, "lstsq", None) if _FAST_LSTSQ else None
-    if gufunc is None or A.dtype != np.float64 or b.dtype != np.float64 or len(A) == 0:
-        return np.linalg.lstsq(A, b, rcond=None)[0]
-    with np.errstate(invalid="raise", over="ignore", divide="ignore", under="ignore"):
-        try:
-            x = gufunc(A, b[:, None], np.finfo(np.float64).eps * max(A.shape), signature="ddd->ddid")[0]
-        except FloatingPointError:            # (SVD did not converge): numpy's own error
-            return np.linalg.lstsq(A, b, rcond=None)[0]
-    return x[:, 0]
-
-
 def fit_circle(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
     """Algebraic least-squares circle through points ``x, y`` (M,): ``(cx, cy, r)``."""
     A = np.empty((len(x), 3))
     A[:, 0], A[:, 1], A[:, 2] = x, y, 1.0
     b = x * x + y * y
-    sol = _lstsq(A, b)
+    sol = np.linalg.lstsq(A, b, rcond=None)[0]
     cx, cy = sol[0] / 2, sol[1] / 2
     return float(cx), float(cy), float(np.sqrt(max(sol[2] + cx * cx + cy * cy, 0.0)))
 
