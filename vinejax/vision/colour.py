@@ -456,11 +456,15 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
     peak = (depth >= cv2.dilate(depth, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))) & \
         (depth >= min_depth * radius_min_px) & (depth <= radius_max_px)
     out = cls
-    syy, sxx = np.mgrid[0:size[1], 0:size[0]]
     for cy, cx in zip(*np.nonzero(peak)):
         r = float(depth[cy, cx])
-        # Most peaks are red fruit: the stem share on the small copy first.
-        if stem_share[(syy - cy) ** 2 + (sxx - cx) ** 2 <= (r / down) ** 2].mean() < 0.8 * min_share:
+        # Most peaks are red fruit: the stem share on the small copy first (in the disk's own
+        # box: the same pixels in the same order as on the whole small copy, at a fraction).
+        q = int(r / down) + 1
+        wy0, wx0 = max(0, cy - q), max(0, cx - q)
+        wyy, wxx = np.mgrid[wy0:min(size[1], cy + q + 1), wx0:min(size[0], cx + q + 1)]
+        win = stem_share[wy0:wy0 + wyy.shape[0], wx0:wx0 + wyy.shape[1]]
+        if win[(wyy - cy) ** 2 + (wxx - cx) ** 2 <= (r / down) ** 2].mean() < 0.8 * min_share:
             continue
         fx, fy = x + (cx + 0.5) * down - 0.5, y + (cy + 0.5) * down - 0.5
         bx0, by0 = int(max(0, fx - r)), int(max(0, fy - r))
