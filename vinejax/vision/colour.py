@@ -75,32 +75,31 @@ class ColourModel:
         hsv = cv2.cvtColor(bal, cv2.COLOR_RGB2HSV_FULL)
         truss = cv2.calcBackProject([hsv], [0, 1], self.table, [0, 256, 0, 256], 255)
         cls = np.zeros(truss.shape, np.uint8)
-        # Every further test is per pixel, and only pixels of truss hue need it: they run
-        # within those pixels' bounding box (most of a frame is background).
-        x, y, w, h = cv2.boundingRect(truss)
-        if w == 0:
+        # Every further test is per pixel, and only pixels of truss hue need it (most of a frame
+        # is background): they run on those pixels gathered into one row, ``(1, N)``.
+        found = cv2.findNonZero(truss)
+        if found is None:
             return cls
+        idx = np.asarray(found, np.intp).reshape(-1, 2)
+        flat = idx[:, 1] * truss.shape[1] + idx[:, 0]                                     # (N,)
+        px_hsv = hsv.reshape(-1, 3).take(flat, axis=0)                                    # (N, 3)
+        s, v = np.ascontiguousarray(px_hsv[None, :, 1]), np.ascontiguousarray(px_hsv[None, :, 2])
         # chroma = S * V / 255: both a bright-enough and a saturated-enough pixel.
-        sv = hsv[y:y + h, x:x + w]
-        ok = cv2.bitwise_and(cv2.threshold(sv[..., 2], self.min_value - 1, 255, cv2.THRESH_BINARY)[1],
-                             cv2.threshold(cv2.multiply(sv[..., 1], sv[..., 2], scale=1 / 255.0),
+        ok = cv2.bitwise_and(cv2.threshold(v, self.min_value - 1, 255, cv2.THRESH_BINARY)[1],
+                             cv2.threshold(cv2.multiply(s, v, scale=1 / 255.0),
                                            self.min_chroma - 1, 255, cv2.THRESH_BINARY)[1])
-        truss = cv2.bitwise_and(truss[y:y + h, x:x + w], ok)
-        x1, y1, w, h = cv2.boundingRect(truss)
-        if w == 0:
+        keep = np.flatnonzero(ok.reshape(-1))
+        if not len(keep):
             return cls
-        truss = truss[y1:y1 + h, x1:x1 + w]
-        x, y = x + x1, y + y1
-        box = (slice(y, y + h), slice(x, x + w))
-        bal, hsv = bal[box], hsv[box]
-        a = cv2.cvtColor(bal, cv2.COLOR_RGB2Lab)[..., 1]
+        flat, s = flat.take(keep), s.reshape(-1).take(keep)[None]
+        px = bal.reshape(-1, 3).take(flat, axis=0)[None]                                  # (1, N, 3)
+        a = cv2.cvtColor(px, cv2.COLOR_RGB2Lab)[..., 1]
         red = cv2.bitwise_or(cv2.threshold(a, self.a_threshold, 255, cv2.THRESH_BINARY)[1],
-                             cv2.threshold(rg_chromaticity(bal), self.rg_threshold, 255, cv2.THRESH_BINARY)[1])
-        red = cv2.bitwise_and(red, cv2.threshold(hsv[..., 1], self.min_tomato_saturation - 1, 255,
+                             cv2.threshold(rg_chromaticity(px), self.rg_threshold, 255, cv2.THRESH_BINARY)[1])
+        red = cv2.bitwise_and(red, cv2.threshold(s, self.min_tomato_saturation - 1, 255,
                                                  cv2.THRESH_BINARY)[1])
         # STEM (2) where truss and not red, TOMATO (1) where truss and red.
-        t, r = np.asarray(truss, np.uint8), np.asarray(red, np.uint8)
-        cls[box] = cv2.subtract(t & STEM, t & r & (STEM - TOMATO))
+        cls.reshape(-1)[flat] = np.where(red.reshape(-1) > 0, TOMATO, STEM).astype(np.uint8)
         return cls
 
     def masks(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -162,6 +161,16 @@ def _two_means(values: np.ndarray, bounds: tuple[float, float], min_gap: float) 
     return float(np.clip(t, *bounds)) if hi - lo >= min_gap else 0.5 * sum(bounds)
 
 
+def subsample(rgb: np.ndarray, step: int) -> np.ndarray:
+    """``rgb[::step, ::step]`` (an RGB uint8 image ``(H, W, 3)``) as a contiguous array."""
+    h, w = rgb.shape[:2]
+    if step & (step - 1) == 0 and h % step == 0 and w % step == 0:
+        # Nearest-neighbour resizing by a power of two picks exactly every step-th pixel (the
+        # source coordinate x * step is exact in floating point), at a fifth of a strided copy.
+        return cv2.resize(rgb, (w // step, h // step), interpolation=cv2.INTER_NEAREST)
+    return np.ascontiguousarray(rgb[::step, ::step])
+
+
 def exposure_gain(rgb_small: np.ndarray, dim: float = 160.0, target: float = 220.0,
                   max_gain: float = 3.0) -> float:
     """Gain that brings the 99th percentile of an under-exposed image's brightest channel (below
@@ -169,6 +178,13 @@ def exposure_gain(rgb_small: np.ndarray, dim: float = 160.0, target: float = 220
     light, and the class boundaries are set for a normally exposed one. (Pixels the gain would
     push past 255 keep their hue: :meth:`ColourModel.balance`.)"""
     brightest = np.maximum(np.maximum(rgb_small[..., 0], rgb_small[..., 1]), rgb_small[..., 2])
+    # The 99th percentile lies between the order statistics at floor(0.99 (n - 1)) and the next:
+    # when the one just below those is bright enough, so is the percentile (most images; the
+    # histogram's count is cheaper than the partial sort of np.percentile).
+    cum = np.cumsum(np.bincount(brightest.reshape(-1), minlength=256))
+    k = max(0, int(np.floor(0.99 * (cum[-1] - 1))) - 1)
+    if int(np.searchsorted(cum, k, side="right")) >= dim:  # the k-th smallest value (0-based)
+        return 1.0
     top = float(np.percentile(brightest, 99))
     return 1.0 if top >= dim else float(np.clip(target / max(top, 1.0), 1.0, max_gain))
 
@@ -224,24 +240,30 @@ def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (
             is background.
     """
     step = max(1, int(round(max(rgb.shape[:2]) / 320)))
-    small = np.ascontiguousarray(rgb[::step, ::step])
+    small = subsample(rgb, step)
     gains = white_balance_gains(small) * exposure_gain(small)
     bal = apply_gains(small, gains)
     min_chroma = max(min_chroma, int(round(noise_chroma * noise * float(np.max(gains)))))
-    hsv = cv2.cvtColor(bal, cv2.COLOR_RGB2HSV_FULL).reshape(-1, 3).astype(int)
-    coloured = (hsv[:, 2] >= min_value) & (hsv[:, 1] * hsv[:, 2] >= 255 * min_chroma)
-    hue = _hue_deg(hsv[:, 0])
-    signed = np.where(hue > 180.0, hue - 360.0, hue)  # red wraps: -30..0..45
+    hsv_img = cv2.cvtColor(bal, cv2.COLOR_RGB2HSV_FULL)
+    # Every test below is a function of a pixel's hue or saturation (256 values each), taken
+    # from a (256,) table, or of (S, V) in int32: the same values as per-pixel float64 chains.
+    hsv = hsv_img.reshape(-1, 3)
+    hue_u, sat_u = hsv[:, 0], hsv[:, 1]
+    sat, val = sat_u.astype(np.int32), hsv[:, 2].astype(np.int32)
+    coloured = (val >= min_value) & (sat * val >= 255 * min_chroma)
+    units = np.arange(256)
+    hue_deg = _hue_deg(units)
+    signed_lut = np.where(hue_deg > 180.0, hue_deg - 360.0, hue_deg)  # red wraps: -30..0..45
 
     # Background mode inside the truss colours (wood, cardboard, a green board).
     bg_mode = None
-    warm = coloured & (signed >= tomato_hue_deg[0]) & (signed < stem_hue_deg)
-    hist = cv2.calcHist([hsv[:, :2].astype(np.uint8).reshape(-1, 1, 2)], [0, 1], None,
-                        [64, 32], [0, 256, 0, 256])
+    warm = coloured & ((signed_lut >= tomato_hue_deg[0]) & (signed_lut < stem_hue_deg)).take(hue_u)
+    hist = cv2.calcHist([hsv_img], [0, 1], None, [64, 32], [0, 256, 0, 256])
     hist = cv2.GaussianBlur(hist, (5, 5), 0)
     hi, si = np.unravel_index(int(np.argmax(hist)), hist.shape)
     mode_h, mode_s = (hi + 0.5) * 4.0, (si + 0.5) * 8.0
-    near = coloured & (np.abs(((hsv[:, 0] - mode_h + 128) % 256) - 128) <= 12) & (np.abs(hsv[:, 1] - mode_s) <= 40)
+    dhue_lut = ((units - mode_h + 128) % 256) - 128  # hue difference to the mode, HSV units
+    near = coloured & (np.abs(dhue_lut) <= 12).take(hue_u) & (np.abs(units - mode_s) <= 40).take(sat_u)
     mode_signed = float(np.where(_hue_deg(mode_h) > 180, _hue_deg(mode_h) - 360, _hue_deg(mode_h)))
     # A background surrounds the truss: it holds most of the image border (a close-up of
     # tightly packed tomatoes can fill a large share of the image, but not of its border).
@@ -250,38 +272,36 @@ def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (
     on_border = near.reshape(small.shape[:2])[border].mean()
     if (near.mean() >= background_share and on_border >= 0.5
             and tomato_hue_deg[0] <= mode_signed < stem_hue_deg):
-        dh = float(np.clip(2.5 * np.std(((hsv[near, 0] - mode_h + 128) % 256) - 128), 6, 20))
-        ds = float(np.clip(2.5 * np.std(hsv[near, 1]), 20, 60))
+        dh = float(np.clip(2.5 * np.std(dhue_lut.take(hue_u[near])), 6, 20))
+        ds = float(np.clip(2.5 * np.std(sat[near]), 20, 60))
         bg_mode = (mode_signed, mode_s, dh, ds)
 
     table = np.zeros((256, 256), np.float32)
     h_deg = _hue_deg(np.arange(256) + 0.5)
     h_signed = np.where(h_deg > 180.0, h_deg - 360.0, h_deg)
-    sat = np.arange(256)
     truss_h = (h_signed >= tomato_hue_deg[0]) & (h_signed < stem_hue_deg)
-    table[np.ix_(truss_h, sat >= min_stem_saturation)] = 1
-    table[np.ix_(truss_h & (h_signed < olive_hue_deg), sat < min_tomato_saturation)] = 0
+    table[np.ix_(truss_h, units >= min_stem_saturation)] = 1
+    table[np.ix_(truss_h & (h_signed < olive_hue_deg), units < min_tomato_saturation)] = 0
     if bg_mode is not None:
         mh, ms, dh, ds = bg_mode
-        hh = np.abs(((np.arange(256) - mh * _HUE_UNIT + 128) % 256) - 128) <= dh
-        table[np.ix_(hh, np.abs(sat - ms) <= ds)] = 0
+        hh = np.abs(((units - mh * _HUE_UNIT + 128) % 256) - 128) <= dh
+        table[np.ix_(hh, np.abs(units - ms) <= ds)] = 0
 
     # Tomato / stem boundary in a*: two-means of the truss pixels' a*, bounded.
-    truss_px = warm & (hsv[:, 1] >= min_stem_saturation)
+    truss_px = warm & (sat >= min_stem_saturation)
     if bg_mode is not None:
-        truss_px &= ~_in_mode(hsv, bg_mode)
+        mh, ms, dh, ds = bg_mode
+        truss_px &= ~((np.abs(((units - mh * _HUE_UNIT + 128) % 256) - 128) <= dh).take(hue_u)
+                      & (np.abs(units - ms) <= ds).take(sat_u))
     # Fruit and stem are two modes far apart; one colour split at its median (skin, a board,
-    # loose fruit) keeps the fixed boundary.
-    a = cv2.cvtColor(bal, cv2.COLOR_RGB2Lab)[..., 1].reshape(-1)[truss_px]
+    # loose fruit) keeps the fixed boundary. Only the truss pixels' own a* and chromaticity are
+    # needed: they are computed on those pixels, gathered into one row.
+    px = bal.reshape(-1, 3)[truss_px][None]                                          # (1, N, 3)
+    a = cv2.cvtColor(px, cv2.COLOR_RGB2Lab)[0, :, 1] if px.shape[1] else np.zeros(0, np.uint8)
     a_thr = _two_means(a, a_range, min_a_gap)
-    rg_thr = _two_means(rg_chromaticity(bal).reshape(-1)[truss_px], rg_range, min_a_gap)
+    rg_thr = _two_means(rg_chromaticity(px).reshape(-1), rg_range, min_a_gap)
     return ColourModel(gains, a_thr, rg_thr, table, min_value, min_chroma, min_tomato_saturation,
                        None if bg_mode is None else (bg_mode[0], bg_mode[1]))
-
-
-def _in_mode(hsv: np.ndarray, mode) -> np.ndarray:
-    mh, ms, dh, ds = mode
-    return (np.abs(((hsv[:, 0] - mh * _HUE_UNIT + 128) % 256) - 128) <= dh) & (np.abs(hsv[:, 1] - ms) <= ds)
 
 
 #: Signed hue in degrees (-180..180, red at 0) of each OpenCV HSV_FULL hue unit.

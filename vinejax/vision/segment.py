@@ -71,6 +71,25 @@ def kmeans2_threshold(weights: np.ndarray, values: np.ndarray, iters: int = 50) 
     lo, hi = float(v[np.searchsorted(cdf, 0.25)]), float(v[np.searchsorted(cdf, 0.75)])
     if lo == hi:
         hi = lo + 1.0
+    wv = w * v
+    if (np.all(np.diff(v) > 0) and np.array_equal(w, np.round(w)) and np.array_equal(wv, np.round(wv))
+            and np.abs(wv).sum() < 2.0**52 and w.sum() < 2.0**52):
+        # Integer counts of increasing integer values (a histogram): every sum below is an
+        # integer under 2**52, exact in any order, so prefix sums give the very same centres
+        # as the masked sums, without a pass over the bins per iteration.
+        cw, cwv = np.cumsum(w), np.cumsum(wv)
+        tw, twv = float(cw[-1]), float(cwv[-1])
+        for _ in range(iters):
+            t = 0.5 * (lo + hi)
+            k = int(np.searchsorted(v, t, side="right"))  # bins 0..k-1 have v <= t
+            wl, swl = (float(cw[k - 1]), float(cwv[k - 1])) if k else (0.0, 0.0)
+            wh, swh = tw - wl, twv - swl
+            nlo = swl / wl if wl > 0 else lo
+            nhi = swh / wh if wh > 0 else hi
+            if abs(nlo - lo) < 1e-6 and abs(nhi - hi) < 1e-6:
+                break
+            lo, hi = float(nlo), float(nhi)
+        return lo, hi, 0.5 * (lo + hi)
     for _ in range(iters):
         t = 0.5 * (lo + hi)
         below = v <= t
