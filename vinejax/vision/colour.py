@@ -112,8 +112,8 @@ class ColourModel:
         """``R - max(G, B)`` of the balanced image, uint8 ``(H, W)``: tomatoes are bright in it
         on any background (paper, belt, crate, wood), and the shadow lines between touching
         tomatoes are dark."""
-        b = self.balance(rgb)
-        return cv2.subtract(b[..., 0], cv2.max(b[..., 1], b[..., 2]))
+        r, g, b = cv2.split(self.balance(rgb))  # contiguous planes (channel views are copied anyway)
+        return cv2.subtract(r, cv2.max(g, b))
 
 
 def apply_gains(rgb: np.ndarray, gains: np.ndarray) -> np.ndarray:
@@ -405,8 +405,13 @@ def noise_sigma(rgb: np.ndarray, row_step: int = 16) -> float:
     x[i+1]`` along every ``row_step``-th row of every channel (``sqrt(6) sigma`` for white
     noise; the median ignores edges and texture, which hold a minority of the pixels)."""
     rows = np.ascontiguousarray(rgb[::row_step]).reshape(-1, rgb.shape[1] * rgb.shape[2])
-    d = rows[:, 6:].astype(np.int16) - 2 * rows[:, 3:-3].astype(np.int16) + rows[:, :-6]
-    hist = np.bincount(np.minimum(np.abs(d), 255).ravel(), minlength=256)
+    if rows.shape[1] <= 6:
+        return 0.0
+    # The second difference in int16 (exact), |d| saturated to 255 as uint8, counted by
+    # calcHist: the histogram of int16 NumPy arithmetic and bincount, in fewer passes.
+    mid = rows[:, 3:-3]
+    d = cv2.subtract(cv2.add(rows[:, 6:], rows[:, :-6], dtype=cv2.CV_16S), cv2.add(mid, mid, dtype=cv2.CV_16S))
+    hist = cv2.calcHist([cv2.convertScaleAbs(d)], [0], None, [256], [0, 256]).ravel().astype(np.int64)
     med = int(np.searchsorted(np.cumsum(hist), 0.5 * hist.sum()))
     return med / (0.6745 * np.sqrt(6.0))
 
@@ -482,9 +487,9 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
         # box: the same pixels in the same order as on the whole small copy, at a fraction).
         q = int(r / down) + 1
         wy0, wx0 = max(0, cy - q), max(0, cx - q)
-        wyy, wxx = np.mgrid[wy0:min(size[1], cy + q + 1), wx0:min(size[0], cx + q + 1)]
-        win = stem_share[wy0:wy0 + wyy.shape[0], wx0:wx0 + wyy.shape[1]]
-        if win[(wyy - cy) ** 2 + (wxx - cx) ** 2 <= (r / down) ** 2].mean() < 0.8 * min_share:
+        wy, wx = np.arange(wy0, min(size[1], cy + q + 1)), np.arange(wx0, min(size[0], cx + q + 1))
+        win = stem_share[wy0:wy0 + len(wy), wx0:wx0 + len(wx)]
+        if win[(wy[:, None] - cy) ** 2 + (wx[None, :] - cx) ** 2 <= (r / down) ** 2].mean() < 0.8 * min_share:
             continue
         fx, fy = x + (cx + 0.5) * down - 0.5, y + (cy + 0.5) * down - 0.5
         bx0, by0 = int(max(0, fx - r)), int(max(0, fy - r))

@@ -90,7 +90,13 @@ def rotated_crop(blob: np.ndarray, margin_px: float) -> RotatedCrop:
 
     The rectangle's long side becomes the crop's x axis; ``margin_px`` is added on every side.
     """
-    contours, _ = cv2.findContours(blob, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    # The outlines are traced in the blob's bounding box, one pixel larger on every side
+    # (background all round: the same outlines, in the same order, as on the whole image).
+    bx, by, bw, bh = cv2.boundingRect(blob)
+    x0, y0 = max(0, bx - 1), max(0, by - 1)
+    sub = blob[y0:min(blob.shape[0], by + bh + 1), x0:min(blob.shape[1], bx + bw + 1)]
+    contours, _ = cv2.findContours(np.ascontiguousarray(sub), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE,
+                                   offset=(x0, y0))
     (cx, cy), (w, h), ang_deg = cv2.minAreaRect(np.vstack(contours))
     if h > w:  # make the long side horizontal
         w, h, ang_deg = h, w, ang_deg - 90.0
