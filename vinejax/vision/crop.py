@@ -7,6 +7,8 @@ frame. Masks are never interpolated: they are computed in the crop from the warp
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -124,3 +126,88 @@ def fill_small_holes(mask: np.ndarray, max_area_px: float) -> np.ndarray:
     inner[0] = False
     fill = np.where(inner, 255, 0).astype(np.uint8)[np.asarray(labels, dtype=np.int32)]
     return cv2.bitwise_or(mask, fill)
+
+
+@functools.lru_cache(maxsize=64)
+def _area_tab(ssize: int, dsize: int) -> tuple[np.ndarray, np.ndarray]:
+    """OpenCV's ``INTER_AREA`` weights from ``ssize`` to ``dsize`` px (a downscale by a factor
+    that is not an integer): ``(index, weight)``, each ``(dsize, T)``, the source pixels and
+    float32 weights of every output pixel in OpenCV's order (``computeResizeAreaTab``), padded
+    with weight 0 (adding 0.0 changes no float sum)."""
+    scale = 1.0 / (dsize / ssize)  # as cv::resize: 1 / inv_scale
+    terms: list[list[tuple[int, float]]] = []
+    for dx in range(dsize):
+        fsx1 = dx * scale
+        fsx2 = fsx1 + scale
+        cell = min(scale, ssize - fsx1)
+        sx1, sx2 = math.ceil(fsx1), math.floor(fsx2)
+        sx2 = min(sx2, ssize - 1)
+        sx1 = min(sx1, sx2)
+        t = []
+        if sx1 - fsx1 > 1e-3:
+            t.append((sx1 - 1, (sx1 - fsx1) / cell))
+        t.extend((sx, 1.0 / cell) for sx in range(sx1, sx2))
+        if fsx2 - sx2 > 1e-3:
+            t.append((sx2, min(min(fsx2 - sx2, 1.0), cell) / cell))
+        terms.append(t)
+    n = max(len(t) for t in terms)
+    index = np.zeros((dsize, n), np.intp)
+    weight = np.zeros((dsize, n), np.float32)
+    for d, t in enumerate(terms):
+        index[d] = [si for si, _ in t] + [t[-1][0]] * (n - len(t))
+        weight[d, :len(t)] = [a for _, a in t]  # cast to float32, as OpenCV's table
+    return index, weight
+
+
+def area_resize(image: np.ndarray, size: tuple[int, int], mask: np.ndarray | None = None) -> np.ndarray:
+    """``cv2.resize(image & mask, size, interpolation=cv2.INTER_AREA)`` (uint8 ``(H, W)`` or
+    ``(H, W, C)``; ``mask`` uint8 ``(H, W)`` {0, 255} or None), bit for bit.
+
+    With a mask that covers a small part of the image, OpenCV's own area sums (the same float32
+    products and sums in the same order, rounded half to even) run only for the output pixels
+    that the mask's bounding box reaches: every other output pixel is a sum of zeros. Otherwise,
+    and for integer factors (OpenCV's other, integer path), OpenCV itself."""
+    h, w = image.shape[:2]
+    dw, dh = size
+    full = mask is None
+    if not full:
+        bx, by, bw, bh = cv2.boundingRect(mask)
+        full = bw * bh > 0.25 * h * w
+    integer = w % dw == 0 and h % dh == 0
+    if full or integer or dw > w or dh > h or image.dtype != np.uint8:
+        src = image if mask is None else cv2.bitwise_and(image, image, mask=mask)
+        return cv2.resize(src, size, interpolation=cv2.INTER_AREA)
+    out = np.zeros((dh, dw) + image.shape[2:], np.uint8)
+    if bw == 0:
+        return out
+    xi, xw = _area_tab(w, dw)
+    yi, yw = _area_tab(h, dh)
+    # The output columns and rows with a term inside the box, and the source they read.
+    cols = np.flatnonzero(((xi >= bx) & (xi < bx + bw) & (xw > 0)).any(axis=1))
+    rows = np.flatnonzero(((yi >= by) & (yi < by + bh) & (yw > 0)).any(axis=1))
+    c0, c1, r0, r1 = cols[0], cols[-1] + 1, rows[0], rows[-1] + 1
+    xi, xw, yi, yw = xi[c0:c1], xw[c0:c1], yi[r0:r1], yw[r0:r1]
+    sx0, sx1 = int(xi.min()), int(xi.max()) + 1
+    sy0, sy1 = int(yi.min()), int(yi.max()) + 1
+    part = image[sy0:sy1, sx0:sx1]
+    src = cv2.bitwise_and(part, part, mask=np.ascontiguousarray(mask[sy0:sy1, sx0:sx1]))
+    cn = 1 if image.ndim == 2 else image.shape[2]
+    flat = src.reshape(src.shape[0], -1)  # (rows, cols * channels)
+    # Horizontal sums of every source row, term by term in OpenCV's order: the terms' source
+    # pixels gathered at once (term-major), weighted at once, then added one after the other.
+    nc, nt = xi.shape
+    idx = ((xi - sx0).T[:, :, None] * cn + np.arange(cn)).reshape(nt, nc * cn)       # (T, nc * cn)
+    prod = flat.take(idx, axis=1).astype(np.float32)                                  # (rows, T, nc * cn)
+    prod *= np.repeat(xw.T, cn, axis=1)
+    buf = prod[:, 0].copy()
+    for k in range(1, nt):
+        buf += prod[:, k]
+    # Then the rows' weighted sums, the same way.
+    prod = buf.take((yi - sy0).T, axis=0)                                             # (T, nr, nc * cn)
+    prod *= yw.T[:, :, None]
+    acc = prod[0].copy()
+    for k in range(1, prod.shape[0]):
+        acc += prod[k]
+    acc = acc.reshape((len(yi), nc) + image.shape[2:])
+    out[r0:r1, c0:c1] = np.clip(np.rint(acc), 0, 255).astype(np.uint8)
+    return out
