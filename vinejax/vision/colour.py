@@ -73,8 +73,12 @@ class ColourModel:
     def classify(self, rgb: np.ndarray) -> np.ndarray:
         """Class per pixel ``(H, W)`` uint8: 0 background, 1 tomato, 2 stem."""
         bal = self.balance(rgb)
-        hsv = cv2.cvtColor(bal, cv2.COLOR_RGB2HSV_FULL)
-        truss = cv2.calcBackProject([hsv], [0, 1], self.table, [0, 256, 0, 256], 255)
+        hue, sat, val = cv2.split(cv2.cvtColor(bal, cv2.COLOR_RGB2HSV_FULL))
+        thr = _saturation_floor(self.table)
+        if thr is None:
+            truss = cv2.calcBackProject([cv2.merge([hue, sat])], [0, 1], self.table, [0, 256, 0, 256], 255)
+        else:  # the table as "saturation above a floor per hue": one look-up and one compare
+            truss = cv2.compare(sat, cv2.LUT(hue, thr), cv2.CMP_GT)
         cls = np.zeros(truss.shape, np.uint8)
         # Every further test is per pixel, and only pixels of truss hue need it (most of a frame
         # is background): they run on those pixels gathered into one row, ``(1, N)``.
@@ -83,8 +87,7 @@ class ColourModel:
             return cls
         idx = np.asarray(found, np.intp).reshape(-1, 2)
         flat = idx[:, 1] * truss.shape[1] + idx[:, 0]                                     # (N,)
-        px_hsv = hsv.reshape(-1, 3).take(flat, axis=0)                                    # (N, 3)
-        s, v = np.ascontiguousarray(px_hsv[None, :, 1]), np.ascontiguousarray(px_hsv[None, :, 2])
+        s, v = sat.reshape(-1).take(flat)[None], val.reshape(-1).take(flat)[None]
         # chroma = S * V / 255: both a bright-enough and a saturated-enough pixel.
         ok = cv2.bitwise_and(cv2.threshold(v, self.min_value - 1, 255, cv2.THRESH_BINARY)[1],
                              cv2.threshold(cv2.multiply(s, v, scale=1 / 255.0),
@@ -115,6 +118,22 @@ class ColourModel:
         tomatoes are dark."""
         r, g, b = cv2.split(self.balance(rgb))  # contiguous planes (channel views are copied anyway)
         return cv2.subtract(r, cv2.max(g, b))
+
+
+def _saturation_floor(table: np.ndarray) -> np.ndarray | None:
+    """``(256,)`` uint8 ``floor`` such that ``table[h, s] > 0`` exactly when ``s > floor[h]``
+    (255 for a hue without truss colours), for a 0 / 1 ``(256, 256)`` (hue, saturation) table
+    whose rows are each one run of ones up to saturation 255 (every table without a background
+    mode); None for any other table (then :meth:`ColourModel.classify` back-projects it)."""
+    on = table > 0
+    if not np.all((table == 0) | (table == 1)):
+        return None
+    rows = on.any(axis=1)
+    first = np.where(rows, on.argmax(axis=1), 256)
+    runs_to_255 = on.sum(axis=1) == 256 - first
+    if not np.all(runs_to_255[rows] & (first[rows] >= 1)):
+        return None
+    return np.where(rows, first - 1, 255).astype(np.uint8)
 
 
 def apply_gains(rgb: np.ndarray, gains: np.ndarray) -> np.ndarray:
