@@ -42,9 +42,27 @@ def components(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def drop_small(mask: np.ndarray, min_area_px: float) -> np.ndarray:
     """``mask`` without its connected components smaller than ``min_area_px`` pixels."""
-    labels, areas = components(mask)
-    keep = np.concatenate([[0], np.where(areas >= min_area_px, 255, 0)]).astype(np.uint8)
-    return keep[labels]
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    small = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] < min_area_px) + 1
+    if len(small) > 32:  # many specks: one look-up over the labels
+        keep = np.full(n, 255, np.uint8)
+        keep[0] = 0
+        keep[small] = 0
+        return keep[labels]
+    out = equal_to(mask, 0, cv2.CMP_NE)
+    _clear_labels(out, labels, stats, small)
+    return out
+
+
+def _clear_labels(out: np.ndarray, labels: np.ndarray, stats: np.ndarray, which: np.ndarray,
+                  value: int = 0) -> None:
+    """Set the pixels of the components ``which`` (labels of ``labels``, with their
+    ``connectedComponentsWithStats`` rows ``stats``) to ``value`` in ``out``, each within its
+    own bounding box (a few small components: no pass over the whole image)."""
+    for i in which:
+        x, y, w, h = (int(v) for v in stats[i, :4])
+        box = out[y:y + h, x:x + w]
+        box[labels[y:y + h, x:x + w] == i] = value
 
 
 @dataclass(frozen=True)
@@ -124,8 +142,13 @@ def fill_small_holes(mask: np.ndarray, max_area_px: float) -> np.ndarray:
     x, y, w, h, area = (stats[:, i] for i in range(5))
     inner = (x > 0) & (y > 0) & (x + w < W) & (y + h < H) & (area < max_area_px)
     inner[0] = False
-    fill = np.where(inner, 255, 0).astype(np.uint8)[np.asarray(labels, dtype=np.int32)]
-    return cv2.bitwise_or(mask, fill)
+    holes = np.flatnonzero(inner)
+    if len(holes) > 32:  # many holes: one look-up over the labels
+        fill = np.where(inner, 255, 0).astype(np.uint8)[np.asarray(labels, dtype=np.int32)]
+        return cv2.bitwise_or(mask, fill)
+    out = mask.copy()
+    _clear_labels(out, labels, stats, holes, 255)
+    return out
 
 
 @functools.lru_cache(maxsize=64)
