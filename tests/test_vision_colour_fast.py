@@ -3,6 +3,7 @@ straightforward whole-image computation (tests/reference_colour.py)."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 from reference_colour import reference_rg_chromaticity, reference_shaded_fruit
@@ -66,3 +67,177 @@ def test_scale_passes_reuse_only_what_does_not_depend_on_the_scale():
     other = s.image.copy()  # another array: nothing is reused
     _colour_blobs(other, 1.7, p, shared)
     assert shared["work"] is other
+
+
+# ---------------------------------------------------------------- model fit, classes, noise, crops
+
+def _scenes():
+    """Varied scenes: every background (bench and crate give a truss-coloured background mode,
+    papers a white balance), dim and uneven light, a phone-sized frame, and a noise frame."""
+    out = []
+    for i, (bg, light) in enumerate([("belt", "even"), ("bench", "uneven"), ("crate", "corner"),
+                                     ("grey_paper", "dim"), ("white_paper", "even"), ("black_paper", "uneven"),
+                                     ("bench", "dim"), ("crate", "even")]):
+        out.append(generate_scene(90 + i, width=640, height=480, background=bg, light=light,
+                                  palette="varied", n_trusses=1 + i % 2).image)
+    out.append(generate_scene(3, width=768, height=1024, background="crate", palette="varied").image)
+    out.append(np.random.default_rng(0).integers(0, 256, (240, 320, 3), dtype=np.uint8))
+    return out
+
+
+def test_colour_model_fit_equals_the_per_pixel_computation():
+    from reference_colour import reference_fit_colour_model
+
+    modes, balanced, noisy = 0, 0, 0
+    for k, image in enumerate(_scenes()):
+        for noise in (0.0, 8.0):  # a noise floor raises the least chroma
+            ours, ref = fit_colour_model(image, noise=noise), reference_fit_colour_model(image, noise=noise)
+            assert np.array_equal(ours.gains, ref.gains), k
+            assert (ours.a_threshold, ours.rg_threshold, ours.min_chroma, ours.background_mode) == \
+                (ref.a_threshold, ref.rg_threshold, ref.min_chroma, ref.background_mode), k
+            assert np.array_equal(ours.table, ref.table), k
+            modes += ref.background_mode is not None
+            balanced += not np.allclose(ref.gains, 1.0)
+            noisy += ref.min_chroma != fit_colour_model(image).min_chroma
+    assert modes > 0 and balanced > 0 and noisy > 0  # every branch of the fit is compared
+
+
+def test_classes_equal_the_whole_image_computation_on_both_table_paths():
+    from test_vision_segment import _classes_on_the_whole_image
+
+    from vinejax.vision.colour import _saturation_floor
+
+    paths = set()
+    for image in _scenes():
+        model = fit_colour_model(image)
+        paths.add(_saturation_floor(model.table) is None)  # None: back-projected (a background mode)
+        assert np.array_equal(model.classify(image), _classes_on_the_whole_image(model, image))
+    assert paths == {True, False}
+
+
+def test_saturation_floor_reproduces_any_table_it_accepts():
+    from vinejax.vision.colour import _saturation_floor
+
+    rng = np.random.default_rng(1)
+    h, s = np.meshgrid(np.arange(256), np.arange(256), indexing="ij")
+    hs = np.stack([h, s, np.zeros_like(h)], -1).astype(np.uint8)  # every (hue, saturation) pair
+    accepted = 0
+    for trial in range(40):
+        first = rng.integers(1, 257, 256)
+        table = (np.arange(256)[None, :] >= first[:, None]).astype(np.float32)
+        if trial % 3 == 0:  # a hole in one row: not one run up to 255
+            table[rng.integers(256), 100:110] = 0
+        floor = _saturation_floor(table)
+        bp = cv2.calcBackProject([hs], [0, 1], table, [0, 256, 0, 256], 255)
+        if floor is None:
+            assert trial % 3 == 0
+            continue
+        accepted += 1
+        assert np.array_equal(cv2.compare(hs[..., 1].copy(), cv2.LUT(hs[..., 0].copy(), floor), cv2.CMP_GT), bp)
+    assert accepted > 20
+
+
+def test_two_means_by_prefix_sums_equals_the_masked_sums():
+    from reference_colour import reference_kmeans2_threshold
+
+    from vinejax.vision.segment import kmeans2_threshold
+
+    rng = np.random.default_rng(2)
+    for _ in range(200):
+        values = np.arange(256.0)
+        parts = [rng.normal(rng.uniform(0, 255), rng.uniform(1, 30), rng.integers(lo, 5000)) for lo in (1, 0)]
+        hist = np.bincount(np.clip(np.concatenate(parts), 0, 255).astype(int), minlength=256).astype(float)
+        assert kmeans2_threshold(hist, values) == reference_kmeans2_threshold(hist, values)
+    # Not a histogram (fractional weights, unsorted values): the general loop, the same answer.
+    w, v = rng.random(50), rng.normal(0, 10, 50)
+    assert kmeans2_threshold(w, v) == reference_kmeans2_threshold(w, v)
+
+
+@pytest.mark.parametrize("gain", [1.0, 0.4, 0.2])
+def test_exposure_gain_equals_the_percentile(gain):
+    from reference_colour import reference_exposure_gain
+
+    from vinejax.vision.colour import exposure_gain
+
+    for image in _scenes()[:6]:
+        dim = np.clip(image * gain, 0, 255).astype(np.uint8)
+        assert exposure_gain(dim) == reference_exposure_gain(dim)
+
+
+def test_noise_sigma_and_redness_equal_the_numpy_formulas():
+    from reference_colour import reference_noise_sigma, reference_redness
+
+    from vinejax.vision.colour import noise_sigma
+
+    rng = np.random.default_rng(3)
+    images = _scenes() + [np.clip(s + rng.normal(0, 6, s.shape), 0, 255).astype(np.uint8) for s in _scenes()[:3]]
+    images += [rng.integers(0, 256, (9, 3, 3), dtype=np.uint8), rng.integers(0, 256, (40, 2, 3), dtype=np.uint8)]
+    for image in images:
+        assert noise_sigma(image) == reference_noise_sigma(image)
+    for image in _scenes()[:5]:
+        model = fit_colour_model(image)
+        assert np.array_equal(model.redness(image), reference_redness(model, image))
+
+
+def test_area_resize_equals_opencv_on_the_masked_image():
+    from reference_colour import reference_area_resize
+
+    from vinejax.vision.crop import area_resize
+
+    rng = np.random.default_rng(4)
+    boxed = 0
+    for trial in range(150):
+        h, w = (int(v) for v in rng.integers(20, 700, 2))
+        size = (max(1, int(w / rng.uniform(1.0, 9.0))), max(1, int(h / rng.uniform(1.0, 9.0))))
+        image = rng.integers(0, 256, (h, w) + ((3,) if trial % 2 else ()), dtype=np.uint8)
+        mask = np.zeros((h, w), np.uint8)
+        x0, y0 = rng.integers(0, w), rng.integers(0, h)
+        mask[y0:y0 + rng.integers(1, max(2, h // 2)), x0:x0 + rng.integers(1, max(2, w // 2))] = 255
+        mask[rng.random((h, w)) < 0.3] = 0
+        boxed += cv2.countNonZero(mask) > 0 and (w % size[0] or h % size[1])
+        assert np.array_equal(area_resize(image, size, mask), reference_area_resize(image, size, mask)), trial
+    assert boxed > 100
+    for image in _scenes()[:4]:  # tomato masks of scenes, at the shaded-fruit step's scale
+        model = fit_colour_model(image)
+        tomato = cv2.compare(model.classify(image), 1, cv2.CMP_EQ)
+        size = (image.shape[1] // 7, image.shape[0] // 7)
+        for x in (tomato, image):
+            assert np.array_equal(area_resize(x, size, tomato), reference_area_resize(x, size, tomato))
+
+
+def test_small_component_and_hole_steps_equal_the_whole_mask_look_up():
+    from reference_colour import reference_drop_small, reference_fill_small_holes
+
+    from vinejax.vision.crop import drop_small, fill_small_holes
+
+    rng = np.random.default_rng(5)
+    for trial in range(150):
+        h, w = (int(v) for v in rng.integers(5, 300, 2))
+        mask = ((rng.random((h, w)) < rng.uniform(0.05, 0.95)) * 255).astype(np.uint8)
+        if trial % 2:  # blobs with holes and specks, not only salt and pepper
+            mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+        area = rng.uniform(0, 60)
+        assert np.array_equal(drop_small(mask, area), reference_drop_small(mask, area)), trial
+        assert np.array_equal(fill_small_holes(mask, area), reference_fill_small_holes(mask, area)), trial
+
+
+def test_rotated_crop_outline_in_the_box_equals_the_whole_image():
+    from reference_colour import reference_rotated_crop_points
+
+    from vinejax.vision.crop import rotated_crop
+
+    rng = np.random.default_rng(6)
+    for _ in range(60):
+        blob = np.zeros((200, 300), np.uint8)
+        for _part in range(rng.integers(1, 4)):  # one or several parts, some cut by the border
+            c = (int(rng.integers(-20, 320)), int(rng.integers(-20, 220)))
+            cv2.ellipse(blob, c, (int(rng.integers(3, 80)), int(rng.integers(3, 40))), float(rng.uniform(0, 180)),
+                        0, 360, 255, -1)
+        if not blob.any():
+            continue
+        (cx, cy), (w, h), ang = cv2.minAreaRect(reference_rotated_crop_points(blob))
+        if h > w:
+            w, h, ang = h, w, ang - 90.0
+        ang = np.deg2rad((ang + 90.0) % 180.0 - 90.0)
+        crop = rotated_crop(blob, 5.0)
+        assert crop.angle == ang and crop.size == (int(np.ceil(w + 10.0)), int(np.ceil(h + 10.0)))
