@@ -268,7 +268,7 @@ def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (
     # Every test below is a function of a pixel's hue or saturation (256 values each), taken
     # from a (256,) table, or of (S, V) in int32: the same values as per-pixel float64 chains.
     hsv = hsv_img.reshape(-1, 3)
-    hue_u, sat_u = hsv[:, 0], hsv[:, 1]
+    hue_u, sat_u = np.asarray(hsv[:, 0], np.uint8), np.asarray(hsv[:, 1], np.uint8)
     sat, val = sat_u.astype(np.int32), hsv[:, 2].astype(np.int32)
     coloured = (val >= min_value) & (sat * val >= 255 * min_chroma)
     units = np.arange(256)

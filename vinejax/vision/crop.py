@@ -48,7 +48,7 @@ def drop_small(mask: np.ndarray, min_area_px: float) -> np.ndarray:
         keep = np.full(n, 255, np.uint8)
         keep[0] = 0
         keep[small] = 0
-        return keep[labels]
+        return keep[np.asarray(labels, dtype=np.int32)]
     out = equal_to(mask, 0, cv2.CMP_NE)
     _clear_labels(out, labels, stats, small)
     return out
@@ -192,14 +192,11 @@ def area_resize(image: np.ndarray, size: tuple[int, int], mask: np.ndarray | Non
     and for integer factors (OpenCV's other, integer path), OpenCV itself."""
     h, w = image.shape[:2]
     dw, dh = size
-    full = mask is None
-    if not full:
-        bx, by, bw, bh = cv2.boundingRect(mask)
-        full = bw * bh > 0.25 * h * w
-    integer = w % dw == 0 and h % dh == 0
-    if full or integer or dw > w or dh > h or image.dtype != np.uint8:
-        src = image if mask is None else cv2.bitwise_and(image, image, mask=mask)
-        return cv2.resize(src, size, interpolation=cv2.INTER_AREA)
+    if mask is None:
+        return cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+    bx, by, bw, bh = cv2.boundingRect(mask)
+    if bw * bh > 0.25 * h * w or (w % dw == 0 and h % dh == 0) or dw > w or dh > h or image.dtype != np.uint8:
+        return cv2.resize(cv2.bitwise_and(image, image, mask=mask), size, interpolation=cv2.INTER_AREA)
     out = np.zeros((dh, dw) + image.shape[2:], np.uint8)
     if bw == 0:
         return out
