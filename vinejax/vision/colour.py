@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from vinejax.vision.crop import area_resize
+from vinejax.vision.crop import area_resize, equal_to
 from vinejax.vision.segment import kmeans2_threshold
 
 #: OpenCV's ``*2HSV_FULL`` hue units per degree.
@@ -494,7 +494,7 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
     size = (max(1, w // down), max(1, h // down))
     small = cv2.threshold(cv2.resize(truss[y:y + h, x:x + w], size, interpolation=cv2.INTER_AREA),
                           127, 255, cv2.THRESH_BINARY)[1]
-    stem_share = cv2.resize(np.where(cls[y:y + h, x:x + w] == STEM, 255, 0).astype(np.uint8), size,
+    stem_share = cv2.resize(equal_to(cls[y:y + h, x:x + w], STEM), size,
                             interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
     depth = cv2.distanceTransform(np.pad(small, 1), cv2.DIST_L2, 3)[1:-1, 1:-1] * down
     k = 2 * max(1, int(0.5 * radius_min_px / down)) + 1

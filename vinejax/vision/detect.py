@@ -285,16 +285,18 @@ def _split_by_stems(blob: _Blob, ppm: float, p: VisionParams) -> list[_Blob]:
     big = np.flatnonzero((areas >= p.min_peduncle_area_mm2 * ppm**2) & (extent >= p.second_stem_mm * ppm))
     if len(big) < 2:
         return []
-    seeds = np.isin(labels, big + 1)
+    not_seed = np.full(len(stats), 255, np.uint8)  # 0 for the seeds' labels (a look-up, not isin)
+    not_seed[big + 1] = 0
     # Nearest seed of every pixel: distance transform of the non-seed pixels, labelled by the
     # connected component of seed pixels it is nearest to.
-    _, nearest = cv2.distanceTransformWithLabels(np.where(seeds, 0, 255).astype(np.uint8),
+    _, nearest = cv2.distanceTransformWithLabels(not_seed[np.asarray(labels, dtype=np.int32)],
                                                  cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_CCOMP)
     out = []
     for i in big:
-        k = int(np.bincount(nearest[labels == i + 1]).argmax())
+        sx, sy, sw, sh = (int(v) for v in stats[i + 1, :4])  # the seed's own box: its pixels' votes
+        k = int(np.bincount(nearest[sy:sy + sh, sx:sx + sw][labels[sy:sy + sh, sx:sx + sw] == i + 1]).argmax())
         owner = np.zeros_like(blob.region)
-        owner[box] = cv2.bitwise_and(blob.region[box], np.where(nearest == k, 255, 0).astype(np.uint8))
+        owner[box] = cv2.bitwise_and(blob.region[box], equal_to(nearest, k))
         mask = cv2.bitwise_and(blob.mask, owner)
         out.append(_Blob(mask, blob.region, owner, cv2.bitwise_and(blob.stem, owner),
                          int(np.count_nonzero(mask)), split=True))
