@@ -105,14 +105,18 @@ def test_colour_model_fit_equals_the_per_pixel_computation():
 def test_classes_equal_the_whole_image_computation_on_both_table_paths():
     from test_vision_segment import _classes_on_the_whole_image
 
-    from vinejax.vision.colour import _saturation_floor
+    from vinejax.vision.colour import _DENSE_SHARE, _saturation_floor
 
-    paths = set()
+    paths, dense = set(), set()
     for image in _scenes():
         model = fit_colour_model(image)
         paths.add(_saturation_floor(model.table) is None)  # None: back-projected (a background mode)
+        hsv = cv2.cvtColor(model.balance(image), cv2.COLOR_RGB2HSV_FULL)
+        hue = cv2.calcBackProject([hsv], [0, 1], model.table, [0, 256, 0, 256], 255)
+        x, y, w, h = cv2.boundingRect(hue)
+        dense.add(cv2.countNonZero(hue) > _DENSE_SHARE * w * h)  # tested on the box, else gathered
         assert np.array_equal(model.classify(image), _classes_on_the_whole_image(model, image))
-    assert paths == {True, False}
+    assert paths == {True, False} and dense == {True, False}
 
 
 def test_saturation_floor_reproduces_any_table_it_accepts():

@@ -36,6 +36,10 @@ _HUE_UNIT = 256.0 / 360.0
 
 BACKGROUND, TOMATO, STEM = 0, 1, 2
 
+#: Share of their bounding box above which :meth:`ColourModel.classify` tests the truss-hue
+#: pixels on the whole box rather than gathered (a gathered pixel costs a few box pixels).
+_DENSE_SHARE = 0.25
+
 
 @dataclass(frozen=True)
 class ColourModel:
@@ -80,11 +84,15 @@ class ColourModel:
         else:  # the table as "saturation above a floor per hue": one look-up and one compare
             truss = cv2.compare(sat, cv2.LUT(hue, thr), cv2.CMP_GT)
         cls = np.zeros(truss.shape, np.uint8)
+        x, y, w, h = cv2.boundingRect(truss)
+        if w == 0:
+            return cls
+        if cv2.countNonZero(truss) > _DENSE_SHARE * w * h:
+            # Truss hues fill much of their box (a close-up): the further tests on the whole box.
+            return self._classify_box(bal, sat, val, truss, (x, y, w, h), cls)
         # Every further test is per pixel, and only pixels of truss hue need it (most of a frame
         # is background): they run on those pixels gathered into one row, ``(1, N)``.
         found = cv2.findNonZero(truss)
-        if found is None:
-            return cls
         idx = np.asarray(found, np.intp).reshape(-1, 2)
         flat = idx[:, 1] * truss.shape[1] + idx[:, 0]                                     # (N,)
         s, v = sat.reshape(-1).take(flat)[None], val.reshape(-1).take(flat)[None]
@@ -104,6 +112,35 @@ class ColourModel:
                                                  cv2.THRESH_BINARY)[1])
         # STEM (2) where truss and not red, TOMATO (1) where truss and red.
         cls.reshape(-1)[flat] = np.where(red.reshape(-1) > 0, TOMATO, STEM).astype(np.uint8)
+        return cls
+
+    def _classify_box(self, bal: np.ndarray, sat: np.ndarray, val: np.ndarray, truss: np.ndarray,
+                      rect: tuple[int, int, int, int], cls: np.ndarray) -> np.ndarray:
+        """:meth:`classify`'s per-pixel tests on the bounding box ``rect`` (x, y, w, h) of the
+        truss-hue pixels ``truss`` (uint8 {0, 255} ``(H, W)``), into ``cls``; ``bal`` the
+        balanced image, ``sat`` / ``val`` its HSV saturation and value planes."""
+        x, y, w, h = rect
+        box = (slice(y, y + h), slice(x, x + w))
+        # chroma = S * V / 255: both a bright-enough and a saturated-enough pixel.
+        s, v = sat[box], val[box]
+        ok = cv2.bitwise_and(cv2.threshold(v, self.min_value - 1, 255, cv2.THRESH_BINARY)[1],
+                             cv2.threshold(cv2.multiply(s, v, scale=1 / 255.0),
+                                           self.min_chroma - 1, 255, cv2.THRESH_BINARY)[1])
+        t = cv2.bitwise_and(truss[box], ok)
+        x1, y1, w, h = cv2.boundingRect(t)
+        if w == 0:
+            return cls
+        t = t[y1:y1 + h, x1:x1 + w]
+        box = (slice(y + y1, y + y1 + h), slice(x + x1, x + x1 + w))
+        b = bal[box]
+        a = cv2.cvtColor(b, cv2.COLOR_RGB2Lab)[..., 1]
+        red = cv2.bitwise_or(cv2.threshold(a, self.a_threshold, 255, cv2.THRESH_BINARY)[1],
+                             cv2.threshold(rg_chromaticity(b), self.rg_threshold, 255, cv2.THRESH_BINARY)[1])
+        red = cv2.bitwise_and(red, cv2.threshold(sat[box], self.min_tomato_saturation - 1, 255,
+                                                 cv2.THRESH_BINARY)[1])
+        # STEM (2) where truss and not red, TOMATO (1) where truss and red.
+        tt, r = np.asarray(t, np.uint8), np.asarray(red, np.uint8)
+        cls[box] = cv2.subtract(tt & STEM, tt & r & (STEM - TOMATO))
         return cls
 
     def masks(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
