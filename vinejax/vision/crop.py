@@ -7,6 +7,8 @@ frame. Masks are never interpolated: they are computed in the crop from the warp
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -40,9 +42,27 @@ def components(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def drop_small(mask: np.ndarray, min_area_px: float) -> np.ndarray:
     """``mask`` without its connected components smaller than ``min_area_px`` pixels."""
-    labels, areas = components(mask)
-    keep = np.concatenate([[0], np.where(areas >= min_area_px, 255, 0)]).astype(np.uint8)
-    return keep[labels]
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    small = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] < min_area_px) + 1
+    if len(small) > 32:  # many specks: one look-up over the labels
+        keep = np.full(n, 255, np.uint8)
+        keep[0] = 0
+        keep[small] = 0
+        return keep[np.asarray(labels, dtype=np.int32)]
+    out = equal_to(mask, 0, cv2.CMP_NE)
+    _clear_labels(out, labels, stats, small)
+    return out
+
+
+def _clear_labels(out: np.ndarray, labels: np.ndarray, stats: np.ndarray, which: np.ndarray,
+                  value: int = 0) -> None:
+    """Set the pixels of the components ``which`` (labels of ``labels``, with their
+    ``connectedComponentsWithStats`` rows ``stats``) to ``value`` in ``out``, each within its
+    own bounding box (a few small components: no pass over the whole image)."""
+    for i in which:
+        x, y, w, h = (int(v) for v in stats[i, :4])
+        box = out[y:y + h, x:x + w]
+        box[labels[y:y + h, x:x + w] == i] = value
 
 
 @dataclass(frozen=True)
@@ -90,7 +110,13 @@ def rotated_crop(blob: np.ndarray, margin_px: float) -> RotatedCrop:
 
     The rectangle's long side becomes the crop's x axis; ``margin_px`` is added on every side.
     """
-    contours, _ = cv2.findContours(blob, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    # The outlines are traced in the blob's bounding box, one pixel larger on every side
+    # (background all round: the same outlines, in the same order, as on the whole image).
+    bx, by, bw, bh = cv2.boundingRect(blob)
+    x0, y0 = max(0, bx - 1), max(0, by - 1)
+    sub = blob[y0:min(blob.shape[0], by + bh + 1), x0:min(blob.shape[1], bx + bw + 1)]
+    contours, _ = cv2.findContours(np.ascontiguousarray(sub), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE,
+                                   offset=(x0, y0))
     (cx, cy), (w, h), ang_deg = cv2.minAreaRect(np.vstack(contours))
     if h > w:  # make the long side horizontal
         w, h, ang_deg = h, w, ang_deg - 90.0
@@ -116,5 +142,92 @@ def fill_small_holes(mask: np.ndarray, max_area_px: float) -> np.ndarray:
     x, y, w, h, area = (stats[:, i] for i in range(5))
     inner = (x > 0) & (y > 0) & (x + w < W) & (y + h < H) & (area < max_area_px)
     inner[0] = False
-    fill = np.where(inner, 255, 0).astype(np.uint8)[np.asarray(labels, dtype=np.int32)]
-    return cv2.bitwise_or(mask, fill)
+    holes = np.flatnonzero(inner)
+    if len(holes) > 32:  # many holes: one look-up over the labels
+        fill = np.where(inner, 255, 0).astype(np.uint8)[np.asarray(labels, dtype=np.int32)]
+        return cv2.bitwise_or(mask, fill)
+    out = mask.copy()
+    _clear_labels(out, labels, stats, holes, 255)
+    return out
+
+
+@functools.lru_cache(maxsize=64)
+def _area_tab(ssize: int, dsize: int) -> tuple[np.ndarray, np.ndarray]:
+    """OpenCV's ``INTER_AREA`` weights from ``ssize`` to ``dsize`` px (a downscale by a factor
+    that is not an integer): ``(index, weight)``, each ``(dsize, T)``, the source pixels and
+    float32 weights of every output pixel in OpenCV's order (``computeResizeAreaTab``), padded
+    with weight 0 (adding 0.0 changes no float sum)."""
+    scale = 1.0 / (dsize / ssize)  # as cv::resize: 1 / inv_scale
+    terms: list[list[tuple[int, float]]] = []
+    for dx in range(dsize):
+        fsx1 = dx * scale
+        fsx2 = fsx1 + scale
+        cell = min(scale, ssize - fsx1)
+        sx1, sx2 = math.ceil(fsx1), math.floor(fsx2)
+        sx2 = min(sx2, ssize - 1)
+        sx1 = min(sx1, sx2)
+        t = []
+        if sx1 - fsx1 > 1e-3:
+            t.append((sx1 - 1, (sx1 - fsx1) / cell))
+        t.extend((sx, 1.0 / cell) for sx in range(sx1, sx2))
+        if fsx2 - sx2 > 1e-3:
+            t.append((sx2, min(min(fsx2 - sx2, 1.0), cell) / cell))
+        terms.append(t)
+    n = max(len(t) for t in terms)
+    index = np.zeros((dsize, n), np.intp)
+    weight = np.zeros((dsize, n), np.float32)
+    for d, t in enumerate(terms):
+        index[d] = [si for si, _ in t] + [t[-1][0]] * (n - len(t))
+        weight[d, :len(t)] = [a for _, a in t]  # cast to float32, as OpenCV's table
+    return index, weight
+
+
+def area_resize(image: np.ndarray, size: tuple[int, int], mask: np.ndarray | None = None) -> np.ndarray:
+    """``cv2.resize(image & mask, size, interpolation=cv2.INTER_AREA)`` (uint8 ``(H, W)`` or
+    ``(H, W, C)``; ``mask`` uint8 ``(H, W)`` {0, 255} or None), bit for bit.
+
+    With a mask that covers a small part of the image, OpenCV's own area sums (the same float32
+    products and sums in the same order, rounded half to even) run only for the output pixels
+    that the mask's bounding box reaches: every other output pixel is a sum of zeros. Otherwise,
+    and for integer factors (OpenCV's other, integer path), OpenCV itself."""
+    h, w = image.shape[:2]
+    dw, dh = size
+    if mask is None:
+        return cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+    bx, by, bw, bh = cv2.boundingRect(mask)
+    if bw * bh > 0.25 * h * w or (w % dw == 0 and h % dh == 0) or dw > w or dh > h or image.dtype != np.uint8:
+        return cv2.resize(cv2.bitwise_and(image, image, mask=mask), size, interpolation=cv2.INTER_AREA)
+    out = np.zeros((dh, dw) + image.shape[2:], np.uint8)
+    if bw == 0:
+        return out
+    xi, xw = _area_tab(w, dw)
+    yi, yw = _area_tab(h, dh)
+    # The output columns and rows with a term inside the box, and the source they read.
+    cols = np.flatnonzero(((xi >= bx) & (xi < bx + bw) & (xw > 0)).any(axis=1))
+    rows = np.flatnonzero(((yi >= by) & (yi < by + bh) & (yw > 0)).any(axis=1))
+    c0, c1, r0, r1 = cols[0], cols[-1] + 1, rows[0], rows[-1] + 1
+    xi, xw, yi, yw = xi[c0:c1], xw[c0:c1], yi[r0:r1], yw[r0:r1]
+    sx0, sx1 = int(xi.min()), int(xi.max()) + 1
+    sy0, sy1 = int(yi.min()), int(yi.max()) + 1
+    part = image[sy0:sy1, sx0:sx1]
+    src = cv2.bitwise_and(part, part, mask=np.ascontiguousarray(mask[sy0:sy1, sx0:sx1]))
+    cn = 1 if image.ndim == 2 else image.shape[2]
+    flat = src.reshape(src.shape[0], -1)  # (rows, cols * channels)
+    # Horizontal sums of every source row, term by term in OpenCV's order: the terms' source
+    # pixels gathered at once (term-major), weighted at once, then added one after the other.
+    nc, nt = xi.shape
+    idx = ((xi - sx0).T[:, :, None] * cn + np.arange(cn)).reshape(nt, nc * cn)       # (T, nc * cn)
+    prod = flat.take(idx, axis=1).astype(np.float32)                                  # (rows, T, nc * cn)
+    prod *= np.repeat(xw.T, cn, axis=1)
+    buf = prod[:, 0].copy()
+    for k in range(1, nt):
+        buf += prod[:, k]
+    # Then the rows' weighted sums, the same way.
+    prod = buf.take((yi - sy0).T, axis=0)                                             # (T, nr, nc * cn)
+    prod *= yw.T[:, :, None]
+    acc = prod[0].copy()
+    for k in range(1, prod.shape[0]):
+        acc += prod[k]
+    acc = acc.reshape((len(yi), nc) + image.shape[2:])
+    out[r0:r1, c0:c1] = np.clip(np.rint(acc), 0, 255).astype(np.uint8)
+    return out
