@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from vinejax.vision.crop import fill_small_holes
 from vinejax.vision.segment import kmeans2_threshold
 
 #: OpenCV's ``*2HSV_FULL`` hue units per degree.
@@ -491,4 +492,35 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
         vals = sub[disk_]
         vals[change] = TOMATO
         sub[disk_] = vals
+    return out
+
+
+def on_truss_background(redness: np.ndarray, truss: np.ndarray, box: tuple[slice, slice],
+                        max_hole_px: float, factor: float = 0.0) -> np.ndarray:
+    """The circle-search channel ``(H, W)`` uint8 of an image whose background has a truss
+    colour (a wooden bench, brown cardboard): ``redness`` (``R - max(G, B)``) kept on the truss
+    segment and scaled by ``factor`` off it.
+
+    Wood is orange-brown: its ``R - max(G, B)`` is about that of a fruit's shaded side, so the
+    fruit's outline fades into it where the light falls off, and the circles shrink toward the
+    lit side or miss a fruit in shade. The colour classes tell the two apart (wood is far less
+    saturated, and it is the background mode), so off the segment the channel is dimmed; on it
+    the redness is kept, with its dark lines between touching fruit. Holes of the segment
+    smaller than ``max_hole_px`` (a highlight, a gap between three fruit) count as segment:
+    there the channel stays as it was.
+
+    Args:
+        redness: :meth:`ColourModel.redness` of the working image, uint8 ``(H, W)``.
+        truss: uint8 {0, 255} truss segment (tomato and stem classes, opened and closed) of
+            the part ``box`` of the image (``truss.shape`` is the box's).
+        box: ``(rows, cols)`` slices of the image that ``truss`` covers; off it nothing is truss.
+        max_hole_px: largest hole area (px) filled.
+        factor: the channel off the segment is ``factor`` times the redness.
+    Returns:
+        a new uint8 ``(H, W)`` image.
+    """
+    out = np.zeros_like(redness) if factor <= 0 else \
+        cv2.convertScaleAbs(redness, alpha=float(factor))
+    keep = fill_small_holes(truss, max_hole_px)
+    np.copyto(out[box], redness[box], where=keep > 0)
     return out

@@ -15,7 +15,16 @@ from vinejax import checks, polyline
 from vinejax.checks import PX_PER_MM_RANGE
 from vinejax.errors import ImageError, InputError
 from vinejax.features import Grasp2D, TrussFeatures, with_chosen_truss
-from vinejax.vision.colour import STEM, TOMATO, ColourModel, denoised, fit_colour_model, round_fruit, shaded_fruit
+from vinejax.vision.colour import (
+    STEM,
+    TOMATO,
+    ColourModel,
+    denoised,
+    fit_colour_model,
+    on_truss_background,
+    round_fruit,
+    shaded_fruit,
+)
 from vinejax.vision.crop import (
     RotatedCrop,
     components,
@@ -253,10 +262,17 @@ def _colour_blobs(work: np.ndarray, ppm: float, p: VisionParams, shared: dict | 
             full[at] = part
         blobs.append(_Blob(masks[0], masks[1], masks[1], masks[2], int(areas[i])))
     if shared is None:
-        return blobs, model, cls, model.redness(work)
-    if "redness" not in shared:
-        shared["redness"] = model.redness(work)
-    return blobs, model, cls, shared["redness"]
+        redness = model.redness(work)
+    else:
+        if "redness" not in shared:
+            shared["redness"] = model.redness(work)
+        redness = shared["redness"]
+    if model.background_mode is not None and blobs:
+        # A wooden bench is about as red as a fruit's shaded side: off the truss segment the
+        # circle search's channel is dimmed, so the fruit's outline stays an edge there.
+        redness = on_truss_background(redness, truss, box, np.pi * (p.radius_min_mm * ppm) ** 2,
+                                      p.bench_redness_factor)
+    return blobs, model, cls, redness
 
 
 def _grown_box(mask: np.ndarray, radii_px: list[float]) -> tuple[slice, slice]:

@@ -36,6 +36,9 @@ class VisionParams:
         max_trusses: at most this many truss blobs (largest first) are analysed.
         max_speckle_share: when more of the image than this is truss-coloured and an opening
             removes most of it, the frame is speckle (noise), ``no_truss``.
+        bench_redness_factor: on a truss-coloured background (a wooden bench), the circle
+            search's redness channel off the truss segment is this times the redness (see
+            :func:`vinejax.vision.colour.on_truss_background`; 1 leaves it as it is).
         min_peduncle_area_mm2: a stem component this large (a peduncle with its pedicels) can
             seed a truss of its own when touching trusses are separated.
         min_split_tomatoes: a separation is kept only if every truss it gives has this many
@@ -109,6 +112,7 @@ class VisionParams:
     blob_gap_mm: float = 6.0
     max_trusses: int = 12
     max_speckle_share: float = 0.05
+    bench_redness_factor: float = 0.0
     min_peduncle_area_mm2: float = 400.0
     min_split_tomatoes: int = 3
 
