@@ -50,7 +50,7 @@ def test_channel_keeps_the_segment_and_dims_the_rest(factor):
     cv2.circle(truss, (75, 45), 18, 255, -1)
     cv2.circle(truss, (78, 45), 11, 0, -1)       # a large hole: stays background
     box = (slice(20, 100), slice(30, 130))
-    out = on_truss_background(redness, truss, box, max_hole_px=200.0, factor=factor)
+    out = on_truss_background(redness, [(box, truss)], max_hole_px=200.0, factor=factor)
     ref = _reference_channel(redness, truss, box, 200.0, factor)
     assert np.array_equal(out, ref)
     assert out[60, 70] == redness[60, 70]        # the filled highlight (box frame (40, 40))

@@ -495,7 +495,7 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
     return out
 
 
-def on_truss_background(redness: np.ndarray, truss: np.ndarray, box: tuple[slice, slice],
+def on_truss_background(redness: np.ndarray, pieces: list[tuple[tuple[slice, slice], np.ndarray]],
                         max_hole_px: float, factor: float = 0.0) -> np.ndarray:
     """The circle-search channel ``(H, W)`` uint8 of an image whose background has a truss
     colour (a wooden bench, brown cardboard): ``redness`` (``R - max(G, B)``) kept on the truss
@@ -511,16 +511,17 @@ def on_truss_background(redness: np.ndarray, truss: np.ndarray, box: tuple[slice
 
     Args:
         redness: :meth:`ColourModel.redness` of the working image, uint8 ``(H, W)``.
-        truss: uint8 {0, 255} truss segment (tomato and stem classes, opened and closed) of
-            the part ``box`` of the image (``truss.shape`` is the box's).
-        box: ``(rows, cols)`` slices of the image that ``truss`` covers; off it nothing is truss.
-        max_hole_px: largest hole area (px) filled.
+        pieces: the truss segment as ``(box, mask)`` pairs: ``box`` the ``(rows, cols)``
+            slices of a part of the image, ``mask`` uint8 {0, 255} of the box's shape (a truss
+            blob's pixels); off every box nothing is truss.
+        max_hole_px: largest hole area (px) filled (holes touching a box's edge are not holes).
         factor: the channel off the segment is ``factor`` times the redness.
     Returns:
         a new uint8 ``(H, W)`` image.
     """
     out = np.zeros_like(redness) if factor <= 0 else \
         cv2.convertScaleAbs(redness, alpha=float(factor))
-    keep = fill_small_holes(truss, max_hole_px)
-    np.copyto(out[box], redness[box], where=keep > 0)
+    for box, mask in pieces:
+        keep = fill_small_holes(mask, max_hole_px)
+        np.copyto(out[box], redness[box], where=keep > 0)
     return out

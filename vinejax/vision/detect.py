@@ -250,7 +250,7 @@ def _colour_blobs(work: np.ndarray, ppm: float, p: VisionParams, shared: dict | 
     min_area = p.min_truss_area_mm2 * ppm**2
     min_tomato = 0.5 * np.pi * (p.radius_min_mm * ppm) ** 2
     keep = [i for i in np.argsort(-areas) if areas[i] >= min_area and tom_areas[i] >= min_tomato]
-    blobs = []
+    blobs, pieces = [], []
     for i in keep[:p.max_trusses]:
         x, y, w, h = (int(v) for v in stats[i + 1, :4])  # the blob's own box within the box
         bb = (slice(y, y + h), slice(x, x + w))
@@ -260,6 +260,7 @@ def _colour_blobs(work: np.ndarray, ppm: float, p: VisionParams, shared: dict | 
         for full, part in zip(masks, (cv2.bitwise_and(truss[bb], region), region,
                                       cv2.bitwise_and(stem[bb], region))):
             full[at] = part
+        pieces.append((at, masks[0][at]))
         blobs.append(_Blob(masks[0], masks[1], masks[1], masks[2], int(areas[i])))
     if shared is None:
         redness = model.redness(work)
@@ -270,7 +271,7 @@ def _colour_blobs(work: np.ndarray, ppm: float, p: VisionParams, shared: dict | 
     if model.background_mode is not None and blobs:
         # A wooden bench is about as red as a fruit's shaded side: off the truss segment the
         # circle search's channel is dimmed, so the fruit's outline stays an edge there.
-        redness = on_truss_background(redness, truss, box, np.pi * (p.radius_min_mm * ppm) ** 2,
+        redness = on_truss_background(redness, pieces, np.pi * (p.radius_min_mm * ppm) ** 2,
                                       p.bench_redness_factor)
     return blobs, model, cls, redness
 
