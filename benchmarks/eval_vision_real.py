@@ -1,7 +1,7 @@
 """Detection on the real photos against their labels, the colour method beside the hue k-means
 baseline in the same run.
 
-    python benchmarks/eval_vision_real.py [--no-grasp]
+    python benchmarks/eval_vision_real.py [--no-grasp] [--set NAME=VALUE]
 
 Reads ``003.png``, ``image_271_2.png`` and ``blue_0.png`` from ``$VINEJAX_SHARED/data/real`` or
 ``../shared/data/real`` (skips when absent) and their LabelMe labels (``003.json`` beside the photo,
@@ -108,7 +108,12 @@ def score(f, groups: dict[int, dict], ppm_label: float, plan=None) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--no-grasp", action="store_true", help="skip the grasp planning (JAX)")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="override a VisionParams field (both methods)")
     args = ap.parse_args(argv)
+    from eval_vision_synth import parse_overrides  # this folder is on sys.path when run as a script
+
+    overrides = parse_overrides(args.set)
     from vinejax.paths import shared_real_data_dir
     from vinejax.vision import detect, load_image
 
@@ -129,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
         img = load_image(real / name)
         for method, scale in (("colour", ppm if given else None), ("hue_kmeans", ppm_label)):
             t0 = time.perf_counter()
-            f = detect(img, scale, params={"segmentation": method})
+            f = detect(img, scale, params={**overrides, "segmentation": method})
             ms = 1e3 * (time.perf_counter() - t0)
             s = score(f, groups, ppm_label, plan)
             tp, fp, fn = s["tomatoes"]
