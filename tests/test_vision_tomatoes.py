@@ -5,6 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from reference_tomatoes import rim_support_by_sample
 
 from vinejax.synth import generate_truss
 from vinejax.vision import detect
@@ -74,30 +75,6 @@ def _disk_fraction_by_pixel(mask, circles, stride, valid):
     return np.array(out)
 
 
-def _rim_support_by_sample(edge_dist, grad, circles, tol, valid):
-    """rim_support written out one rim sample at a time."""
-    H, W = edge_dist.shape
-    t = np.linspace(0, 2 * np.pi, 72, endpoint=False)
-    out = []
-    for x, y, r in circles:
-        ok = seen = 0
-        for ux, uy in zip(np.cos(t), np.sin(t)):
-            if valid is not None:
-                xi, yi = int(np.round(x + r * ux)), int(np.round(y + r * uy))
-                if not (0 <= xi < W and 0 <= yi < H and valid[yi, xi] > 0):
-                    continue
-            seen += 1
-            hit = False
-            for dr in (-tol, 0.0, tol):
-                xi = min(max(int(np.round(x + (r + dr) * ux)), 0), W - 1)
-                yi = min(max(int(np.round(y + (r + dr) * uy)), 0), H - 1)
-                g1, g2 = grad[0][yi, xi], grad[1][yi, xi]
-                hit |= bool(edge_dist[yi, xi] <= tol and -(g1 * ux + g2 * uy) >= 0.7 * np.hypot(g1, g2))
-            ok += hit
-        out.append(ok / max(seen, 1) if valid is not None else ok / 72)
-    return np.array(out)
-
-
 @pytest.mark.parametrize("seed", range(4))
 def test_disk_fraction_and_rim_support_match_a_per_sample_count(seed):
     from vinejax.vision.tomatoes import rim_support
@@ -115,7 +92,7 @@ def test_disk_fraction_and_rim_support_match_a_per_sample_count(seed):
     edge_dist = cv2.distanceTransform(cv2.bitwise_not(edges), cv2.DIST_L2, 3)
     grad = (cv2.Sobel(img, cv2.CV_32F, 1, 0), cv2.Sobel(img, cv2.CV_32F, 0, 1))
     got = rim_support(edge_dist, grad, circles, 1.3, valid)
-    assert np.allclose(got, _rim_support_by_sample(edge_dist, grad, circles, 1.3, valid), atol=1e-12)
+    assert np.allclose(got, rim_support_by_sample(edge_dist, grad, circles, 1.3, valid), atol=1e-12)
     assert 0 < got.max() <= 1
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from reference_tomatoes import rim_support_by_sample
 
 from vinejax.vision.params import VisionParams
 from vinejax.vision.tomatoes import (
@@ -69,22 +70,7 @@ def _disk_by_point(mask, circles, stride, valid):
 
 def _rim_by_sample(edge_dist, grad, x, y, r, tol, valid):
     """rim_support of one circle, one rim sample at a time."""
-    H, W = edge_dist.shape
-    ok = seen = 0
-    for ux, uy in zip(np.cos(T72), np.sin(T72)):
-        if valid is not None:
-            xi, yi = int(np.round(x + r * ux)), int(np.round(y + r * uy))
-            if not (0 <= xi < W and 0 <= yi < H and valid[yi, xi] > 0):
-                continue
-        seen += 1
-        hit = False
-        for dr in (-tol, 0.0, tol):
-            xi = min(max(int(np.round(x + (r + dr) * ux)), 0), W - 1)
-            yi = min(max(int(np.round(y + (r + dr) * uy)), 0), H - 1)
-            g1, g2 = grad[0][yi, xi], grad[1][yi, xi]
-            hit |= bool(edge_dist[yi, xi] <= tol and -(g1 * ux + g2 * uy) >= 0.7 * np.hypot(g1, g2))
-        ok += hit
-    return ok / max(seen, 1) if valid is not None else ok / 72
+    return float(rim_support_by_sample(edge_dist, grad, [(x, y, r)], tol, valid)[0])
 
 
 @pytest.mark.parametrize("seed", range(3))

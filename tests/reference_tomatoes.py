@@ -1,0 +1,29 @@
+"""Straightforward references for the tomato step's vectorised scoring (tests only)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def rim_support_by_sample(edge_dist, grad, circles, tol, valid):
+    """``tomatoes.rim_support`` of ``circles`` (C, 3), written out one rim sample at a time: (C,)."""
+    H, W = edge_dist.shape
+    t = np.linspace(0, 2 * np.pi, 72, endpoint=False)
+    out = []
+    for x, y, r in circles:
+        ok = seen = 0
+        for ux, uy in zip(np.cos(t), np.sin(t)):
+            if valid is not None:
+                xi, yi = int(np.round(x + r * ux)), int(np.round(y + r * uy))
+                if not (0 <= xi < W and 0 <= yi < H and valid[yi, xi] > 0):
+                    continue
+            seen += 1
+            hit = False
+            for dr in (-tol, 0.0, tol):
+                xi = min(max(int(np.round(x + (r + dr) * ux)), 0), W - 1)
+                yi = min(max(int(np.round(y + (r + dr) * uy)), 0), H - 1)
+                g1, g2 = grad[0][yi, xi], grad[1][yi, xi]
+                hit |= bool(edge_dist[yi, xi] <= tol and -(g1 * ux + g2 * uy) >= 0.7 * np.hypot(g1, g2))
+            ok += hit
+        out.append(ok / max(seen, 1) if valid is not None else ok / 72)
+    return np.array(out)
