@@ -27,3 +27,32 @@ def rim_support_by_sample(edge_dist, grad, circles, tol, valid):
             ok += hit
         out.append(ok / max(seen, 1) if valid is not None else ok / 72)
     return np.array(out)
+
+
+def refine_circles_by_circle(circles, edge_xy, edge_dir, band=0.15, iters=3):
+    """``tomatoes.refine_circles`` written out one circle at a time, over every edge pixel: (C, 3)."""
+    out = np.array(circles, float).reshape(-1, 3).copy()
+    for i, (cx, cy, r) in enumerate(out.copy()):
+        px, py = edge_xy[:, 0], edge_xy[:, 1]
+        c = np.array([cx, cy, r])
+        last = None
+        for _ in range(iters):
+            dx, dy = px - c[0], py - c[1]
+            rho = np.hypot(dx, dy)
+            m = np.maximum(rho, 1e-9)
+            sel = (np.abs(rho - c[2]) < band * r) & (-(dx / m * edge_dir[:, 0] + dy / m * edge_dir[:, 1]) >= 0.7)
+            if last is not None and np.array_equal(sel, last):
+                break
+            last = sel
+            if np.count_nonzero(sel) < 0.25 * 2 * np.pi * r:
+                break
+            x, y = px[sel], py[sel]
+            A = np.c_[x, y, np.ones(len(x))]
+            sol = np.linalg.lstsq(A, x * x + y * y, rcond=None)[0]
+            ncx, ncy = sol[0] / 2, sol[1] / 2
+            new = np.array([ncx, ncy, np.sqrt(max(sol[2] + ncx * ncx + ncy * ncy, 0.0))])
+            if np.hypot(*(new[:2] - [cx, cy])) > band * r or abs(new[2] - r) > band * r:
+                break
+            c = new
+        out[i] = c
+    return out

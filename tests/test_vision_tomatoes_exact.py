@@ -218,3 +218,54 @@ def test_best_vote_cell_matches_the_dense_argmax(seed):
     want = _vote_cell_reference(ix, iy, ir, (R, ny, nx), r_acc, 0.5)
     assert _best_vote_cell(ix, iy, ir, (R, ny, nx), r_acc, 0.5) == want
     assert (want is None) == (seed == 3)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_refine_circles_matches_a_one_circle_at_a_time_reference(seed):
+    """The refit of all circles at once (pixel windows per row, then one fit per circle) equals
+    the refit of each circle alone over every edge pixel: on integer edge pixels in raster
+    order, and on pixels out of order or off the integer grid (the other windows)."""
+    from reference_tomatoes import refine_circles_by_circle
+
+    from vinejax.vision.tomatoes import _nonzero, refine_circles
+
+    rng = np.random.default_rng(seed)
+    H, W = 160, 220
+    truth = np.c_[rng.uniform(0, W, 9), rng.uniform(0, H, 9), rng.uniform(12, 40, 9)]
+    img = np.full((H, W), 30, np.uint8)
+    for x, y, r in truth:
+        cv2.circle(img, (int(x), int(y)), int(r), int(rng.integers(120, 220)), -1, cv2.LINE_AA)
+    img = cv2.GaussianBlur(img, (0, 0), 2.0)
+    ys, xs = _nonzero(cv2.Canny(img, 20, 40))
+    at = ys * W + xs
+    g = np.stack([cv2.Sobel(img, cv2.CV_32F, 1, 0).reshape(-1)[at],
+                  cv2.Sobel(img, cv2.CV_32F, 0, 1).reshape(-1)[at]], 1)
+    g /= np.maximum(np.linalg.norm(g, axis=1), 1e-9)[:, None]
+    xy = np.stack([xs, ys], 1).astype(float)
+    start = truth + np.c_[rng.normal(0, 2, (9, 2)), rng.normal(0, 2, 9)]
+    start = np.vstack([start, [[-30.0, 10.0, 20.0], [W + 5.0, H + 5.0, 25.0]]])   # off the image
+    ref = refine_circles_by_circle(start, xy, g)
+    assert not np.array_equal(ref, start)                    # refits were taken
+    assert np.array_equal(refine_circles(start, xy, g), ref)
+    perm = rng.permutation(len(xy))                          # out of order
+    assert np.array_equal(refine_circles(start, xy[perm], g[perm]), refine_circles_by_circle(start, xy[perm], g[perm]))
+    off = xy + [0.25, 0.0]                                   # off the grid, rows sorted
+    assert np.array_equal(refine_circles(start, off, g), refine_circles_by_circle(start, off, g))
+
+
+def test_window_pairs_are_the_points_within_reach():
+    """refine_circles' (circle, point) pairs: exactly the points within reach in x and y, by
+    circle, then point index, on each of its three ways (integer raster order, rows sorted,
+    any order)."""
+    from vinejax.vision.tomatoes import _nonzero, _window_pairs
+
+    rng = np.random.default_rng(4)
+    ys, xs = _nonzero(rng.random((90, 130)) < 0.2)
+    pts = np.stack([xs, ys], 1).astype(float)
+    cx, cy = np.round(rng.uniform(-20, 150, 25) * 4) / 4, np.round(rng.uniform(-20, 110, 25) * 4) / 4
+    reach = np.round(rng.uniform(1, 40, 25) * 2) / 2               # ends on the pixel grid too
+    for p in (pts, pts + [0.5, 0.0], pts[rng.permutation(len(pts))]):
+        cid, pix = _window_pairs(p[:, 0], p[:, 1], cx, cy, reach)
+        want = [(i, k) for i in range(25) for k in range(len(p))
+                if abs(p[k, 0] - cx[i]) <= reach[i] and abs(p[k, 1] - cy[i]) <= reach[i]]
+        assert list(zip(cid.tolist(), pix.tolist())) == want

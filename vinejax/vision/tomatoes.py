@@ -18,6 +18,7 @@ The rim and disk counts run over all candidates at once (:class:`RimLookup`,
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import cv2
@@ -512,6 +513,7 @@ def radius_support(candidates: np.ndarray, radii: np.ndarray, lookup: RimLookup,
     # rounded offsets are made once per fractional part and shared: round(whole + frac + off)
     # = whole + round(frac + off), except where frac + off is close to a half (a tie that the
     # rounding of the full sum may break either way): those samples are made per centre.
+    # Within a fractional part the run test is read once per distinct pixel (_ray_pixels).
     whole = np.floor(candidates[:, :2])
     frac = candidates[:, :2] - whole         # exact
     whole = whole.astype(np.intp)
@@ -534,43 +536,90 @@ def radius_support(candidates: np.ndarray, radii: np.ndarray, lookup: RimLookup,
     J = np.tile(_J, R)
     sizes = np.diff(bounds)
     alone = np.flatnonzero(sizes == 1)        # a fractional part of its own: made directly
-    for g in [*np.flatnonzero(sizes > 1), None]:
-        if g is None:
-            if not len(alone):
-                break
-            sl = bounds[alone] if len(alone) < C else slice(None)
-        else:
-            sl = slice(bounds[g], bounds[g + 1])
+    if len(alone):
+        sl = bounds[alone] if len(alone) < C else slice(None)
         mem = order[sl]
         cx, cy = candidates[mem, 0, None], candidates[mem, 1, None]
-        base = (whole[mem, 1] + m) * Wp + whole[mem, 0] + m
-        for k, (ox, oy) in enumerate(offs):
+        for k, (ox, oy) in enumerate(offs):   # round(centre + off) as rim_support makes it
             ox, oy = ox.reshape(-1), oy.reshape(-1)
-            if g is None:                 # round(centre + off) as rim_support makes it
-                flat = (np.rint(cy + oy[None]).astype(np.intp) + m) * Wp + np.rint(cx + ox[None]).astype(np.intp) + m
-            else:
-                fx, fy = uniq[g]
-                X, Y = fx + ox, fy + oy
-                flat = base[:, None] + (np.rint(Y).astype(np.intp) * Wp + np.rint(X).astype(np.intp))[None]
-                tie = np.flatnonzero((np.abs(X - np.floor(X) - 0.5) < 1e-6) | (np.abs(Y - np.floor(Y) - 0.5) < 1e-6))
-                if len(tie):              # these samples as rim_support makes them
-                    xt = np.rint(cx + ox[tie][None]).astype(np.intp)
-                    yt = np.rint(cy + oy[tie][None]).astype(np.intp)
-                    flat[:, tie] = (yt + m) * Wp + xt + m
+            flat = (np.rint(cy + oy[None]).astype(np.intp) + m) * Wp + np.rint(cx + ox[None]).astype(np.intp) + m
             key = code.take(flat)
             key += J
             ok[sl] |= lookup.table.take(key)
             if k == 1 and vpad is not None and seen is not None:   # the rim itself (offset 0)
                 seen[sl] = vpad.take(flat) != 0
+    radii_key = tuple(np.asarray(radii, float).tolist())
+    for g in np.flatnonzero(sizes > 1).tolist():
+        sl = slice(bounds[g], bounds[g + 1])
+        mem = order[sl]
+        fx, fy = uniq[g].tolist()
+        u_dx, u_dy, u_j, inv, ties = _ray_pixels(fx, fy, radii_key, float(tol))
+        base = (whole[mem, 1] + m) * Wp + whole[mem, 0] + m
+        at = base[:, None] + (u_dy * Wp + u_dx)[None]
+        hit = np.zeros((len(mem), len(u_j) + 1), bool)   # last column: a tie, made below
+        key = code.take(at)
+        key += u_j
+        hit[:, :-1] = lookup.table.take(key)
+        out = hit.take(inv[0], axis=1)
+        out |= hit.take(inv[1], axis=1)
+        out |= hit.take(inv[2], axis=1)
+        cx, cy = candidates[mem, 0, None], candidates[mem, 1, None]
+        for k, t in enumerate(ties):          # these samples as rim_support makes them
+            if len(t):
+                ox, oy = offs[k][0].reshape(-1)[t], offs[k][1].reshape(-1)[t]
+                ft = (np.rint(cy + oy[None]).astype(np.intp) + m) * Wp + np.rint(cx + ox[None]).astype(np.intp) + m
+                out[:, t] |= lookup.table.take(code.take(ft) + J[t])
+        ok[sl] = out
+        if vpad is not None and seen is not None:   # the rim itself (offset 0)
+            on = np.zeros_like(hit)
+            on[:, :-1] = vpad.take(at) != 0
+            rim = on.take(inv[1], axis=1)
+            t = ties[1]
+            if len(t):
+                ox, oy = offs[1][0].reshape(-1)[t], offs[1][1].reshape(-1)[t]
+                ft = (np.rint(cy + oy[None]).astype(np.intp) + m) * Wp + np.rint(cx + ox[None]).astype(np.intp) + m
+                rim[:, t] = vpad.take(ft) != 0
+            seen[sl] = rim
     back = np.empty(C, np.intp)
     back[order] = np.arange(C)
-    ok = ok.reshape(C, R, _RIM_SAMPLES)[back]
-    if seen is None:
-        support = ok.mean(2)
+    ok3 = ok.reshape(C, R, _RIM_SAMPLES)
+    if seen is None:   # (the mean of the samples: their count over 72, as np.mean divides)
+        support = np.count_nonzero(ok3, axis=2) / _RIM_SAMPLES
     else:
-        seen = seen.reshape(C, R, _RIM_SAMPLES)[back]
-        support = (ok & seen).sum(2) / np.maximum(seen.sum(2), 1)
-    return support
+        seen3 = seen.reshape(C, R, _RIM_SAMPLES)
+        support = np.count_nonzero(ok3 & seen3, axis=2) / np.maximum(np.count_nonzero(seen3, axis=2), 1)
+    return support[back]
+
+
+@functools.lru_cache(maxsize=64)
+def _ray_pixels(fx: float, fy: float, radii: tuple, tol: float) -> tuple:
+    """The pixels of :func:`radius_support`'s samples of a centre with fractional part ``(fx,
+    fy)``, relative to its whole part: ``(u_dx, u_dy, u_j, inv, ties)``.
+
+    Sample ``s`` (``r * 72 + j``) of radius offset ``k`` (``-tol, 0, tol``) lies at pixel
+    ``(rint(fx + (radii[r] + dr_k) cos t_j), rint(fy + ...))``. Along one angle the radii and
+    their offsets fall on far fewer pixels than samples: ``u_dx, u_dy, u_j`` (U,) are the
+    distinct (pixel, angle) pairs, ``inv`` (3, S) each sample's pair, U for a sample at a
+    rounding tie (``|frac - 0.5| < 1e-6``, made per centre instead), ``ties`` (3 arrays) those
+    samples. (Centres of the gradient Hough transform share a few fractional parts: cached.)
+    """
+    r = np.asarray(radii, float)
+    X = np.stack([fx + ((r + dr)[:, None] * _UX[None]).reshape(-1) for dr in (-tol, 0.0, tol)])
+    Y = np.stack([fy + ((r + dr)[:, None] * _UY[None]).reshape(-1) for dr in (-tol, 0.0, tol)])
+    dx, dy = np.rint(X).astype(np.intp), np.rint(Y).astype(np.intp)
+    tie = (np.abs(X - np.floor(X) - 0.5) < 1e-6) | (np.abs(Y - np.floor(Y) - 0.5) < 1e-6)
+    J = np.tile(_J, len(r))
+    span = 2 * (int(np.abs(dx).max()) + int(np.abs(dy).max())) + 3
+    keys, inv = np.unique((dy * span + dx) * _RIM_SAMPLES + J[None], return_inverse=True)
+    inv = inv.reshape(X.shape)
+    inv[tie] = len(keys)
+    pix, u_j = np.divmod(keys, _RIM_SAMPLES)
+    u_dy = np.floor_divide(pix + span // 2, span)
+    u_dx = pix - u_dy * span
+    out = (u_dx, u_dy, u_j, inv, *(np.flatnonzero(t) for t in tie))
+    for a in out:                         # shared by every call: read only
+        a.flags.writeable = False
+    return out[:4] + (out[4:],)
 
 
 def best_radius(candidates: np.ndarray, edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray],
@@ -836,6 +885,54 @@ def fit_circle(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
     return float(cx), float(cy), float(np.sqrt(max(sol[2] + cx * cx + cy * cy, 0.0)))
 
 
+def _within(c: np.ndarray, reach: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(lo, hi)`` (C,) int64: the least and greatest integer ``v`` with ``abs(v - c) <=
+    reach`` (float64, as written; the test holds on a run of integers), for ``reach >= 1``."""
+    k = np.arange(4)
+    lo = np.floor(c - reach).astype(np.int64)[:, None] - 1 + k
+    hi = np.ceil(c + reach).astype(np.int64)[:, None] + 1 - k
+    ok_lo = np.abs(lo - c[:, None]) <= reach[:, None]
+    ok_hi = np.abs(hi - c[:, None]) <= reach[:, None]
+    return lo[:, 0] + np.argmax(ok_lo, axis=1), hi[:, 0] - np.argmax(ok_hi, axis=1)
+
+
+def _window_pairs(ex: np.ndarray, ey: np.ndarray, cx: np.ndarray, cy: np.ndarray,
+                  reach: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(cid, pix)``: the points ``(ex, ey)`` (M,) px within ``reach`` (>= 1) of the centre
+    ``(cx, cy)`` (C,) in x and in y (``abs(ex - cx) <= reach``, float64), as (circle, point)
+    pairs ordered by circle, then by point index.
+
+    Integer points in raster order (np.nonzero's): per circle and row of its window, the run
+    of the row's points within its columns; otherwise the points of a band of rows (rows
+    sorted) or all points, tested."""
+    C, M = len(cx), len(ex)
+    ints = M > 0 and bool((ex >= 0).all() and (ex == np.floor(ex)).all() and (ey == np.floor(ey)).all())
+    if ints:
+        K = int(ex.max()) + 1
+        key = ey.astype(np.int64) * K + ex.astype(np.int64)
+        ints = M < 2 or bool((key[1:] >= key[:-1]).all())
+    if ints:
+        y0, y1 = _within(cy, reach)
+        x0, x1 = _within(cx, reach)
+        ny = np.maximum(y1 - y0 + 1, 0)
+        row_c = np.repeat(np.arange(C), ny)
+        y = y0[row_c] + (np.arange(int(ny.sum())) - np.repeat(np.cumsum(ny) - ny, ny))
+        x0, x1 = np.maximum(x0, 0)[row_c], np.minimum(x1, K - 1)[row_c]
+        a = np.searchsorted(key, y * K + x0, "left")
+        b = np.where(x0 <= x1, np.searchsorted(key, y * K + x1, "right"), a)
+        n = np.maximum(b - a, 0)
+        return np.repeat(row_c, n), np.arange(int(n.sum())) + np.repeat(a - (np.cumsum(n) - n), n)
+    if M < 2 or bool((ey[1:] >= ey[:-1]).all()):
+        a, b = np.searchsorted(ey, cy - reach - 1.0), np.searchsorted(ey, cy + reach + 1.0)
+    else:
+        a, b = np.zeros(C, np.intp), np.full(C, M, np.intp)
+    n = np.maximum(b - a, 0)
+    cid = np.repeat(np.arange(C), n)
+    pix = np.arange(int(n.sum())) + np.repeat(a - (np.cumsum(n) - n), n)
+    keep = (np.abs(ex[pix] - cx[cid]) <= reach[cid]) & (np.abs(ey[pix] - cy[cid]) <= reach[cid])
+    return cid[keep], pix[keep]
+
+
 def refine_circles(circles: np.ndarray, edge_xy: np.ndarray, edge_dir: np.ndarray,
                    band: float = 0.15, iters: int = 3) -> np.ndarray:
     """Refit each circle ``(C, 3)`` to its own edge pixels.
@@ -844,45 +941,52 @@ def refine_circles(circles: np.ndarray, edge_xy: np.ndarray, edge_dir: np.ndarra
     circle when they lie within ``band * r`` of its rim and their gradient points inwards (as
     in :func:`rim_support`). A refit that moves the circle by more than ``band * r`` or rests on
     less than a quarter of the rim is not taken.
+
+    The pixel tests run for all circles at once, on (circle, pixel) pairs ordered by circle,
+    then by the pixels' order; each refit is the least-squares fit of its circle's selected
+    pixels in that order (:func:`fit_circle`), circle by circle.
     """
-    out = circles.copy()
-    ys = edge_xy[:, 1]
-    rows_sorted = len(ys) < 2 or bool((ys[1:] >= ys[:-1]).all())  # (np.nonzero's order)
-    for i, (cx, cy, r) in enumerate(circles):
-        c = np.array([cx, cy, r])
-        # Every pixel a refit can select lies within r (1 + 3 band) of the first centre (a
-        # refit moving farther is not taken): the others are left out at once. Rows sorted:
-        # only those of a band of rows (a pixel wider) are tested.
-        reach = r * (1 + 3 * band) + 1.0
-        if rows_sorted:
-            a, b = np.searchsorted(ys, [cy - reach - 1.0, cy + reach + 1.0])
-            xy, d = edge_xy[a:b], edge_dir[a:b]
-        else:
-            xy, d = edge_xy, edge_dir
-        near = (np.abs(xy[:, 0] - cx) <= reach) & (np.abs(xy[:, 1] - cy) <= reach)
-        xy, d = xy[near], d[near]
-        # A refit stays within band r of the first circle (centre and radius) and selects
-        # pixels within band r of its own rim: all lie within 3 band r of the first rim (a
-        # hair more for rounding). The others are left out at once too, the order kept.
-        ring = np.abs(np.hypot(xy[:, 0] - cx, xy[:, 1] - cy) - r) <= 3 * band * r * (1 + 1e-9) + 1e-6
-        px, py = xy[ring, 0], xy[ring, 1]
-        qx, qy = d[ring, 0], d[ring, 1]
-        last = None
-        for _ in range(iters):
-            dx, dy = px - c[0], py - c[1]
-            rho = np.hypot(dx, dy)
-            m = np.maximum(rho, 1e-9)
-            sel = (np.abs(rho - c[2]) < band * r) & (-(dx / m * qx + dy / m * qy) >= 0.7)
-            if last is not None and np.array_equal(sel, last):
-                break                        # the same pixels: the same fit, c already is it
-            last = sel
-            if np.count_nonzero(sel) < 0.25 * 2 * np.pi * r:
-                break
-            new = np.array(fit_circle(px[sel], py[sel]))
-            if np.hypot(*(new[:2] - circles[i, :2])) > band * r or abs(new[2] - r) > band * r:
-                break
-            c = new
-        out[i] = c
+    out = np.array(circles, float, copy=True).reshape(-1, 3)
+    C = len(out)
+    if C == 0 or len(edge_xy) == 0:
+        return out
+    ex, ey = np.ascontiguousarray(edge_xy[:, 0]), np.ascontiguousarray(edge_xy[:, 1])
+    cx, cy, r = out[:, 0].copy(), out[:, 1].copy(), out[:, 2].copy()
+    # Every pixel a refit can select lies within r (1 + 3 band) of the first centre (a refit
+    # moving farther is not taken): the others are left out at once.
+    reach = r * (1 + 3 * band) + 1.0
+    cid, pix = _window_pairs(ex, ey, cx, cy, reach)
+    px, py = ex[pix], ey[pix]
+    # A refit stays within band r of the first circle (centre and radius) and selects pixels
+    # within band r of its own rim: all lie within 3 band r of the first rim (a hair more for
+    # rounding). The others are left out at once too, the order kept.
+    ring = np.abs(np.hypot(px - cx[cid], py - cy[cid]) - r[cid]) <= 3 * band * r[cid] * (1 + 1e-9) + 1e-6
+    cid, pix, px, py = cid[ring], pix[ring], px[ring], py[ring]
+    qx, qy = edge_dir[pix, 0], edge_dir[pix, 1]
+    starts = np.searchsorted(cid, np.arange(C + 1))
+    tol_r = band * r                             # (C,) how far a pixel and a refit may move
+    tol_p = tol_r[cid]
+    need = 0.25 * 2 * np.pi * r
+    active = np.ones(C, bool)
+    last = None
+    for _ in range(iters):
+        dx, dy = px - out[cid, 0], py - out[cid, 1]
+        rho = np.hypot(dx, dy)
+        m = np.maximum(rho, 1e-9)
+        sel = (np.abs(rho - out[cid, 2]) < tol_p) & (-(dx / m * qx + dy / m * qy) >= 0.7)
+        if last is not None:                 # the same pixels: the same fit, the circle is it
+            active &= np.bincount(cid[sel != last], minlength=C) > 0
+        last = sel
+        active &= np.bincount(cid[sel], minlength=C) >= need
+        for i in np.flatnonzero(active).tolist():
+            s = sel[starts[i]:starts[i + 1]]
+            new = np.array(fit_circle(px[starts[i]:starts[i + 1]][s], py[starts[i]:starts[i + 1]][s]))
+            if np.hypot(*(new[:2] - circles[i, :2])) > tol_r[i] or abs(new[2] - r[i]) > tol_r[i]:
+                active[i] = False
+            else:
+                out[i] = new
+        if not active.any():
+            break
     return out
 
 
