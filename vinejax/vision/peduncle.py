@@ -336,15 +336,15 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
     # The turn inside an edge: from its departure to its arrival direction (signed).
     inner = {key: float((arrival[key] - departure[key] + np.pi) % two_pi - np.pi) for key in departure}
     # Per vertex its edges (self-loops never extend a path), with what the search asks of
-    # them: whether the edge is short of tangent_px (its turn then does not count).
-    adj = {n: [(w, k, d["weight"], d.get("score", d["weight"]), pts_from[(k, n)], (k, n),
-                departure[(k, n)], inner[(k, n)] if d["weight"] >= tangent_px else 0.0,
-                total_from[(k, n)], len(d["pts"]) - 1, d["weight"] < tangent_px)
+    # them: whether the edge is short of tangent_px (its turn then does not count), and its
+    # arrival direction where it is long (the heading at its far end).
+    adj = {n: [(w, k, d["weight"], d.get("score", d["weight"]), (k, n), departure[(k, n)],
+                inner[(k, n)] if d["weight"] >= tangent_px else 0.0, d["weight"] < tangent_px,
+                arrival[(k, n)] if d["weight"] >= tangent_px else None)
                for w, k, d in incident(G, n) if w != n]
            for n in G._node}
     pi = math.pi
     xy = {n: tuple(p["xy"].tolist()) for n, p in G._node.items()}
-    weight_of = {k: d["weight"] for _, _, k, d in edges}
 
     len_from: dict[tuple, float] = {}
 
@@ -394,55 +394,82 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
     # from that in the last bits, decides unless the two are that close to ``tangent_px``.
     tol = 1e-9 * max(tangent_px, 1.0)
 
+    # A run of short edges ahead, as the tuple of its oriented edge keys, decides the same way
+    # wherever the search meets it: ``(is_long, approx, n_seg, acc, i, hit, out_dir)``, its
+    # segment count, the running sum of its segment lengths (advance), and once it reaches
+    # tangent_px (is_long) the direction of its chord over tangent_px.
+    runs: dict[tuple, tuple] = {}
+
+    def run_of(keys: tuple) -> tuple:
+        """``runs[keys]``, made from ``runs`` of the run without its last edge (met first)."""
+        *head, key = keys
+        tot, n_seg = total_from[key], len(pts_from[key]) - 1
+        res: tuple
+        if not head:                          # a short edge begins the run
+            res = (False, tot, n_seg, *advance(key, 0.0, 0), None)
+        else:
+            prev = runs[tuple(head)]
+            approx = prev[1] + tot
+            if abs(approx - tangent_px) > tol:
+                is_long = approx >= tangent_px
+            else:
+                is_long = float(np.concatenate([seg_from[x] for x in keys]).sum()) >= tangent_px
+            # (the run's running sum and count carried on over this edge)
+            run = prev[3:6] if prev[5] is not None else advance(key, prev[3], prev[4])
+            out_dir = None
+            if is_long:
+                ahead = [pts_from[x] for x in keys]
+                i = min(zero_below + (run[1] if run[2] is None else run[2]), prev[2] + n_seg)
+                for x in ahead:
+                    if i < len(x):
+                        t = x[i] - ahead[0][0]
+                        break
+                    i -= len(x) - 1
+                out_dir = math.atan2(t[1], t[0])
+            res = (is_long, approx, prev[2] + n_seg, *run, out_dir)
+        runs[keys] = res
+        return res
+
     def dfs(n: int, visited: set[int], path: list, pieces: list, length: float,
-            pending: tuple | None, turn: float = 0.0,
-            arc: float = 0.0) -> None:
+            pending: tuple | None, turn: float, arc: float, last_arr: float | None,
+            x0: float, y0: float, heading: float | None = None) -> None:
+        """Extend ``path`` (at vertex ``n``; ``pieces`` its oriented edge keys) by each edge of
+        ``n``. ``pending``: the keys of the run of short edges ahead not judged yet (None: the
+        bend at ``n`` is judged now), ``heading`` the path's direction where that run began;
+        ``last_arr``: the arrival direction of the path's last edge where it is long (None:
+        the path's trailing chord is measured); ``(x0, y0)``: the path's first vertex."""
         nonlocal best, expansions
         expansions += 1
         if pending is None and path:
             value = length
             if straightness_power > 0 and arc > 0:
-                (x1, y1), (x0, y0) = xy[n], xy[path[0][0]]
+                x1, y1 = xy[n]
                 chord = math.sqrt((x1 - x0) * (x1 - x0) + (y1 - y0) * (y1 - y0))
                 value *= min(1.0, chord / arc) ** straightness_power
             if value > best[0]:
                 best = (value, list(path))
         if expansions > _MAX_EXPANSIONS or (path and n in terminals):
             return
-        heading_here = None
-        if pending is None and path:
-            u0, _, k0 = path[-1]
-            long_last = weight_of[k0] >= tangent_px
-            heading_here = arrival[(k0, u0)] if long_last else trailing(pieces)
-        for w, k, weight, score, q, key, dep, inn, tot, n_seg, short in adj[n]:
+        if pending is None:
+            heading = None if not path else last_arr if last_arr is not None else trailing(pieces)
+        for w, k, weight, score, key, dep, inn, short, arr in adj[n]:
             if w in visited:
                 continue
-            nxt, new_turn = None, turn
-            if pending is None:
-                heading = heading_here
-                if short:
-                    nxt = ([q], [key], heading, tot, n_seg, *advance(key, 0.0, 0))
+            new_turn = turn
+            if pending is not None or short:
+                keys = (key,) if pending is None else pending + (key,)
+                r = runs.get(keys)
+                if r is None:
+                    r = run_of(keys)
+                if r[0]:             # the run ahead reaches tangent_px: the bend is judged
+                    nxt = None
+                    out_dir = r[6]
+                else:
+                    nxt = keys
+            else:
+                nxt = None
                 out_dir = dep
-            else:  # ahead: the pending pieces, then this edge
-                ahead, keys, heading = pending[0] + [q], pending[1] + [key], pending[2]
-                approx = pending[3] + tot
-                if abs(approx - tangent_px) > tol:
-                    is_long = approx >= tangent_px
-                else:
-                    is_long = float(np.concatenate([seg_from[x] for x in keys]).sum()) >= tangent_px
-                # (the pending run's running sum and count carried on over this edge)
-                run = pending[5:] if pending[7] is not None else advance(key, pending[5], pending[6])
-                if not is_long:
-                    nxt = (ahead, keys, heading, approx, pending[4] + n_seg, *run)
-                else:
-                    i = min(zero_below + (run[1] if run[2] is None else run[2]), pending[4] + n_seg)
-                    for x in ahead:
-                        if i < len(x):
-                            t = x[i] - ahead[0][0]
-                            break
-                        i -= len(x) - 1
-                    out_dir = math.atan2(t[1], t[0])
-            if nxt is None:  # (Python floats throughout)
+            if nxt is None:          # (Python floats throughout)
                 bend = 0.0 if heading is None else (out_dir - heading + pi) % two_pi - pi
                 new_turn = turn + bend + inn
                 if abs(bend) >= max_bend or abs(new_turn) > max_turn:
@@ -450,13 +477,13 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
             visited.add(w)
             path.append((n, w, k))
             pieces.append(key)
-            dfs(w, visited, path, pieces, length + score, nxt, new_turn, arc + weight)
+            dfs(w, visited, path, pieces, length + score, nxt, new_turn, arc + weight, arr, x0, y0, heading)
             pieces.pop()
             path.pop()
             visited.discard(w)
 
     for s in G._node:
-        dfs(s, {s}, [], [], 0.0, None)
+        dfs(s, {s}, [], [], 0.0, None, 0.0, 0.0, None, *xy[s])
     return best[1]
 
 
