@@ -590,7 +590,7 @@ def find_peduncle(stem: np.ndarray, centers: np.ndarray, radii: np.ndarray, px_p
             if total >= second_px:
                 keep |= comp
         if len(keep) < len(rest):  # (a copy of all of it is the same graph)
-            rest = rest.subgraph(keep).copy()
+            rest = copy_of_view(rest.subgraph(keep))
         second = longest_bounded_path(rest, np.deg2rad(p.max_bend_deg), p.tangent_mm * px_per_mm, calyxes,
                                       np.deg2rad(p.max_turn_deg), p.straightness_power, chords) if keep else []
         second_len = sum(rest.edges[u, v, k]["weight"] for u, v, k in second)
@@ -615,6 +615,26 @@ def copy_without(G: nx.MultiGraph, removed: set[int]) -> nx.MultiGraph:
             continue
         for v, keydict in nbrs.items():
             if v not in removed and v not in adj[u]:
+                kd = adj[u][v] = adj[v][u] = {}
+                for key, data in keydict.items():
+                    kd[key] = data.copy()
+    return H
+
+
+def copy_of_view(view: nx.MultiGraph) -> nx.MultiGraph:
+    """``view.copy()`` of a MultiGraph view (a subgraph): the same graph, its vertices,
+    neighbours, keys and edge data in the same orders (the copy adds the vertices in the
+    view's order, then each edge where the view's adjacency first meets it), built by filling
+    the new graph's dicts directly instead of edge by edge."""
+    H = nx.MultiGraph()
+    H.graph.update(view.graph)
+    adj, node = H._adj, H._node
+    for n, d in view.nodes.items():
+        adj[n] = {}
+        node[n] = d.copy()
+    for u, nbrs in view.adj.items():
+        for v, keydict in nbrs.items():
+            if v not in adj[u]:
                 kd = adj[u][v] = adj[v][u] = {}
                 for key, data in keydict.items():
                     kd[key] = data.copy()
