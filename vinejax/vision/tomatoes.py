@@ -799,19 +799,23 @@ def _best_vote_cell(ix: np.ndarray, iy: np.ndarray, ir: np.ndarray, shape: tuple
     R, ny, nx = shape
     R2 = R - 2
     # Each vote counts for the three radii around its own (slice j gathers radii j .. j + 2) ...
+    # The slices lie one above the other in one image, a zero row after each: one 3 x 3 box
+    # sum of that image sums each slice as if alone (zero beyond it). Float32 sums of counts
+    # are exact.
     cell_of = iy.astype(np.intp) * nx + ix
-    keys = np.concatenate([((ir - d) * (ny * nx) + cell_of)[(ir >= d) & (ir - d < R2)] for d in (0, 1, 2)])
-    acc = np.bincount(keys, minlength=R2 * ny * nx).astype(np.float32).reshape(R2, ny, nx)
-    for a in acc:                        # ... and for the 3 x 3 cells around its own
-        cv2.boxFilter(a, -1, (3, 3), dst=a, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    keys = np.concatenate([((ir - d) * ((ny + 1) * nx) + cell_of)[(ir >= d) & (ir - d < R2)] for d in (0, 1, 2)])
+    stack = np.zeros((R2 * (ny + 1), nx), np.float32)
+    np.add.at(stack.reshape(-1), keys, np.float32(1))
+    cv2.boxFilter(stack, -1, (3, 3), dst=stack, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    acc = stack.reshape(R2, ny + 1, nx)[:, :ny]    # (the rows between slices left out)
     # The score grows with the count within a radius: the best cell is the best of each
-    # radius's largest count (its first cell in row order). Float32 sums of counts are exact.
-    top = acc.reshape(R2, -1).max(axis=1)
+    # radius's largest count (its first cell in row order).
+    top = acc.max(axis=(1, 2))
     frac_top = top / (3 * 2 * np.pi * r_acc)
     j = int(np.argmax(frac_top * r_acc ** power))
     if frac_top[j] < 0.1:
         return None
-    jy, jx = divmod(int(np.argmax(acc[j].reshape(-1))), nx)
+    jy, jx = divmod(int(np.argmax(acc[j])), nx)
     return j, jy, jx
 
 
