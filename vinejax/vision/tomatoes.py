@@ -364,7 +364,8 @@ class RimLookup:
         g1, g2 = grad[0].reshape(-1).take(near), grad[1].reshape(-1).take(near)
         thr = 0.7 * np.hypot(g1, g2)
         # The run around the inward direction, from the continuous angle, then its ends checked.
-        phi = np.arctan2(-g2, -g1)           # (float32: an estimate, checked below)
+        # (OpenCV's angle, to about 0.3 deg, of the gradient turned half a turn: an estimate)
+        phi = cv2.phase(g1, g2).reshape(-1) + np.pi
         half, step = np.arccos(0.7), 2 * np.pi / _RIM_SAMPLES
         lo = np.ceil((phi - half) / step).astype(np.int64)
         hi = np.floor((phi + half) / step).astype(np.int64)
