@@ -345,6 +345,8 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
            for n in G._node}
     pi = math.pi
     xy = {n: tuple(p["xy"].tolist()) for n, p in G._node.items()}
+    # A vertex no path passes through: a terminal, or one whose only edge leads back.
+    ends_at = {n: n in terminals or len(a) <= 1 for n, a in adj.items()}
 
     len_from: dict[tuple, float] = {}
 
@@ -474,6 +476,17 @@ def longest_bounded_path(G: nx.MultiGraph, max_bend: float, tangent_px: float,
                 new_turn = turn + bend + inn
                 if abs(bend) >= max_bend or abs(new_turn) > max_turn:
                     continue
+            if ends_at[w]:           # no edge on from w: what dfs(w) does, without the call
+                expansions += 1
+                if nxt is None:
+                    value, arc_w = length + score, arc + weight
+                    if straightness_power > 0 and arc_w > 0:
+                        x1, y1 = xy[w]
+                        chord = math.sqrt((x1 - x0) * (x1 - x0) + (y1 - y0) * (y1 - y0))
+                        value *= min(1.0, chord / arc_w) ** straightness_power
+                    if value > best[0]:
+                        best = (value, [*path, (n, w, k)])
+                continue
             visited.add(w)
             path.append((n, w, k))
             pieces.append(key)
