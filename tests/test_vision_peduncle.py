@@ -254,3 +254,38 @@ def test_edge_chords_match_chord_angle(tangent):
         assert ahead == chord_angle(d["pts"], tangent)
         assert back == chord_angle(d["pts"][::-1], tangent)
         assert total == pytest.approx(float(seg.sum()), rel=1e-12)
+
+
+def test_path_search_matches_the_search_as_first_written(monkeypatch):
+    """The path search (runs of short edges looked up once, headings carried down, tails and
+    terminals ended without a call) finds the path the search as first written finds, on the
+    branch graphs of synthetic trusses, under the expansion cap too: the same expansions in
+    the same order."""
+    import copy
+
+    import reference_peduncle
+
+    from vinejax.vision import peduncle
+
+    searches = []
+    search = peduncle.longest_bounded_path
+
+    def record(G, *args):
+        searches.append(copy.deepcopy((G, *args)))
+        return search(G, *args)
+
+    monkeypatch.setattr(peduncle, "longest_bounded_path", record)
+    for seed in (10003, 10009, 10021):
+        truss = generate_truss(seed)
+        dbg: dict = {}
+        detect(truss.image, truss.px_per_mm, debug=dbg)
+        toms = dbg["tomatoes"]
+        find_peduncle(dbg["seg"].stem, toms.centers, toms.radii, truss.px_per_mm, VisionParams())
+    monkeypatch.setattr(peduncle, "longest_bounded_path", search)
+    assert len(searches) >= 3 and max(len(s[0]) for s in searches) > 15
+    for cap in (3, 40, 400, 200_000):
+        monkeypatch.setattr(peduncle, "_MAX_EXPANSIONS", cap)
+        monkeypatch.setattr(reference_peduncle, "MAX_EXPANSIONS", cap)
+        for args in searches:
+            want = reference_peduncle.reference_longest_bounded_path(*copy.deepcopy(args))
+            assert search(*copy.deepcopy(args)) == want
