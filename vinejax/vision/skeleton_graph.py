@@ -270,7 +270,8 @@ def merge_vertices(G: nx.MultiGraph, u: int, v: int, key) -> None:
         pts[0] = xy
         if w == v:
             pts[-1] = xy
-        G.add_edge(u, other, key=next(_edge_ids), pts=pts, ends=(u, other), weight=polyline_length(pts))
+        # (its length is measured below, with u's own edges: nothing reads it before)
+        G.add_edge(u, other, key=next(_edge_ids), pts=pts, ends=(u, other), weight=0.0)
     G.remove_node(v)
     for _w, _k, d in incident(G, u):  # keep u's own edges starting at xy
         pts = d["pts"].copy()
