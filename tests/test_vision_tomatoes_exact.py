@@ -269,3 +269,15 @@ def test_window_pairs_are_the_points_within_reach():
         want = [(i, k) for i in range(25) for k in range(len(p))
                 if abs(p[k, 0] - cx[i]) <= reach[i] and abs(p[k, 1] - cy[i]) <= reach[i]]
         assert list(zip(cid.tolist(), pix.tolist())) == want
+
+
+def test_median_without_each_is_numpys():
+    """retest_odd_sizes' median of the other radii equals np.median(np.delete(v, i)), ties and
+    even and odd counts included."""
+    from vinejax.vision.tomatoes import _median_without_each
+
+    rng = np.random.default_rng(2)
+    for n in range(2, 14):
+        for v in (rng.uniform(10, 60, n), np.round(rng.uniform(10, 14, n)), 33.3 + 0.1 * rng.integers(0, 2, n)):
+            want = [float(np.median(np.delete(v, i))) for i in range(n)]
+            assert _median_without_each(v) == want

@@ -846,6 +846,22 @@ def _hidden_good(c: np.ndarray, chosen: np.ndarray, out: list, seen: np.ndarray,
     return bool(np.count_nonzero(on_seen & (tomato.reshape(-1).take(pts) != 0)) / n_seen >= p.min_tomato_share)
 
 
+def _median_without_each(v: np.ndarray) -> list[float]:
+    """``[np.median(np.delete(v, i)) for i in range(len(v))]`` of a float64 array (N,), N >= 2,
+    of finite values, from one sort: the middle value of the others, or the mean of the middle
+    two (their sum over 2, as np.median's mean makes it)."""
+    order = np.argsort(v, kind="stable")
+    s = v[order].tolist()
+    rank = np.empty(len(v), np.intp)
+    rank[order] = np.arange(len(v))             # v[i] is s[rank[i]]
+    h = (len(v) - 1) // 2
+    out = []
+    for p in rank.tolist():
+        rest = s[:p] + s[p + 1:]
+        out.append(rest[h] if len(rest) % 2 else (rest[h - 1] + rest[h]) / 2)
+    return out
+
+
 def retest_odd_sizes(chosen: np.ndarray, hidden, size_ratio: float = 1.25) -> np.ndarray:
     """``chosen`` ``(N, 3)`` with circles much larger or smaller than the others looked at again.
 
@@ -862,7 +878,7 @@ def retest_odd_sizes(chosen: np.ndarray, hidden, size_ratio: float = 1.25) -> np
     out = np.asarray(chosen, float).reshape(-1, 3)
     tested: list[np.ndarray] = []
     while len(out) >= 3:
-        ratio = [out[i, 2] / np.median(np.delete(out[:, 2], i)) for i in range(len(out))]
+        ratio = [r / m for r, m in zip(out[:, 2], _median_without_each(out[:, 2]))]
         odd = [i for i in np.argsort(-np.abs(np.log(ratio)))
                if max(ratio[i], 1 / ratio[i]) > size_ratio and not any(np.array_equal(out[i], t) for t in tested)]
         if not odd:
