@@ -12,8 +12,9 @@ two touching tomatoes covers little that is new and is dropped. A second pass
 under their neighbours, cut by the border, or taken by one circle spanning two of them.
 
 The rim and disk counts run over all candidates at once (:class:`RimLookup`,
-:func:`radius_support`, :class:`DiskRows`) and equal the one-sample-at-a-time counts exactly
-(``tests/test_vision_tomatoes_exact.py``): the same circles, in less time.
+:func:`radius_support`, :class:`DiskRows`), and the refit's pixel tests over all chosen circles
+(:func:`refine_circles`); they equal the one-sample-at-a-time (one-circle-at-a-time) results
+exactly (``tests/test_vision_tomatoes_exact.py``): the same circles, in less time.
 """
 
 from __future__ import annotations
