@@ -220,6 +220,11 @@ def test_small_component_and_hole_steps_equal_the_whole_mask_look_up():
         mask = ((rng.random((h, w)) < rng.uniform(0.05, 0.95)) * 255).astype(np.uint8)
         if trial % 2:  # blobs with holes and specks, not only salt and pepper
             mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+        if trial % 3:  # in a larger empty image, at times on its border: the box-local steps
+            canvas = np.zeros((h + int(rng.integers(0, 40)), w + int(rng.integers(0, 40))), np.uint8)
+            y, x = (int(rng.integers(0, canvas.shape[i] - mask.shape[i] + 1)) for i in (0, 1))
+            canvas[y:y + h, x:x + w] = mask
+            mask = canvas
         area = rng.uniform(0, 60)
         assert np.array_equal(drop_small(mask, area), reference_drop_small(mask, area)), trial
         assert np.array_equal(fill_small_holes(mask, area), reference_fill_small_holes(mask, area)), trial

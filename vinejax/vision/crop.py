@@ -36,33 +36,62 @@ def equal_to(image: np.ndarray, value: int, op: int = cv2.CMP_EQ) -> np.ndarray:
 def components(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Connected components (8-connected) of a binary mask: ``(labels (H, W) int32, areas (n,))``
     with label 0 = background and ``areas[i]`` the pixel count of label ``i + 1``."""
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    return labels, stats[1:, cv2.CC_STAT_AREA].astype(np.int64)
+    n, labels = cv2.connectedComponents(mask, connectivity=8)
+    return labels, label_areas(labels, n)[1:]
+
+
+def label_areas(labels: np.ndarray, n: int) -> np.ndarray:
+    """``(n,)`` int64 pixel count of each label ``0 .. n - 1`` of a label image ``(H, W)`` int32.
+
+    ``cv2.connectedComponents`` gives the same labels as ``connectedComponentsWithStats`` at a
+    fraction of the cost (the statistics take a second pass that updates seven sums per pixel,
+    the background's included); the areas are one count of the labels, and a component's box,
+    where it is needed, that of its own mask."""
+    return np.bincount(labels.reshape(-1), minlength=n)
 
 
 def drop_small(mask: np.ndarray, min_area_px: float) -> np.ndarray:
-    """``mask`` without its connected components smaller than ``min_area_px`` pixels."""
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    small = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] < min_area_px) + 1
-    if len(small) > 32:  # many specks: one look-up over the labels
-        keep = np.full(n, 255, np.uint8)
-        keep[0] = 0
-        keep[small] = 0
-        return keep[np.asarray(labels, dtype=np.int32)]
+    """``mask`` without its connected components smaller than ``min_area_px`` pixels (uint8
+    {0, 255}: every non-zero pixel of a component kept becomes 255)."""
     out = equal_to(mask, 0, cv2.CMP_NE)
-    _clear_labels(out, labels, stats, small)
+    # The components are found in the mask's bounding box: the same components as on the
+    # whole mask, without a pass over its empty rest.
+    x, y, w, h = cv2.boundingRect(out)
+    if w == 0:
+        return out
+    box = out[y:y + h, x:x + w]
+    n, labels = cv2.connectedComponents(box, connectivity=8)
+    small = label_areas(labels, n) < min_area_px
+    small[0] = False
+    if small.any():
+        keep = np.where(small, 0, 255).astype(np.uint8)
+        keep[0] = 0
+        box[...] = keep.take(labels)
     return out
 
 
-def _clear_labels(out: np.ndarray, labels: np.ndarray, stats: np.ndarray, which: np.ndarray,
-                  value: int = 0) -> None:
-    """Set the pixels of the components ``which`` (labels of ``labels``, with their
-    ``connectedComponentsWithStats`` rows ``stats``) to ``value`` in ``out``, each within its
-    own bounding box (a few small components: no pass over the whole image)."""
-    for i in which:
-        x, y, w, h = (int(v) for v in stats[i, :4])
-        box = out[y:y + h, x:x + w]
-        box[labels[y:y + h, x:x + w] == i] = value
+def fill_small_holes(mask: np.ndarray, max_area_px: float) -> np.ndarray:
+    """``mask`` with its enclosed holes smaller than ``max_area_px`` filled (uint8 {0, 255}).
+
+    A ring in the stem segment (a calyx around a speck of red) would otherwise skeletonise into
+    a loop.
+    """
+    out = mask.copy()
+    # Holes lie inside the mask's bounding box, and a background component (4-connected) that
+    # reaches the box's edge reaches the image's border (every pixel outside the box is
+    # background, connected to it in a straight line): in the box, the holes are the background
+    # components that touch no edge of the box, with the same areas.
+    x, y, w, h = cv2.boundingRect(mask)
+    if w == 0:
+        return out
+    box = (slice(y, y + h), slice(x, x + w))
+    n, labels = cv2.connectedComponents(cv2.bitwise_not(mask[box]), connectivity=4)
+    inner = label_areas(labels, n) < max_area_px
+    inner[0] = False
+    inner[labels[0]] = inner[labels[-1]] = inner[labels[:, 0]] = inner[labels[:, -1]] = False
+    if inner.any():
+        out[box] = cv2.bitwise_or(out[box], np.where(inner, 255, 0).astype(np.uint8).take(labels))
+    return out
 
 
 @dataclass(frozen=True)
@@ -128,27 +157,6 @@ def rotated_crop(blob: np.ndarray, margin_px: float) -> RotatedCrop:
     R = np.array([[c, s], [-s, c]])
     t = np.array([W / 2.0, H / 2.0]) - R @ np.array([cx, cy])
     return RotatedCrop(np.hstack([R, t[:, None]]), (W, H), float(ang))
-
-
-def fill_small_holes(mask: np.ndarray, max_area_px: float) -> np.ndarray:
-    """``mask`` with its enclosed holes smaller than ``max_area_px`` filled (uint8 {0, 255}).
-
-    A ring in the stem segment (a calyx around a speck of red) would otherwise skeletonise into
-    a loop.
-    """
-    inv = cv2.bitwise_not(mask)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(inv, connectivity=4)
-    H, W = mask.shape
-    x, y, w, h, area = (stats[:, i] for i in range(5))
-    inner = (x > 0) & (y > 0) & (x + w < W) & (y + h < H) & (area < max_area_px)
-    inner[0] = False
-    holes = np.flatnonzero(inner)
-    if len(holes) > 32:  # many holes: one look-up over the labels
-        fill = np.where(inner, 255, 0).astype(np.uint8)[np.asarray(labels, dtype=np.int32)]
-        return cv2.bitwise_or(mask, fill)
-    out = mask.copy()
-    _clear_labels(out, labels, stats, holes, 255)
-    return out
 
 
 @functools.lru_cache(maxsize=64)

@@ -32,6 +32,7 @@ from vinejax.vision.crop import (
     drop_small,
     equal_to,
     fill_small_holes,
+    label_areas,
     open_close,
     rotated_crop,
 )
@@ -239,7 +240,7 @@ def _colour_blobs(work: np.ndarray, ppm: float, p: VisionParams, shared: dict | 
     tomato, stem = equal_to(sub, TOMATO), equal_to(sub, STEM)
     truss = open_close(raw_full[box], p.open_mm * ppm, p.close_mm * ppm)
     grown = cv2.dilate(truss, disk(0.5 * p.blob_gap_mm * ppm))
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(grown, connectivity=8)
+    n, labels = cv2.connectedComponents(grown, connectivity=8)
     n -= 1
     areas = np.bincount(labels[truss > 0], minlength=n + 1)[1:]
     # Fruit are solid: only tomato pixels that survive the tomato mask's own opening (as each
@@ -252,9 +253,10 @@ def _colour_blobs(work: np.ndarray, ppm: float, p: VisionParams, shared: dict | 
     keep = [i for i in np.argsort(-areas) if areas[i] >= min_area and tom_areas[i] >= min_tomato]
     blobs, pieces = [], []
     for i in keep[:p.max_trusses]:
-        x, y, w, h = (int(v) for v in stats[i + 1, :4])  # the blob's own box within the box
+        region = equal_to(labels, int(i) + 1)
+        x, y, w, h = cv2.boundingRect(region)  # the blob's own box within the box
         bb = (slice(y, y + h), slice(x, x + w))
-        region = equal_to(labels[bb], int(i) + 1)
+        region = region[bb]
         masks = [np.zeros(cls.shape, np.uint8) for _ in range(3)]
         at = (slice(box[0].start + y, box[0].start + y + h), slice(box[1].start + x, box[1].start + x + w))
         for full, part in zip(masks, (cv2.bitwise_and(truss[bb], region), region,
@@ -296,21 +298,22 @@ def _split_by_stems(blob: _Blob, ppm: float, p: VisionParams) -> list[_Blob]:
     x, y, w, h = cv2.boundingRect(blob.region)
     box = (slice(y, y + h), slice(x, x + w))
     stem = open_close(blob.stem[box], 0.5 * ppm, 0.7 * ppm)
-    _, labels, stats, _ = cv2.connectedComponentsWithStats(stem, connectivity=8)
-    areas = stats[1:, cv2.CC_STAT_AREA]
-    extent = np.hypot(stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT])
-    big = np.flatnonzero((areas >= p.min_peduncle_area_mm2 * ppm**2) & (extent >= p.second_stem_mm * ppm))
+    n, labels = cv2.connectedComponents(stem, connectivity=8)
+    # The boxes of the components large enough to seed a truss (a few), each from its own mask.
+    large = np.flatnonzero(label_areas(labels, n)[1:] >= p.min_peduncle_area_mm2 * ppm**2)
+    rects = {int(i): cv2.boundingRect(equal_to(labels, int(i) + 1)) for i in large}
+    big = [i for i, (_, _, w, h) in rects.items() if np.hypot(w, h) >= p.second_stem_mm * ppm]
     if len(big) < 2:
         return []
-    not_seed = np.full(len(stats), 255, np.uint8)  # 0 for the seeds' labels (a look-up, not isin)
-    not_seed[big + 1] = 0
+    not_seed = np.full(n, 255, np.uint8)  # 0 for the seeds' labels (a look-up, not isin)
+    not_seed[np.asarray(big) + 1] = 0
     # Nearest seed of every pixel: distance transform of the non-seed pixels, labelled by the
     # connected component of seed pixels it is nearest to.
     _, nearest = cv2.distanceTransformWithLabels(not_seed[np.asarray(labels, dtype=np.int32)],
                                                  cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_CCOMP)
     out = []
     for i in big:
-        sx, sy, sw, sh = (int(v) for v in stats[i + 1, :4])  # the seed's own box: its pixels' votes
+        sx, sy, sw, sh = rects[i]  # the seed's own box: its pixels' votes
         k = int(np.bincount(nearest[sy:sy + sh, sx:sx + sw][labels[sy:sy + sh, sx:sx + sw] == i + 1]).argmax())
         owner = np.zeros_like(blob.region)
         owner[box] = cv2.bitwise_and(blob.region[box], equal_to(nearest, k))
