@@ -105,11 +105,7 @@ class ColourModel:
             return cls
         flat, s = flat.take(keep), s.reshape(-1).take(keep)[None]
         px = bal.reshape(-1, 3).take(flat, axis=0)[None]                                  # (1, N, 3)
-        a = cv2.cvtColor(px, cv2.COLOR_RGB2Lab)[..., 1]
-        red = cv2.bitwise_or(cv2.threshold(a, self.a_threshold, 255, cv2.THRESH_BINARY)[1],
-                             cv2.threshold(rg_chromaticity(px), self.rg_threshold, 255, cv2.THRESH_BINARY)[1])
-        red = cv2.bitwise_and(red, cv2.threshold(s, self.min_tomato_saturation - 1, 255,
-                                                 cv2.THRESH_BINARY)[1])
+        red = self._red(px, s, None)
         # STEM (2) where truss and not red, TOMATO (1) where truss and red.
         cls.reshape(-1)[flat] = np.where(red.reshape(-1) > 0, TOMATO, STEM).astype(np.uint8)
         return cls
@@ -132,16 +128,35 @@ class ColourModel:
             return cls
         t = t[y1:y1 + h, x1:x1 + w]
         box = (slice(y + y1, y + y1 + h), slice(x + x1, x + x1 + w))
-        b = bal[box]
-        a = cv2.cvtColor(b, cv2.COLOR_RGB2Lab)[..., 1]
-        red = cv2.bitwise_or(cv2.threshold(a, self.a_threshold, 255, cv2.THRESH_BINARY)[1],
-                             cv2.threshold(rg_chromaticity(b), self.rg_threshold, 255, cv2.THRESH_BINARY)[1])
-        red = cv2.bitwise_and(red, cv2.threshold(sat[box], self.min_tomato_saturation - 1, 255,
-                                                 cv2.THRESH_BINARY)[1])
+        red = self._red(bal[box], sat[box], t)
         # STEM (2) where truss and not red, TOMATO (1) where truss and red.
         tt, r = np.asarray(t, np.uint8), np.asarray(red, np.uint8)
         cls[box] = cv2.subtract(tt & STEM, tt & r & (STEM - TOMATO))
         return cls
+
+    def _red(self, rgb: np.ndarray, sat: np.ndarray, truss: np.ndarray | None) -> np.ndarray:
+        """uint8 {0, 255} ``(H, W)``: tomato-red pixels of the balanced RGB uint8 ``rgb``
+        ``(H, W, 3)`` (a box, or pixels gathered into one row) with HSV saturation ``sat``
+        ``(H, W)``: a* or red-green chromaticity above its boundary, and saturated enough;
+        exact where ``truss`` (uint8 ``(H, W)``, None: everywhere) is non-zero, 0 elsewhere
+        outside the chromaticity test. a* (the costly L*a*b* conversion) is computed only
+        where it decides: on saturated pixels that the chromaticity leaves below its boundary."""
+        rg = cv2.threshold(rg_chromaticity(rgb), self.rg_threshold, 255, cv2.THRESH_BINARY)[1]
+        sat_ok = cv2.threshold(sat, self.min_tomato_saturation - 1, 255, cv2.THRESH_BINARY)[1]
+        red = cv2.bitwise_and(rg, sat_ok)
+        need = cv2.bitwise_and(sat_ok, cv2.bitwise_not(rg))
+        if truss is not None:
+            need = cv2.bitwise_and(need, truss)
+        found = cv2.findNonZero(need)
+        if found is None:
+            return red
+        idx = np.asarray(found, np.intp).reshape(-1, 2)
+        flat = idx[:, 1] * rgb.shape[1] + idx[:, 0]                                       # (N,)
+        # The conversion is per pixel: gathered into one row (flat gathers), the same a* as in place.
+        px = np.ascontiguousarray(rgb).reshape(-1, 3).take(flat, axis=0)[None]            # (1, N, 3)
+        a = cv2.cvtColor(px, cv2.COLOR_RGB2Lab)[..., 1]
+        red.reshape(-1)[flat] = cv2.threshold(a, self.a_threshold, 255, cv2.THRESH_BINARY)[1].reshape(-1)
+        return red
 
     def masks(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(tomato, stem)`` uint8 {0, 255} masks ``(H, W)``."""
