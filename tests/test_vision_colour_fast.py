@@ -250,3 +250,22 @@ def test_rotated_crop_outline_in_the_box_equals_the_whole_image():
         ang = np.deg2rad((ang + 90.0) % 180.0 - 90.0)
         crop = rotated_crop(blob, 5.0)
         assert crop.angle == ang and crop.size == (int(np.ceil(w + 10.0)), int(np.ceil(h + 10.0)))
+
+
+def test_disk_erosion_and_dilation_by_rectangles_equal_opencv_with_the_elliptic_element():
+    from vinejax.vision.crop import dilate_disk, disk, disk_rectangles, erode_disk
+
+    for r in range(1, 41):  # the rectangles' union is the element itself
+        union = np.zeros((2 * r + 1, 2 * r + 1), np.uint8)
+        for w, h in disk_rectangles(r):
+            union[r - h // 2:r + h // 2 + 1, r - w // 2:r + w // 2 + 1] = 1
+        assert np.array_equal(union, disk(r)), r
+    rng = np.random.default_rng(8)
+    for trial in range(40):
+        h, w = (int(v) for v in rng.integers(3, 160, 2))
+        mask = ((rng.random((h, w)) < rng.uniform(0.02, 0.98)) * 255).astype(np.uint8)
+        if trial % 2:  # blobs, touching the image border
+            mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+        for radius in (0.4, 3.0, 5.0, 6.6, 8.0, 12.4, 19.0):
+            assert np.array_equal(erode_disk(mask, radius), cv2.erode(mask, disk(radius))), (trial, radius)
+            assert np.array_equal(dilate_disk(mask, radius), cv2.dilate(mask, disk(radius))), (trial, radius)

@@ -21,10 +21,59 @@ def disk(radius_px: float) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
 
 
+#: Least :func:`disk` radius (px) that :func:`erode_disk` / :func:`dilate_disk` decompose into
+#: rectangles (below it OpenCV's own element is as fast).
+_RECTS_FROM_RADIUS = 5
+
+
+@functools.lru_cache(maxsize=64)
+def disk_rectangles(radius_px: int) -> tuple[tuple[int, int], ...] | None:
+    """:func:`disk` of ``radius_px`` (an int) as a union of centred rectangles ``(width,
+    height)``: for every row width of the element, the rectangle over all the rows at least
+    that wide. None when the element is not such a union (every row one centred run, the rows
+    no wider away from the middle)."""
+    k = disk(radius_px) > 0
+    n = k.shape[0]
+    widths = k.sum(axis=1)
+    c = n // 2
+    runs = all(row[c - w // 2:c + w // 2 + 1].all() and w % 2 == 1 for row, w in zip(k, widths))
+    if not (runs and np.array_equal(widths, widths[::-1]) and np.all(np.diff(widths[:c + 1]) >= 0)):
+        return None
+    return tuple((int(w), int(np.count_nonzero(widths >= w))) for w in np.unique(widths))
+
+
+def _disk_op(mask: np.ndarray, radius_px: float, op, combine) -> np.ndarray:
+    r = max(1, int(round(radius_px)))
+    rects = disk_rectangles(r) if r >= _RECTS_FROM_RADIUS else None
+    if rects is None:
+        return op(mask, disk(r))
+    # A minimum (maximum) over a union of windows is the minimum of the minima over each: the
+    # rectangles are separable (row, then column), OpenCV's elliptic element is not, and
+    # costs its number of points per pixel. Out-of-image pixels are ignored by both.
+    out = None
+    for w, h in rects:
+        part = op(mask, cv2.getStructuringElement(cv2.MORPH_RECT, (w, h)))
+        out = part if out is None else combine(out, part, dst=out)
+    return out
+
+
+def erode_disk(mask: np.ndarray, radius_px: float) -> np.ndarray:
+    """``cv2.erode(mask, disk(radius_px))`` (uint8 ``(H, W)``), the same pixels, faster for
+    large radii."""
+    return _disk_op(mask, radius_px, cv2.erode, cv2.min)
+
+
+def dilate_disk(mask: np.ndarray, radius_px: float) -> np.ndarray:
+    """``cv2.dilate(mask, disk(radius_px))`` (uint8 ``(H, W)``), the same pixels, faster for
+    large radii."""
+    return _disk_op(mask, radius_px, cv2.dilate, cv2.max)
+
+
 def open_close(mask: np.ndarray, open_px: float, close_px: float) -> np.ndarray:
-    """Closing (fills highlights and small gaps) then opening (drops specks); uint8 {0, 255}."""
-    out = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, disk(close_px)) if close_px >= 0.5 else mask
-    return cv2.morphologyEx(out, cv2.MORPH_OPEN, disk(open_px)) if open_px >= 0.5 else out
+    """Closing (fills highlights and small gaps) then opening (drops specks) with :func:`disk`
+    elements; uint8 {0, 255}."""
+    out = erode_disk(dilate_disk(mask, close_px), close_px) if close_px >= 0.5 else mask
+    return dilate_disk(erode_disk(out, open_px), open_px) if open_px >= 0.5 else out
 
 
 def equal_to(image: np.ndarray, value: int, op: int = cv2.CMP_EQ) -> np.ndarray:

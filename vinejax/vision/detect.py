@@ -28,6 +28,7 @@ from vinejax.vision.colour import (
 from vinejax.vision.crop import (
     RotatedCrop,
     components,
+    dilate_disk,
     disk,
     drop_small,
     equal_to,
@@ -239,7 +240,7 @@ def _colour_blobs(work: np.ndarray, ppm: float, p: VisionParams, shared: dict | 
     sub = cls[box]
     tomato, stem = equal_to(sub, TOMATO), equal_to(sub, STEM)
     truss = open_close(raw_full[box], p.open_mm * ppm, p.close_mm * ppm)
-    grown = cv2.dilate(truss, disk(0.5 * p.blob_gap_mm * ppm))
+    grown = dilate_disk(truss, 0.5 * p.blob_gap_mm * ppm)
     n, labels = cv2.connectedComponents(grown, connectivity=8)
     n -= 1
     areas = np.bincount(labels[truss > 0], minlength=n + 1)[1:]
@@ -332,7 +333,7 @@ def _hue_blobs(work: np.ndarray, ppm: float, p: VisionParams, warnings: list[str
         return [], thr
     coarse = open_close(truss_mask(hsv, thr, p.min_saturation), p.open_mm * ppm, p.close_mm * ppm)
     # Parts closer than blob_gap_mm belong together (a tomato whose pedicel is hidden).
-    labels, _ = components(cv2.dilate(coarse, disk(0.5 * p.blob_gap_mm * ppm)))
+    labels, _ = components(dilate_disk(coarse, 0.5 * p.blob_gap_mm * ppm))
     areas = np.bincount(labels[coarse > 0], minlength=labels.max() + 1)[1:]
     if not len(areas) or areas.max() < min_area:
         return [], thr
