@@ -269,3 +269,19 @@ def test_disk_erosion_and_dilation_by_rectangles_equal_opencv_with_the_elliptic_
         for radius in (0.4, 3.0, 5.0, 6.6, 8.0, 12.4, 19.0):
             assert np.array_equal(erode_disk(mask, radius), cv2.erode(mask, disk(radius))), (trial, radius)
             assert np.array_equal(dilate_disk(mask, radius), cv2.dilate(mask, disk(radius))), (trial, radius)
+
+
+def test_area_resize_pair_equals_each_image_on_its_own():
+    from vinejax.vision.crop import area_resize_pair
+
+    rng = np.random.default_rng(9)
+    whole = 0
+    for trial in range(200):
+        h, w = (int(v) for v in rng.integers(8, 400, 2))
+        a, b = (cv2.GaussianBlur(((rng.random((h, w)) < 0.5) * 255).astype(np.uint8), (0, 0), 2.0) for _ in range(2))
+        down = int(rng.integers(1, 8))
+        size = (max(1, w // down), max(1, h // down))
+        whole += w % size[0] == 0 and h % size[1] == 0  # integer factors (OpenCV's other path)
+        for ours, x in zip(area_resize_pair(a, b, size), (a, b)):
+            assert np.array_equal(ours, cv2.resize(x, size, interpolation=cv2.INTER_AREA)), trial
+    assert 10 < whole < 190

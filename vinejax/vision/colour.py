@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from vinejax.vision.crop import area_resize, equal_to, fill_small_holes
+from vinejax.vision.crop import area_resize, area_resize_pair, equal_to, fill_small_holes
 from vinejax.vision.segment import kmeans2_threshold
 
 #: OpenCV's ``*2HSV_FULL`` hue units per degree.
@@ -544,10 +544,9 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
     # The disks are found on a copy about 6 px per least radius (fruit are large).
     down = max(1, int(radius_min_px / 6.0))
     size = (max(1, w // down), max(1, h // down))
-    small = cv2.threshold(cv2.resize(truss[y:y + h, x:x + w], size, interpolation=cv2.INTER_AREA),
-                          127, 255, cv2.THRESH_BINARY)[1]
-    stem_share = cv2.resize(equal_to(cls[y:y + h, x:x + w], STEM), size,
-                            interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
+    small, stem_share = area_resize_pair(truss[y:y + h, x:x + w], equal_to(cls[y:y + h, x:x + w], STEM), size)
+    small = cv2.threshold(small, 127, 255, cv2.THRESH_BINARY)[1]
+    stem_share = stem_share.astype(np.float32) / 255.0
     depth = cv2.distanceTransform(np.pad(small, 1), cv2.DIST_L2, 3)[1:-1, 1:-1] * down
     k = 2 * max(1, int(0.5 * radius_min_px / down)) + 1
     peak = (depth >= cv2.dilate(depth, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))) & \
@@ -566,7 +565,7 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
         fx, fy = x + (cx + 0.5) * down - 0.5, y + (cy + 0.5) * down - 0.5
         bx0, by0 = int(max(0, fx - r)), int(max(0, fy - r))
         bx1, by1 = int(min(cls.shape[1], fx + r + 1)), int(min(cls.shape[0], fy + r + 1))
-        yy, xx = np.mgrid[by0:by1, bx0:bx1]
+        yy, xx = np.ogrid[by0:by1, bx0:bx1]  # broadcast: the same values as a full grid
         disk_ = (xx - fx) ** 2 + (yy - fy) ** 2 <= r * r
         c = cls[by0:by1, bx0:bx1][disk_]
         if (c == STEM).mean() < min_share:
@@ -576,7 +575,7 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
         r2 = ring[1] * r
         rx0, ry0 = int(max(0, fx - r2)), int(max(0, fy - r2))
         rx1, ry1 = int(min(cls.shape[1], fx + r2 + 1)), int(min(cls.shape[0], fy + r2 + 1))
-        ry, rx = np.mgrid[ry0:ry1, rx0:rx1]
+        ry, rx = np.ogrid[ry0:ry1, rx0:rx1]
         d2 = (rx - fx) ** 2 + (ry - fy) ** 2
         band = (d2 >= (ring[0] * r) ** 2) & (d2 <= r2 * r2)
         if not band.any() or (cls[ry0:ry1, rx0:rx1][band] == STEM).mean() > max_ring_share:

@@ -239,6 +239,19 @@ def _area_tab(ssize: int, dsize: int) -> tuple[np.ndarray, np.ndarray]:
     return index, weight
 
 
+def area_resize_pair(a: np.ndarray, b: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """``cv2.resize(x, size, interpolation=cv2.INTER_AREA)`` of two uint8 ``(H, W)`` images
+    ``x = a, b``, bit for bit. By a factor that is not an integer, in one two-channel call:
+    OpenCV's general area sums run per channel, each the same as on its own image, and the
+    source rows are walked once (about 0.7 of two calls). By an integer factor, OpenCV's other
+    path rounds a two-channel image differently: two calls."""
+    (h, w), (dw, dh) = a.shape[:2], size
+    if w % dw == 0 and h % dh == 0:
+        return (cv2.resize(a, size, interpolation=cv2.INTER_AREA), cv2.resize(b, size, interpolation=cv2.INTER_AREA))
+    both = cv2.resize(cv2.merge([a, b]), size, interpolation=cv2.INTER_AREA).reshape(dh, dw, 2)
+    return np.ascontiguousarray(both[..., 0]), np.ascontiguousarray(both[..., 1])
+
+
 def area_resize(image: np.ndarray, size: tuple[int, int], mask: np.ndarray | None = None) -> np.ndarray:
     """``cv2.resize(image & mask, size, interpolation=cv2.INTER_AREA)`` (uint8 ``(H, W)`` or
     ``(H, W, C)``; ``mask`` uint8 ``(H, W)`` {0, 255} or None), bit for bit.
