@@ -285,3 +285,23 @@ def test_area_resize_pair_equals_each_image_on_its_own():
         for ours, x in zip(area_resize_pair(a, b, size), (a, b)):
             assert np.array_equal(ours, cv2.resize(x, size, interpolation=cv2.INTER_AREA)), trial
     assert 10 < whole < 190
+
+
+def test_area_resize_of_an_image_and_its_mask_equals_the_two_resizes():
+    from reference_colour import reference_area_resize
+
+    from vinejax.vision.crop import area_resize_rgb_mask
+
+    rng = np.random.default_rng(10)
+    for trial in range(80):
+        h, w = (int(v) for v in rng.integers(20, 300, 2))
+        rgb = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        mask = np.zeros((h, w), np.uint8)
+        bh, bw = (int(rng.integers(1, s + 1)) for s in (h, w))  # small boxes and large ones
+        y, x = int(rng.integers(0, h - bh + 1)), int(rng.integers(0, w - bw + 1))
+        mask[y:y + bh, x:x + bw] = ((rng.random((bh, bw)) < 0.6) * 255).astype(np.uint8)
+        down = int(rng.integers(1, 9))
+        size = (max(1, w // down), max(1, h // down))
+        ours = area_resize_rgb_mask(rgb, mask, size)
+        for got, x_ in zip(ours, (rgb, mask)):
+            assert np.array_equal(got, reference_area_resize(x_, size, mask)), trial

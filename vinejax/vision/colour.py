@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from vinejax.vision.crop import area_resize, area_resize_pair, equal_to, fill_small_holes
+from vinejax.vision.crop import area_resize_pair, area_resize_rgb_mask, equal_to, fill_small_holes
 from vinejax.vision.segment import kmeans2_threshold
 
 #: OpenCV's ``*2HSV_FULL`` hue units per degree.
@@ -459,14 +459,15 @@ def fruit_reference(rgb: np.ndarray, tomato: np.ndarray, model: ColourModel, fru
     size = (max(1, w // down), max(1, h // down))
     box = 2 * int(2.5 * fruit_radius_px / down) + 1  # a square five fruit radii wide
 
-    def local(x: np.ndarray) -> np.ndarray:  # x where tomato, area-resized (summed where fruit reach)
-        return cv2.blur(area_resize(x, size, tomato).astype(np.float32), (box, box))
+    def local(x: np.ndarray) -> np.ndarray:  # x where tomato, area-resized, summed where fruit reach
+        return cv2.blur(x.astype(np.float32), (box, box))
 
-    support = local(tomato) / 255.0
+    small_rgb, small_tomato = area_resize_rgb_mask(rgb, tomato, size)
+    support = local(small_tomato) / 255.0
     near = np.where(support >= min_support, 255, 0).astype(np.uint8)
     if not near.any():
         return None
-    mean = local(rgb) / np.maximum(support, 1e-6)[..., None]
+    mean = local(small_rgb) / np.maximum(support, 1e-6)[..., None]
     ref = cv2.cvtColor(model.balance(np.clip(mean, 0, 255).astype(np.uint8)), cv2.COLOR_RGB2HSV_FULL)
     return size, near, ref
 

@@ -252,6 +252,26 @@ def area_resize_pair(a: np.ndarray, b: np.ndarray, size: tuple[int, int]) -> tup
     return np.ascontiguousarray(both[..., 0]), np.ascontiguousarray(both[..., 1])
 
 
+#: Share of the image above which :func:`area_resize` leaves a mask's box to OpenCV.
+_BOX_SHARE = 0.25
+
+
+def area_resize_rgb_mask(rgb: np.ndarray, mask: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """``(area_resize(rgb, size, mask), area_resize(mask, size, mask))`` of an RGB uint8 image
+    ``(H, W, 3)`` and a uint8 {0, 255} mask ``(H, W)``, bit for bit. Where both go to OpenCV
+    by a factor that is not an integer, they are one four-channel call (the mask as alpha):
+    OpenCV's general area sums run per channel, each the same as on its own image, and the
+    source rows are walked once."""
+    (h, w), (dw, dh) = mask.shape, size
+    bx, by, bw, bh = cv2.boundingRect(mask)
+    if bw * bh > _BOX_SHARE * h * w and (w % dw or h % dh) and dw <= w and dh <= h:
+        rgba = cv2.cvtColor(rgb, cv2.COLOR_RGB2RGBA)  # alpha 255: masked, the mask itself
+        out = cv2.resize(cv2.bitwise_and(rgba, rgba, mask=mask), size, interpolation=cv2.INTER_AREA)
+        out = out.reshape(dh, dw, 4)
+        return np.ascontiguousarray(out[..., :3]), np.ascontiguousarray(out[..., 3])
+    return area_resize(rgb, size, mask), area_resize(mask, size, mask)
+
+
 def area_resize(image: np.ndarray, size: tuple[int, int], mask: np.ndarray | None = None) -> np.ndarray:
     """``cv2.resize(image & mask, size, interpolation=cv2.INTER_AREA)`` (uint8 ``(H, W)`` or
     ``(H, W, C)``; ``mask`` uint8 ``(H, W)`` {0, 255} or None), bit for bit.
@@ -265,7 +285,7 @@ def area_resize(image: np.ndarray, size: tuple[int, int], mask: np.ndarray | Non
     if mask is None:
         return cv2.resize(image, size, interpolation=cv2.INTER_AREA)
     bx, by, bw, bh = cv2.boundingRect(mask)
-    if bw * bh > 0.25 * h * w or (w % dw == 0 and h % dh == 0) or dw > w or dh > h or image.dtype != np.uint8:
+    if bw * bh > _BOX_SHARE * h * w or (w % dw == 0 and h % dh == 0) or dw > w or dh > h or image.dtype != np.uint8:
         return cv2.resize(cv2.bitwise_and(image, image, mask=mask), size, interpolation=cv2.INTER_AREA)
     out = np.zeros((dh, dw) + image.shape[2:], np.uint8)
     if bw == 0:
