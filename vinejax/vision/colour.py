@@ -169,7 +169,7 @@ class ColourModel:
         on any background (paper, belt, crate, wood), and the shadow lines between touching
         tomatoes are dark."""
         r, g, b = cv2.split(self.balance(rgb))  # contiguous planes (channel views are copied anyway)
-        return cv2.subtract(r, cv2.max(g, b))
+        return cv2.subtract(r, cv2.max(g, b, dst=g), dst=r)  # in place: no more whole-image buffers
 
 
 def _saturation_floor(table: np.ndarray) -> np.ndarray | None:

@@ -316,11 +316,13 @@ def _split_by_stems(blob: _Blob, ppm: float, p: VisionParams) -> list[_Blob]:
     for i in big:
         sx, sy, sw, sh = rects[i]  # the seed's own box: its pixels' votes
         k = int(np.bincount(nearest[sy:sy + sh, sx:sx + sw][labels[sy:sy + sh, sx:sx + sw] == i + 1]).argmax())
-        owner = np.zeros_like(blob.region)
-        owner[box] = cv2.bitwise_and(blob.region[box], equal_to(nearest, k))
-        mask = cv2.bitwise_and(blob.mask, owner)
-        out.append(_Blob(mask, blob.region, owner, cv2.bitwise_and(blob.stem, owner),
-                         int(np.count_nonzero(mask)), split=True))
+        # The part's masks are empty outside the blob's box: they are made in it.
+        mine = cv2.bitwise_and(blob.region[box], equal_to(nearest, k))
+        owner, mask, stem = (np.zeros_like(blob.region) for _ in range(3))
+        owner[box] = mine
+        mask[box] = cv2.bitwise_and(blob.mask[box], mine)
+        stem[box] = cv2.bitwise_and(blob.stem[box], mine)
+        out.append(_Blob(mask, blob.region, owner, stem, cv2.countNonZero(mask[box]), split=True))
     return out
 
 
