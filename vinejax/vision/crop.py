@@ -50,10 +50,10 @@ def _disk_op(mask: np.ndarray, radius_px: float, op, combine) -> np.ndarray:
     # A minimum (maximum) over a union of windows is the minimum of the minima over each: the
     # rectangles are separable (row, then column), OpenCV's elliptic element is not, and
     # costs its number of points per pixel. Out-of-image pixels are ignored by both.
-    out = None
-    for w, h in rects:
-        part = op(mask, cv2.getStructuringElement(cv2.MORPH_RECT, (w, h)))
-        out = part if out is None else combine(out, part, dst=out)
+    (w, h), *rest = rects
+    out = op(mask, cv2.getStructuringElement(cv2.MORPH_RECT, (w, h)))
+    for w, h in rest:
+        combine(out, op(mask, cv2.getStructuringElement(cv2.MORPH_RECT, (w, h))), dst=out)
     return out
 
 
@@ -109,7 +109,8 @@ def drop_small(mask: np.ndarray, min_area_px: float) -> np.ndarray:
     if w == 0:
         return out
     box = out[y:y + h, x:x + w]
-    n, labels = cv2.connectedComponents(box, connectivity=8)
+    n, found = cv2.connectedComponents(box, connectivity=8)
+    labels = np.asarray(found, np.int32)
     small = label_areas(labels, n) < min_area_px
     small[0] = False
     if small.any():
@@ -134,7 +135,8 @@ def fill_small_holes(mask: np.ndarray, max_area_px: float) -> np.ndarray:
     if w == 0:
         return out
     box = (slice(y, y + h), slice(x, x + w))
-    n, labels = cv2.connectedComponents(cv2.bitwise_not(mask[box]), connectivity=4)
+    n, found = cv2.connectedComponents(cv2.bitwise_not(mask[box]), connectivity=4)
+    labels = np.asarray(found, np.int32)
     inner = label_areas(labels, n) < max_area_px
     inner[0] = False
     inner[labels[0]] = inner[labels[-1]] = inner[labels[:, 0]] = inner[labels[:, -1]] = False
