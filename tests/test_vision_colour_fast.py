@@ -262,7 +262,7 @@ def test_disk_erosion_and_dilation_by_rectangles_equal_opencv_with_the_elliptic_
         assert np.array_equal(union, disk(r)), r
     rng = np.random.default_rng(8)
     for trial in range(40):
-        h, w = (int(v) for v in rng.integers(3, 160, 2))
+        h, w = (int(v) for v in rng.integers(3, 400, 2))  # small images and large (decomposed)
         mask = ((rng.random((h, w)) < rng.uniform(0.02, 0.98)) * 255).astype(np.uint8)
         if trial % 2:  # blobs, touching the image border
             mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))

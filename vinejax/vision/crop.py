@@ -21,9 +21,11 @@ def disk(radius_px: float) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
 
 
-#: Least :func:`disk` radius (px) that :func:`erode_disk` / :func:`dilate_disk` decompose into
-#: rectangles (below it OpenCV's own element is as fast).
+#: Least :func:`disk` radius (px) and image size (px) at which :func:`erode_disk` /
+#: :func:`dilate_disk` decompose the disk into rectangles (below them OpenCV's own element is
+#: as fast, or the calls' overhead outweighs the gain).
 _RECTS_FROM_RADIUS = 5
+_RECTS_FROM_PIXELS = 40_000
 
 
 @functools.lru_cache(maxsize=64)
@@ -42,18 +44,24 @@ def disk_rectangles(radius_px: int) -> tuple[tuple[int, int], ...] | None:
     return tuple((int(w), int(np.count_nonzero(widths >= w))) for w in np.unique(widths))
 
 
+@functools.lru_cache(maxsize=64)
+def _rect_elements(radius_px: int) -> tuple[np.ndarray, ...] | None:
+    rects = disk_rectangles(radius_px)
+    return None if rects is None else tuple(np.ones((h, w), np.uint8) for w, h in rects)
+
+
 def _disk_op(mask: np.ndarray, radius_px: float, op, combine) -> np.ndarray:
     r = max(1, int(round(radius_px)))
-    rects = disk_rectangles(r) if r >= _RECTS_FROM_RADIUS else None
+    rects = _rect_elements(r) if r >= _RECTS_FROM_RADIUS and mask.size >= _RECTS_FROM_PIXELS else None
     if rects is None:
         return op(mask, disk(r))
     # A minimum (maximum) over a union of windows is the minimum of the minima over each: the
     # rectangles are separable (row, then column), OpenCV's elliptic element is not, and
     # costs its number of points per pixel. Out-of-image pixels are ignored by both.
-    (w, h), *rest = rects
-    out = op(mask, cv2.getStructuringElement(cv2.MORPH_RECT, (w, h)))
-    for w, h in rest:
-        combine(out, op(mask, cv2.getStructuringElement(cv2.MORPH_RECT, (w, h))), dst=out)
+    first, *rest = rects
+    out = op(mask, first)
+    for k in rest:
+        combine(out, op(mask, k), dst=out)
     return out
 
 
