@@ -220,6 +220,11 @@ def test_small_component_and_hole_steps_equal_the_whole_mask_look_up():
         mask = ((rng.random((h, w)) < rng.uniform(0.05, 0.95)) * 255).astype(np.uint8)
         if trial % 2:  # blobs with holes and specks, not only salt and pepper
             mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+        if trial % 3:  # in a larger empty image, at times on its border: the box-local steps
+            canvas = np.zeros((h + int(rng.integers(0, 40)), w + int(rng.integers(0, 40))), np.uint8)
+            y, x = (int(rng.integers(0, canvas.shape[i] - mask.shape[i] + 1)) for i in (0, 1))
+            canvas[y:y + h, x:x + w] = mask
+            mask = canvas
         area = rng.uniform(0, 60)
         assert np.array_equal(drop_small(mask, area), reference_drop_small(mask, area)), trial
         assert np.array_equal(fill_small_holes(mask, area), reference_fill_small_holes(mask, area)), trial
@@ -245,3 +250,58 @@ def test_rotated_crop_outline_in_the_box_equals_the_whole_image():
         ang = np.deg2rad((ang + 90.0) % 180.0 - 90.0)
         crop = rotated_crop(blob, 5.0)
         assert crop.angle == ang and crop.size == (int(np.ceil(w + 10.0)), int(np.ceil(h + 10.0)))
+
+
+def test_disk_erosion_and_dilation_by_rectangles_equal_opencv_with_the_elliptic_element():
+    from vinejax.vision.crop import dilate_disk, disk, disk_rectangles, erode_disk
+
+    for r in range(1, 41):  # the rectangles' union is the element itself
+        union = np.zeros((2 * r + 1, 2 * r + 1), np.uint8)
+        for w, h in disk_rectangles(r):
+            union[r - h // 2:r + h // 2 + 1, r - w // 2:r + w // 2 + 1] = 1
+        assert np.array_equal(union, disk(r)), r
+    rng = np.random.default_rng(8)
+    for trial in range(40):
+        h, w = (int(v) for v in rng.integers(3, 400, 2))  # small images and large (decomposed)
+        mask = ((rng.random((h, w)) < rng.uniform(0.02, 0.98)) * 255).astype(np.uint8)
+        if trial % 2:  # blobs, touching the image border
+            mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+        for radius in (0.4, 3.0, 5.0, 6.6, 8.0, 12.4, 19.0):
+            assert np.array_equal(erode_disk(mask, radius), cv2.erode(mask, disk(radius))), (trial, radius)
+            assert np.array_equal(dilate_disk(mask, radius), cv2.dilate(mask, disk(radius))), (trial, radius)
+
+
+def test_area_resize_pair_equals_each_image_on_its_own():
+    from vinejax.vision.crop import area_resize_pair
+
+    rng = np.random.default_rng(9)
+    whole = 0
+    for trial in range(200):
+        h, w = (int(v) for v in rng.integers(8, 400, 2))
+        a, b = (cv2.GaussianBlur(((rng.random((h, w)) < 0.5) * 255).astype(np.uint8), (0, 0), 2.0) for _ in range(2))
+        down = int(rng.integers(1, 8))
+        size = (max(1, w // down), max(1, h // down))
+        whole += w % size[0] == 0 and h % size[1] == 0  # integer factors (OpenCV's other path)
+        for ours, x in zip(area_resize_pair(a, b, size), (a, b)):
+            assert np.array_equal(ours, cv2.resize(x, size, interpolation=cv2.INTER_AREA)), trial
+    assert 10 < whole < 190
+
+
+def test_area_resize_of_an_image_and_its_mask_equals_the_two_resizes():
+    from reference_colour import reference_area_resize
+
+    from vinejax.vision.crop import area_resize_rgb_mask
+
+    rng = np.random.default_rng(10)
+    for trial in range(80):
+        h, w = (int(v) for v in rng.integers(20, 300, 2))
+        rgb = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        mask = np.zeros((h, w), np.uint8)
+        bh, bw = (int(rng.integers(1, s + 1)) for s in (h, w))  # small boxes and large ones
+        y, x = int(rng.integers(0, h - bh + 1)), int(rng.integers(0, w - bw + 1))
+        mask[y:y + bh, x:x + bw] = ((rng.random((bh, bw)) < 0.6) * 255).astype(np.uint8)
+        down = int(rng.integers(1, 9))
+        size = (max(1, w // down), max(1, h // down))
+        ours = area_resize_rgb_mask(rgb, mask, size)
+        for got, x_ in zip(ours, (rgb, mask)):
+            assert np.array_equal(got, reference_area_resize(x_, size, mask)), trial

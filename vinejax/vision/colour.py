@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from vinejax.vision.crop import area_resize, equal_to, fill_small_holes
+from vinejax.vision.crop import area_resize_pair, area_resize_rgb_mask, equal_to, fill_small_holes
 from vinejax.vision.segment import kmeans2_threshold
 
 #: OpenCV's ``*2HSV_FULL`` hue units per degree.
@@ -105,11 +105,7 @@ class ColourModel:
             return cls
         flat, s = flat.take(keep), s.reshape(-1).take(keep)[None]
         px = bal.reshape(-1, 3).take(flat, axis=0)[None]                                  # (1, N, 3)
-        a = cv2.cvtColor(px, cv2.COLOR_RGB2Lab)[..., 1]
-        red = cv2.bitwise_or(cv2.threshold(a, self.a_threshold, 255, cv2.THRESH_BINARY)[1],
-                             cv2.threshold(rg_chromaticity(px), self.rg_threshold, 255, cv2.THRESH_BINARY)[1])
-        red = cv2.bitwise_and(red, cv2.threshold(s, self.min_tomato_saturation - 1, 255,
-                                                 cv2.THRESH_BINARY)[1])
+        red = self._red(px, s, None)
         # STEM (2) where truss and not red, TOMATO (1) where truss and red.
         cls.reshape(-1)[flat] = np.where(red.reshape(-1) > 0, TOMATO, STEM).astype(np.uint8)
         return cls
@@ -132,16 +128,35 @@ class ColourModel:
             return cls
         t = t[y1:y1 + h, x1:x1 + w]
         box = (slice(y + y1, y + y1 + h), slice(x + x1, x + x1 + w))
-        b = bal[box]
-        a = cv2.cvtColor(b, cv2.COLOR_RGB2Lab)[..., 1]
-        red = cv2.bitwise_or(cv2.threshold(a, self.a_threshold, 255, cv2.THRESH_BINARY)[1],
-                             cv2.threshold(rg_chromaticity(b), self.rg_threshold, 255, cv2.THRESH_BINARY)[1])
-        red = cv2.bitwise_and(red, cv2.threshold(sat[box], self.min_tomato_saturation - 1, 255,
-                                                 cv2.THRESH_BINARY)[1])
+        red = self._red(bal[box], sat[box], t)
         # STEM (2) where truss and not red, TOMATO (1) where truss and red.
         tt, r = np.asarray(t, np.uint8), np.asarray(red, np.uint8)
         cls[box] = cv2.subtract(tt & STEM, tt & r & (STEM - TOMATO))
         return cls
+
+    def _red(self, rgb: np.ndarray, sat: np.ndarray, truss: np.ndarray | None) -> np.ndarray:
+        """uint8 {0, 255} ``(H, W)``: tomato-red pixels of the balanced RGB uint8 ``rgb``
+        ``(H, W, 3)`` (a box, or pixels gathered into one row) with HSV saturation ``sat``
+        ``(H, W)``: a* or red-green chromaticity above its boundary, and saturated enough;
+        exact where ``truss`` (uint8 ``(H, W)``, None: everywhere) is non-zero, 0 elsewhere
+        outside the chromaticity test. a* (the costly L*a*b* conversion) is computed only
+        where it decides: on saturated pixels that the chromaticity leaves below its boundary."""
+        rg = cv2.threshold(rg_chromaticity(rgb), self.rg_threshold, 255, cv2.THRESH_BINARY)[1]
+        sat_ok = cv2.threshold(sat, self.min_tomato_saturation - 1, 255, cv2.THRESH_BINARY)[1]
+        red = cv2.bitwise_and(rg, sat_ok)
+        need = cv2.bitwise_and(sat_ok, cv2.bitwise_not(rg))
+        if truss is not None:
+            need = cv2.bitwise_and(need, truss)
+        found = cv2.findNonZero(need)
+        if found is None:
+            return red
+        idx = np.asarray(found, np.intp).reshape(-1, 2)
+        flat = idx[:, 1] * rgb.shape[1] + idx[:, 0]                                       # (N,)
+        # The conversion is per pixel: gathered into one row (flat gathers), the same a* as in place.
+        px = np.ascontiguousarray(rgb).reshape(-1, 3).take(flat, axis=0)[None]            # (1, N, 3)
+        a = cv2.cvtColor(px, cv2.COLOR_RGB2Lab)[..., 1]
+        red.reshape(-1)[flat] = cv2.threshold(a, self.a_threshold, 255, cv2.THRESH_BINARY)[1].reshape(-1)
+        return red
 
     def masks(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(tomato, stem)`` uint8 {0, 255} masks ``(H, W)``."""
@@ -154,7 +169,7 @@ class ColourModel:
         on any background (paper, belt, crate, wood), and the shadow lines between touching
         tomatoes are dark."""
         r, g, b = cv2.split(self.balance(rgb))  # contiguous planes (channel views are copied anyway)
-        return cv2.subtract(r, cv2.max(g, b))
+        return cv2.subtract(r, cv2.max(g, b, dst=g), dst=r)  # in place: no more whole-image buffers
 
 
 def _saturation_floor(table: np.ndarray) -> np.ndarray | None:
@@ -444,14 +459,15 @@ def fruit_reference(rgb: np.ndarray, tomato: np.ndarray, model: ColourModel, fru
     size = (max(1, w // down), max(1, h // down))
     box = 2 * int(2.5 * fruit_radius_px / down) + 1  # a square five fruit radii wide
 
-    def local(x: np.ndarray) -> np.ndarray:  # x where tomato, area-resized (summed where fruit reach)
-        return cv2.blur(area_resize(x, size, tomato).astype(np.float32), (box, box))
+    def local(x: np.ndarray) -> np.ndarray:  # x where tomato, area-resized, summed where fruit reach
+        return cv2.blur(x.astype(np.float32), (box, box))
 
-    support = local(tomato) / 255.0
+    small_rgb, small_tomato = area_resize_rgb_mask(rgb, tomato, size)
+    support = local(small_tomato) / 255.0
     near = np.where(support >= min_support, 255, 0).astype(np.uint8)
     if not near.any():
         return None
-    mean = local(rgb) / np.maximum(support, 1e-6)[..., None]
+    mean = local(small_rgb) / np.maximum(support, 1e-6)[..., None]
     ref = cv2.cvtColor(model.balance(np.clip(mean, 0, 255).astype(np.uint8)), cv2.COLOR_RGB2HSV_FULL)
     return size, near, ref
 
@@ -529,10 +545,9 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
     # The disks are found on a copy about 6 px per least radius (fruit are large).
     down = max(1, int(radius_min_px / 6.0))
     size = (max(1, w // down), max(1, h // down))
-    small = cv2.threshold(cv2.resize(truss[y:y + h, x:x + w], size, interpolation=cv2.INTER_AREA),
-                          127, 255, cv2.THRESH_BINARY)[1]
-    stem_share = cv2.resize(equal_to(cls[y:y + h, x:x + w], STEM), size,
-                            interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
+    small, stem_share = area_resize_pair(truss[y:y + h, x:x + w], equal_to(cls[y:y + h, x:x + w], STEM), size)
+    small = cv2.threshold(small, 127, 255, cv2.THRESH_BINARY)[1]
+    stem_share = stem_share.astype(np.float32) / 255.0
     depth = cv2.distanceTransform(np.pad(small, 1), cv2.DIST_L2, 3)[1:-1, 1:-1] * down
     k = 2 * max(1, int(0.5 * radius_min_px / down)) + 1
     peak = (depth >= cv2.dilate(depth, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))) & \
@@ -551,7 +566,7 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
         fx, fy = x + (cx + 0.5) * down - 0.5, y + (cy + 0.5) * down - 0.5
         bx0, by0 = int(max(0, fx - r)), int(max(0, fy - r))
         bx1, by1 = int(min(cls.shape[1], fx + r + 1)), int(min(cls.shape[0], fy + r + 1))
-        yy, xx = np.mgrid[by0:by1, bx0:bx1]
+        yy, xx = np.ogrid[by0:by1, bx0:bx1]  # broadcast: the same values as a full grid
         disk_ = (xx - fx) ** 2 + (yy - fy) ** 2 <= r * r
         c = cls[by0:by1, bx0:bx1][disk_]
         if (c == STEM).mean() < min_share:
@@ -561,7 +576,7 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
         r2 = ring[1] * r
         rx0, ry0 = int(max(0, fx - r2)), int(max(0, fy - r2))
         rx1, ry1 = int(min(cls.shape[1], fx + r2 + 1)), int(min(cls.shape[0], fy + r2 + 1))
-        ry, rx = np.mgrid[ry0:ry1, rx0:rx1]
+        ry, rx = np.ogrid[ry0:ry1, rx0:rx1]
         d2 = (rx - fx) ** 2 + (ry - fy) ** 2
         band = (d2 >= (ring[0] * r) ** 2) & (d2 <= r2 * r2)
         if not band.any() or (cls[ry0:ry1, rx0:rx1][band] == STEM).mean() > max_ring_share:

@@ -21,10 +21,67 @@ def disk(radius_px: float) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
 
 
+#: Least :func:`disk` radius (px) and image size (px) at which :func:`erode_disk` /
+#: :func:`dilate_disk` decompose the disk into rectangles (below them OpenCV's own element is
+#: as fast, or the calls' overhead outweighs the gain).
+_RECTS_FROM_RADIUS = 5
+_RECTS_FROM_PIXELS = 40_000
+
+
+@functools.lru_cache(maxsize=64)
+def disk_rectangles(radius_px: int) -> tuple[tuple[int, int], ...] | None:
+    """:func:`disk` of ``radius_px`` (an int) as a union of centred rectangles ``(width,
+    height)``: for every row width of the element, the rectangle over all the rows at least
+    that wide. None when the element is not such a union (every row one centred run, the rows
+    no wider away from the middle)."""
+    k = disk(radius_px) > 0
+    n = k.shape[0]
+    widths = k.sum(axis=1)
+    c = n // 2
+    runs = all(row[c - w // 2:c + w // 2 + 1].all() and w % 2 == 1 for row, w in zip(k, widths))
+    if not (runs and np.array_equal(widths, widths[::-1]) and np.all(np.diff(widths[:c + 1]) >= 0)):
+        return None
+    return tuple((int(w), int(np.count_nonzero(widths >= w))) for w in np.unique(widths))
+
+
+@functools.lru_cache(maxsize=64)
+def _rect_elements(radius_px: int) -> tuple[np.ndarray, ...] | None:
+    rects = disk_rectangles(radius_px)
+    return None if rects is None else tuple(np.ones((h, w), np.uint8) for w, h in rects)
+
+
+def _disk_op(mask: np.ndarray, radius_px: float, op, combine) -> np.ndarray:
+    r = max(1, int(round(radius_px)))
+    rects = _rect_elements(r) if r >= _RECTS_FROM_RADIUS and mask.size >= _RECTS_FROM_PIXELS else None
+    if rects is None:
+        return op(mask, disk(r))
+    # A minimum (maximum) over a union of windows is the minimum of the minima over each: the
+    # rectangles are separable (row, then column), OpenCV's elliptic element is not, and
+    # costs its number of points per pixel. Out-of-image pixels are ignored by both.
+    first, *rest = rects
+    out = op(mask, first)
+    for k in rest:
+        combine(out, op(mask, k), dst=out)
+    return out
+
+
+def erode_disk(mask: np.ndarray, radius_px: float) -> np.ndarray:
+    """``cv2.erode(mask, disk(radius_px))`` (uint8 ``(H, W)``), the same pixels, faster for
+    large radii."""
+    return _disk_op(mask, radius_px, cv2.erode, cv2.min)
+
+
+def dilate_disk(mask: np.ndarray, radius_px: float) -> np.ndarray:
+    """``cv2.dilate(mask, disk(radius_px))`` (uint8 ``(H, W)``), the same pixels, faster for
+    large radii."""
+    return _disk_op(mask, radius_px, cv2.dilate, cv2.max)
+
+
 def open_close(mask: np.ndarray, open_px: float, close_px: float) -> np.ndarray:
-    """Closing (fills highlights and small gaps) then opening (drops specks); uint8 {0, 255}."""
-    out = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, disk(close_px)) if close_px >= 0.5 else mask
-    return cv2.morphologyEx(out, cv2.MORPH_OPEN, disk(open_px)) if open_px >= 0.5 else out
+    """Closing (fills highlights and small gaps) then opening (drops specks) with :func:`disk`
+    elements; uint8 {0, 255}."""
+    out = erode_disk(dilate_disk(mask, close_px), close_px) if close_px >= 0.5 else mask
+    return dilate_disk(erode_disk(out, open_px), open_px) if open_px >= 0.5 else out
 
 
 def equal_to(image: np.ndarray, value: int, op: int = cv2.CMP_EQ) -> np.ndarray:
@@ -36,33 +93,64 @@ def equal_to(image: np.ndarray, value: int, op: int = cv2.CMP_EQ) -> np.ndarray:
 def components(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Connected components (8-connected) of a binary mask: ``(labels (H, W) int32, areas (n,))``
     with label 0 = background and ``areas[i]`` the pixel count of label ``i + 1``."""
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    return labels, stats[1:, cv2.CC_STAT_AREA].astype(np.int64)
+    n, labels = cv2.connectedComponents(mask, connectivity=8)
+    return labels, label_areas(labels, n)[1:]
+
+
+def label_areas(labels: np.ndarray, n: int) -> np.ndarray:
+    """``(n,)`` int64 pixel count of each label ``0 .. n - 1`` of a label image ``(H, W)`` int32.
+
+    ``cv2.connectedComponents`` gives the same labels as ``connectedComponentsWithStats`` at a
+    fraction of the cost (the statistics take a second pass that updates seven sums per pixel,
+    the background's included); the areas are one count of the labels, and a component's box,
+    where it is needed, that of its own mask."""
+    return np.bincount(labels.reshape(-1), minlength=n)
 
 
 def drop_small(mask: np.ndarray, min_area_px: float) -> np.ndarray:
-    """``mask`` without its connected components smaller than ``min_area_px`` pixels."""
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    small = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] < min_area_px) + 1
-    if len(small) > 32:  # many specks: one look-up over the labels
-        keep = np.full(n, 255, np.uint8)
-        keep[0] = 0
-        keep[small] = 0
-        return keep[np.asarray(labels, dtype=np.int32)]
+    """``mask`` without its connected components smaller than ``min_area_px`` pixels (uint8
+    {0, 255}: every non-zero pixel of a component kept becomes 255)."""
     out = equal_to(mask, 0, cv2.CMP_NE)
-    _clear_labels(out, labels, stats, small)
+    # The components are found in the mask's bounding box: the same components as on the
+    # whole mask, without a pass over its empty rest.
+    x, y, w, h = cv2.boundingRect(out)
+    if w == 0:
+        return out
+    box = out[y:y + h, x:x + w]
+    n, found = cv2.connectedComponents(box, connectivity=8)
+    labels = np.asarray(found, np.int32)
+    small = label_areas(labels, n) < min_area_px
+    small[0] = False
+    if small.any():
+        keep = np.where(small, 0, 255).astype(np.uint8)
+        keep[0] = 0
+        box[...] = keep.take(labels)
     return out
 
 
-def _clear_labels(out: np.ndarray, labels: np.ndarray, stats: np.ndarray, which: np.ndarray,
-                  value: int = 0) -> None:
-    """Set the pixels of the components ``which`` (labels of ``labels``, with their
-    ``connectedComponentsWithStats`` rows ``stats``) to ``value`` in ``out``, each within its
-    own bounding box (a few small components: no pass over the whole image)."""
-    for i in which:
-        x, y, w, h = (int(v) for v in stats[i, :4])
-        box = out[y:y + h, x:x + w]
-        box[labels[y:y + h, x:x + w] == i] = value
+def fill_small_holes(mask: np.ndarray, max_area_px: float) -> np.ndarray:
+    """``mask`` with its enclosed holes smaller than ``max_area_px`` filled (uint8 {0, 255}).
+
+    A ring in the stem segment (a calyx around a speck of red) would otherwise skeletonise into
+    a loop.
+    """
+    out = mask.copy()
+    # Holes lie inside the mask's bounding box, and a background component (4-connected) that
+    # reaches the box's edge reaches the image's border (every pixel outside the box is
+    # background, connected to it in a straight line): in the box, the holes are the background
+    # components that touch no edge of the box, with the same areas.
+    x, y, w, h = cv2.boundingRect(mask)
+    if w == 0:
+        return out
+    box = (slice(y, y + h), slice(x, x + w))
+    n, found = cv2.connectedComponents(cv2.bitwise_not(mask[box]), connectivity=4)
+    labels = np.asarray(found, np.int32)
+    inner = label_areas(labels, n) < max_area_px
+    inner[0] = False
+    inner[labels[0]] = inner[labels[-1]] = inner[labels[:, 0]] = inner[labels[:, -1]] = False
+    if inner.any():
+        out[box] = cv2.bitwise_or(out[box], np.where(inner, 255, 0).astype(np.uint8).take(labels))
+    return out
 
 
 @dataclass(frozen=True)
@@ -130,27 +218,6 @@ def rotated_crop(blob: np.ndarray, margin_px: float) -> RotatedCrop:
     return RotatedCrop(np.hstack([R, t[:, None]]), (W, H), float(ang))
 
 
-def fill_small_holes(mask: np.ndarray, max_area_px: float) -> np.ndarray:
-    """``mask`` with its enclosed holes smaller than ``max_area_px`` filled (uint8 {0, 255}).
-
-    A ring in the stem segment (a calyx around a speck of red) would otherwise skeletonise into
-    a loop.
-    """
-    inv = cv2.bitwise_not(mask)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(inv, connectivity=4)
-    H, W = mask.shape
-    x, y, w, h, area = (stats[:, i] for i in range(5))
-    inner = (x > 0) & (y > 0) & (x + w < W) & (y + h < H) & (area < max_area_px)
-    inner[0] = False
-    holes = np.flatnonzero(inner)
-    if len(holes) > 32:  # many holes: one look-up over the labels
-        fill = np.where(inner, 255, 0).astype(np.uint8)[np.asarray(labels, dtype=np.int32)]
-        return cv2.bitwise_or(mask, fill)
-    out = mask.copy()
-    _clear_labels(out, labels, stats, holes, 255)
-    return out
-
-
 @functools.lru_cache(maxsize=64)
 def _area_tab(ssize: int, dsize: int) -> tuple[np.ndarray, np.ndarray]:
     """OpenCV's ``INTER_AREA`` weights from ``ssize`` to ``dsize`` px (a downscale by a factor
@@ -182,6 +249,39 @@ def _area_tab(ssize: int, dsize: int) -> tuple[np.ndarray, np.ndarray]:
     return index, weight
 
 
+def area_resize_pair(a: np.ndarray, b: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """``cv2.resize(x, size, interpolation=cv2.INTER_AREA)`` of two uint8 ``(H, W)`` images
+    ``x = a, b``, bit for bit. By a factor that is not an integer, in one two-channel call:
+    OpenCV's general area sums run per channel, each the same as on its own image, and the
+    source rows are walked once (about 0.7 of two calls). By an integer factor, OpenCV's other
+    path rounds a two-channel image differently: two calls."""
+    (h, w), (dw, dh) = a.shape[:2], size
+    if w % dw == 0 and h % dh == 0:
+        return (cv2.resize(a, size, interpolation=cv2.INTER_AREA), cv2.resize(b, size, interpolation=cv2.INTER_AREA))
+    both = cv2.resize(cv2.merge([a, b]), size, interpolation=cv2.INTER_AREA).reshape(dh, dw, 2)
+    return np.ascontiguousarray(both[..., 0]), np.ascontiguousarray(both[..., 1])
+
+
+#: Share of the image above which :func:`area_resize` leaves a mask's box to OpenCV.
+_BOX_SHARE = 0.25
+
+
+def area_resize_rgb_mask(rgb: np.ndarray, mask: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """``(area_resize(rgb, size, mask), area_resize(mask, size, mask))`` of an RGB uint8 image
+    ``(H, W, 3)`` and a uint8 {0, 255} mask ``(H, W)``, bit for bit. Where both go to OpenCV
+    by a factor that is not an integer, they are one four-channel call (the mask as alpha):
+    OpenCV's general area sums run per channel, each the same as on its own image, and the
+    source rows are walked once."""
+    (h, w), (dw, dh) = mask.shape, size
+    bx, by, bw, bh = cv2.boundingRect(mask)
+    if bw * bh > _BOX_SHARE * h * w and (w % dw or h % dh) and dw <= w and dh <= h:
+        rgba = cv2.cvtColor(rgb, cv2.COLOR_RGB2RGBA)  # alpha 255: masked, the mask itself
+        out = cv2.resize(cv2.bitwise_and(rgba, rgba, mask=mask), size, interpolation=cv2.INTER_AREA)
+        out = out.reshape(dh, dw, 4)
+        return np.ascontiguousarray(out[..., :3]), np.ascontiguousarray(out[..., 3])
+    return area_resize(rgb, size, mask), area_resize(mask, size, mask)
+
+
 def area_resize(image: np.ndarray, size: tuple[int, int], mask: np.ndarray | None = None) -> np.ndarray:
     """``cv2.resize(image & mask, size, interpolation=cv2.INTER_AREA)`` (uint8 ``(H, W)`` or
     ``(H, W, C)``; ``mask`` uint8 ``(H, W)`` {0, 255} or None), bit for bit.
@@ -195,7 +295,7 @@ def area_resize(image: np.ndarray, size: tuple[int, int], mask: np.ndarray | Non
     if mask is None:
         return cv2.resize(image, size, interpolation=cv2.INTER_AREA)
     bx, by, bw, bh = cv2.boundingRect(mask)
-    if bw * bh > 0.25 * h * w or (w % dw == 0 and h % dh == 0) or dw > w or dh > h or image.dtype != np.uint8:
+    if bw * bh > _BOX_SHARE * h * w or (w % dw == 0 and h % dh == 0) or dw > w or dh > h or image.dtype != np.uint8:
         return cv2.resize(cv2.bitwise_and(image, image, mask=mask), size, interpolation=cv2.INTER_AREA)
     out = np.zeros((dh, dw) + image.shape[2:], np.uint8)
     if bw == 0:
