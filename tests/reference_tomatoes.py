@@ -5,8 +5,10 @@ from __future__ import annotations
 import numpy as np
 
 
-def rim_support_by_sample(edge_dist, grad, circles, tol, valid):
-    """``tomatoes.rim_support`` of ``circles`` (C, 3), written out one rim sample at a time: (C,)."""
+def rim_support_by_sample(edge_dist, grad, circles, tol, valid, tomato=None, gap=0.0):
+    """``tomatoes.rim_support`` of ``circles`` (C, 3), written out one rim sample at a time: (C,).
+    With ``tomato`` (H, W) given, a sample also counts on an outward edge where ``tomato`` is
+    non-zero ``gap`` px inside and outside the rim (``FruitEdges``; off the array: not)."""
     H, W = edge_dist.shape
     t = np.linspace(0, 2 * np.pi, 72, endpoint=False)
     out = []
@@ -18,12 +20,20 @@ def rim_support_by_sample(edge_dist, grad, circles, tol, valid):
                 if not (0 <= xi < W and 0 <= yi < H and valid[yi, xi] > 0):
                     continue
             seen += 1
-            hit = False
+            hit = outward = False
             for dr in (-tol, 0.0, tol):
                 xi = min(max(int(np.round(x + (r + dr) * ux)), 0), W - 1)
                 yi = min(max(int(np.round(y + (r + dr) * uy)), 0), H - 1)
                 g1, g2 = grad[0][yi, xi], grad[1][yi, xi]
-                hit |= bool(edge_dist[yi, xi] <= tol and -(g1 * ux + g2 * uy) >= 0.7 * np.hypot(g1, g2))
+                near, thr = edge_dist[yi, xi] <= tol, 0.7 * np.hypot(g1, g2)
+                hit |= bool(near and -(g1 * ux + g2 * uy) >= thr)
+                outward |= bool(near and (g1 * ux + g2 * uy) >= thr)
+            if tomato is not None and outward and not hit:
+                both = True
+                for rr in (r - gap, r + gap):
+                    xi, yi = int(np.round(x + rr * ux)), int(np.round(y + rr * uy))
+                    both &= bool(0 <= xi < W and 0 <= yi < H and tomato[yi, xi] > 0)
+                hit = both
             ok += hit
         out.append(ok / max(seen, 1) if valid is not None else ok / 72)
     return np.array(out)

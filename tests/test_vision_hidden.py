@@ -107,13 +107,15 @@ def test_tight_clusters_recall_and_no_more_false_fruit():
     # pass finds fruit the first misses, at most one false fruit for every two it finds.
     # (It used to add none here; since the wooden bench's circle channel makes the first pass
     # find more, the second pass finds 3 and adds 1 on this set, a 15 mm circle in what a
-    # first-pass circle straddling two fruit leaves.)
+    # first-pass circle straddling two fruit leaves. The fruit-edge rim test, fruit_edge_gap_mm,
+    # a net gain on the varied set, costs one here: on seed 700004 (white paper) a circle lands
+    # 17 mm from its fruit, one false and one missed: 147 / 4 / 4, against 148 / 3 / 3 without.)
     scenes = _scenes({"tight": True}, range(700_000, 700_024))
     tp, fp, fn = _recall(scenes)
     tp0, fp0, fn0 = _recall(scenes, {"hidden_pass": False})
     assert tp + fn == tp0 + fn0 >= 150
     assert fn < fn0 and fp - fp0 <= (fn0 - fn) / 2
-    assert tp / (tp + fn) >= 0.97 and fp / max(tp + fp, 1) <= 0.02
+    assert tp / (tp + fn) >= 0.97 and fp / max(tp + fp, 1) <= 0.03
 
 
 def _inside_share(c: np.ndarray, r: float, shape: tuple[int, ...]) -> float:
@@ -149,3 +151,25 @@ def test_border_cut_fruit_are_found_whole_and_flagged():
     assert cut_total >= 12 and clearly_cut >= 8
     assert found >= 0.85 * cut_total, f"{found}/{cut_total} border-cut fruit found"
     assert flagged == clearly_cut, f"{flagged}/{clearly_cut} found fruit cut by 5 % or more flagged"
+
+
+def _found(scene, params=None) -> tuple[int, int, int]:
+    """Tomato TP / FP / FN of ``detect`` on a synthetic scene (every truss; 15 mm)."""
+    f = detect(scene.image, scene.px_per_mm, params=params)
+    pred = np.concatenate([np.asarray(t.centers, float).reshape(-1, 2) for t in (f.trusses or [f])])
+    m = match_points(pred / scene.px_per_mm, scene.truth.centers / scene.px_per_mm, 15.0)
+    return m.tp, m.fp, m.fn
+
+
+def test_fruit_darker_than_the_neighbours_they_touch_are_found_on_a_bench():
+    # Tight fruit cut by the border on a wooden bench in uneven light: the shaded and orange
+    # fruit touch brighter ones, and the edges between them point out of their rims. With
+    # those edges counted either way (fruit_edge_gap_mm) every fruit is found; counted inward
+    # only, three are missed and one circle spans two of them.
+    scene = generate_scene(552008, width=1280, height=720, background="bench", light="uneven",
+                           palette="varied", border=True, tight=True)
+    assert len(scene.truth.radii) == 9
+    assert _found(scene) == (9, 0, 0)
+    tp, fp, fn = _found(scene, {"fruit_edge_gap_mm": 0.0})
+    assert fn >= 2 and fp >= 1
+

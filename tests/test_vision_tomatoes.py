@@ -94,6 +94,14 @@ def test_disk_fraction_and_rim_support_match_a_per_sample_count(seed):
     got = rim_support(edge_dist, grad, circles, 1.3, valid)
     assert np.allclose(got, rim_support_by_sample(edge_dist, grad, circles, 1.3, valid), atol=1e-12)
     assert 0 < got.max() <= 1
+    # Edges between two fruit count with either sign (the tomato segment on both sides).
+    from vinejax.vision.tomatoes import FruitEdges
+
+    tomato = np.where(cv2.GaussianBlur(img, (0, 0), 3) > 120, 255, 0).astype(np.uint8)
+    both = rim_support(edge_dist, grad, circles, 1.3, valid,
+                       fruit_edges=FruitEdges.of(edge_dist, grad, 1.3, tomato, 2.5))
+    assert np.allclose(both, rim_support_by_sample(edge_dist, grad, circles, 1.3, valid, tomato, 2.5), atol=1e-12)
+    assert (both >= got).all() and (both > got).any()
 
 
 def test_refine_circles_uses_only_its_own_rim():

@@ -58,6 +58,10 @@ class VisionParams:
             much of a fruit's colour) needs at least ``min_tomato_share`` there and at least
             ``hidden_rim_support`` of its rim on an inward edge.
         min_rim_support: least fraction of the rim on an inward-facing edge.
+        fruit_edge_gap_mm: a rim sample with the tomato segment this far both inside and outside
+            the rim lies on an edge between two touching fruit, which counts with either
+            gradient sign (the darker of two fruit has the edge's gradient pointing out; see
+            :class:`vinejax.vision.tomatoes.FruitEdges`); 0: inward edges only.
         score_radius_power: candidates are ranked by ``rim support * r ** power``.
         refine: refit each chosen circle to its own inward-facing edge pixels.
         hough_px_per_mm: image scale at which candidates are found and chosen (speed).
@@ -129,6 +133,7 @@ class VisionParams:
     min_tomato_share: float = 0.15
     hidden_rim_support: float = 0.5
     min_rim_support: float = 0.25
+    fruit_edge_gap_mm: float = 2.0
     score_radius_power: float = 0.5
     refine: bool = True
     hough_px_per_mm: float = 1.3

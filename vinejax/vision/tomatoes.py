@@ -455,9 +455,52 @@ def _rim_seen(valid: np.ndarray, circles: np.ndarray) -> np.ndarray:
     return seen
 
 
+@dataclass(frozen=True)
+class FruitEdges:
+    """Edges between two touching fruit, for :func:`rim_support`.
+
+    Where a fruit touches a brighter one (an orange fruit beside a red one, a fruit in the
+    shade of its lit neighbour, one pressed under it), the edge between them has its gradient
+    pointing into the brighter one: out of the darker fruit's rim. Its sign tells which of the
+    two is brighter, not on which side a fruit lies; so a rim sample counts with either
+    gradient sign where the tomato segment lies on both sides of the rim (``gap_px`` inside
+    and outside it). Against the background, a stem or a shadow, a fruit is the brighter side
+    and the inward test stays: a circle bridging two fruit gains nothing from the gap or the
+    stems between them.
+
+    Attributes:
+        outward: :class:`RimLookup` of the negated gradient (the outward test), at
+            :func:`rim_support`'s ``tol_px``.
+        tomato: uint8 ``(H, W)`` tomato segment {0, 255}.
+        gap_px: distance from the rim of the two samples on the tomato segment, px.
+    """
+
+    outward: RimLookup
+    tomato: np.ndarray
+    gap_px: float
+
+    @classmethod
+    def of(cls, edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray], tol_px: float,
+           tomato: np.ndarray, gap_px: float) -> "FruitEdges":
+        """The fruit edges of an image (``edge_dist``, ``grad`` as in :func:`rim_support`)."""
+        return cls(RimLookup(edge_dist, (-grad[0], -grad[1]), tol_px), tomato, gap_px)
+
+    def hits(self, circles: np.ndarray) -> np.ndarray:
+        """``(C, _RIM_SAMPLES)`` bool: rim samples of ``circles`` (C, 3) within ``tol_px`` of
+        an outward edge (radii ``r - tol_px, r, r + tol_px``, as :func:`rim_support`) with the
+        tomato segment ``gap_px`` inside and outside the rim."""
+        tol = self.outward.tol_px
+        ok = np.zeros((len(circles), _RIM_SAMPLES), bool)
+        for dr in (-tol, 0.0, tol):
+            rr = circles[:, 2:3] + dr
+            ok |= self.outward.hits(circles[:, :1], circles[:, 1:2], rr * _UX[None], rr * _UY[None])
+        gap = np.array([0.0, 0.0, self.gap_px])
+        return ok & _rim_seen(self.tomato, circles + gap) & _rim_seen(self.tomato, circles - gap)
+
+
 def rim_support(edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray], circles: np.ndarray,
                 tol_px: float, valid: np.ndarray | None = None,
-                lookup: RimLookup | None = None) -> np.ndarray:
+                lookup: RimLookup | None = None, fruit_edges: FruitEdges | None = None) -> np.ndarray:
     """``(C,)`` fraction of each circle's rim that lies on a tomato's own edge.
 
     A rim sample counts when an edge pixel (``edge_dist`` = distance transform of the edge-free
@@ -466,21 +509,26 @@ def rim_support(edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray], circ
     the shadow around it. A circle bridging touching tomatoes crosses their inside, where edges
     (if any) run every which way, and scores low. With ``valid`` (H, W) given, rim samples off it
     (beyond the photo's border) are left out of the fraction. ``lookup``: the same image's
-    :class:`RimLookup` at ``tol_px``, made once for many calls (None: made here).
+    :class:`RimLookup` at ``tol_px``, made once for many calls (None: made here). With
+    ``fruit_edges`` given, a sample on an edge between two fruit counts with either gradient
+    sign (:class:`FruitEdges`).
     """
     circles = np.asarray(circles, float).reshape(-1, 3)
     if lookup is None or lookup.tol_px != tol_px or lookup.shape != edge_dist.shape:
         lookup = RimLookup(edge_dist, grad, tol_px)
-    return _rim_support_with(lookup, circles, valid)
+    return _rim_support_with(lookup, circles, valid, fruit_edges)
 
 
-def _rim_support_with(lookup: RimLookup, circles: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
+def _rim_support_with(lookup: RimLookup, circles: np.ndarray, valid: np.ndarray | None,
+                      fruit_edges: FruitEdges | None = None) -> np.ndarray:
     """:func:`rim_support` of ``circles`` (C, 3) through ``lookup`` (its ``tol_px``)."""
     tol_px = lookup.tol_px
     ok = np.zeros((len(circles), _RIM_SAMPLES), bool)
     for dr in (-tol_px, 0.0, tol_px):
         rr = circles[:, 2:3] + dr
         ok |= lookup.hits(circles[:, :1], circles[:, 1:2], rr * _UX[None], rr * _UY[None])
+    if fruit_edges is not None:
+        ok |= fruit_edges.hits(circles)
     if valid is None:
         return ok.mean(1)
     seen = _rim_seen(valid, circles)
@@ -597,7 +645,8 @@ def best_radius(candidates: np.ndarray, edge_dist: np.ndarray, grad: tuple[np.nd
 def choose_circles(candidates: np.ndarray, tomato: np.ndarray, edge_dist: np.ndarray,
                    grad: tuple[np.ndarray, np.ndarray], px_per_mm: float, p: VisionParams,
                    valid: np.ndarray | None = None, fruit: np.ndarray | None = None,
-                   inside: np.ndarray | None = None, lookup: RimLookup | None = None) -> np.ndarray:
+                   inside: np.ndarray | None = None, lookup: RimLookup | None = None,
+                   fruit_edges: FruitEdges | None = None) -> np.ndarray:
     """Indices of the accepted candidates (see module docstring). With ``valid`` (the crop's
     pixels inside the photo, less a safety band along the border), a circle is judged on its
     part inside the photo, which must be at least ``min_seen`` of it (measured on ``inside``,
@@ -609,6 +658,7 @@ def choose_circles(candidates: np.ndarray, tomato: np.ndarray, edge_dist: np.nda
     ``hidden_rim_support`` of it on an inward edge): the calyx and sepals of a fruit seen from
     above, shade and a highlight take tomato colour off much of its disk, while its outline
     still stands out. A circle on stems between fruit has weak colour and a weak rim.
+    ``fruit_edges``: see :func:`rim_support`.
     """
     if len(candidates) == 0:
         return np.zeros(0, int)
@@ -623,7 +673,7 @@ def choose_circles(candidates: np.ndarray, tomato: np.ndarray, edge_dist: np.nda
         on_tomato = rows.counts(RowPrefix(cv2.bitwise_and(tomato, valid), 2)) / n_valid
         on_mask = on_tomato if fruit is None else \
             rows.counts(RowPrefix(cv2.bitwise_and(fruit, valid), 2)) / n_valid
-    support = rim_support(edge_dist, grad, candidates, 1.0 * px_per_mm, valid, lookup)
+    support = rim_support(edge_dist, grad, candidates, 1.0 * px_per_mm, valid, lookup, fruit_edges)
     seen = np.ones(len(candidates)) if valid is None else \
         rows.fraction(valid if inside is None else inside)
     score = support * candidates[:, 2] ** p.score_radius_power * np.sqrt(seen)
@@ -662,7 +712,8 @@ def choose_circles(candidates: np.ndarray, tomato: np.ndarray, edge_dist: np.nda
 def hidden_circles(chosen: np.ndarray, edges: np.ndarray, grad: tuple[np.ndarray, np.ndarray],
                    edge_dist: np.ndarray, tomato: np.ndarray, fruit: np.ndarray, px_per_mm: float,
                    p: VisionParams, valid: np.ndarray | None = None,
-                   inside: np.ndarray | None = None, lookup: RimLookup | None = None) -> np.ndarray:
+                   inside: np.ndarray | None = None, lookup: RimLookup | None = None,
+                   fruit_edges: FruitEdges | None = None) -> np.ndarray:
     """``(K, 3)`` circles ``(x, y, r)`` px of fruit that the circles ``chosen`` ``(N, 3)`` leave
     out: fruit pressed under or between their neighbours, or cut by the photo's border.
 
@@ -676,8 +727,9 @@ def hidden_circles(chosen: np.ndarray, edges: np.ndarray, grad: tuple[np.ndarray
     part of its disk and rim neither under an accepted circle nor beyond the border
     (``valid``) must make up ``min_seen`` of the disk, lie on ``fruit`` (the truss segment) and
     on ``tomato`` by ``min_overlap`` (by ``min_tomato_share`` with a clear rim), and have
-    ``hidden_rim_support`` of its rim on inward edges. An accepted circle hides what it covers
-    from the next vote; the edges near a voted circle are spent either way.
+    ``hidden_rim_support`` of its rim on inward edges (or ``fruit_edges``, see
+    :func:`rim_support`). An accepted circle hides what it covers from the next vote; the edges
+    near a voted circle are spent either way.
     """
     H, W = edges.shape
     rmin, rmax = p.radius_min_mm * px_per_mm, p.radius_max_mm * px_per_mm
@@ -729,7 +781,8 @@ def hidden_circles(chosen: np.ndarray, edges: np.ndarray, grad: tuple[np.ndarray
         j, jy, jx = best
         r_acc = radii[1:-1]
         c = np.array([[x0 + (jx + 0.5) * cell, y0 + (jy + 0.5) * cell, r_acc[j]]])
-        good = _hidden_good(c, chosen, out, seen, inside, fruit, tomato, edge_dist, grad, tol, p, lookup)
+        good = _hidden_good(c, chosen, out, seen, inside, fruit, tomato, edge_dist, grad, tol, p, lookup,
+                            fruit_edges)
         mine = np.hypot(xs - c[0, 0], ys - c[0, 1]) <= c[0, 2] + tol
         xs, ys, ux, uy = xs[~mine], ys[~mine], ux[~mine], uy[~mine]
         if good:
@@ -769,7 +822,7 @@ def _best_vote_cell(ix: np.ndarray, iy: np.ndarray, ir: np.ndarray, shape: tuple
 def _hidden_good(c: np.ndarray, chosen: np.ndarray, out: list, seen: np.ndarray,
                  inside: np.ndarray | None, fruit: np.ndarray, tomato: np.ndarray, edge_dist: np.ndarray,
                  grad: tuple[np.ndarray, np.ndarray], tol: float, p: VisionParams,
-                 lookup: RimLookup | None) -> bool:
+                 lookup: RimLookup | None, fruit_edges: FruitEdges | None = None) -> bool:
     """:func:`hidden_circles`' test of a voted circle ``c`` (1, 3): far from the circles kept,
     seen by ``min_seen``, on the fruit, on the tomato and with a clear rim (each as
     :func:`seen_fraction`, :func:`disk_fraction` and :func:`rim_support` measure it), tested
@@ -786,7 +839,7 @@ def _hidden_good(c: np.ndarray, chosen: np.ndarray, out: list, seen: np.ndarray,
         return False
     if np.count_nonzero(on_seen & (fruit.reshape(-1).take(pts) != 0)) / n_seen < p.min_overlap:
         return False
-    sup = rim_support(edge_dist, grad, c, tol, seen, lookup)[0]
+    sup = rim_support(edge_dist, grad, c, tol, seen, lookup, fruit_edges)[0]
     if sup < p.hidden_rim_support or sup * rim_fraction(seen, c)[0] < p.min_rim_support:
         return False
     return bool(np.count_nonzero(on_seen & (tomato.reshape(-1).take(pts) != 0)) / n_seen >= p.min_tomato_share)
@@ -928,13 +981,15 @@ def detect_tomatoes(channel: np.ndarray, tomato: np.ndarray, px_per_mm: float,
         cand = np.vstack([cand, outline_candidates(small_fruit, ppm_small, p, small_valid)])
     lookup = RimLookup(edge_dist, grad, 1.0 * ppm_small)  # shared by every rim_support below
     cand = np.vstack([cand, best_radius(cand, edge_dist, grad, ppm_small, p, small_valid, lookup)])
+    fruit_edges = None if p.fruit_edge_gap_mm <= 0 else \
+        FruitEdges.of(edge_dist, grad, lookup.tol_px, small_mask, p.fruit_edge_gap_mm * ppm_small)
     idx = choose_circles(cand, small_mask, edge_dist, grad, ppm_small, p, small_valid, small_fruit,
-                         small_inside, lookup)
+                         small_inside, lookup, fruit_edges)
     chosen = cand[idx] if len(idx) else np.zeros((0, 3))
     if small_fruit is not None and p.hidden_pass:  # fruit under their neighbours or the border
         def hidden(kept: np.ndarray) -> np.ndarray:
             return hidden_circles(kept, edges, grad, edge_dist, small_mask, small_fruit, ppm_small, p,
-                                  small_valid, small_inside, lookup)
+                                  small_valid, small_inside, lookup, fruit_edges)
         chosen = retest_odd_sizes(chosen, hidden)
         chosen = np.vstack([chosen, hidden(chosen)])
     chosen = chosen / f
