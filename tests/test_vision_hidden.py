@@ -173,3 +173,15 @@ def test_fruit_darker_than_the_neighbours_they_touch_are_found_on_a_bench():
     tp, fp, fn = _found(scene, {"fruit_edge_gap_mm": 0.0})
     assert fn >= 2 and fp >= 1
 
+
+def test_a_circle_spanning_several_fruit_gives_way_to_them():
+    # Ten tight fruit on a bench: one circle twice the fruit size runs along the outer rims of
+    # four of them, whose centres lie at or just beyond its rim. Retested, the fruit found in
+    # its place that it keeps out (closer than choose_circles' spacing) replace it.
+    scene = generate_scene(551017, width=1280, height=720, background="bench", light="corner",
+                           palette="varied", tight=True)
+    f = detect(scene.image, scene.px_per_mm)
+    radii = np.concatenate([np.asarray(t.radii, float) for t in (f.trusses or [f])])
+    assert radii.max() < 1.4 * np.median(scene.truth.radii)
+    tp, fp, fn = _found(scene)
+    assert fp == 0 and tp >= 8

@@ -853,10 +853,12 @@ def retest_odd_sizes(chosen: np.ndarray, hidden, size_ratio: float = 1.25) -> np
     neighbours, a small circle can fit the part of it they leave, along their rims. A circle
     more than ``size_ratio`` times larger (or smaller) than the median radius of the others (at
     least two) is taken away and ``hidden(kept)`` (:func:`hidden_circles` of the kept circles)
-    looks for fruit in the area it leaves: two or more found with their centres in its disk
-    replace a large circle, a larger one found there (centred in its disk, or, where the small
-    circle sat between two fruit, holding its centre) replaces a small one. Taken away, a real
-    fruit's own rim votes for it again, and it stays as it was.
+    looks for fruit in the area it leaves: two or more found that it would have kept out (centres
+    closer to its own than 0.7 times the sum of the radii, the spacing :func:`choose_circles`
+    keeps; a large circle runs along the outer rims of the fruit it spans, and their centres
+    may lie just beyond its rim) replace a large circle, a larger one found there (centred in
+    its disk, or, where the small circle sat between two fruit, holding its centre) replaces a
+    small one. Taken away, a real fruit's own rim votes for it again, and it stays as it was.
     """
     out = np.asarray(chosen, float).reshape(-1, 3)
     tested: list[np.ndarray] = []
@@ -871,9 +873,9 @@ def retest_odd_sizes(chosen: np.ndarray, hidden, size_ratio: float = 1.25) -> np
         others = np.delete(out, i, axis=0)
         x, y, r = out[i]
         new = hidden(others)
-        if len(new):  # centred in its disk, or (a small one between fruit) holding its centre
+        if len(new):  # large: kept out by it; small: centred in its disk or holding its centre
             d = np.hypot(new[:, 0] - x, new[:, 1] - y)
-            new = new[(d < r) | ((ratio[i] < 1) & (d < new[:, 2]))]
+            new = new[d < 0.7 * (r + new[:, 2])] if ratio[i] > 1 else new[(d < r) | (d < new[:, 2])]
         if (len(new) >= 2 and ratio[i] > 1) or (len(new) and ratio[i] < 1 and new[:, 2].max() > r):
             out = np.vstack([others, new])
             tested.extend(new)
