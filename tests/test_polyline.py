@@ -73,3 +73,38 @@ def test_project_degenerate_polylines():
     np.testing.assert_array_equal(pr.tangent, [[0.0, 0.0]])
     with pytest.raises(InputError):
         polyline.project(np.zeros((0, 2)), np.zeros((1, 2)))
+
+
+def _reference_distance(poly: np.ndarray, pts: np.ndarray) -> tuple[list[float], list[int]]:
+    """Distance of each point to each segment in plain Python floats, the nearest (first on a tie)."""
+    out, seg = [], []
+    for px, py in pts:
+        best, arg = math.inf, -1
+        for i in range(len(poly) - 1):
+            (ax, ay), (bx, by) = poly[i], poly[i + 1]
+            dx, dy = bx - ax, by - ay
+            n = math.sqrt(dx * dx + dy * dy)
+            rx, ry = px - ax, py - ay
+            f = min(max((rx * dx + ry * dy) / max(n * n, 1e-300), 0.0), 1.0)
+            qx, qy = rx - f * dx, ry - f * dy
+            d = math.sqrt(qx * qx + qy * qy)
+            if d < best:
+                best, arg = d, i
+        out.append(best)
+        seg.append(arg)
+    return out, seg
+
+
+def test_project_and_distance_equal_a_per_segment_loop_bit_for_bit():
+    # random polylines with repeated vertices (zero-length segments) and points on vertices
+    rng = np.random.default_rng(3)
+    for trial in range(40):
+        poly = np.round(rng.normal(size=(int(rng.integers(2, 30)), 2)) * 50.0)
+        poly[1::4] = poly[0::4][: len(poly[1::4])]
+        pts = rng.normal(size=(int(rng.integers(1, 12)), 2)) * 60.0
+        pts[0] = poly[-1]
+        ref, seg = _reference_distance(poly, pts)
+        pr = polyline.project(poly, pts)
+        assert pr.distance.tolist() == ref
+        assert np.all((pr.t >= seg) & (pr.t <= np.asarray(seg) + 1.0))   # the foot is on that segment
+        assert polyline.distance(poly, pts).tolist() == ref

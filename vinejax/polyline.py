@@ -83,24 +83,35 @@ def project(poly: np.ndarray, points: np.ndarray) -> Projection:
     onto that vertex.
     """
     p = _as_poly(poly)
-    if len(p) == 0:
-        raise InputError("cannot project onto an empty polyline")
-    if len(p) == 1:
-        p = np.concatenate([p, p])
-    pts = _as_poly(points)
-    a, d = p[:-1], np.diff(p, axis=0)                                     # (K-1, 2)
-    seg_len = np.linalg.norm(d, axis=1)                                   # (K-1,)
-    rel = pts[:, None, :] - a[None]                                       # (P, K-1, 2)
-    frac = np.clip((rel * d[None]).sum(-1) / np.maximum(seg_len ** 2, 1e-300)[None], 0.0, 1.0)
-    dist = np.linalg.norm(rel - frac[..., None] * d[None], axis=-1)       # (P, K-1)
+    a, d, seg_len, frac, dist = _segment_distances(p, _as_poly(points))
     i = np.argmin(dist, axis=1)
-    rows = np.arange(len(pts))
+    rows = np.arange(len(dist))
     f = frac[rows, i]
     tangent = np.where(seg_len[i, None] > 0, d[i] / np.where(seg_len > 0, seg_len, 1.0)[i, None], 0.0)
     return Projection(distance=dist[rows, i], s=cumulative_length(p)[i] + f * seg_len[i], t=i + f,
                       foot=a[i] + f[:, None] * d[i], tangent=tangent)
 
 
+def _segment_distances(p: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Per point and segment of ``p (K, 2)``: the segments' starts ``a`` and vectors ``d``
+    ``(K-1, 2)``, lengths ``(K-1,)``, the foot's fraction along each ``(P, K-1)`` and the distance
+    to it ``(P, K-1)``. x and y are kept apart: the same sums as reducing ``(..., 2)`` arrays,
+    several times faster than reducing over a last axis of two."""
+    if len(p) == 0:
+        raise InputError("cannot project onto an empty polyline")
+    if len(p) == 1:
+        p = np.concatenate([p, p])
+    a, d = p[:-1], np.diff(p, axis=0)                                     # (K-1, 2)
+    dx, dy = d[:, 0], d[:, 1]
+    seg_len = np.sqrt(dx * dx + dy * dy)                                  # (K-1,)
+    rx = pts[:, 0, None] - a[None, :, 0]                                  # (P, K-1)
+    ry = pts[:, 1, None] - a[None, :, 1]
+    frac = np.clip((rx * dx + ry * dy) / np.maximum(seg_len ** 2, 1e-300), 0.0, 1.0)
+    qx, qy = rx - frac * dx, ry - frac * dy
+    return a, d, seg_len, frac, np.sqrt(qx * qx + qy * qy)
+
+
 def distance(poly: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Distance ``(P,)`` from each of ``points (P, 2)`` to ``poly (K, 2)``, K ≥ 1."""
-    return project(poly, points).distance
+    """Distance ``(P,)`` from each of ``points (P, 2)`` to ``poly (K, 2)``, K ≥ 1 (that of
+    :func:`project`, without the feet)."""
+    return _segment_distances(_as_poly(poly), _as_poly(points))[-1].min(axis=1)
