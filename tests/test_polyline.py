@@ -98,7 +98,7 @@ def _reference_distance(poly: np.ndarray, pts: np.ndarray) -> tuple[list[float],
 def test_project_and_distance_equal_a_per_segment_loop_bit_for_bit():
     # random polylines with repeated vertices (zero-length segments) and points on vertices
     rng = np.random.default_rng(3)
-    for trial in range(40):
+    for _ in range(40):
         poly = np.round(rng.normal(size=(int(rng.integers(2, 30)), 2)) * 50.0)
         poly[1::4] = poly[0::4][: len(poly[1::4])]
         pts = rng.normal(size=(int(rng.integers(1, 12)), 2)) * 60.0

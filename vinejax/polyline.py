@@ -25,13 +25,20 @@ def cumulative_length(poly: np.ndarray) -> np.ndarray:
     p = _as_poly(poly)
     if len(p) == 0:
         return np.zeros(0)
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    return np.concatenate([[0.0], np.cumsum(_chords(p))])
 
 
 def length(poly: np.ndarray) -> float:
     """Total length of ``poly (K, 2)`` (0 for fewer than two vertices)."""
     p = _as_poly(poly)
-    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+    return float(_chords(p).sum()) if len(p) > 1 else 0.0
+
+
+def _chords(p: np.ndarray) -> np.ndarray:
+    """Segment lengths ``(K-1,)`` of ``p (K, 2)``: the norms of the steps, x and y apart (the same
+    sums as ``np.linalg.norm(..., axis=1)``, without a reduction over an axis of two)."""
+    dx, dy = p[1:, 0] - p[:-1, 0], p[1:, 1] - p[:-1, 1]
+    return np.sqrt(dx * dx + dy * dy)
 
 
 def point_at(poly: np.ndarray, s: np.ndarray | float) -> np.ndarray:

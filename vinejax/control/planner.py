@@ -271,12 +271,14 @@ class Planner:
     def plan_features(self, features: TrussFeatures, depth: np.ndarray | None = None) -> PlanResult:
         """Plan from features already detected (grasp → lift → IK); see :meth:`plan`."""
         timing: dict[str, float] = {}
+        t0 = time.perf_counter()
+        multi = bool(features.trusses)
         features = choose_planned(features, lambda t: plan_grasp_padded(features_for_grasp(t, self.branch_filter), self.gripper))
         if features.status != "ok":
             return PlanResult(False, "vision", f"vision: {features.status}", features, timing_ms=timing)
-        t0 = time.perf_counter()
         seen = features_for_grasp(features, self.branch_filter)   # once: the fruit check needs it too
-        grasp = plan_grasp_padded(seen, self.gripper)
+        # a multi-truss record's chosen truss was planned on these very features just now
+        grasp = features.grasp if multi and features.grasp is not None else plan_grasp_padded(seen, self.gripper)
         timing["grasp"] = (time.perf_counter() - t0) * 1e3
         features.grasp = grasp
         if not grasp.found:

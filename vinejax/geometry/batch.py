@@ -141,7 +141,7 @@ def branch_to_segments(branch: np.ndarray, px_per_mm: float) -> np.ndarray:
     length = float(steps.sum())
     if length <= 0:
         return np.stack([p[0], p[0]])[None]
-    n = int(np.clip(math.ceil(length / (BRANCH_SEGMENT_MM * px_per_mm)), 1, MAX_SEGMENTS_PER_BRANCH))
+    n = min(max(math.ceil(length / (BRANCH_SEGMENT_MM * px_per_mm)), 1), MAX_SEGMENTS_PER_BRANCH)
     if len(p) - 1 <= n:
         q = p
     else:
