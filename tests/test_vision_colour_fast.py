@@ -266,9 +266,15 @@ def test_disk_erosion_and_dilation_by_rectangles_equal_opencv_with_the_elliptic_
         mask = ((rng.random((h, w)) < rng.uniform(0.02, 0.98)) * 255).astype(np.uint8)
         if trial % 2:  # blobs, touching the image border
             mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
-        for radius in (0.4, 3.0, 5.0, 6.6, 8.0, 12.4, 19.0):
-            assert np.array_equal(erode_disk(mask, radius), cv2.erode(mask, disk(radius))), (trial, radius)
-            assert np.array_equal(dilate_disk(mask, radius), cv2.dilate(mask, disk(radius))), (trial, radius)
+        for threads in (1, 2):  # the rectangles are taken only with OpenCV on one thread
+            before = cv2.getNumThreads()
+            cv2.setNumThreads(threads)
+            try:
+                for radius in (0.4, 3.0, 5.0, 6.6, 8.0, 12.4, 19.0):
+                    assert np.array_equal(erode_disk(mask, radius), cv2.erode(mask, disk(radius))), (trial, radius)
+                    assert np.array_equal(dilate_disk(mask, radius), cv2.dilate(mask, disk(radius))), (trial, radius)
+            finally:
+                cv2.setNumThreads(before)
 
 
 def test_area_resize_pair_equals_each_image_on_its_own():

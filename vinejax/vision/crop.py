@@ -23,7 +23,9 @@ def disk(radius_px: float) -> np.ndarray:
 
 #: Least :func:`disk` radius (px) and image size (px) at which :func:`erode_disk` /
 #: :func:`dilate_disk` decompose the disk into rectangles (below them OpenCV's own element is
-#: as fast, or the calls' overhead outweighs the gain).
+#: as fast, or the calls' overhead outweighs the gain). Only with OpenCV on one thread: with its
+#: thread pool, one elliptic call spreads over the cores and the rectangles' several short calls
+#: do not (the warm Planner's detect on 2 cores took 41-43 ms without them, 57-61 ms with them).
 _RECTS_FROM_RADIUS = 5
 _RECTS_FROM_PIXELS = 40_000
 
@@ -52,7 +54,8 @@ def _rect_elements(radius_px: int) -> tuple[np.ndarray, ...] | None:
 
 def _disk_op(mask: np.ndarray, radius_px: float, op, combine) -> np.ndarray:
     r = max(1, int(round(radius_px)))
-    rects = _rect_elements(r) if r >= _RECTS_FROM_RADIUS and mask.size >= _RECTS_FROM_PIXELS else None
+    big = r >= _RECTS_FROM_RADIUS and mask.size >= _RECTS_FROM_PIXELS
+    rects = _rect_elements(r) if big and cv2.getNumThreads() <= 1 else None
     if rects is None:
         return op(mask, disk(r))
     # A minimum (maximum) over a union of windows is the minimum of the minima over each: the
