@@ -157,16 +157,11 @@ def _adjacency(G) -> list:
             for n in G.nodes]
 
 
-@pytest.mark.parametrize("seed", range(6))
-def test_copy_without_is_networkx_copy_and_removal(seed):
-    """copy_without builds what G.copy() then remove_nodes_from builds, orders included (the
-    second-stem search visits vertices and edges in those orders): on random multigraphs with
-    self-loops and parallel edges, vertices inserted out of order."""
+def _random_multigraph(rng: np.random.Generator):
+    """A random branch-like multigraph: 40 vertices inserted out of order, 20-90 edges with
+    self-loops and parallel edges. Returns ``(G, labels)``, labels in insertion order."""
     import networkx as nx
 
-    from vinejax.vision.peduncle import copy_without
-
-    rng = np.random.default_rng(seed)
     G = nx.MultiGraph()
     labels = rng.permutation(40).tolist()
     for n in labels:
@@ -176,11 +171,22 @@ def test_copy_without_is_networkx_copy_and_removal(seed):
         if rng.random() < 0.1:
             v = u
         G.add_edge(u, v, key=1000 + i, weight=float(rng.random()))
+    return G, labels
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_copy_without_is_networkx_copy_and_removal(seed):
+    """copy_without builds what G.copy() then remove_nodes_from builds, orders included (the
+    second-stem search visits vertices and edges in those orders): on random multigraphs with
+    self-loops and parallel edges, vertices inserted out of order."""
+    from vinejax.vision.peduncle import copy_without
+
+    rng = np.random.default_rng(seed)
+    G, labels = _random_multigraph(rng)
     removed = {int(x) for x in rng.choice(labels, int(rng.integers(0, 20)), replace=False)}
     H = G.copy()
     H.remove_nodes_from(removed)
     assert _adjacency(copy_without(G, removed)) == _adjacency(H)
-
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -188,24 +194,15 @@ def test_copy_of_view_is_networkx_copy(seed):
     """copy_of_view builds what view.copy() of a subgraph builds, orders included: subgraphs of
     random multigraphs (self-loops, parallel edges, vertices inserted out of order) keeping
     most vertices, or so few that NetworkX's view iterates them in its own order."""
-    import networkx as nx
-
     from vinejax.vision.peduncle import copy_of_view
 
     rng = np.random.default_rng(seed)
-    G = nx.MultiGraph()
-    labels = rng.permutation(40).tolist()
-    for n in labels:
-        G.add_node(n, xy=rng.random(2))
-    for i in range(int(rng.integers(20, 90))):
-        u, v = (int(x) for x in rng.choice(labels, 2))
-        if rng.random() < 0.1:
-            v = u
-        G.add_edge(u, v, key=1000 + i, weight=float(rng.random()))
+    G, labels = _random_multigraph(rng)
     for size in (1, 2, 3, 12, 30):
         keep = {int(x) for x in rng.choice(labels, size, replace=False)}
         view = G.subgraph(keep)
         assert _adjacency(copy_of_view(view)) == _adjacency(view.copy())
+
 
 def test_branch_widths_match_branch_width():
     """The all-at-once widths equal branch_width's, branch by branch (odd and even counts,
