@@ -578,6 +578,12 @@ def radius_support(candidates: np.ndarray, radii: np.ndarray, lookup: RimLookup,
     code = lookup.framed(m)
     m = lookup._margin
     Wp = W + 2 * m
+
+    def framed_index(cx: np.ndarray, cy: np.ndarray, ox: np.ndarray, oy: np.ndarray) -> np.ndarray:
+        """Flat index in the framed image of the pixel round(centre + offset): centres ``(K,
+        1)``, offsets ``(S,)``, index ``(K, S)``."""
+        return (np.rint(cy + oy[None]).astype(np.intp) + m) * Wp + np.rint(cx + ox[None]).astype(np.intp) + m
+
     # Off the image: the border pixel's code (clipped, as rim_support), and off valid.
     vpad = None if valid is None else \
         cv2.copyMakeBorder(valid, m, m, m, m, cv2.BORDER_CONSTANT, value=0).reshape(-1)
@@ -592,7 +598,7 @@ def radius_support(candidates: np.ndarray, radii: np.ndarray, lookup: RimLookup,
         cx, cy = candidates[mem, 0, None], candidates[mem, 1, None]
         for k, (ox, oy) in enumerate(offs):   # round(centre + off) as rim_support makes it
             ox, oy = ox.reshape(-1), oy.reshape(-1)
-            flat = (np.rint(cy + oy[None]).astype(np.intp) + m) * Wp + np.rint(cx + ox[None]).astype(np.intp) + m
+            flat = framed_index(cx, cy, ox, oy)
             key = code.take(flat)
             key += J
             ok[sl] |= lookup.table.take(key)
@@ -617,7 +623,7 @@ def radius_support(candidates: np.ndarray, radii: np.ndarray, lookup: RimLookup,
         for k, t in enumerate(ties):          # these samples as rim_support makes them
             if len(t):
                 ox, oy = offs[k][0].reshape(-1)[t], offs[k][1].reshape(-1)[t]
-                ft = (np.rint(cy + oy[None]).astype(np.intp) + m) * Wp + np.rint(cx + ox[None]).astype(np.intp) + m
+                ft = framed_index(cx, cy, ox, oy)
                 out[:, t] |= lookup.table.take(code.take(ft) + J[t])
         ok[sl] = out
         if vpad is not None and seen is not None:   # the rim itself (offset 0)
@@ -627,7 +633,7 @@ def radius_support(candidates: np.ndarray, radii: np.ndarray, lookup: RimLookup,
             t = ties[1]
             if len(t):
                 ox, oy = offs[1][0].reshape(-1)[t], offs[1][1].reshape(-1)[t]
-                ft = (np.rint(cy + oy[None]).astype(np.intp) + m) * Wp + np.rint(cx + ox[None]).astype(np.intp) + m
+                ft = framed_index(cx, cy, ox, oy)
                 rim[:, t] = vpad.take(ft) != 0
             seen[sl] = rim
     back = np.empty(C, np.intp)
