@@ -114,6 +114,26 @@ def test_stem_coloured_fruit_is_given_back_by_its_shape():
     assert (out[stem] == STEM).mean() > 0.9          # the peduncle over it is kept
 
 
+def test_stem_coloured_fruit_with_colourless_specks_is_given_back():
+    """The yellow-orange fruit with specks that have no colour (a highlight, dim or unsaturated
+    skin: background class), 6 px wide every 14 px within 0.8 of its radius: the specks would
+    cut its depth to a fraction of its radius; they are filled as enclosed holes, so the fruit
+    is found by its shape as without them."""
+    img, disk, stem = _fruit_scene((215, 160, 30))
+    yy, xx = np.mgrid[0:img.shape[0], 0:img.shape[1]]
+    inner = (xx - 330) ** 2 + (yy - 180) ** 2 <= (0.8 * 25 * 2.0) ** 2
+    specks = inner & ~stem & (xx % 14 < 6) & (yy % 14 < 6)
+    img[specks] = (150, 150, 150)
+    m = fit_colour_model(img)
+    cls = m.classify(img)
+    assert (cls[specks] == 0).all()                   # the specks are background by colour
+    assert (cls[disk & ~specks] == STEM).mean() > 0.5
+    out = round_fruit(img, cls, m, 15 * 2.0, 50 * 2.0)
+    assert (out[disk & ~specks & ~stem] == TOMATO).mean() > 0.9
+    assert (out[stem] == STEM).mean() > 0.9
+    assert (out[specks] == 0).all()                   # filled for the shape only, not reclassified
+
+
 def test_thick_stems_are_not_fruit():
     """Olive stems alone, even 10 mm thick and branching, give no fruit."""
     img = np.full((360, 640, 3), 175, np.uint8)

@@ -519,7 +519,8 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
     Colour alone cannot tell an under-ripe yellow-orange fruit (hue 30–45 deg, a* low) from an
     olive stem; shape can. A stem (peduncle, pedicel, sepal, calyx) is a few millimetres thick;
     a fruit is a solid disk at least ``radius_min_px`` in radius with a circular outline. The fruit disks are the local
-    maxima of the truss mask's (stem or tomato class) distance to the background that reach
+    maxima of the truss mask's (stem or tomato class) distance to the background (enclosed specks
+    without colour, under half the least fruit's area, filled first) that reach
     ``min_depth`` times the least radius and stay below the largest (a board is not a fruit),
     with that distance as radius. A disk mostly of stem colour (at least ``min_share``; a red
     fruit with its calyx and pedicel on it has less) and whose surroundings (the ring from
@@ -547,6 +548,9 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
     size = (max(1, w // down), max(1, h // down))
     small, stem_share = area_resize_pair(truss[y:y + h, x:x + w], equal_to(cls[y:y + h, x:x + w], STEM), size)
     small = cv2.threshold(small, 127, 255, cv2.THRESH_BINARY)[1]
+    # Specks without colour inside a fruit (its highlight, dim or unsaturated skin) would cut
+    # its depth: enclosed holes smaller than half the least fruit's area count as fruit.
+    small = fill_small_holes(small, 0.5 * np.pi * (radius_min_px / down) ** 2)
     stem_share = stem_share.astype(np.float32) / 255.0
     depth = cv2.distanceTransform(np.pad(small, 1), cv2.DIST_L2, 3)[1:-1, 1:-1] * down
     k = 2 * max(1, int(0.5 * radius_min_px / down)) + 1
