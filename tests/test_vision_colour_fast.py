@@ -119,6 +119,34 @@ def test_classes_equal_the_whole_image_computation_on_both_table_paths():
     assert paths == {True, False} and dense == {True, False}
 
 
+def test_colours_with_blue_largest_have_the_blue_hues_no_truss_table_holds():
+    """Every RGB colour whose blue channel is larger than its red and green has a hue in
+    _BLUE_HUES (HSV_FULL units), where no fitted table has truss colours: classify skips them."""
+    from vinejax.vision.colour import _BLUE_HUES
+
+    r, g, b = np.meshgrid(*[np.arange(256, dtype=np.uint8)] * 3, indexing="ij")
+    rgb = np.stack([r, g, b], -1).reshape(4096, 4096, 3)
+    hue = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV_FULL)[..., 0][rgb[..., 2] > np.maximum(rgb[..., 0], rgb[..., 1])]
+    assert (int(hue.min()), int(hue.max()) + 1) == (_BLUE_HUES.start, _BLUE_HUES.stop)
+    for image in _scenes():
+        assert not fit_colour_model(image).table[_BLUE_HUES].any()
+
+
+def test_classes_on_a_blue_belt_come_from_the_box_of_the_other_pixels():
+    from test_vision_segment import _classes_on_the_whole_image
+
+    boxed = 0
+    for seed in range(4):
+        image = generate_scene(40 + seed, width=640, height=480, background="belt", palette="varied",
+                               n_trusses=1 + seed % 2, border=seed == 3).image
+        model = fit_colour_model(image)
+        r, g, b = cv2.split(model.balance(image))
+        _, _, w, h = cv2.boundingRect(cv2.compare(b, cv2.max(r, g), cv2.CMP_LE))
+        boxed += w * h < image.shape[0] * image.shape[1]
+        assert np.array_equal(model.classify(image), _classes_on_the_whole_image(model, image))
+    assert boxed > 0  # the box is smaller than the image
+
+
 def test_saturation_floor_reproduces_any_table_it_accepts():
     from vinejax.vision.colour import _saturation_floor
 
@@ -178,9 +206,29 @@ def test_noise_sigma_and_redness_equal_the_numpy_formulas():
     images += [rng.integers(0, 256, (9, 3, 3), dtype=np.uint8), rng.integers(0, 256, (40, 2, 3), dtype=np.uint8)]
     for image in images:
         assert noise_sigma(image) == reference_noise_sigma(image)
-    for image in _scenes()[:5]:
+    boxed = 0
+    for image in _scenes()[:5] + [generate_scene(41, width=640, height=480, background="belt").image]:
         model = fit_colour_model(image)
-        assert np.array_equal(model.redness(image), reference_redness(model, image))
+        ref = reference_redness(model, image)
+        assert np.array_equal(model.redness(image), ref)
+        warm = model.warm_box(model.balance(image))  # 0 outside the box
+        boxed += (warm[0].stop - warm[0].start) * (warm[1].stop - warm[1].start) < ref.size
+        assert np.array_equal(model.redness(image, warm), ref)
+    assert boxed > 0
+
+
+def test_nearest_source_gives_any_box_of_opencvs_nearest_resize():
+    from vinejax.vision.crop import nearest_source
+
+    rng = np.random.default_rng(3)
+    for (sw, sh), (w, h) in [((213, 120), (1280, 720)), ((160, 120), (640, 480)), ((7, 5), (7, 5)),
+                             ((85, 64), (512, 384)), ((191, 256), (768, 1024)), ((1, 1), (33, 17))]:
+        small = rng.integers(0, 256, (sh, sw), dtype=np.uint8)
+        full = cv2.resize(small, (w, h), interpolation=cv2.INTER_NEAREST)
+        col, row = nearest_source(sw, w), nearest_source(sh, h)
+        assert np.array_equal(small[np.ix_(row, col)], full)
+        y0, x0 = int(rng.integers(0, h)), int(rng.integers(0, w))
+        assert np.array_equal(small[np.ix_(row[y0:], col[x0:])], full[y0:, x0:])
 
 
 def test_area_resize_equals_opencv_on_the_masked_image():

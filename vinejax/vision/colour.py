@@ -28,13 +28,23 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from vinejax.vision.crop import area_resize_pair, area_resize_rgb_mask, equal_to, fill_small_holes
+from vinejax.vision.crop import (
+    area_resize_pair,
+    area_resize_rgb_mask,
+    equal_to,
+    fill_small_holes,
+    nearest_source,
+)
 from vinejax.vision.segment import kmeans2_threshold
 
 #: OpenCV's ``*2HSV_FULL`` hue units per degree.
 _HUE_UNIT = 256.0 / 360.0
 
 BACKGROUND, TOMATO, STEM = 0, 1, 2
+
+#: The ``COLOR_RGB2HSV_FULL`` hues of the colours whose blue channel is larger than the red and
+#: the green (180 to 300 deg; ``tests/test_vision_colour_fast.py`` checks every colour).
+_BLUE_HUES = slice(128, 214)
 
 #: Share of their bounding box above which :meth:`ColourModel.classify` tests the truss-hue
 #: pixels on the whole box rather than gathered (a gathered pixel costs a few box pixels).
@@ -77,6 +87,32 @@ class ColourModel:
     def classify(self, rgb: np.ndarray) -> np.ndarray:
         """Class per pixel ``(H, W)`` uint8: 0 background, 1 tomato, 2 stem."""
         bal = self.balance(rgb)
+        return self.classes(bal, self.warm_box(bal))
+
+    def warm_box(self, bal: np.ndarray) -> tuple[slice, slice]:
+        """``(rows, cols)`` slices of the balanced RGB uint8 image ``bal`` ``(H, W, 3)``: the
+        bounding box of the pixels whose blue channel is not the largest. Every other pixel has
+        a blue hue (:data:`_BLUE_HUES`), class 0 and redness 0. The whole image when the table
+        holds a blue hue (no table of :func:`fit_colour_model`'s: truss is never blue)."""
+        if self.table[_BLUE_HUES].any():
+            return slice(0, bal.shape[0]), slice(0, bal.shape[1])
+        r, g, b = cv2.split(bal)
+        x, y, w, h = cv2.boundingRect(cv2.compare(b, cv2.max(r, g), cv2.CMP_LE))
+        return slice(y, y + h), slice(x, x + w)
+
+    def classes(self, bal: np.ndarray, box: tuple[slice, slice]) -> np.ndarray:
+        """:meth:`classify` of the balanced image ``bal`` ``(H, W, 3)`` with its
+        :meth:`warm_box`: the classes of the box (on a blue belt, the truss's box), 0 elsewhere."""
+        rows, cols = box
+        if rows.stop - rows.start == bal.shape[0] and cols.stop - cols.start == bal.shape[1]:
+            return self._classes(bal)
+        cls = np.zeros(bal.shape[:2], np.uint8)
+        if rows.stop > rows.start:
+            cls[box] = self._classes(np.ascontiguousarray(bal[box]))
+        return cls
+
+    def _classes(self, bal: np.ndarray) -> np.ndarray:
+        """:meth:`classify` of the balanced RGB uint8 image ``bal`` ``(H, W, 3)``."""
         hue, sat, val = cv2.split(cv2.cvtColor(bal, cv2.COLOR_RGB2HSV_FULL))
         thr = _saturation_floor(self.table)
         if thr is None:
@@ -164,12 +200,24 @@ class ColourModel:
         return (np.where(cls == TOMATO, 255, 0).astype(np.uint8),
                 np.where(cls == STEM, 255, 0).astype(np.uint8))
 
-    def redness(self, rgb: np.ndarray) -> np.ndarray:
+    def redness(self, rgb: np.ndarray, box: tuple[slice, slice] | None = None) -> np.ndarray:
         """``R - max(G, B)`` of the balanced image, uint8 ``(H, W)``: tomatoes are bright in it
         on any background (paper, belt, crate, wood), and the shadow lines between touching
-        tomatoes are dark."""
-        r, g, b = cv2.split(self.balance(rgb))  # contiguous planes (channel views are copied anyway)
-        return cv2.subtract(r, cv2.max(g, b, dst=g), dst=r)  # in place: no more whole-image buffers
+        tomatoes are dark. ``box``: the balanced image's :meth:`warm_box` (0 outside it: blue
+        is the largest channel there), or None (the whole image)."""
+        bal = self.balance(rgb)
+        if box is None or (box[0].stop - box[0].start) * (box[1].stop - box[1].start) == bal.shape[0] * bal.shape[1]:
+            return _redness(bal)
+        out = np.zeros(bal.shape[:2], np.uint8)
+        if box[0].stop > box[0].start:
+            out[box] = _redness(bal[box])
+        return out
+
+
+def _redness(bal: np.ndarray) -> np.ndarray:
+    """``R - max(G, B)`` (saturated) of an RGB uint8 image ``(H, W, 3)``, uint8 ``(H, W)``."""
+    r, g, b = cv2.split(bal)  # contiguous planes (channel views are copied anyway)
+    return cv2.subtract(r, cv2.max(g, b, dst=g), dst=r)  # in place: no more whole-image buffers
 
 
 def _saturation_floor(table: np.ndarray) -> np.ndarray | None:
@@ -262,10 +310,11 @@ def exposure_gain(rgb_small: np.ndarray, dim: float = 160.0, target: float = 220
 
 
 def white_balance_gains(rgb_small: np.ndarray, max_saturation: int = 50, min_share: float = 0.2,
-                        max_gain: float = 1.6) -> np.ndarray:
+                        max_gain: float = 1.6, hsv: np.ndarray | None = None) -> np.ndarray:
     """``(3,)`` gains that make the nearly grey part of the image grey, or ones when less than
-    ``min_share`` of the (bright enough) pixels is nearly grey."""
-    hsv = cv2.cvtColor(rgb_small, cv2.COLOR_RGB2HSV_FULL).reshape(-1, 3)
+    ``min_share`` of the (bright enough) pixels is nearly grey. ``hsv``: the image's
+    ``COLOR_RGB2HSV_FULL`` conversion, when made already."""
+    hsv = (cv2.cvtColor(rgb_small, cv2.COLOR_RGB2HSV_FULL) if hsv is None else hsv).reshape(-1, 3)
     px = rgb_small.reshape(-1, 3)
     lit = hsv[:, 2] >= 40
     grey = lit & (hsv[:, 1] <= max_saturation)
@@ -313,10 +362,14 @@ def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (
     """
     step = max(1, int(round(max(rgb.shape[:2]) / 320)))
     small = subsample(rgb, step)
-    gains = white_balance_gains(small) * exposure_gain(small)
-    bal = apply_gains(small, gains)
+    hsv_small = cv2.cvtColor(small, cv2.COLOR_RGB2HSV_FULL)
+    gains = white_balance_gains(small, hsv=hsv_small) * exposure_gain(small)
     min_chroma = max(min_chroma, int(round(noise_chroma * noise * float(np.max(gains)))))
-    hsv_img = cv2.cvtColor(bal, cv2.COLOR_RGB2HSV_FULL)
+    if np.all(gains == 1.0):  # (gains of exactly 1 change no pixel: the image and its conversion)
+        bal, hsv_img = small, hsv_small
+    else:
+        bal = apply_gains(small, gains)
+        hsv_img = cv2.cvtColor(bal, cv2.COLOR_RGB2HSV_FULL)
     # Every test below is a function of a pixel's hue or saturation (256 values each), taken
     # from a (256,) table, or of (S, V) in int32: the same values as per-pixel float64 chains.
     hsv = hsv_img.reshape(-1, 3)
@@ -414,14 +467,19 @@ def shaded_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, fruit_rad
     if local is None:
         return cls
     size, near_small, ref = local
-    near = cv2.resize(near_small, (w, h), interpolation=cv2.INTER_NEAREST)
-    # Only pixels near fruit are tested: the per-pixel work runs in the bounding box of those.
-    x0, y0, bw, bh = cv2.boundingRect(near)
+    # Only pixels near fruit are tested: the per-pixel work runs in the bounding box of those,
+    # ``near_small`` resized to the image (nearest pixel) in that box alone: the full-size
+    # pixels whose nearest small pixel lies in the small copy's box of ``near``.
+    col, row = nearest_source(size[0], w), nearest_source(size[1], h)
+    sx, sy, sw, sh = cv2.boundingRect(near_small)
+    xs, ys = np.flatnonzero((col >= sx) & (col < sx + sw)), np.flatnonzero((row >= sy) & (row < sy + sh))
+    x0, y0, bw, bh = int(xs[0]), int(ys[0]), len(xs), len(ys)
     roi = (slice(y0, y0 + bh), slice(x0, x0 + bw))
+    near_roi = near_small[np.ix_(row[ys], col[xs])]
     # Red the largest channel (every truss hue from -30 to 45 deg), and not tomato yet.
     bal = np.ascontiguousarray(model.balance(rgb[roi]))
     redder = cv2.compare(bal[..., 0], cv2.max(bal[..., 1], bal[..., 2]), cv2.CMP_GT)
-    found = cv2.findNonZero(cv2.bitwise_and(cv2.bitwise_and(near[roi], redder), cv2.bitwise_not(tomato[roi])))
+    found = cv2.findNonZero(cv2.bitwise_and(cv2.bitwise_and(near_roi, redder), cv2.bitwise_not(tomato[roi])))
     if found is None:
         return cls
     xs, ys = np.asarray(found, np.intp).reshape(-1, 2).T

@@ -196,14 +196,15 @@ class RotatedCrop:
         return cv2.warpAffine(image, self.M, self.size, flags=flags, borderMode=mode, borderValue=0)
 
 
-def rotated_crop(blob: np.ndarray, margin_px: float) -> RotatedCrop:
+def rotated_crop(blob: np.ndarray, margin_px: float, rect: tuple[int, int, int, int] | None = None) -> RotatedCrop:
     """Crop aligned with the minimum-area rectangle of the non-zero pixels of ``blob`` (H, W).
 
     The rectangle's long side becomes the crop's x axis; ``margin_px`` is added on every side.
+    ``rect``: ``cv2.boundingRect(blob)`` when known.
     """
     # The outlines are traced in the blob's bounding box, one pixel larger on every side
     # (background all round: the same outlines, in the same order, as on the whole image).
-    bx, by, bw, bh = cv2.boundingRect(blob)
+    bx, by, bw, bh = cv2.boundingRect(blob) if rect is None else rect
     x0, y0 = max(0, bx - 1), max(0, by - 1)
     sub = blob[y0:min(blob.shape[0], by + bh + 1), x0:min(blob.shape[1], bx + bw + 1)]
     contours, _ = cv2.findContours(np.ascontiguousarray(sub), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE,
@@ -265,6 +266,18 @@ def area_resize_pair(a: np.ndarray, b: np.ndarray, size: tuple[int, int]) -> tup
     return np.ascontiguousarray(both[..., 0]), np.ascontiguousarray(both[..., 1])
 
 
+@functools.lru_cache(maxsize=64)
+def nearest_source(src_len: int, dst_len: int) -> np.ndarray:
+    """``(dst_len,)`` intp: the source index that ``cv2.resize`` with ``INTER_NEAREST`` reads for
+    each destination column (row) when resizing ``src_len`` columns (rows) to ``dst_len`` (the
+    same for every row (column): OpenCV's map is separable), from OpenCV itself on an index
+    row. ``out[y][:, x] = src[row[y]][:, col[x]]`` is then any box of the resized image."""
+    idx = np.arange(src_len, dtype=np.int32)[None]
+    out = np.asarray(cv2.resize(idx, (dst_len, 1), interpolation=cv2.INTER_NEAREST), np.intp).reshape(-1)
+    out.flags.writeable = False  # shared by every call
+    return out
+
+
 #: Share of the image above which :func:`area_resize` leaves a mask's box to OpenCV.
 _BOX_SHARE = 0.25
 
@@ -282,6 +295,9 @@ def area_resize_rgb_mask(rgb: np.ndarray, mask: np.ndarray, size: tuple[int, int
         out = cv2.resize(cv2.bitwise_and(rgba, rgba, mask=mask), size, interpolation=cv2.INTER_AREA)
         out = out.reshape(dh, dw, 4)
         return np.ascontiguousarray(out[..., :3]), np.ascontiguousarray(out[..., 3])
+    if _area_by_box(mask.shape, (bx, by, bw, bh), size):  # the mask: a fourth channel of the same sums
+        out = _area_resize_box(rgb, size, mask, (bx, by, bw, bh), with_mask=True)
+        return np.ascontiguousarray(out[..., :3]), np.ascontiguousarray(out[..., 3])
     return area_resize(rgb, size, mask), area_resize(mask, size, mask)
 
 
@@ -293,14 +309,33 @@ def area_resize(image: np.ndarray, size: tuple[int, int], mask: np.ndarray | Non
     products and sums in the same order, rounded half to even) run only for the output pixels
     that the mask's bounding box reaches: every other output pixel is a sum of zeros. Otherwise,
     and for integer factors (OpenCV's other, integer path), OpenCV itself."""
-    h, w = image.shape[:2]
-    dw, dh = size
     if mask is None:
         return cv2.resize(image, size, interpolation=cv2.INTER_AREA)
-    bx, by, bw, bh = cv2.boundingRect(mask)
-    if bw * bh > _BOX_SHARE * h * w or (w % dw == 0 and h % dh == 0) or dw > w or dh > h or image.dtype != np.uint8:
+    x, y, w, h = cv2.boundingRect(mask)
+    rect = (x, y, w, h)
+    if image.dtype != np.uint8 or not _area_by_box(mask.shape, rect, size):
         return cv2.resize(cv2.bitwise_and(image, image, mask=mask), size, interpolation=cv2.INTER_AREA)
-    out = np.zeros((dh, dw) + image.shape[2:], np.uint8)
+    return _area_resize_box(image, size, mask, rect)
+
+
+def _area_by_box(shape: tuple[int, ...], rect: tuple[int, int, int, int], size: tuple[int, int]) -> bool:
+    """Whether :func:`area_resize` sums the mask's box ``rect`` (``cv2.boundingRect``) itself (a
+    small box, a downscale by a factor that is not an integer) rather than leaving the whole
+    image (``shape``) to OpenCV."""
+    (h, w), (dw, dh), (_, _, bw, bh) = shape[:2], size, rect
+    return not (bw * bh > _BOX_SHARE * h * w or (w % dw == 0 and h % dh == 0) or dw > w or dh > h)
+
+
+def _area_resize_box(image: np.ndarray, size: tuple[int, int], mask: np.ndarray,
+                     rect: tuple[int, int, int, int], with_mask: bool = False) -> np.ndarray:
+    """:func:`area_resize` of a uint8 ``image`` by the sums over ``mask``'s box ``rect`` (see
+    :func:`_area_by_box`); ``with_mask``: the mask's own resize as one more channel (each
+    channel's sums are on their own: the same values as two calls)."""
+    h, w = image.shape[:2]
+    dw, dh = size
+    bx, by, bw, bh = rect
+    shape = image.shape[2:] if not with_mask else ((image.shape[2] if image.ndim == 3 else 1) + 1,)
+    out = np.zeros((dh, dw) + shape, np.uint8)
     if bw == 0:
         return out
     xi, xw = _area_tab(w, dw)
@@ -312,9 +347,11 @@ def area_resize(image: np.ndarray, size: tuple[int, int], mask: np.ndarray | Non
     xi, xw, yi, yw = xi[c0:c1], xw[c0:c1], yi[r0:r1], yw[r0:r1]
     sx0, sx1 = int(xi.min()), int(xi.max()) + 1
     sy0, sy1 = int(yi.min()), int(yi.max()) + 1
-    part = image[sy0:sy1, sx0:sx1]
-    src = cv2.bitwise_and(part, part, mask=np.ascontiguousarray(mask[sy0:sy1, sx0:sx1]))
-    cn = 1 if image.ndim == 2 else image.shape[2]
+    part, mpart = image[sy0:sy1, sx0:sx1], np.ascontiguousarray(mask[sy0:sy1, sx0:sx1])
+    src = cv2.bitwise_and(part, part, mask=mpart)
+    if with_mask:
+        src = cv2.merge([*cv2.split(src), mpart])
+    cn = shape[0] if shape else 1
     flat = src.reshape(src.shape[0], -1)  # (rows, cols * channels)
     # Horizontal sums of every source row, term by term in OpenCV's order: the terms' source
     # pixels gathered at once (term-major), weighted at once, then added one after the other.
@@ -331,6 +368,6 @@ def area_resize(image: np.ndarray, size: tuple[int, int], mask: np.ndarray | Non
     acc = prod[0].copy()
     for k in range(1, prod.shape[0]):
         acc += prod[k]
-    acc = acc.reshape((len(yi), nc) + image.shape[2:])
+    acc = acc.reshape((len(yi), nc) + shape)
     out[r0:r1, c0:c1] = np.clip(np.rint(acc), 0, 255).astype(np.uint8)
     return out
