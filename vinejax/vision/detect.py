@@ -193,7 +193,8 @@ class _Blob:
     ``mask``: its truss pixels; ``region``: the blob grown by half the blob gap (tomato pixels
     come from here); ``owner``: the part whose stem and tomato centres belong to this truss
     (the region itself, or its share when touching trusses were separated); ``stem``: the stem
-    class inside the region; ``split``: made by :func:`_split_by_stems`.
+    class inside the region; ``split``: made by :func:`_split_by_stems`; ``box``: ``(rows,
+    cols)`` slices holding every non-zero pixel of the region (None: the whole image).
     """
 
     mask: np.ndarray
@@ -202,6 +203,14 @@ class _Blob:
     stem: np.ndarray
     area: int
     split: bool = False
+    box: tuple[slice, slice] | None = None
+
+    def rect(self, mask: np.ndarray) -> tuple[int, int, int, int]:
+        """``cv2.boundingRect`` ``(x, y, w, h)`` of one of the blob's masks, found in its box."""
+        x, y, w, h = cv2.boundingRect(mask if self.box is None else mask[self.box])
+        if self.box is None:
+            return x, y, w, h
+        return (x + self.box[1].start, y + self.box[0].start, w, h) if w else (0, 0, 0, 0)
 
 
 def _colour_blobs(work: np.ndarray, ppm: float, p: VisionParams, shared: dict | None = None, noise: float = 0.0
@@ -215,13 +224,15 @@ def _colour_blobs(work: np.ndarray, ppm: float, p: VisionParams, shared: dict | 
     classes and redness depend on the working image alone, and are computed once while the
     working image is that same array (an image at or below the working resolution)."""
     if shared is not None and shared.get("work") is work:
-        model, cls = shared["model"], shared["cls"]
+        model, cls, warm = shared["model"], shared["cls"], shared["warm"]
     else:
         model = fit_colour_model(work, noise=noise)
-        cls = model.classify(work)
+        bal = model.balance(work)
+        warm = model.warm_box(bal)  # outside it, class 0 and redness 0
+        cls = model.classes(bal, warm)
         if shared is not None:
             shared.clear()
-            shared.update(work=work, model=model, cls=cls)
+            shared.update(work=work, model=model, cls=cls, warm=warm)
     raw_full = equal_to(cls, 0, cv2.CMP_NE)
     n_raw = int(np.count_nonzero(raw_full))
     if n_raw > p.max_speckle_share * raw_full.size:
@@ -264,12 +275,12 @@ def _colour_blobs(work: np.ndarray, ppm: float, p: VisionParams, shared: dict | 
                                       cv2.bitwise_and(stem[bb], region))):
             full[at] = part
         pieces.append((at, masks[0][at]))
-        blobs.append(_Blob(masks[0], masks[1], masks[1], masks[2], int(areas[i])))
+        blobs.append(_Blob(masks[0], masks[1], masks[1], masks[2], int(areas[i]), box=at))
     if shared is None:
-        redness = model.redness(work)
+        redness = model.redness(work, warm)
     else:
         if "redness" not in shared:
-            shared["redness"] = model.redness(work)
+            shared["redness"] = model.redness(work, warm)
         redness = shared["redness"]
     if model.background_mode is not None and blobs:
         # A wooden bench is about as red as a fruit's shaded side: off the truss segment the
@@ -296,7 +307,7 @@ def _split_by_stems(blob: _Blob, ppm: float, p: VisionParams) -> list[_Blob]:
     ``min_peduncle_area_mm2`` and ``second_stem_mm`` long (a peduncle with its pedicels and
     calyxes) seeds one truss, and each pixel of the blob belongs to the nearest seed. Empty when
     fewer than two seeds (the stems touch, or there is one truss)."""
-    x, y, w, h = cv2.boundingRect(blob.region)
+    x, y, w, h = blob.rect(blob.region)
     box = (slice(y, y + h), slice(x, x + w))
     stem = open_close(blob.stem[box], 0.5 * ppm, 0.7 * ppm)
     n, labels = cv2.connectedComponents(stem, connectivity=8)
@@ -322,7 +333,7 @@ def _split_by_stems(blob: _Blob, ppm: float, p: VisionParams) -> list[_Blob]:
         owner[box] = mine
         mask[box] = cv2.bitwise_and(blob.mask[box], mine)
         stem[box] = cv2.bitwise_and(blob.stem[box], mine)
-        out.append(_Blob(mask, blob.region, owner, stem, cv2.countNonZero(mask[box]), split=True))
+        out.append(_Blob(mask, blob.region, owner, stem, cv2.countNonZero(mask[box]), split=True, box=box))
     return out
 
 
@@ -568,11 +579,11 @@ def _detect_blob(work: np.ndarray, planes: list | None, f: float, blob: _Blob, m
     """Tomatoes and peduncle of one blob of the working image, into ``out`` (original px).
     ``planes``: the working image's colour classes and redness (None for the baseline)."""
     hw, ww = work.shape[:2]
-    bx, by, bw, bh = cv2.boundingRect(blob.mask)
+    bx, by, bw, bh = rect = blob.rect(blob.mask)
     at_border = bx <= 1 or by <= 1 or bx + bw - 1 >= ww - 2 or by + bh - 1 >= hw - 2
     # A fruit cut by the border has its centre near (or beyond) the border: leave room for it.
     margin = p.crop_margin_mm * wppm + (0.8 * p.radius_max_mm * wppm if at_border or blob.split else 0.0)
-    crop = rotated_crop(blob.mask, margin)
+    crop = rotated_crop(blob.mask, margin, rect)
     crop_rgb = None
     valid = crop.warp(np.full(work.shape[:2], 255, np.uint8), nearest=True) if at_border else None
     owner = crop.warp(blob.owner, nearest=True) if blob.split else None
