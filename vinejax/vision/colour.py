@@ -23,6 +23,7 @@ The classes are one ``(256, 256)`` (hue, saturation) table applied with ``cv2.ca
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -331,6 +332,24 @@ def _hue_deg(h_units: np.ndarray | float) -> np.ndarray:
     return np.asarray(h_units, float) / _HUE_UNIT
 
 
+@functools.lru_cache(maxsize=16)
+def _truss_table(first_hue_deg: float, stem_hue_deg: float, olive_hue_deg: float, min_stem_saturation: int,
+                 min_tomato_saturation: int) -> np.ndarray:
+    """:func:`fit_colour_model`'s ``(256, 256)`` float32 (hue, saturation) table before a
+    background mode is taken out: 1 for the truss hues from ``first_hue_deg`` to
+    ``stem_hue_deg`` at ``min_stem_saturation`` or more (``min_tomato_saturation`` below
+    ``olive_hue_deg``). Read only: shared by the models of every image."""
+    units = np.arange(256)
+    table = np.zeros((256, 256), np.float32)
+    h_deg = _hue_deg(units + 0.5)
+    h_signed = np.where(h_deg > 180.0, h_deg - 360.0, h_deg)
+    truss_h = (h_signed >= first_hue_deg) & (h_signed < stem_hue_deg)
+    table[np.ix_(truss_h, units >= min_stem_saturation)] = 1
+    table[np.ix_(truss_h & (h_signed < olive_hue_deg), units < min_tomato_saturation)] = 0
+    table.flags.writeable = False
+    return table
+
+
 def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (-30.0, 45.0),
                      stem_hue_deg: float = 150.0, a_range: tuple[float, float] = (138.0, 158.0),
                      rg_range: tuple[float, float] = (160.0, 180.0), min_a_gap: float = 15.0,
@@ -388,26 +407,21 @@ def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (
     hi, si = np.unravel_index(int(np.argmax(hist)), hist.shape)
     mode_h, mode_s = (hi + 0.5) * 4.0, (si + 0.5) * 8.0
     dhue_lut = ((units - mode_h + 128) % 256) - 128  # hue difference to the mode, HSV units
-    near = coloured & (np.abs(dhue_lut) <= 12).take(hue_u) & (np.abs(units - mode_s) <= 40).take(sat_u)
     mode_signed = float(np.where(_hue_deg(mode_h) > 180, _hue_deg(mode_h) - 360, _hue_deg(mode_h)))
-    # A background surrounds the truss: it holds most of the image border (a close-up of
-    # tightly packed tomatoes can fill a large share of the image, but not of its border).
-    border = np.zeros(small.shape[:2], bool)
-    border[:2], border[-2:], border[:, :2], border[:, -2:] = True, True, True, True
-    on_border = near.reshape(small.shape[:2])[border].mean()
-    if (near.mean() >= background_share and on_border >= 0.5
-            and tomato_hue_deg[0] <= mode_signed < stem_hue_deg):
-        dh = float(np.clip(2.5 * np.std(dhue_lut.take(hue_u[near])), 6, 20))
-        ds = float(np.clip(2.5 * np.std(sat[near]), 20, 60))
-        bg_mode = (mode_signed, mode_s, dh, ds)
+    if tomato_hue_deg[0] <= mode_signed < stem_hue_deg:  # (a blue belt's mode: none of the rest)
+        near = coloured & (np.abs(dhue_lut) <= 12).take(hue_u) & (np.abs(units - mode_s) <= 40).take(sat_u)
+        # A background surrounds the truss: it holds most of the image border (a close-up of
+        # tightly packed tomatoes can fill a large share of the image, but not of its border).
+        border = np.zeros(small.shape[:2], bool)
+        border[:2], border[-2:], border[:, :2], border[:, -2:] = True, True, True, True
+        if near.mean() >= background_share and near.reshape(small.shape[:2])[border].mean() >= 0.5:
+            dh = float(np.clip(2.5 * np.std(dhue_lut.take(hue_u[near])), 6, 20))
+            ds = float(np.clip(2.5 * np.std(sat[near]), 20, 60))
+            bg_mode = (mode_signed, mode_s, dh, ds)
 
-    table = np.zeros((256, 256), np.float32)
-    h_deg = _hue_deg(np.arange(256) + 0.5)
-    h_signed = np.where(h_deg > 180.0, h_deg - 360.0, h_deg)
-    truss_h = (h_signed >= tomato_hue_deg[0]) & (h_signed < stem_hue_deg)
-    table[np.ix_(truss_h, units >= min_stem_saturation)] = 1
-    table[np.ix_(truss_h & (h_signed < olive_hue_deg), units < min_tomato_saturation)] = 0
+    table = _truss_table(tomato_hue_deg[0], stem_hue_deg, olive_hue_deg, min_stem_saturation, min_tomato_saturation)
     if bg_mode is not None:
+        table = table.copy()
         mh, ms, dh, ds = bg_mode
         hh = np.abs(((units - mh * _HUE_UNIT + 128) % 256) - 128) <= dh
         table[np.ix_(hh, np.abs(units - ms) <= ds)] = 0
@@ -475,7 +489,7 @@ def shaded_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, fruit_rad
     xs, ys = np.flatnonzero((col >= sx) & (col < sx + sw)), np.flatnonzero((row >= sy) & (row < sy + sh))
     x0, y0, bw, bh = int(xs[0]), int(ys[0]), len(xs), len(ys)
     roi = (slice(y0, y0 + bh), slice(x0, x0 + bw))
-    near_roi = near_small[np.ix_(row[ys], col[xs])]
+    near_roi = near_small.take(row[ys], axis=0).take(col[xs], axis=1)
     # Red the largest channel (every truss hue from -30 to 45 deg), and not tomato yet.
     bal = np.ascontiguousarray(model.balance(rgb[roi]))
     redder = cv2.compare(bal[..., 0], cv2.max(bal[..., 1], bal[..., 2]), cv2.CMP_GT)
