@@ -21,6 +21,7 @@ from vinejax.vision.tomatoes import (
     best_radius,
     choose_circles,
     disk_fraction,
+    edge_padded,
     radius_support,
     rim_support,
 )
@@ -105,6 +106,15 @@ def test_rim_lookup_matches_the_per_sample_test():
         assert np.array_equal(got, want)
     far = np.flatnonzero(edge_dist.reshape(-1) > tol)
     assert not lk.table[lk.framed(0)[far][:, None] + np.arange(72)].any()
+
+
+def test_edge_padded_is_numpys_edge_pad():
+    rng = np.random.default_rng(6)
+    for dtype in (np.int32, np.int64, np.uint8):
+        for shape, m in [((1, 1), 3), ((7, 5), 1), ((40, 90), 37), ((3, 200), 150)]:
+            a = rng.integers(0, 100, shape).astype(dtype)
+            got = edge_padded(a, m)
+            assert got.dtype == a.dtype and np.array_equal(got, np.pad(a, m, mode="edge"))
 
 
 @pytest.mark.parametrize("with_valid", [False, True])

@@ -81,9 +81,14 @@ class ColourModel:
 
     def balance(self, rgb: np.ndarray) -> np.ndarray:
         """White-balanced copy of an RGB uint8 image ``(H, W, 3)``; see :func:`apply_gains`."""
-        if np.allclose(self.gains, 1.0):
+        if self._unit_gains:
             return rgb
         return apply_gains(rgb, self.gains)
+
+    @functools.cached_property
+    def _unit_gains(self) -> bool:
+        """Gains close to 1 (``np.allclose``): no balance (tested once per model, not per call)."""
+        return bool(np.allclose(self.gains, 1.0))
 
     def classify(self, rgb: np.ndarray) -> np.ndarray:
         """Class per pixel ``(H, W)`` uint8: 0 background, 1 tomato, 2 stem."""

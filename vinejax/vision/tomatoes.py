@@ -344,6 +344,14 @@ def _is_run(lo: np.ndarray, hi: np.ndarray, g1: np.ndarray, g2: np.ndarray, thr:
             & ~_inward(hi + 1, g1, g2, thr))
 
 
+def edge_padded(a: np.ndarray, m: int) -> np.ndarray:
+    """``np.pad(a, m, mode="edge")`` of a 2-D array: through OpenCV's border copy for int32 (the
+    same values, several times faster), NumPy's for other types."""
+    if a.dtype == np.int32 and a.ndim == 2:
+        return cv2.copyMakeBorder(a, m, m, m, m, cv2.BORDER_REPLICATE)
+    return np.pad(a, m, mode="edge")
+
+
 class RimLookup:
     """The inward-edge test of :func:`rim_support` for every pixel near an edge and every rim
     angle, made once per image and looked up per rim sample.
@@ -409,7 +417,7 @@ class RimLookup:
         """``code`` framed by at least ``m`` border copies on each side (flat), and that margin."""
         if m > self._margin:
             m = max(m, 2 * self._margin)
-            self._framed = np.pad(self._code, m, mode="edge").reshape(-1)
+            self._framed = edge_padded(self._code, m).reshape(-1)
             self._margin = m
         return self._framed
 
