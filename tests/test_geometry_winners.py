@@ -234,3 +234,67 @@ def test_host_packed_batch_plans_as_the_device_batch():
     assert w_dev.found.any()
     for f in (*WINNER_FIELDS, "resolved", "ruled_out"):
         np.testing.assert_array_equal(getattr(w_dev, f), getattr(w_host, f))
+
+
+def test_first_k_matches_the_true_slots_in_order():
+    # _first_k (a cumulative count and one scatter) against np.flatnonzero row by row.
+    from vinejax.geometry.winners import _first_k
+
+    rng = np.random.default_rng(5)
+    relevant = rng.random((64, 40)) < rng.random((64, 1))          # rows from none to all True
+    relevant[0], relevant[1] = False, True
+    for k in (1, 7, 40):
+        idx, real, over = (np.asarray(a) for a in _first_k(relevant, k))
+        for r in range(relevant.shape[0]):
+            want = np.flatnonzero(relevant[r])[:k]
+            np.testing.assert_array_equal(idx[r][real[r]], want)
+            assert real[r].sum() == want.size and not real[r][want.size:].any()
+            assert over[r] == (relevant[r].sum() > k)
+
+
+def test_first_pass_slots_and_needed_counts(rendered):
+    from vinejax.geometry.candidates import candidate_positions, candidates_needed
+    from vinejax.geometry.winners import WIDE_FRACTION, first_pass_slots
+
+    g = GripperParams.default()
+    need = np.asarray(candidates_needed(rendered, g))
+    np.testing.assert_array_equal(need, np.asarray(candidate_positions(rendered, g)[3]))
+    c = first_pass_slots(need, rendered.n_candidates)
+    assert c <= rendered.n_candidates and np.mean(need > c) <= WIDE_FRACTION
+    assert first_pass_slots(np.array([3] * 20 + [200]), 256) == 16      # 1 in 21 wide
+    assert first_pass_slots(np.array([3] * 20 + [40, 200]), 256) == 64  # 2 in 22 past 16
+    assert first_pass_slots(np.array([3, 200]), 256) == 256       # half of them wide: all slots
+    assert first_pass_slots(np.array([3]), 16) == 16
+
+
+def test_trusses_needing_more_slots_than_the_first_pass_get_the_same_winners(rendered, monkeypatch):
+    # Many trusses past the first pass's slots (each runs it again with all of its own).
+    import vinejax.geometry.winners as winners
+
+    full = plan_batch(rendered)
+    monkeypatch.setattr(winners, "WIDE_FRACTION", 0.9)
+    need = np.asarray(full.needed)
+    first_c = winners.first_pass_slots(need, rendered.n_candidates)
+    assert 0.3 < np.mean(need > first_c) <= 0.9
+    _assert_same_winners(full, winners.plan_winners(rendered))
+
+
+def test_variants_side_by_side_give_the_same_clearance(rendered, monkeypatch):
+    # Scoring the gripper variants side by side (small planes) or one at a time (large ones):
+    # the same numbers, bit for bit, in both layouts (few points: trusses on the minor axis).
+    import vinejax.geometry.candidates as cand
+
+    g = GripperParams.default()
+    full = plan_batch(rendered, g)
+    for step, n in ((9, 6), (3, 24)):
+        s = np.asarray(full.cand_s)[:, ::step][:, :n]
+        xy = np.asarray(full.cand_xy)[:, ::step][:, :n]
+        tan = cand.stem_tangent(rendered, g, s)
+        side = [cand.clearance(rendered, g, xy, *tan, with_penetration=wp) for wp in (False, True)]
+        monkeypatch.setattr(cand, "STACK_ELEMENTS", 0)
+        alone = [cand.clearance(rendered, g, xy, *tan, with_penetration=wp) for wp in (False, True)]
+        monkeypatch.undo()
+        for a, b in zip(side, alone):
+            for k in ("clear", "variant", "penetration", "angle"):
+                np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(b[k]), err_msg=k)
+        assert np.asarray(side[0]["clear"]).any() and not np.asarray(side[0]["clear"]).all()

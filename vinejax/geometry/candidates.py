@@ -193,6 +193,34 @@ def materialize(*arrays: jax.Array) -> tuple[jax.Array, ...]:
                               list(arrays)))
 
 
+def space_windows(batch: TrussBatch, gripper: GripperParams
+                  ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """The space windows ``[s_j + L, s_{j+1} - L]`` between consecutive junctions and the
+    candidates they hold (see :func:`candidate_positions`): the first candidate's arc length
+    ``(B, J-1)`` px, the spacing ``(B, 1)`` px, the candidate count ``(B, J-1)`` (whole numbers,
+    in the batch's float dtype) and ``has_pair (B,)``."""
+    g = gripper
+    jm, js = batch.junction_mask, batch.junction_s
+    has_pair = (jnp.sum(jm, axis=1) >= 2) & batch.peduncle_valid
+    step = (batch.candidate_spacing_mm * batch.px_per_mm)[:, None]
+    space = (g.space_mm * batch.px_per_mm)[:, None]
+    lo = js[:, :-1] + space                                            # (B, J-1) window starts
+    hi = js[:, 1:] - space
+    ok = jm[:, :-1] & jm[:, 1:] & has_pair[:, None]
+    length = hi - lo
+    # n = floor(len / step) + 1 candidates, centred in the window: both ends <= step / 2 away.
+    count = jnp.where(ok & (length >= 0), jnp.floor(length / step) + 1.0, 0.0)
+    first = lo + 0.5 * (length - (count - 1.0) * step)
+    return first, step, count, has_pair
+
+
+@jax.jit
+def candidates_needed(batch: TrussBatch, gripper: GripperParams) -> jax.Array:
+    """``(B,)`` int32, how many candidates each truss's space windows hold (the ``needed`` of
+    :func:`candidate_positions`, without placing them: junctions only, cheap)."""
+    return jnp.sum(space_windows(batch, gripper)[2], axis=1).astype(jnp.int32)
+
+
 def candidate_positions(batch: TrussBatch, gripper: GripperParams
                         ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """Candidate arc lengths along the peduncle, ``candidate_spacing_mm`` apart, in the *space
@@ -210,26 +238,16 @@ def candidate_positions(batch: TrussBatch, gripper: GripperParams
         candidates the windows hold; more than C means the last ones were not sampled).
     """
     dt = batch.centers.dtype
-    g = gripper
-    jm, js = batch.junction_mask, batch.junction_s
-    has_pair = (jnp.sum(jm, axis=1) >= 2) & batch.peduncle_valid
-    step = (batch.candidate_spacing_mm * batch.px_per_mm)[:, None]
-    space = (g.space_mm * batch.px_per_mm)[:, None]
-    lo = js[:, :-1] + space                                            # (B, J-1) window starts
-    hi = js[:, 1:] - space
-    ok = jm[:, :-1] & jm[:, 1:] & has_pair[:, None]
-    length = hi - lo
-    # n = floor(len / step) + 1 candidates, centred in the window: both ends <= step / 2 away.
-    count = jnp.where(ok & (length >= 0), jnp.floor(length / step) + 1.0, 0.0)
-    first = lo + 0.5 * (length - (count - 1.0) * step)
+    js = batch.junction_s
+    first, step, count, has_pair = space_windows(batch, gripper)
     end = jnp.cumsum(count, axis=1)
     start = end - count
     c = jnp.arange(batch.n_candidates, dtype=dt)[None, :]
     s = jnp.broadcast_to(js[:, :1], (js.shape[0], batch.n_candidates))
-    for j in range(lo.shape[1]):          # unrolled over windows: selects, no gathers
+    for j in range(first.shape[1]):       # unrolled over windows: selects, no gathers
         inside = (c >= start[:, j:j + 1]) & (c < end[:, j:j + 1])
         s = jnp.where(inside, first[:, j:j + 1] + (c - start[:, j:j + 1]) * step, s)
-    needed = end[:, -1] if lo.shape[1] else jnp.zeros(js.shape[0], dt)
+    needed = end[:, -1] if first.shape[1] else jnp.zeros(js.shape[0], dt)
     valid = c < needed[:, None]
     s, valid = materialize(s, valid) if s.size else (s, valid)
     return s, valid, has_pair, needed.astype(jnp.int32)
@@ -400,6 +418,16 @@ def _penetration(tomatoes, segments, axis, px, py, tax, tay, inner, outer, half_
     return jnp.maximum(tomato_pen, seg_pen)
 
 
+#: Gripper variants are scored side by side (one pass over the obstacles for several of them)
+#: up to this many elements per stacked plane (float32: 1 MiB); larger planes one at a time.
+STACK_ELEMENTS = 2 ** 18
+
+
+def _stacked(n: int, plane: int) -> int:
+    """How many of ``n`` variants to score side by side on planes of ``plane`` elements each."""
+    return max(1, min(n, STACK_ELEMENTS // max(plane, 1)))
+
+
 def clearance(batch: TrussBatch, gripper: GripperParams, p: jax.Array, tx: jax.Array, ty: jax.Array,
               with_penetration: bool = True) -> dict[str, jax.Array]:
     """Condition (c) for every gripper variant at grasp points ``p (B, X, 2)`` px with unit stem
@@ -436,19 +464,30 @@ def clearance(batch: TrussBatch, gripper: GripperParams, p: jax.Array, tx: jax.A
     if axis == 0:
         px, py, tx, ty = px.T, py.T, tx.T, ty.T                       # (X, B)
 
-    # One approach angle at a time (lax.map: one small compiled body, fused loops inside); the
-    # finger pair is a box and its mirror in the stem frame rotated by the offset.
+    # The finger pair is a box and its mirror in the stem frame rotated by the offset.
     def rotated(off):
         co, so = jnp.cos(off), jnp.sin(off)
         return tx * co - ty * so, tx * so + ty * co
 
-    def angle_blocked(off):
-        tax, tay = rotated(off)
-        return jnp.stack(_blocked_openings(tomatoes, segments, axis, px, py, tax, tay, inner, outer,
-                                           half_w, m_stem))              # (NO, B, X)
+    def blocked_at(offs):
+        """``(NO, B, NA' X)`` (or ``(NO, NA' X, B)``): the openings blocked for the angles
+        ``offs``, their points side by side along the point axis (one pass over the obstacles)."""
+        cat = 0 if axis == 0 else 1
+        rot = [rotated(o) for o in offs]
+        side = lambda a: jnp.concatenate([a] * len(offs), axis=cat)            # noqa: E731
+        return jnp.stack(_blocked_openings(
+            tomatoes, segments, axis, side(px), side(py), jnp.concatenate([r[0] for r in rot], axis=cat),
+            jnp.concatenate([r[1] for r in rot], axis=cat), inner, outer, half_w, m_stem))
 
-    blocked = jax.lax.map(angle_blocked, offsets)                      # (NA, NO, B, X)
-    variant_clear = ~jnp.swapaxes(blocked, 0, 1).reshape((n_open * n_off,) + px.shape)  # (V, B, X)
+    # Small planes: every approach angle in one pass (NA times fewer, longer loop steps); large
+    # ones (the full scorer on a large batch): one angle at a time, in a lax.map.
+    if _stacked(n_off, px.size) == n_off:
+        blocked = blocked_at([offsets[a] for a in range(n_off)])     # (NO, NA * X, B) / (NO, B, NA * X)
+        if axis == 1:
+            blocked = jnp.moveaxis(blocked.reshape((n_open, px.shape[0], n_off, px.shape[1])), 2, 1)
+    else:
+        blocked = jnp.swapaxes(jax.lax.map(lambda off: blocked_at([off]), offsets), 0, 1)  # (NO, NA, ...)
+    variant_clear = ~blocked.reshape((n_open * n_off,) + px.shape)    # (V, B, X) / (V, X, B), opening-major
     any_clear = jnp.any(variant_clear, axis=0)
     first_clear = jnp.argmax(variant_clear, axis=0)
     if with_penetration:
@@ -462,7 +501,9 @@ def clearance(batch: TrussBatch, gripper: GripperParams, p: jax.Array, tx: jax.A
             return _penetration(tomatoes, segments, axis, px, py, tax, tay, i, i + g.finger_thickness_mm * ppm, half_w,
                                 m_stem)
 
-        variant_pen = jnp.maximum(jax.lax.map(variant_pen, (var_open, var_off)), 0.0) / ppm
+        # several variants side by side (one pass over the obstacles) where the planes are small
+        variant_pen = jnp.maximum(jax.lax.map(variant_pen, (var_open, var_off),
+                                              batch_size=_stacked(n_open * n_off, px.size)), 0.0) / ppm
         best = jnp.where(any_clear, first_clear, jnp.argmin(variant_pen, axis=0)).astype(jnp.int32)
         penetration = jnp.where(any_clear, 0.0,
                                 jnp.take_along_axis(variant_pen, best[None], axis=0)[0])

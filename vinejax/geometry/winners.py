@@ -42,6 +42,7 @@ from vinejax.geometry.candidates import (
     WinnerFields,
     caging_and_space,
     candidate_positions,
+    candidates_needed,
     clearance,
     distance_to,
     interp_polyline,
@@ -72,6 +73,10 @@ def near_segments(n: int) -> int:
     near the centre of mass, more than that are in reach of under 1 % of the trusses)."""
     return -(-(16 + 2 * n) // 8) * 8
 
+
+#: At most this fraction of a batch's trusses is left to a first pass of their own with more
+#: candidate slots than the others' (:func:`first_pass_slots`).
+WIDE_FRACTION = 0.05
 
 #: Larger batches are planned in equal chunks of at most CHUNK trusses (a multiple of
 #: CHUNK_QUANTUM): the working set of a chunk stays in cache (1.5x the throughput of one
@@ -122,12 +127,17 @@ def nearest_first(key: jax.Array, n: int) -> jax.Array:
 
 
 def _first_k(relevant: jax.Array, k: int) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """The first ``k`` True slots of ``relevant (B, M)`` per row: indices ``(B, k)`` int32, which
-    of them are real ``(B, k)`` bool, and ``(B,)`` bool whether more than ``k`` were True."""
-    m = relevant.shape[1]
-    key = jnp.where(relevant, jnp.asarray(m, jnp.float32) - jnp.arange(m, dtype=jnp.float32), 0.0)
-    top, idx = jax.lax.top_k(key, k)       # the highest keys: the lowest relevant slots
-    return idx.astype(jnp.int32), top > 0, jnp.sum(relevant, axis=1) > k
+    """The first ``k`` True slots of ``relevant (B, M)`` per row: indices ``(B, k)`` int32 (M - 1
+    where not real), which of them are real ``(B, k)`` bool, and ``(B,)`` bool whether more
+    than ``k`` were True. The j-th True slot of a row is written to output slot j (its running
+    count minus one) by one scatter; the others go to a spare slot dropped after it (3x faster
+    on XLA's CPU backend than ``lax.top_k`` on a key)."""
+    b, m = relevant.shape
+    count = jnp.cumsum(relevant.astype(jnp.int32), axis=1)                    # (B, M)
+    slot = jnp.where(relevant & (count <= k), count - 1, k) + (k + 1) * jnp.arange(b, dtype=jnp.int32)[:, None]
+    idx = jnp.full((b * (k + 1),), m, jnp.int32).at[slot.reshape(-1)].set(
+        jnp.broadcast_to(jnp.arange(m, dtype=jnp.int32), (b, m)).reshape(-1)).reshape(b, k + 1)[:, :k]
+    return jnp.minimum(idx, m - 1), idx < m, count[:, -1] > k
 
 
 def _rows_take(a: jax.Array, idx: jax.Array) -> jax.Array:
@@ -355,6 +365,8 @@ def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
     Batches larger than :data:`CHUNK` run in chunks of that size. The later passes and the full
     scorer run on the unresolved trusses only, in batches padded to one of
     :data:`RESCORE_BUCKETS` rows, so a new count of them compiles at most once per bucket.
+    The first pass runs with the candidate slots most trusses need (:func:`first_pass_slots`),
+    the few needing more run it again with theirs.
 
     Args:
         batch: B trusses (px), from :func:`~vinejax.geometry.batch.pack_features`.
@@ -363,7 +375,7 @@ def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
             increasing: the first pass scores ``schedule[0]`` on every truss, each later one the
             next ``schedule[i] - schedule[i - 1]`` on the trusses still unresolved (any schedule
             gives the same winners; it trades the passes' cost against the full scorer's).
-        rescore_full_size: run the later passes and the full scorer with the batch's own
+        rescore_full_size: run every pass and the full scorer with the batch's own
             candidate count, not the fewest that do: for a control loop, where a one-truss
             batch then runs in the shapes :func:`warm_winners` compiles, and nothing compiles
             later.
@@ -381,14 +393,18 @@ def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
         raise InputError(f"schedule must be increasing positive candidate counts, got {schedule}")
     gv = gripper if gripper is not None else GripperParams.default()
     mesh = devs.batch_mesh(devices)
-    host = _score_chunked(batch, gv, int(schedule[0]), mesh)
-    need = int(np.max(host.needed)) if batch.size else 0
-    if need > batch.n_candidates:   # packed for a larger L: sample every window, not a prefix
-        batch = dataclasses.replace(batch, n_candidates=bucket(need, CANDIDATE_BUCKETS))
-        host = _score_chunked(batch, gv, int(schedule[0]), mesh)
+    first_c = batch.n_candidates
+    if batch.size:
+        need = np.asarray(candidates_needed(batch, gv))
+        if need.max() > batch.n_candidates:   # packed for a larger L: sample every window, not a prefix
+            batch = dataclasses.replace(batch, n_candidates=bucket(int(need.max()), CANDIDATE_BUCKETS))
+        first_c = batch.n_candidates if rescore_full_size else first_pass_slots(need, batch.n_candidates)
+    host = _score_chunked(dataclasses.replace(batch, n_candidates=first_c), gv, int(schedule[0]), mesh)
     merged = {f: np.array(getattr(host, f)) for f in WINNER_FIELDS}
     resolved = np.array(host.resolved)
     ruled_out = np.array(host.ruled_out)
+    wide = np.flatnonzero(host.needed > first_c)   # their first pass saw a prefix of their candidates
+    resolved[wide] = False
 
     def slots(rows: np.ndarray) -> int:   # candidate slots the neediest of these trusses needs
         if rescore_full_size:
@@ -409,6 +425,7 @@ def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
                 resolved[part[settled]] = True
                 ruled_out[part] = res.ruled_out[:part.size]
 
+    settle(wide, (0, int(schedule[0]), True))           # their first pass, with all their slots
     for i, (skip, n) in enumerate(_windows(schedule)):   # on the trusses whose nearest `skip` are blocked
         if i > 0:
             settle(np.flatnonzero(~resolved & (ruled_out == skip)), (skip, n, True))
@@ -416,6 +433,20 @@ def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
         settle(np.flatnonzero(~resolved & (ruled_out == skip)), (skip, n, False))
     settle(np.flatnonzero(~resolved))   # the rest, and every fallback, in full
     return GraspWinners(**merged, resolved=resolved, ruled_out=ruled_out)
+
+
+def first_pass_slots(needed: np.ndarray, n_candidates: int) -> int:
+    """Candidate slots of the first pass of :func:`plan_winners`: the fewest of
+    :data:`~vinejax.geometry.batch.CANDIDATE_BUCKETS` (at most ``n_candidates``) that hold the
+    candidates of all but :data:`WIDE_FRACTION` of the trusses, ``needed (B,)`` each. Its cost
+    grows with the slots (placing, distances and ordering of every slot), and a few trusses
+    need many more than most (the rest run their first pass again with all of theirs)."""
+    for c in CANDIDATE_BUCKETS:
+        if c >= n_candidates:
+            break
+        if np.mean(needed > c) <= WIDE_FRACTION:
+            return int(c)
+    return int(n_candidates)
 
 
 def _windows(schedule: tuple[int, ...]) -> list[tuple[int, int]]:
