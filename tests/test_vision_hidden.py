@@ -73,12 +73,6 @@ def test_retest_odd_sizes_keeps_a_real_fruit_and_replaces_a_spanning_circle():
     two = np.array([[125.0, 215.0, 40.0], [180.0, 230.0, 40.0]])
     split = retest_odd_sizes(circles, lambda kept: two)
     assert len(split) == 5 and not any(np.array_equal(c, circles[3]) for c in split)
-    # A circle over one fruit and the gap beside it: one fruit of the others' size found in its
-    # place takes it; one still 1.3 times their size does not.
-    one = retest_odd_sizes(circles, lambda kept: np.array([[135.0, 215.0, 42.0]]))
-    assert len(one) == 4 and np.array_equal(one[-1], [135.0, 215.0, 42.0])
-    large = retest_odd_sizes(circles, lambda kept: np.array([[150.0, 218.0, 52.0]]))
-    assert np.array_equal(large, circles)
     # A small circle between neighbours gives way to a larger one found around it; a smaller
     # one found does not replace it.
     small = np.vstack([circles[:3], [[150.0, 180.0, 24.0]]])
@@ -171,13 +165,13 @@ def test_fruit_darker_than_the_neighbours_they_touch_are_found_on_a_bench():
     # Tight fruit cut by the border on a wooden bench in uneven light: the shaded and orange
     # fruit touch brighter ones, and the edges between them point out of their rims. With
     # those edges counted either way (fruit_edge_gap_mm) every fruit is found; counted inward
-    # only, two are missed.
+    # only, three are missed and one circle spans two of them.
     scene = generate_scene(552008, width=1280, height=720, background="bench", light="uneven",
                            palette="varied", border=True, tight=True)
     assert len(scene.truth.radii) == 9
     assert _found(scene) == (9, 0, 0)
     tp, fp, fn = _found(scene, {"fruit_edge_gap_mm": 0.0})
-    assert fn >= 2
+    assert fn >= 2 and fp >= 1
 
 
 def test_a_circle_spanning_several_fruit_gives_way_to_them():

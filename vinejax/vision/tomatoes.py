@@ -941,12 +941,9 @@ def retest_odd_sizes(chosen: np.ndarray, hidden, size_ratio: float = 1.25) -> np
     looks for fruit in the area it leaves: two or more found that it would have kept out (centres
     closer to its own than 0.7 times the sum of the radii, the spacing :func:`choose_circles`
     keeps; a large circle runs along the outer rims of the fruit it spans, and their centres
-    may lie just beyond its rim), or one of the others' size (within ``size_ratio`` of their
-    median: a large circle over one fruit and the gap or the border beside it), replace a
-    large circle; a larger one found there (centred in its disk, or, where the small circle sat
-    between two fruit, holding its centre) replaces a small one. Taken away, a real fruit's own
-    rim votes for it again (a large fruit as large: not of the others' size), and it stays as
-    it was.
+    may lie just beyond its rim) replace a large circle, a larger one found there (centred in
+    its disk, or, where the small circle sat between two fruit, holding its centre) replaces a
+    small one. Taken away, a real fruit's own rim votes for it again, and it stays as it was.
     """
     out = np.asarray(chosen, float).reshape(-1, 3)
     tested: list[np.ndarray] = []
@@ -964,12 +961,7 @@ def retest_odd_sizes(chosen: np.ndarray, hidden, size_ratio: float = 1.25) -> np
         if len(new):  # large: kept out by it; small: centred in its disk or holding its centre
             d = np.hypot(new[:, 0] - x, new[:, 1] - y)
             new = new[d < 0.7 * (r + new[:, 2])] if ratio[i] > 1 else new[(d < r) | (d < new[:, 2])]
-        if ratio[i] > 1:  # two or more fruit, or one of the others' size
-            m = float(np.median(others[:, 2]))
-            replace = len(new) >= 2 or (len(new) == 1 and max(new[0, 2] / m, m / new[0, 2]) <= size_ratio)
-        else:
-            replace = len(new) > 0 and new[:, 2].max() > r
-        if replace:
+        if (len(new) >= 2 and ratio[i] > 1) or (len(new) and ratio[i] < 1 and new[:, 2].max() > r):
             out = np.vstack([others, new])
             tested.extend(new)
     return out
