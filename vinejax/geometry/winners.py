@@ -315,28 +315,45 @@ def _padded_chunks(n: int, sizes: tuple[int, ...]) -> list[tuple[int, int, int]]
 CHUNK_QUANTUM = 512
 
 
-def _score_chunked(batch: TrussBatch, gv: GripperParams, n_nearest: int, mesh=None) -> GraspWinners:
-    """:data:`score_winners_jit` over equal chunks of at most CHUNK rows (a multiple of
-    CHUNK_QUANTUM, the last one padded by repeating a truss), dispatched asynchronously, then
-    gathered as NumPy."""
+def _chunks(batch: TrussBatch) -> list[tuple[int, int, TrussBatch]]:
+    """``(lo, hi, sub)``: rows ``lo:hi`` of a batch larger than CHUNK in equal chunks of at most
+    CHUNK rows (a multiple of CHUNK_QUANTUM, the last one padded by repeating a truss)."""
     b = batch.size
-    if b <= CHUNK:
-        return jax.device_get(devs.on_rows(score_winners_jit, (batch,), mesh, gv, n_nearest=n_nearest,
-                                           sizes=RESCORE_BUCKETS))
     n_chunks = -(-b // CHUNK)
     size = -(-b // n_chunks)
     size = min(CHUNK, -(-size // CHUNK_QUANTUM) * CHUNK_QUANTUM)
-    bounds = [(lo, min(lo + size, b)) for lo in range(0, b, size)]
-    parts = []
-    for lo, hi in bounds:
+    out = []
+    for lo in range(0, b, size):
+        hi = min(lo + size, b)
         if hi - lo == size:   # a view, no gather
             sub = jax.tree.map(lambda a: np.asarray(a)[lo:hi], batch)
         else:
             sub = _take_rows(batch, np.concatenate([np.arange(lo, hi), np.full(size - (hi - lo), lo)]))
-        parts.append(devs.on_rows(score_winners_jit, (sub,), mesh, gv, n_nearest=n_nearest))
-    parts = jax.device_get(parts)
-    return GraspWinners(**{f: np.concatenate([getattr(p, f)[:hi - lo] for p, (lo, hi) in zip(parts, bounds)])
+        out.append((lo, hi, sub))
+    return out
+
+
+def _score_chunked(batch: TrussBatch, gv: GripperParams, n_nearest: int, mesh=None) -> GraspWinners:
+    """:data:`score_winners_jit` over :func:`_chunks` (one call up to CHUNK rows), dispatched
+    asynchronously, then gathered as NumPy."""
+    if batch.size <= CHUNK:
+        return jax.device_get(devs.on_rows(score_winners_jit, (batch,), mesh, gv, n_nearest=n_nearest,
+                                           sizes=RESCORE_BUCKETS))
+    chunks = _chunks(batch)
+    parts = jax.device_get([devs.on_rows(score_winners_jit, (sub,), mesh, gv, n_nearest=n_nearest)
+                            for _, _, sub in chunks])
+    return GraspWinners(**{f: np.concatenate([getattr(p, f)[:hi - lo] for p, (lo, hi, _) in zip(parts, chunks)])
                            for f in GraspWinners.__dataclass_fields__})
+
+
+def _needed_chunked(batch: TrussBatch, gv: GripperParams, mesh=None) -> np.ndarray:
+    """``(B,)`` :func:`~vinejax.geometry.candidates.candidates_needed` in the shapes of
+    :func:`_score_chunked` (a new batch size compiles no more than the first pass does)."""
+    if batch.size <= CHUNK:
+        return np.asarray(devs.on_rows(candidates_needed, (batch,), mesh, gv, sizes=RESCORE_BUCKETS))
+    chunks = _chunks(batch)
+    parts = jax.device_get([devs.on_rows(candidates_needed, (sub,), mesh, gv) for _, _, sub in chunks])
+    return np.concatenate([np.asarray(p)[:hi - lo] for p, (lo, hi, _) in zip(parts, chunks)])
 
 
 def _on_rows(batch: TrussBatch, rows: np.ndarray, n_candidates: int, score, gv: GripperParams,
@@ -395,7 +412,7 @@ def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
     mesh = devs.batch_mesh(devices)
     first_c = batch.n_candidates
     if batch.size:
-        need = np.asarray(candidates_needed(batch, gv))
+        need = _needed_chunked(batch, gv, mesh)
         if need.max() > batch.n_candidates:   # packed for a larger L: sample every window, not a prefix
             batch = dataclasses.replace(batch, n_candidates=bucket(int(need.max()), CANDIDATE_BUCKETS))
         first_c = batch.n_candidates if rescore_full_size else first_pass_slots(need, batch.n_candidates)
