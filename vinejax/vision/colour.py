@@ -109,13 +109,7 @@ class ColourModel:
     def classes(self, bal: np.ndarray, box: tuple[slice, slice]) -> np.ndarray:
         """:meth:`classify` of the balanced image ``bal`` ``(H, W, 3)`` with its
         :meth:`warm_box`: the classes of the box (on a blue belt, the truss's box), 0 elsewhere."""
-        rows, cols = box
-        if rows.stop - rows.start == bal.shape[0] and cols.stop - cols.start == bal.shape[1]:
-            return self._classes(bal)
-        cls = np.zeros(bal.shape[:2], np.uint8)
-        if rows.stop > rows.start:
-            cls[box] = self._classes(np.ascontiguousarray(bal[box]))
-        return cls
+        return _in_box(self._classes, bal, box)
 
     def _classes(self, bal: np.ndarray) -> np.ndarray:
         """:meth:`classify` of the balanced RGB uint8 image ``bal`` ``(H, W, 3)``."""
@@ -212,12 +206,19 @@ class ColourModel:
         tomatoes are dark. ``box``: the balanced image's :meth:`warm_box` (0 outside it: blue
         is the largest channel there), or None (the whole image)."""
         bal = self.balance(rgb)
-        if box is None or (box[0].stop - box[0].start) * (box[1].stop - box[1].start) == bal.shape[0] * bal.shape[1]:
-            return _redness(bal)
-        out = np.zeros(bal.shape[:2], np.uint8)
-        if box[0].stop > box[0].start:
-            out[box] = _redness(bal[box])
-        return out
+        return _redness(bal) if box is None else _in_box(_redness, bal, box)
+
+
+def _in_box(fn, image: np.ndarray, box: tuple[slice, slice]) -> np.ndarray:
+    """``fn`` (an image ``(h, w, 3)`` → uint8 ``(h, w)``) of ``image`` in the ``(rows, cols)``
+    slices ``box``, 0 elsewhere (``fn`` of the whole image when the box covers it)."""
+    rows, cols = box
+    if rows.stop - rows.start == image.shape[0] and cols.stop - cols.start == image.shape[1]:
+        return fn(image)
+    out = np.zeros(image.shape[:2], np.uint8)
+    if rows.stop > rows.start:
+        out[box] = fn(np.ascontiguousarray(image[box]))
+    return out
 
 
 def _redness(bal: np.ndarray) -> np.ndarray:
