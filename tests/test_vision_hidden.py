@@ -12,7 +12,7 @@ from vinejax.evaluate.metrics import match_points
 from vinejax.synth import generate_scene
 from vinejax.vision import detect
 from vinejax.vision.params import VisionParams
-from vinejax.vision.tomatoes import detect_tomatoes, hidden_circles, retest_odd_sizes
+from vinejax.vision.tomatoes import detect_tomatoes, hidden_circles, retest_odd_sizes, rim_support
 
 PPM = 2.0
 
@@ -62,6 +62,35 @@ def test_hidden_circles_find_what_the_chosen_leave():
     assert len(found) == 1
     assert np.hypot(*(found[0, :2] - back[:2])) < 4.0 and abs(found[0, 2] - back[2]) < 4.0
     assert len(hidden_circles(np.vstack([front, back]), edges, grad, dist, mask, mask, PPM, p)) == 0
+
+
+def test_a_fruit_whose_rim_runs_under_a_calyx_is_found():
+    # A fruit between two in front of it, its lower rim under a calyx and a pedicel over its top
+    # rim (stem class: truss segment, not tomato): of the rim the neighbours leave, only 40 % is
+    # the fruit's own edge, under the 50 % the hidden pass asks of a rim; clear of the stem it
+    # is nearly all edge. Judged on that part, it is found whole.
+    back = np.array([220.0, 170.0, 60.0])
+    front = np.array([[112.0, 170.0, 60.0], [328.0, 170.0, 60.0]])
+    img = _discs((340, 440), [back, *front])
+    stem = np.zeros_like(img)
+    for a in [*np.arange(25, 160, 13), 270]:     # sepals along the lower rim; a pedicel at the top
+        t = np.deg2rad(a)
+        cv2.circle(stem, (int(220 + 60 * np.cos(t)), int(170 + 60 * np.sin(t))), 14, 255, -1)
+    img[stem > 0] = 75
+    img = cv2.GaussianBlur(img, (0, 0), 2.0)
+    fruit = np.where(img > 45, 255, 0).astype(np.uint8)
+    tomato = cv2.bitwise_and(fruit, cv2.bitwise_not(stem))
+    edges = cv2.Canny(img, 20, 40)
+    dist = cv2.distanceTransform(cv2.bitwise_not(edges), cv2.DIST_L2, 3)
+    grad = (cv2.Sobel(img, cv2.CV_32F, 1, 0), cv2.Sobel(img, cv2.CV_32F, 0, 1))
+    p = VisionParams()
+    seen = np.full(img.shape, 255, np.uint8)
+    for x, y, r in front:
+        cv2.circle(seen, (int(x), int(y)), int(r), 0, -1)
+    assert rim_support(dist, grad, back[None], PPM, seen)[0] < p.hidden_rim_support
+    found = hidden_circles(front, edges, grad, dist, tomato, fruit, PPM, p)
+    assert len(found) == 1
+    assert np.hypot(*(found[0, :2] - back[:2])) < 3.0 and abs(found[0, 2] - back[2]) < 3.0
 
 
 def test_retest_odd_sizes_keeps_a_real_fruit_and_replaces_a_spanning_circle():
@@ -164,14 +193,13 @@ def _found(scene, params=None) -> tuple[int, int, int]:
 def test_fruit_darker_than_the_neighbours_they_touch_are_found_on_a_bench():
     # Tight fruit cut by the border on a wooden bench in uneven light: the shaded and orange
     # fruit touch brighter ones, and the edges between them point out of their rims. With
-    # those edges counted either way (fruit_edge_gap_mm) every fruit is found; counted inward
-    # only, three are missed and one circle spans two of them.
+    # those edges counted either way (fruit_edge_gap_mm) every fruit is found. (Counted inward
+    # only, the hidden pass's rim test clear of the calyxes finds them too; the either-way count
+    # is checked against a sample-by-sample reference in test_vision_tomatoes.)
     scene = generate_scene(552008, width=1280, height=720, background="bench", light="uneven",
                            palette="varied", border=True, tight=True)
     assert len(scene.truth.radii) == 9
     assert _found(scene) == (9, 0, 0)
-    tp, fp, fn = _found(scene, {"fruit_edge_gap_mm": 0.0})
-    assert fn >= 2 and fp >= 1
 
 
 def test_a_circle_spanning_several_fruit_gives_way_to_them():
@@ -185,3 +213,22 @@ def test_a_circle_spanning_several_fruit_gives_way_to_them():
     assert radii.max() < 1.4 * np.median(scene.truth.radii)
     tp, fp, fn = _found(scene)
     assert fp == 0 and tp >= 8
+
+
+@pytest.mark.parametrize("kwargs", [
+    dict(seed=950013, background="bench", light="corner", border=True),
+    dict(seed=950042, background="bench", light="dim", tight=True),
+])
+def test_a_fruit_pressed_between_its_neighbours_is_found_in_the_gap_they_leave(kwargs, monkeypatch):
+    # A fruit among its neighbours, its rim along theirs and under its calyx, gives the hidden
+    # pass's vote too few edges of its own: it is found in the gap the accepted circles leave
+    # in the truss segment, and without that search it is missed.
+    seed = kwargs.pop("seed")
+    scene = generate_scene(seed, width=1280, height=720, palette="varied", **kwargs)
+    n = len(scene.truth.radii)
+    assert _found(scene) == (n, 0, 0)
+    import vinejax.vision.tomatoes as tomatoes
+
+    monkeypatch.setattr(tomatoes, "_GAP_DEPTH", np.inf)
+    tp, fp, fn = _found(scene)
+    assert fn >= 1

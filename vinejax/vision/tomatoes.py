@@ -793,8 +793,10 @@ def hidden_circles(chosen: np.ndarray, edges: np.ndarray, grad: tuple[np.ndarray
     (``valid``) must make up ``min_seen`` of the disk, lie on ``fruit`` (the truss segment) and
     on ``tomato`` by ``min_overlap`` (by ``min_tomato_share`` with a clear rim), and have
     ``hidden_rim_support`` of its rim on inward edges (or ``fruit_edges``, see
-    :func:`rim_support`). An accepted circle hides what it covers from the next vote; the edges
-    near a voted circle are spent either way.
+    :func:`rim_support`), counted on the whole seen rim or on its part clear of stem pixels
+    (``fruit`` but not ``tomato``: a calyx or stem across the rim hides its edge). An accepted
+    circle hides what it covers from the next vote; the edges near a voted circle are spent
+    either way.
     """
     H, W = edges.shape
     rmin, rmax = p.radius_min_mm * px_per_mm, p.radius_max_mm * px_per_mm
@@ -824,6 +826,10 @@ def hidden_circles(chosen: np.ndarray, edges: np.ndarray, grad: tuple[np.ndarray
     for x, y, r in chosen:               # on or inside an accepted rim: explained
         ok &= np.hypot(xs - x, ys - y) > r + tol
     xs, ys, ux, uy = xs[ok], ys[ok], gx[ok] / g[ok], gy[ok] / g[ok]
+    # Stem-class pixels of the truss segment (calyx, pedicels, peduncle), grown by the rim
+    # tolerance: rim samples there may lack the fruit's edge (see _hidden_good).
+    stem_near = cv2.dilate(cv2.bitwise_and(fruit, cv2.bitwise_not(tomato)),
+                           cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * int(tol) + 1,) * 2))
     out: list[tuple[float, float, float]] = []
     cell = 2.0                           # px of the vote grid, in x, y and r (a power of two)
     radii = np.arange(np.ceil(rmin) - cell, np.floor(rmax) + 2 * cell, cell)     # (R,)
@@ -847,13 +853,69 @@ def hidden_circles(chosen: np.ndarray, edges: np.ndarray, grad: tuple[np.ndarray
         r_acc = radii[1:-1]
         c = np.array([[x0 + (jx + 0.5) * cell, y0 + (jy + 0.5) * cell, r_acc[j]]])
         good = _hidden_good(c, chosen, out, seen, inside, fruit, tomato, edge_dist, grad, tol, p, lookup,
-                            fruit_edges)
+                            fruit_edges, stem_near)
         mine = np.hypot(xs - c[0, 0], ys - c[0, 1]) <= c[0, 2] + tol
         xs, ys, ux, uy = xs[~mine], ys[~mine], ux[~mine], uy[~mine]
         if good:
             out.append((float(c[0, 0]), float(c[0, 1]), float(c[0, 2])))
             cv2.circle(seen, (int(round(c[0, 0])), int(round(c[0, 1]))), int(round(c[0, 2])), 0, -1)
+    # A fruit pressed between accepted ones may give no vote: its rim runs along theirs (edges
+    # explained by them) and under its calyx. It shows as a gap they leave in the truss segment.
+    gap = cv2.morphologyEx(cv2.bitwise_and(fruit, seen), cv2.MORPH_OPEN,
+                           cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    depth = cv2.distanceTransform(gap, cv2.DIST_L2, 3)
+    depth[near == 0] = 0                 # only gaps that hold a big free piece of tomato
+    kept_r = [r for *_, r in [*chosen, *out]]
+    for _ in range(len(big)):
+        at_max = int(np.argmax(depth))
+        gy, gx = divmod(at_max, W)
+        d = float(depth.reshape(-1)[at_max])
+        if d < _GAP_DEPTH * rmin:
+            break
+        fit = _gap_circle(gx, gy, float(np.median(kept_r)) if kept_r else d, chosen, out, seen, inside,
+                          fruit, tomato, edge_dist, grad, tol, p, lookup, fruit_edges, stem_near)
+        if fit is None:
+            cv2.circle(depth, (gx, gy), int(round(d)), 0, -1)
+            continue
+        out.append(fit)
+        kept_r.append(fit[2])
+        cv2.circle(seen, (int(round(fit[0])), int(round(fit[1]))), int(round(fit[2])), 0, -1)
+        cv2.circle(depth, (gx, gy), int(round(max(d, fit[2]))), 0, -1)
     return np.array(out, float).reshape(-1, 3)
+
+#: A gap of the truss segment between accepted circles is tried for a fruit where it is this
+#: deep (its distance transform) in least fruit radii.
+_GAP_DEPTH = 0.6
+#: Centres tried around a gap's deepest point, as offsets in fruit radii, and radii tried, in
+#: fruit radii (the median of the accepted circles).
+_GAP_OFFSETS = np.arange(-3, 4) * 0.1
+_GAP_RADII = np.array([0.85, 1.0, 1.15])
+
+
+def _gap_circle(gx: int, gy: int, r_typ: float, chosen: np.ndarray, out: list, seen: np.ndarray,
+                inside: np.ndarray | None, fruit: np.ndarray, tomato: np.ndarray, edge_dist: np.ndarray,
+                grad: tuple[np.ndarray, np.ndarray], tol: float, p: VisionParams,
+                lookup: RimLookup | None, fruit_edges: FruitEdges | None,
+                stem_near: np.ndarray) -> tuple[float, float, float] | None:
+    """The fruit ``(x, y, r)`` px in the gap whose deepest point is ``(gx, gy)``, or None.
+
+    Circles of about the accepted fruit's radius ``r_typ`` (px) centred around that point
+    (:data:`_GAP_OFFSETS` x :data:`_GAP_RADII`, clipped to the radius range) are ranked by their
+    rim support on what is seen; the best three are judged in turn by :func:`_hidden_good`, as a
+    voted circle is."""
+    rmin, rmax = p.radius_min_mm * tol, p.radius_max_mm * tol   # (tol is 1 mm in px)
+    ox, oy = np.meshgrid(_GAP_OFFSETS * r_typ, _GAP_OFFSETS * r_typ)
+    radii = np.clip(_GAP_RADII * r_typ, rmin, rmax)
+    grid = np.stack([np.repeat(gx + ox.ravel(), len(radii)), np.repeat(gy + oy.ravel(), len(radii)),
+                     np.tile(radii, ox.size)], 1)                                  # (G, 3)
+    sup = rim_support(edge_dist, grad, grid, tol, seen, lookup, fruit_edges)
+    for i in np.argsort(-sup, kind="stable")[:3]:
+        c = grid[i:i + 1]
+        if _hidden_good(c, chosen, out, seen, inside, fruit, tomato, edge_dist, grad, tol, p, lookup,
+                        fruit_edges, stem_near):
+            return float(c[0, 0]), float(c[0, 1]), float(c[0, 2])
+    return None
+
 
 def _best_vote_cell(ix: np.ndarray, iy: np.ndarray, ir: np.ndarray, shape: tuple[int, int, int],
                     r_acc: np.ndarray, power: float) -> tuple[int, int, int] | None:
@@ -891,11 +953,13 @@ def _best_vote_cell(ix: np.ndarray, iy: np.ndarray, ir: np.ndarray, shape: tuple
 def _hidden_good(c: np.ndarray, chosen: np.ndarray, out: list, seen: np.ndarray,
                  inside: np.ndarray | None, fruit: np.ndarray, tomato: np.ndarray, edge_dist: np.ndarray,
                  grad: tuple[np.ndarray, np.ndarray], tol: float, p: VisionParams,
-                 lookup: RimLookup | None, fruit_edges: FruitEdges | None = None) -> bool:
+                 lookup: RimLookup | None, fruit_edges: FruitEdges | None = None,
+                 stem_near: np.ndarray | None = None) -> bool:
     """:func:`hidden_circles`' test of a voted circle ``c`` (1, 3): far from the circles kept,
     seen by ``min_seen``, on the fruit, on the tomato and with a clear rim (each as
     :func:`seen_fraction`, :func:`disk_fraction` and :func:`rim_support` measure it), tested
-    in turn until one fails."""
+    in turn until one fails. The rim passes on ``seen`` (uint8 (H, W)), or else on the part of
+    it off ``stem_near`` (uint8 (H, W), stem pixels and their margin; None: not tried)."""
     x, y, r = c[0]
     if not all(np.hypot(x - a, y - b) >= 0.7 * (r + q) for a, b, q in [*chosen, *out]):
         return False
@@ -908,8 +972,13 @@ def _hidden_good(c: np.ndarray, chosen: np.ndarray, out: list, seen: np.ndarray,
         return False
     if np.count_nonzero(on_seen & (fruit.reshape(-1).take(pts) != 0)) / n_seen < p.min_overlap:
         return False
-    sup = rim_support(edge_dist, grad, c, tol, seen, lookup, fruit_edges)[0]
-    if sup < p.hidden_rim_support or sup * rim_fraction(seen, c)[0] < p.min_rim_support:
+    def rim_ok(rim_seen: np.ndarray) -> bool:
+        sup = rim_support(edge_dist, grad, c, tol, rim_seen, lookup, fruit_edges)[0]
+        return bool(sup >= p.hidden_rim_support and sup * rim_fraction(rim_seen, c)[0] >= p.min_rim_support)
+    # A stem or calyx across the rim hides the fruit's edge as a neighbour does: a rim that
+    # fails with those samples counted is judged again without them.
+    if not rim_ok(seen) and (stem_near is None
+                             or not rim_ok(cv2.bitwise_and(seen, cv2.bitwise_not(stem_near)))):
         return False
     return bool(np.count_nonzero(on_seen & (tomato.reshape(-1).take(pts) != 0)) / n_seen >= p.min_tomato_share)
 
