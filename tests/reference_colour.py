@@ -1,5 +1,6 @@
 """Straightforward whole-image versions of the colour steps that :mod:`vinejax.vision.colour`
 computes on boxes, blocks and gathered pixels (for speed): the test reference.
+``reference_round_fruit`` is the base version (commit 5b0c337) of the fruit-by-shape step.
 
 The model fit, noise estimate, two-means split and crop helpers below are the base versions
 (commit 3a2bc0f) of the steps now computed on look-up tables, gathered pixels, prefix sums and
@@ -16,6 +17,8 @@ import numpy as np
 
 from vinejax.vision.colour import (
     _HUE_UNIT,
+    _SIGNED_HUE,
+    STEM,
     TOMATO,
     ColourModel,
     _hue_deg,
@@ -24,6 +27,7 @@ from vinejax.vision.colour import (
     rg_chromaticity,
     white_balance_gains,
 )
+from vinejax.vision.crop import area_resize_pair, equal_to, fill_small_holes
 
 
 def reference_rg_chromaticity(rgb: np.ndarray) -> np.ndarray:
@@ -226,3 +230,69 @@ def reference_redness(model: ColourModel, rgb: np.ndarray) -> np.ndarray:
     """:meth:`vinejax.vision.colour.ColourModel.redness` as ``max(0, R - max(G, B))`` in int."""
     b = model.balance(rgb).astype(int)
     return np.clip(b[..., 0] - np.maximum(b[..., 1], b[..., 2]), 0, 255).astype(np.uint8)
+
+
+def reference_round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min_px: float,
+                          radius_max_px: float, *, min_depth: float = 0.8, min_share: float = 0.45,
+                          hue_tol_deg: float = 15.0, sat_tol: float = 40.0,
+                          ring: tuple[float, float] = (1.15, 1.35), max_ring_share: float = 0.35) -> np.ndarray:
+    """:func:`vinejax.vision.colour.round_fruit` as at commit 5b0c337: every peak tested on its own,
+    the disk's pixels gathered (boolean indexing) for the shares, colours and medians."""
+    truss = cv2.threshold(cls, 0, 255, cv2.THRESH_BINARY)[1]
+    x, y, w, h = cv2.boundingRect(truss)
+    if w == 0:
+        return cls
+    # The disks are found on a copy about 6 px per least radius (fruit are large).
+    down = max(1, int(radius_min_px / 6.0))
+    size = (max(1, w // down), max(1, h // down))
+    small, stem_share = area_resize_pair(truss[y:y + h, x:x + w], equal_to(cls[y:y + h, x:x + w], STEM), size)
+    small = cv2.threshold(small, 127, 255, cv2.THRESH_BINARY)[1]
+    # Specks without colour inside a fruit (its highlight, dim or unsaturated skin) would cut
+    # its depth: enclosed holes smaller than half the least fruit's area count as fruit.
+    small = fill_small_holes(small, 0.5 * np.pi * (radius_min_px / down) ** 2)
+    stem_share = stem_share.astype(np.float32) / 255.0
+    depth = cv2.distanceTransform(np.pad(small, 1), cv2.DIST_L2, 3)[1:-1, 1:-1] * down
+    k = 2 * max(1, int(0.5 * radius_min_px / down)) + 1
+    peak = (depth >= cv2.dilate(depth, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))) & \
+        (depth >= min_depth * radius_min_px) & (depth <= radius_max_px)
+    out = cls
+    for cy, cx in zip(*np.nonzero(peak)):
+        r = float(depth[cy, cx])
+        # Most peaks are red fruit: the stem share on the small copy first (in the disk's own
+        # box: the same pixels in the same order as on the whole small copy, at a fraction).
+        q = int(r / down) + 1
+        wy0, wx0 = max(0, cy - q), max(0, cx - q)
+        wy, wx = np.arange(wy0, min(size[1], cy + q + 1)), np.arange(wx0, min(size[0], cx + q + 1))
+        win = stem_share[wy0:wy0 + len(wy), wx0:wx0 + len(wx)]
+        if win[(wy[:, None] - cy) ** 2 + (wx[None, :] - cx) ** 2 <= (r / down) ** 2].mean() < 0.8 * min_share:
+            continue
+        fx, fy = x + (cx + 0.5) * down - 0.5, y + (cy + 0.5) * down - 0.5
+        bx0, by0 = int(max(0, fx - r)), int(max(0, fy - r))
+        bx1, by1 = int(min(cls.shape[1], fx + r + 1)), int(min(cls.shape[0], fy + r + 1))
+        yy, xx = np.ogrid[by0:by1, bx0:bx1]  # broadcast: the same values as a full grid
+        disk_ = (xx - fx) ** 2 + (yy - fy) ** 2 <= r * r
+        c = cls[by0:by1, bx0:bx1][disk_]
+        if (c == STEM).mean() < min_share:
+            continue
+        # A fruit's outline is a circle: just outside it lie the background or other fruit,
+        # crossed by thin stems at most; a hand or a board goes on in stem colour.
+        r2 = ring[1] * r
+        rx0, ry0 = int(max(0, fx - r2)), int(max(0, fy - r2))
+        rx1, ry1 = int(min(cls.shape[1], fx + r2 + 1)), int(min(cls.shape[0], fy + r2 + 1))
+        ry, rx = np.ogrid[ry0:ry1, rx0:rx1]
+        d2 = (rx - fx) ** 2 + (ry - fy) ** 2
+        band = (d2 >= (ring[0] * r) ** 2) & (d2 <= r2 * r2)
+        if not band.any() or (cls[ry0:ry1, rx0:rx1][band] == STEM).mean() > max_ring_share:
+            continue
+        hsv = cv2.cvtColor(model.balance(rgb[by0:by1, bx0:bx1][disk_][:, None, :]), cv2.COLOR_RGB2HSV_FULL)[:, 0]
+        hue, sat = _SIGNED_HUE[np.asarray(hsv[:, 0], dtype=np.intp)], hsv[:, 1].astype(np.int32)
+        ref = (c == TOMATO) if np.count_nonzero(c == TOMATO) >= 0.1 * len(c) else slice(None)
+        change = ((c == STEM) & (np.abs(hue - float(np.median(hue[ref]))) <= hue_tol_deg)
+                  & (sat >= float(np.median(sat[ref])) - sat_tol))
+        if out is cls:
+            out = cls.copy()
+        sub = out[by0:by1, bx0:bx1]
+        vals = sub[disk_]
+        vals[change] = TOMATO
+        sub[disk_] = vals
+    return out

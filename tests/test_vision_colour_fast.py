@@ -359,3 +359,64 @@ def test_area_resize_of_an_image_and_its_mask_equals_the_two_resizes():
         ours = area_resize_rgb_mask(rgb, mask, size)
         for got, x_ in zip(ours, (rgb, mask)):
             assert np.array_equal(got, reference_area_resize(x_, size, mask)), trial
+
+
+def _stem_coloured_fruit(seed: int) -> np.ndarray:
+    """A 480×640 image with yellow-orange fruit (stem-coloured, hue about 40 deg) and red ones of
+    random radii (some cut by the border, some with colourless specks), olive stems across
+    them, on a tinted grey (white-balanced) or blue background."""
+    rng = np.random.default_rng(seed)
+    h, w = 480, 640
+    bg = (150, 165, 180) if seed % 2 else (40, 70, 160)
+    img = np.full((h, w, 3), bg, np.uint8)
+    yy, xx = np.mgrid[0:h, 0:w]
+    for _ in range(int(rng.integers(3, 7))):
+        cx, cy, r = rng.uniform(-20, w + 20), rng.uniform(-20, h + 20), rng.uniform(28, 90)
+        d = np.sqrt((xx - cx) ** 2 + (yy - cy) ** 2) / r
+        m = d <= 1
+        colour = (215, 160, 30) if rng.random() < 0.6 else (200, 40, 25)
+        img[m] = (np.array(colour) * (1.0 - 0.35 * d[m, None] ** 2)).astype(np.uint8)
+        if rng.random() < 0.4:
+            img[m & (d < 0.8) & (xx % 14 < 6) & (yy % 14 < 6)] = (150, 150, 150)
+    for _ in range(int(rng.integers(1, 4))):
+        a, b = (tuple(int(v) for v in rng.integers(0, (w, h))) for _ in range(2))
+        cv2.line(img, a, b, (140, 130, 40), int(rng.integers(6, 22)))
+    return img
+
+
+def test_round_fruit_equals_the_peak_by_peak_reference():
+    from reference_colour import reference_round_fruit
+
+    from vinejax.vision.colour import round_fruit
+
+    p = VisionParams()
+    changed, balanced, cases = 0, 0, []
+    for seed in range(8):
+        cases.append((_stem_coloured_fruit(seed), 2.0))
+    for seed, background in enumerate(("crate", "bench", "white_paper", "belt")):
+        s = generate_scene(90 + seed, width=800, height=600, background=background, light="uneven",
+                           palette="varied", n_trusses=2)
+        cases.append((s.image, s.px_per_mm))
+    for img, ppm in cases:
+        model = fit_colour_model(img)
+        cls = shaded_fruit(img, model.classify(img), model, p.radius_min_mm * ppm)
+        balanced += not np.allclose(model.gains, 1.0)
+        for rmin, rmax in ((p.radius_min_mm * ppm, p.radius_max_mm * ppm), (22.0, 60.0)):
+            ours, ref = round_fruit(img, cls, model, rmin, rmax), reference_round_fruit(img, cls, model, rmin, rmax)
+            assert (ours is cls) == (ref is cls) and np.array_equal(ours, ref)
+            changed += int(np.count_nonzero(ours != cls))
+    print("pixels given back to tomato:", changed, "white-balanced images:", balanced)
+    assert changed > 1000 and balanced > 0  # the comparison covers pixels the step moves, and gains
+
+
+def test_median_of_codes_equals_numpys_median_of_the_values():
+    from vinejax.vision.colour import _SAT_ORDER, _SAT_VALUE, _SIGNED_HUE, _SIGNED_HUE_ORDER, _median_of_codes
+
+    rng = np.random.default_rng(11)
+    for trial in range(3000):
+        n = int(rng.integers(1, 12)) if trial % 3 == 0 else int(rng.integers(1, 4000))
+        lo = int(rng.integers(0, 256))
+        codes = rng.integers(lo, int(rng.integers(lo + 1, 257)), n).astype(np.uint8)  # narrow and wide spreads
+        hue, sat = _SIGNED_HUE[codes.astype(np.intp)], codes.astype(np.int32)
+        assert _median_of_codes(codes, _SIGNED_HUE, _SIGNED_HUE_ORDER) == float(np.median(hue)), trial
+        assert _median_of_codes(codes, _SAT_VALUE, _SAT_ORDER) == float(np.median(sat)), trial

@@ -452,6 +452,24 @@ def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (
 #: Signed hue in degrees (-180..180, red at 0) of each OpenCV HSV_FULL hue unit.
 _SIGNED_HUE = np.where(np.arange(256) / _HUE_UNIT > 180.0, np.arange(256) / _HUE_UNIT - 360.0,
                        np.arange(256) / _HUE_UNIT).astype(np.float32)
+#: The hue units in the order of their signed hue.
+_SIGNED_HUE_ORDER = np.argsort(_SIGNED_HUE, kind="stable")
+#: A saturation code's value as :func:`numpy.median` averages integers (in float64), and the
+#: codes in their order.
+_SAT_VALUE, _SAT_ORDER = np.arange(256, dtype=np.float64), np.arange(256)
+
+
+def _median_of_codes(codes: np.ndarray, values: np.ndarray, order: np.ndarray) -> float:
+    """``float(np.median(values[codes]))``, bit for bit, of uint8 ``codes`` ``(N,)`` (N >= 1)
+    and a ``(256,)`` float table ``values`` (``order``: the codes sorted by their value), from
+    the codes' counts: the middle value, or the mean of the middle two as NumPy takes it (their
+    sum in the table's dtype, halved)."""
+    cum = np.cumsum(np.bincount(codes, minlength=256).take(order))
+    n = int(cum[-1])
+    lo = values[order[np.searchsorted(cum, (n - 1) // 2 + 1)]]  # the (n - 1) // 2-th smallest
+    if n % 2:
+        return float(lo)
+    return float((lo + values[order[np.searchsorted(cum, n // 2 + 1)]]) / 2)
 
 
 def shaded_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, fruit_radius_px: float, *,
@@ -648,10 +666,13 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
         fx, fy = x + (cx + 0.5) * down - 0.5, y + (cy + 0.5) * down - 0.5
         bx0, by0 = int(max(0, fx - r)), int(max(0, fy - r))
         bx1, by1 = int(min(cls.shape[1], fx + r + 1)), int(min(cls.shape[0], fy + r + 1))
-        yy, xx = np.ogrid[by0:by1, bx0:bx1]  # broadcast: the same values as a full grid
+        box = (slice(by0, by1), slice(bx0, bx1))
+        yy, xx = np.ogrid[box]  # broadcast: the same values as a full grid
         disk_ = (xx - fx) ** 2 + (yy - fy) ** 2 <= r * r
-        c = cls[by0:by1, bx0:bx1][disk_]
-        if (c == STEM).mean() < min_share:
+        # Shares as counts over the masks (the mean of a boolean array is its count over its
+        # size, in float64: the same value), without gathering the pixels first.
+        n_disk = np.count_nonzero(disk_)
+        if not n_disk or np.count_nonzero(disk_ & (cls[box] == STEM)) / n_disk < min_share:
             continue
         # A fruit's outline is a circle: just outside it lie the background or other fruit,
         # crossed by thin stems at most; a hand or a board goes on in stem colour.
@@ -661,13 +682,21 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
         ry, rx = np.ogrid[ry0:ry1, rx0:rx1]
         d2 = (rx - fx) ** 2 + (ry - fy) ** 2
         band = (d2 >= (ring[0] * r) ** 2) & (d2 <= r2 * r2)
-        if not band.any() or (cls[ry0:ry1, rx0:rx1][band] == STEM).mean() > max_ring_share:
+        n_band = np.count_nonzero(band)
+        if not n_band or np.count_nonzero(band & (cls[ry0:ry1, rx0:rx1] == STEM)) / n_band > max_ring_share:
             continue
-        hsv = cv2.cvtColor(model.balance(rgb[by0:by1, bx0:bx1][disk_][:, None, :]), cv2.COLOR_RGB2HSV_FULL)[:, 0]
-        hue, sat = _SIGNED_HUE[np.asarray(hsv[:, 0], dtype=np.intp)], hsv[:, 1].astype(np.int32)
+        c = cls[box][disk_]
+        # The colour of the disk's box, then its pixels: the conversion and the balance are per
+        # pixel (the same values as of the pixels gathered), and a (row-major) boolean gather of
+        # one plane is far cheaper than of three-channel pixels.
+        hsv = cv2.cvtColor(model.balance(np.ascontiguousarray(rgb[box])), cv2.COLOR_RGB2HSV_FULL)
+        hue_px, sat_px = cv2.split(hsv)[:2]
+        hue, sat = hue_px[disk_], sat_px[disk_]  # uint8 codes (N,)
         ref = (c == TOMATO) if np.count_nonzero(c == TOMATO) >= 0.1 * len(c) else slice(None)
-        change = ((c == STEM) & (np.abs(hue - float(np.median(hue[ref]))) <= hue_tol_deg)
-                  & (sat >= float(np.median(sat[ref])) - sat_tol))
+        # The tests per code (256 of them), then looked up: the same comparisons per pixel.
+        hue_ok = np.abs(_SIGNED_HUE - _median_of_codes(hue[ref], _SIGNED_HUE, _SIGNED_HUE_ORDER)) <= hue_tol_deg
+        sat_ok = _SAT_VALUE >= _median_of_codes(sat[ref], _SAT_VALUE, _SAT_ORDER) - sat_tol
+        change = (c == STEM) & hue_ok.take(hue) & sat_ok.take(sat)
         if out is cls:
             out = cls.copy()
         sub = out[by0:by1, bx0:bx1]
