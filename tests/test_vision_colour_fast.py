@@ -420,3 +420,20 @@ def test_median_of_codes_equals_numpys_median_of_the_values():
         hue, sat = _SIGNED_HUE[codes.astype(np.intp)], codes.astype(np.int32)
         assert _median_of_codes(codes, _SIGNED_HUE, _SIGNED_HUE_ORDER) == float(np.median(hue)), trial
         assert _median_of_codes(codes, _SAT_VALUE, _SAT_ORDER) == float(np.median(sat)), trial
+
+
+def test_rg_above_equals_the_thresholded_chromaticity_for_every_colour_and_threshold():
+    from vinejax.vision.colour import rg_above
+
+    v = np.arange(1 << 24, dtype=np.uint32)
+    rgb = np.stack([(v >> 16) & 255, (v >> 8) & 255, v & 255], -1).astype(np.uint8).reshape(4096, 4096, 3)
+    rg = reference_rg_chromaticity(rgb)
+    # Every threshold of the fitted band (rg_range 160..180) and around it, a spread over the
+    # rest, fractions, and the ends (outside [0, 255): the formula).
+    for threshold in [*range(150, 191), *range(-1, 256, 16), 254, 160.5, 170.25, 179.9, 254.5, -0.5]:
+        ref = cv2.threshold(rg, threshold, 255, cv2.THRESH_BINARY)[1]
+        assert np.array_equal(rg_above(rgb, threshold), ref), threshold
+    part = rgb[100:400:3, 7:300]  # a view with a row stride, and one row of gathered pixels
+    assert np.array_equal(rg_above(part, 170.3), cv2.threshold(rg_chromaticity(part), 170.3, 255, cv2.THRESH_BINARY)[1])
+    row = rgb.reshape(-1, 3)[::997][None]
+    assert np.array_equal(rg_above(row, 165.0), cv2.threshold(rg_chromaticity(row), 165.0, 255, cv2.THRESH_BINARY)[1])

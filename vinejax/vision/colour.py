@@ -177,7 +177,7 @@ class ColourModel:
         exact where ``truss`` (uint8 ``(H, W)``, None: everywhere) is non-zero, 0 elsewhere
         outside the chromaticity test. a* (the costly L*a*b* conversion) is computed only
         where it decides: on saturated pixels that the chromaticity leaves below its boundary."""
-        rg = cv2.threshold(rg_chromaticity(rgb), self.rg_threshold, 255, cv2.THRESH_BINARY)[1]
+        rg = rg_above(rgb, self.rg_threshold)
         sat_ok = cv2.threshold(sat, self.min_tomato_saturation - 1, 255, cv2.THRESH_BINARY)[1]
         red = cv2.bitwise_and(rg, sat_ok)
         need = cv2.bitwise_and(sat_ok, cv2.bitwise_not(rg))
@@ -277,6 +277,26 @@ def rg_chromaticity(rgb: np.ndarray) -> np.ndarray:
         s = f[..., 0] + f[..., 1] + f[..., 2] + 1.0
         out[i:i + step] = np.clip(128.0 + 127.0 * (f[..., 0] - f[..., 1]) / s, 0, 255).astype(np.uint8)
     return out
+
+
+def rg_above(rgb: np.ndarray, threshold: float) -> np.ndarray:
+    """uint8 {0, 255} ``(H, W)``: ``cv2.threshold(rg_chromaticity(rgb), threshold, 255,
+    cv2.THRESH_BINARY)`` of an RGB uint8 image ``(H, W, 3)``, bit for bit, as one linear test
+    of the channels (no float image).
+
+    The uint8 chromaticity lies above ``threshold`` exactly when the formula's value reaches
+    ``k = floor(threshold) + 1``, that is when the integer ``127 (R - G) - (k - 128) (R + G + B
+    + 1)`` is at least 0: where it is not 0, the real value lies at least ``1 / (R + G + B + 1)``
+    from ``k``, far more than the float32 roundings of the formula move it (checked for every
+    colour and threshold by ``tests/test_vision_colour_fast.py``). The integer plus one,
+    saturated to uint8 by ``cv2.transform`` (exact in float: at most 24 bits), is non-zero
+    exactly then. A threshold outside ``[0, 255)`` takes the formula."""
+    k = int(np.floor(threshold)) + 1
+    if not 1 <= k <= 255:
+        return cv2.threshold(rg_chromaticity(rgb), threshold, 255, cv2.THRESH_BINARY)[1]
+    c = k - 128
+    lin = cv2.transform(rgb, np.array([[127 - c, -(127 + c), -c, 1 - c]], np.float64))
+    return cv2.threshold(lin.reshape(rgb.shape[:2]), 0, 255, cv2.THRESH_BINARY)[1]
 
 
 def _two_means(values: np.ndarray, bounds: tuple[float, float], min_gap: float) -> float:
