@@ -536,7 +536,8 @@ def shaded_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, fruit_rad
     near_roi = near_small.take(row[ys], axis=0).take(col[xs], axis=1)
     # Red the largest channel (every truss hue from -30 to 45 deg), and not tomato yet.
     bal = np.ascontiguousarray(model.balance(rgb[roi]))
-    redder = cv2.compare(bal[..., 0], cv2.max(bal[..., 1], bal[..., 2]), cv2.CMP_GT)
+    r, g, b = cv2.split(bal)  # one pass (OpenCV copies each strided channel view on its own)
+    redder = cv2.compare(r, cv2.max(g, b, dst=g), cv2.CMP_GT)
     found = cv2.findNonZero(cv2.bitwise_and(cv2.bitwise_and(near_roi, redder), cv2.bitwise_not(tomato[roi])))
     if found is None:
         return cls
@@ -546,10 +547,13 @@ def shaded_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, fruit_rad
     hsv = cv2.cvtColor(bal.reshape(-1, 3).take(ys * bw + xs, axis=0)[None],
                        cv2.COLOR_RGB2HSV_FULL)[0].astype(np.int32)
     xs, ys = xs + x0, ys + y0
-    rs = np.minimum(ys * size[1] // h, size[1] - 1)
-    cs = np.minimum(xs * size[0] // w, size[0] - 1)
-    ref_px = ref.reshape(-1, 3).take(rs * size[0] + cs, axis=0)
-    ref_hue, ref_sat = _SIGNED_HUE.take(ref_px[:, 0].astype(np.intp)), ref_px[:, 1].astype(np.int32)
+    # The small copy's pixel of each candidate, by row and column tables; the reference's hue
+    # and saturation as planes of the small copy, gathered.
+    rs = np.minimum(np.arange(h) * size[1] // h, size[1] - 1).take(ys)
+    cs = np.minimum(np.arange(w) * size[0] // w, size[0] - 1).take(xs)
+    at = rs * size[0] + cs
+    ref_hue = _SIGNED_HUE.take(ref[..., 0].reshape(-1).astype(np.intp)).take(at)
+    ref_sat = ref[..., 1].reshape(-1).astype(np.int32).take(at)
     hue, sat = hsv[:, 0], hsv[:, 1]
     shaded = ((model.table.reshape(-1).take(hue * 256 + sat) > 0) & (sat >= model.min_tomato_saturation)
               & (sat * hsv[:, 2] >= 255 * chroma_factor * model.min_chroma)
