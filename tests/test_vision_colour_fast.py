@@ -437,3 +437,28 @@ def test_rg_above_equals_the_thresholded_chromaticity_for_every_colour_and_thres
     assert np.array_equal(rg_above(part, 170.3), cv2.threshold(rg_chromaticity(part), 170.3, 255, cv2.THRESH_BINARY)[1])
     row = rgb.reshape(-1, 3)[::997][None]
     assert np.array_equal(rg_above(row, 165.0), cv2.threshold(rg_chromaticity(row), 165.0, 255, cv2.THRESH_BINARY)[1])
+
+
+def test_small_disk_share_equals_the_float32_mean_of_each_disk():
+    from vinejax.vision.colour import small_disk_share_at_least
+
+    rng = np.random.default_rng(12)
+    close = 0
+    for trial in range(60):
+        h, w = (int(v) for v in rng.integers(5, 120, 2))
+        share = cv2.GaussianBlur(((rng.random((h, w)) < rng.uniform(0.1, 0.9)) * 255).astype(np.uint8), (0, 0), 1.5)
+        if trial % 3 == 0:  # few values: many disks whose mean is exactly a simple fraction
+            share = np.where(rng.random((h, w)) < 0.5, 0, 255).astype(np.uint8)
+        p = int(rng.integers(1, 40))
+        cys, cxs = rng.integers(0, h, p), rng.integers(0, w, p)  # some disks cut by the border
+        radii = [float(v) for v in rng.uniform(0.5, 25.0, p)]
+        if trial % 2:
+            radii = [float(int(v)) for v in radii]  # integer radii: rows that end on a pixel
+        f = share.astype(np.float32) / 255.0
+        yy, xx = np.mgrid[0:h, 0:w]
+        means = [f[(yy - cy) ** 2 + (xx - cx) ** 2 <= r ** 2].mean() for cy, cx, r in zip(cys, cxs, radii)]
+        for threshold in (0.36, 0.5, float(np.median(means)), float(means[0])):  # at a disk's own mean too
+            ours = small_disk_share_at_least(share, cys, cxs, radii, threshold)
+            assert np.array_equal(ours, np.array([not m < threshold for m in means])), (trial, threshold)
+            close += int(np.sum(np.abs(np.array(means) - threshold) < 1e-6))
+    assert close > 20  # disks whose mean is the threshold itself (the float32 mean decides)

@@ -630,6 +630,49 @@ def denoised(rgb: np.ndarray, ppm: float, *, max_noise: float = 4.0, target: flo
 
 
 
+def small_disk_share_at_least(share: np.ndarray, cys: np.ndarray, cxs: np.ndarray, radii: list[float],
+                              threshold: float) -> np.ndarray:
+    """``(P,)`` bool: for each disk ``p`` (centre ``(cys[p], cxs[p])`` px, radius ``radii[p]`` px,
+    a float), whether ``(share / 255)`` (uint8 ``share`` ``(H, W)`` converted to float32) has a
+    float32 mean (:meth:`numpy.ndarray.mean`) of at least ``threshold`` over the pixels of the
+    image with ``dy² + dx² <= radius²``; bit for bit that test, for every disk at once.
+
+    The exact mean ``S / (255 n)`` (at most 1) comes from integer row sums (prefix sums along
+    the rows; each row of the disk is one run, its half-width the integer square root of
+    ``floor(radius²) - dy²``). The float32 mean differs from it by less than ``(n + 3) 2^-24``:
+    each value ``k / 255`` is rounded once (``2^-24`` of it), any order of ``n - 1`` float32
+    additions errs by at most about ``(n - 1) 2^-24`` of the sum, and the division by ``n``
+    once more. Where the exact mean lies within four times that of ``threshold``, the float32
+    mean itself decides, computed as stated."""
+    h, w = share.shape
+    r2 = [r ** 2 for r in radii]                      # as the test itself squares each radius
+    lim = np.floor(np.asarray(r2, np.float64)).astype(np.int64)  # integer m <= r2 <=> m <= floor(r2)
+    q = int(np.sqrt(max(lim.max(initial=0), 0))) + 1
+    dy = np.arange(-q, q + 1)
+    t = lim[:, None] - dy[None, :] ** 2                                               # (P, 2q + 1)
+    a = np.floor(np.sqrt(np.maximum(t, 0))).astype(np.int64)  # half-width of the row, then exact
+    a -= a * a > t
+    a += (a + 1) ** 2 <= t
+    rows = cys[:, None] + dy[None, :]
+    lo, hi = np.maximum(cxs[:, None] - a, 0), np.minimum(cxs[:, None] + a, w - 1)
+    ok = (t >= 0) & (rows >= 0) & (rows < h) & (lo <= hi)
+    csum = np.zeros((h, w + 1), np.int64)
+    np.cumsum(share, axis=1, out=csum[:, 1:])
+    rr = np.clip(rows, 0, h - 1)
+    sums = np.where(ok, csum[rr, np.clip(hi + 1, 0, w)] - csum[rr, np.clip(lo, 0, w)], 0).sum(axis=1)
+    n = np.where(ok, hi - lo + 1, 0).sum(axis=1)
+    mean = sums / (255.0 * np.maximum(n, 1))
+    margin = (n + 3) * 2.0 ** -22
+    out = mean >= threshold
+    for p in np.flatnonzero(np.abs(mean - threshold) <= margin):  # too close to tell: the float32 mean
+        cy, cx, r = int(cys[p]), int(cxs[p]), radii[p]
+        k = int(r) + 1
+        wy, wx = np.arange(max(0, cy - k), min(h, cy + k + 1)), np.arange(max(0, cx - k), min(w, cx + k + 1))
+        win = share[wy[0]:wy[-1] + 1, wx[0]:wx[-1] + 1].astype(np.float32) / 255.0
+        out[p] = not win[(wy[:, None] - cy) ** 2 + (wx[None, :] - cx) ** 2 <= r ** 2].mean() < threshold
+    return out
+
+
 def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min_px: float,
                 radius_max_px: float, *, min_depth: float = 0.8, min_share: float = 0.45,
                 hue_tol_deg: float = 15.0, sat_tol: float = 40.0, ring: tuple[float, float] = (1.15, 1.35),
@@ -671,22 +714,16 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
     # Specks without colour inside a fruit (its highlight, dim or unsaturated skin) would cut
     # its depth: enclosed holes smaller than half the least fruit's area count as fruit.
     small = fill_small_holes(small, 0.5 * np.pi * (radius_min_px / down) ** 2)
-    stem_share = stem_share.astype(np.float32) / 255.0
     depth = cv2.distanceTransform(np.pad(small, 1), cv2.DIST_L2, 3)[1:-1, 1:-1] * down
     k = 2 * max(1, int(0.5 * radius_min_px / down)) + 1
     peak = (depth >= cv2.dilate(depth, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))) & \
         (depth >= min_depth * radius_min_px) & (depth <= radius_max_px)
+    cys, cxs = np.nonzero(peak)
+    radii = [float(v) for v in depth[cys, cxs]]
+    # Most peaks are red fruit: the stem share on the small copy first, of every peak at once.
+    stemmy = small_disk_share_at_least(stem_share, cys, cxs, [r / down for r in radii], 0.8 * min_share)
     out = cls
-    for cy, cx in zip(*np.nonzero(peak)):
-        r = float(depth[cy, cx])
-        # Most peaks are red fruit: the stem share on the small copy first (in the disk's own
-        # box: the same pixels in the same order as on the whole small copy, at a fraction).
-        q = int(r / down) + 1
-        wy0, wx0 = max(0, cy - q), max(0, cx - q)
-        wy, wx = np.arange(wy0, min(size[1], cy + q + 1)), np.arange(wx0, min(size[0], cx + q + 1))
-        win = stem_share[wy0:wy0 + len(wy), wx0:wx0 + len(wx)]
-        if win[(wy[:, None] - cy) ** 2 + (wx[None, :] - cx) ** 2 <= (r / down) ** 2].mean() < 0.8 * min_share:
-            continue
+    for cy, cx, r in zip(cys[stemmy], cxs[stemmy], np.asarray(radii)[stemmy].tolist()):
         fx, fy = x + (cx + 0.5) * down - 0.5, y + (cy + 0.5) * down - 0.5
         bx0, by0 = int(max(0, fx - r)), int(max(0, fy - r))
         bx1, by1 = int(min(cls.shape[1], fx + r + 1)), int(min(cls.shape[0], fy + r + 1))
