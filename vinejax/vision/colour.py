@@ -533,7 +533,9 @@ def shaded_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, fruit_rad
     xs, ys = np.flatnonzero((col >= sx) & (col < sx + sw)), np.flatnonzero((row >= sy) & (row < sy + sh))
     x0, y0, bw, bh = int(xs[0]), int(ys[0]), len(xs), len(ys)
     roi = (slice(y0, y0 + bh), slice(x0, x0 + bw))
-    near_roi = near_small.take(row[ys], axis=0).take(col[xs], axis=1)
+    # Across, OpenCV's own nearest resize of the rows taken (its column map depends on the
+    # widths alone: ``col``), cut to the box: the same pixels as taking the columns.
+    near_roi = cv2.resize(near_small.take(row[ys], axis=0), (w, bh), interpolation=cv2.INTER_NEAREST)[:, x0:x0 + bw]
     # Red the largest channel (every truss hue from -30 to 45 deg), and not tomato yet.
     bal = np.ascontiguousarray(model.balance(rgb[roi]))
     r, g, b = cv2.split(bal)  # one pass (OpenCV copies each strided channel view on its own)
