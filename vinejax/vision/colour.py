@@ -177,7 +177,7 @@ class ColourModel:
         exact where ``truss`` (uint8 ``(H, W)``, None: everywhere) is non-zero, 0 elsewhere
         outside the chromaticity test. a* (the costly L*a*b* conversion) is computed only
         where it decides: on saturated pixels that the chromaticity leaves below its boundary."""
-        rg = cv2.threshold(rg_chromaticity(rgb), self.rg_threshold, 255, cv2.THRESH_BINARY)[1]
+        rg = rg_above(rgb, self.rg_threshold)
         sat_ok = cv2.threshold(sat, self.min_tomato_saturation - 1, 255, cv2.THRESH_BINARY)[1]
         red = cv2.bitwise_and(rg, sat_ok)
         need = cv2.bitwise_and(sat_ok, cv2.bitwise_not(rg))
@@ -277,6 +277,26 @@ def rg_chromaticity(rgb: np.ndarray) -> np.ndarray:
         s = f[..., 0] + f[..., 1] + f[..., 2] + 1.0
         out[i:i + step] = np.clip(128.0 + 127.0 * (f[..., 0] - f[..., 1]) / s, 0, 255).astype(np.uint8)
     return out
+
+
+def rg_above(rgb: np.ndarray, threshold: float) -> np.ndarray:
+    """uint8 {0, 255} ``(H, W)``: ``cv2.threshold(rg_chromaticity(rgb), threshold, 255,
+    cv2.THRESH_BINARY)`` of an RGB uint8 image ``(H, W, 3)``, bit for bit, as one linear test
+    of the channels (no float image).
+
+    The uint8 chromaticity lies above ``threshold`` exactly when the formula's value reaches
+    ``k = floor(threshold) + 1``, that is when the integer ``127 (R - G) - (k - 128) (R + G + B
+    + 1)`` is at least 0: where it is not 0, the real value lies at least ``1 / (R + G + B + 1)``
+    from ``k``, far more than the float32 roundings of the formula move it (checked for every
+    colour and threshold by ``tests/test_vision_colour_fast.py``). The integer plus one,
+    saturated to uint8 by ``cv2.transform`` (exact in float: at most 24 bits), is non-zero
+    exactly then. A threshold outside ``[0, 255)`` takes the formula."""
+    k = int(np.floor(threshold)) + 1
+    if not 1 <= k <= 255:
+        return cv2.threshold(rg_chromaticity(rgb), threshold, 255, cv2.THRESH_BINARY)[1]
+    c = k - 128
+    lin = cv2.transform(rgb, np.array([[127 - c, -(127 + c), -c, 1 - c]], np.float64))
+    return cv2.threshold(lin.reshape(rgb.shape[:2]), 0, 255, cv2.THRESH_BINARY)[1]
 
 
 def _two_means(values: np.ndarray, bounds: tuple[float, float], min_gap: float) -> float:
@@ -452,6 +472,24 @@ def fit_colour_model(rgb: np.ndarray, *, tomato_hue_deg: tuple[float, float] = (
 #: Signed hue in degrees (-180..180, red at 0) of each OpenCV HSV_FULL hue unit.
 _SIGNED_HUE = np.where(np.arange(256) / _HUE_UNIT > 180.0, np.arange(256) / _HUE_UNIT - 360.0,
                        np.arange(256) / _HUE_UNIT).astype(np.float32)
+#: The hue units in the order of their signed hue.
+_SIGNED_HUE_ORDER = np.argsort(_SIGNED_HUE, kind="stable")
+#: A saturation code's value as :func:`numpy.median` averages integers (in float64), and the
+#: codes in their order.
+_SAT_VALUE, _SAT_ORDER = np.arange(256, dtype=np.float64), np.arange(256)
+
+
+def _median_of_codes(codes: np.ndarray, values: np.ndarray, order: np.ndarray) -> float:
+    """``float(np.median(values[codes]))``, bit for bit, of uint8 ``codes`` ``(N,)`` (N >= 1)
+    and a ``(256,)`` float table ``values`` (``order``: the codes sorted by their value), from
+    the codes' counts: the middle value, or the mean of the middle two as NumPy takes it (their
+    sum in the table's dtype, halved)."""
+    cum = np.cumsum(np.bincount(codes, minlength=256).take(order))
+    n = int(cum[-1])
+    lo = values[order[np.searchsorted(cum, (n - 1) // 2 + 1)]]  # the (n - 1) // 2-th smallest
+    if n % 2:
+        return float(lo)
+    return float((lo + values[order[np.searchsorted(cum, n // 2 + 1)]]) / 2)
 
 
 def shaded_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, fruit_radius_px: float, *,
@@ -495,10 +533,13 @@ def shaded_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, fruit_rad
     xs, ys = np.flatnonzero((col >= sx) & (col < sx + sw)), np.flatnonzero((row >= sy) & (row < sy + sh))
     x0, y0, bw, bh = int(xs[0]), int(ys[0]), len(xs), len(ys)
     roi = (slice(y0, y0 + bh), slice(x0, x0 + bw))
-    near_roi = near_small.take(row[ys], axis=0).take(col[xs], axis=1)
+    # Across, OpenCV's own nearest resize of the rows taken (its column map depends on the
+    # widths alone: ``col``), cut to the box: the same pixels as taking the columns.
+    near_roi = cv2.resize(near_small.take(row[ys], axis=0), (w, bh), interpolation=cv2.INTER_NEAREST)[:, x0:x0 + bw]
     # Red the largest channel (every truss hue from -30 to 45 deg), and not tomato yet.
     bal = np.ascontiguousarray(model.balance(rgb[roi]))
-    redder = cv2.compare(bal[..., 0], cv2.max(bal[..., 1], bal[..., 2]), cv2.CMP_GT)
+    r, g, b = cv2.split(bal)  # one pass (OpenCV copies each strided channel view on its own)
+    redder = cv2.compare(r, cv2.max(g, b, dst=g), cv2.CMP_GT)
     found = cv2.findNonZero(cv2.bitwise_and(cv2.bitwise_and(near_roi, redder), cv2.bitwise_not(tomato[roi])))
     if found is None:
         return cls
@@ -508,10 +549,13 @@ def shaded_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, fruit_rad
     hsv = cv2.cvtColor(bal.reshape(-1, 3).take(ys * bw + xs, axis=0)[None],
                        cv2.COLOR_RGB2HSV_FULL)[0].astype(np.int32)
     xs, ys = xs + x0, ys + y0
-    rs = np.minimum(ys * size[1] // h, size[1] - 1)
-    cs = np.minimum(xs * size[0] // w, size[0] - 1)
-    ref_px = ref.reshape(-1, 3).take(rs * size[0] + cs, axis=0)
-    ref_hue, ref_sat = _SIGNED_HUE.take(ref_px[:, 0].astype(np.intp)), ref_px[:, 1].astype(np.int32)
+    # The small copy's pixel of each candidate, by row and column tables; the reference's hue
+    # and saturation as planes of the small copy, gathered.
+    rs = np.minimum(np.arange(h) * size[1] // h, size[1] - 1).take(ys)
+    cs = np.minimum(np.arange(w) * size[0] // w, size[0] - 1).take(xs)
+    at = rs * size[0] + cs
+    ref_hue = _SIGNED_HUE.take(ref[..., 0].reshape(-1).astype(np.intp)).take(at)
+    ref_sat = ref[..., 1].reshape(-1).astype(np.int32).take(at)
     hue, sat = hsv[:, 0], hsv[:, 1]
     shaded = ((model.table.reshape(-1).take(hue * 256 + sat) > 0) & (sat >= model.min_tomato_saturation)
               & (sat * hsv[:, 2] >= 255 * chroma_factor * model.min_chroma)
@@ -588,6 +632,49 @@ def denoised(rgb: np.ndarray, ppm: float, *, max_noise: float = 4.0, target: flo
 
 
 
+def small_disk_share_at_least(share: np.ndarray, cys: np.ndarray, cxs: np.ndarray, radii: list[float],
+                              threshold: float) -> np.ndarray:
+    """``(P,)`` bool: for each disk ``p`` (centre ``(cys[p], cxs[p])`` px, radius ``radii[p]`` px,
+    a float), whether ``(share / 255)`` (uint8 ``share`` ``(H, W)`` converted to float32) has a
+    float32 mean (:meth:`numpy.ndarray.mean`) of at least ``threshold`` over the pixels of the
+    image with ``dy² + dx² <= radius²``; bit for bit that test, for every disk at once.
+
+    The exact mean ``S / (255 n)`` (at most 1) comes from integer row sums (prefix sums along
+    the rows; each row of the disk is one run, its half-width the integer square root of
+    ``floor(radius²) - dy²``). The float32 mean differs from it by less than ``(n + 3) 2^-24``:
+    each value ``k / 255`` is rounded once (``2^-24`` of it), any order of ``n - 1`` float32
+    additions errs by at most about ``(n - 1) 2^-24`` of the sum, and the division by ``n``
+    once more. Where the exact mean lies within four times that of ``threshold``, the float32
+    mean itself decides, computed as stated."""
+    h, w = share.shape
+    r2 = [r ** 2 for r in radii]                      # as the test itself squares each radius
+    lim = np.floor(np.asarray(r2, np.float64)).astype(np.int64)  # integer m <= r2 <=> m <= floor(r2)
+    q = int(np.sqrt(max(lim.max(initial=0), 0))) + 1
+    dy = np.arange(-q, q + 1)
+    t = lim[:, None] - dy[None, :] ** 2                                               # (P, 2q + 1)
+    a = np.floor(np.sqrt(np.maximum(t, 0))).astype(np.int64)  # half-width of the row, then exact
+    a -= a * a > t
+    a += (a + 1) ** 2 <= t
+    rows = cys[:, None] + dy[None, :]
+    lo, hi = np.maximum(cxs[:, None] - a, 0), np.minimum(cxs[:, None] + a, w - 1)
+    ok = (t >= 0) & (rows >= 0) & (rows < h) & (lo <= hi)
+    csum = np.zeros((h, w + 1), np.int64)
+    np.cumsum(share, axis=1, out=csum[:, 1:])
+    rr = np.clip(rows, 0, h - 1)
+    sums = np.where(ok, csum[rr, np.clip(hi + 1, 0, w)] - csum[rr, np.clip(lo, 0, w)], 0).sum(axis=1)
+    n = np.where(ok, hi - lo + 1, 0).sum(axis=1)
+    mean = sums / (255.0 * np.maximum(n, 1))
+    margin = (n + 3) * 2.0 ** -22
+    out = mean >= threshold
+    for p in np.flatnonzero(np.abs(mean - threshold) <= margin):  # too close to tell: the float32 mean
+        cy, cx, r = int(cys[p]), int(cxs[p]), radii[p]
+        k = int(r) + 1
+        wy, wx = np.arange(max(0, cy - k), min(h, cy + k + 1)), np.arange(max(0, cx - k), min(w, cx + k + 1))
+        win = share[wy[0]:wy[-1] + 1, wx[0]:wx[-1] + 1].astype(np.float32) / 255.0
+        out[p] = not win[(wy[:, None] - cy) ** 2 + (wx[None, :] - cx) ** 2 <= r ** 2].mean() < threshold
+    return out
+
+
 def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min_px: float,
                 radius_max_px: float, *, min_depth: float = 0.8, min_share: float = 0.45,
                 hue_tol_deg: float = 15.0, sat_tol: float = 40.0, ring: tuple[float, float] = (1.15, 1.35),
@@ -629,29 +716,26 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
     # Specks without colour inside a fruit (its highlight, dim or unsaturated skin) would cut
     # its depth: enclosed holes smaller than half the least fruit's area count as fruit.
     small = fill_small_holes(small, 0.5 * np.pi * (radius_min_px / down) ** 2)
-    stem_share = stem_share.astype(np.float32) / 255.0
     depth = cv2.distanceTransform(np.pad(small, 1), cv2.DIST_L2, 3)[1:-1, 1:-1] * down
     k = 2 * max(1, int(0.5 * radius_min_px / down)) + 1
     peak = (depth >= cv2.dilate(depth, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))) & \
         (depth >= min_depth * radius_min_px) & (depth <= radius_max_px)
+    cys, cxs = np.nonzero(peak)
+    radii = [float(v) for v in depth[cys, cxs]]
+    # Most peaks are red fruit: the stem share on the small copy first, of every peak at once.
+    stemmy = small_disk_share_at_least(stem_share, cys, cxs, [r / down for r in radii], 0.8 * min_share)
     out = cls
-    for cy, cx in zip(*np.nonzero(peak)):
-        r = float(depth[cy, cx])
-        # Most peaks are red fruit: the stem share on the small copy first (in the disk's own
-        # box: the same pixels in the same order as on the whole small copy, at a fraction).
-        q = int(r / down) + 1
-        wy0, wx0 = max(0, cy - q), max(0, cx - q)
-        wy, wx = np.arange(wy0, min(size[1], cy + q + 1)), np.arange(wx0, min(size[0], cx + q + 1))
-        win = stem_share[wy0:wy0 + len(wy), wx0:wx0 + len(wx)]
-        if win[(wy[:, None] - cy) ** 2 + (wx[None, :] - cx) ** 2 <= (r / down) ** 2].mean() < 0.8 * min_share:
-            continue
+    for cy, cx, r in zip(cys[stemmy], cxs[stemmy], np.asarray(radii)[stemmy].tolist()):
         fx, fy = x + (cx + 0.5) * down - 0.5, y + (cy + 0.5) * down - 0.5
         bx0, by0 = int(max(0, fx - r)), int(max(0, fy - r))
         bx1, by1 = int(min(cls.shape[1], fx + r + 1)), int(min(cls.shape[0], fy + r + 1))
-        yy, xx = np.ogrid[by0:by1, bx0:bx1]  # broadcast: the same values as a full grid
+        box = (slice(by0, by1), slice(bx0, bx1))
+        yy, xx = np.ogrid[box]  # broadcast: the same values as a full grid
         disk_ = (xx - fx) ** 2 + (yy - fy) ** 2 <= r * r
-        c = cls[by0:by1, bx0:bx1][disk_]
-        if (c == STEM).mean() < min_share:
+        # Shares as counts over the masks (the mean of a boolean array is its count over its
+        # size, in float64: the same value), without gathering the pixels first.
+        n_disk = np.count_nonzero(disk_)
+        if not n_disk or np.count_nonzero(disk_ & (cls[box] == STEM)) / n_disk < min_share:
             continue
         # A fruit's outline is a circle: just outside it lie the background or other fruit,
         # crossed by thin stems at most; a hand or a board goes on in stem colour.
@@ -661,13 +745,21 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
         ry, rx = np.ogrid[ry0:ry1, rx0:rx1]
         d2 = (rx - fx) ** 2 + (ry - fy) ** 2
         band = (d2 >= (ring[0] * r) ** 2) & (d2 <= r2 * r2)
-        if not band.any() or (cls[ry0:ry1, rx0:rx1][band] == STEM).mean() > max_ring_share:
+        n_band = np.count_nonzero(band)
+        if not n_band or np.count_nonzero(band & (cls[ry0:ry1, rx0:rx1] == STEM)) / n_band > max_ring_share:
             continue
-        hsv = cv2.cvtColor(model.balance(rgb[by0:by1, bx0:bx1][disk_][:, None, :]), cv2.COLOR_RGB2HSV_FULL)[:, 0]
-        hue, sat = _SIGNED_HUE[np.asarray(hsv[:, 0], dtype=np.intp)], hsv[:, 1].astype(np.int32)
+        c = cls[box][disk_]
+        # The colour of the disk's box, then its pixels: the conversion and the balance are per
+        # pixel (the same values as of the pixels gathered), and a (row-major) boolean gather of
+        # one plane is far cheaper than of three-channel pixels.
+        hsv = cv2.cvtColor(model.balance(np.ascontiguousarray(rgb[box])), cv2.COLOR_RGB2HSV_FULL)
+        hue_px, sat_px = cv2.split(hsv)[:2]
+        hue, sat = hue_px[disk_], sat_px[disk_]  # uint8 codes (N,)
         ref = (c == TOMATO) if np.count_nonzero(c == TOMATO) >= 0.1 * len(c) else slice(None)
-        change = ((c == STEM) & (np.abs(hue - float(np.median(hue[ref]))) <= hue_tol_deg)
-                  & (sat >= float(np.median(sat[ref])) - sat_tol))
+        # The tests per code (256 of them), then looked up: the same comparisons per pixel.
+        hue_ok = np.abs(_SIGNED_HUE - _median_of_codes(hue[ref], _SIGNED_HUE, _SIGNED_HUE_ORDER)) <= hue_tol_deg
+        sat_ok = _SAT_VALUE >= _median_of_codes(sat[ref], _SAT_VALUE, _SAT_ORDER) - sat_tol
+        change = (c == STEM) & hue_ok.take(hue) & sat_ok.take(sat)
         if out is cls:
             out = cls.copy()
         sub = out[by0:by1, bx0:bx1]
