@@ -108,3 +108,18 @@ def test_project_and_distance_equal_a_per_segment_loop_bit_for_bit():
         assert pr.distance.tolist() == ref
         assert np.all((pr.t >= seg) & (pr.t <= np.asarray(seg) + 1.0))   # the foot is on that segment
         assert polyline.distance(poly, pts).tolist() == ref
+
+
+def test_within_equals_the_distance_test_bit_for_bit():
+    # long random walks (the boxed path), repeated vertices, points on and near the line, and
+    # tolerances equal to a point's own distance (the test's tie)
+    rng = np.random.default_rng(5)
+    for _ in range(30):
+        poly = np.round(np.cumsum(rng.normal(size=(int(rng.integers(2, 120)), 2)) * 8.0, axis=0))
+        poly[1::5] = poly[0::5][: len(poly[1::5])]
+        pts = poly[rng.integers(0, len(poly), 10)] + rng.normal(size=(10, 2)) * rng.uniform(0.5, 30.0)
+        pts[0] = poly[-1]
+        ref, _ = _reference_distance(poly, pts)
+        for tol in (0.0, 3.0, 12.5, ref[1], ref[2]):
+            assert polyline.within(poly, pts, tol).tolist() == [d <= tol for d in ref]
+    assert polyline.within(L_SHAPE, np.zeros((0, 2)), 1.0).shape == (0,)

@@ -122,3 +122,43 @@ def distance(poly: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Distance ``(P,)`` from each of ``points (P, 2)`` to ``poly (K, 2)``, K ≥ 1 (that of
     :func:`project`, without the feet)."""
     return _segment_distances(_as_poly(poly), _as_poly(points))[-1].min(axis=1)
+
+
+#: Segments per box in :func:`within`.
+_WITHIN_BLOCK = 16
+
+
+def within(poly: np.ndarray, points: np.ndarray, tol: float) -> np.ndarray:
+    """``distance(poly, points) <= tol``, bool ``(P,)``, for ``poly (K, 2)`` (K ≥ 1) and ``points
+    (P, 2)``: the same answers, from the distances to the segments near each point only.
+
+    The segments go in runs of :data:`_WITHIN_BLOCK`; a point is measured against the runs
+    whose bounding box, grown by ``tol`` and a unit to spare for rounding, holds it (a segment
+    within ``tol`` lies in such a box), each distance by :func:`_segment_distances`' arithmetic
+    (element by element: the same values). A long peduncle and many branch ends: a few per cent
+    of the (point, segment) pairs of :func:`distance`.
+    """
+    p, pts = _as_poly(poly), _as_poly(points)
+    if len(p) < 2 * _WITHIN_BLOCK or len(pts) == 0:
+        return distance(p, pts) <= tol
+    a, d = p[:-1], np.diff(p, axis=0)                                     # (S, 2)
+    dx, dy = d[:, 0], d[:, 1]
+    denom = np.maximum(np.sqrt(dx * dx + dy * dy) ** 2, 1e-300)           # as _segment_distances
+    n_seg = len(a)
+    n_blk = -(-n_seg // _WITHIN_BLOCK)
+    # vertices of block b: b * BLOCK .. (b + 1) * BLOCK (its segments' ends), the last repeated
+    idx = np.minimum(np.arange(n_blk)[:, None] * _WITHIN_BLOCK + np.arange(_WITHIN_BLOCK + 1), len(p) - 1)
+    v = p[idx]                                                            # (B, BLOCK + 1, 2)
+    reach = float(tol) + 1.0
+    lo, hi = v.min(axis=1) - reach, v.max(axis=1) + reach                 # (B, 2)
+    near = ((pts[:, None, 0] >= lo[None, :, 0]) & (pts[:, None, 0] <= hi[None, :, 0])
+            & (pts[:, None, 1] >= lo[None, :, 1]) & (pts[:, None, 1] <= hi[None, :, 1]))
+    pi, bi = np.nonzero(near)
+    seg = np.minimum(bi[:, None] * _WITHIN_BLOCK + np.arange(_WITHIN_BLOCK), n_seg - 1).reshape(-1)
+    pi = np.repeat(pi, _WITHIN_BLOCK)
+    rx, ry = pts[pi, 0] - a[seg, 0], pts[pi, 1] - a[seg, 1]
+    frac = np.clip((rx * dx[seg] + ry * dy[seg]) / denom[seg], 0.0, 1.0)
+    qx, qy = rx - frac * dx[seg], ry - frac * dy[seg]
+    out = np.zeros(len(pts), bool)
+    out[pi[np.sqrt(qx * qx + qy * qy) <= tol]] = True
+    return out

@@ -160,8 +160,8 @@ def attached_branches(features: TrussFeatures, tol_mm: float = 3.0) -> list[np.n
     if not kept:
         return []
     # both ends of every branch against the peduncle in one call (one call per branch cost ~0.25 ms)
-    ends = polyline.distance(ped, np.concatenate([b[[0, -1]] for b in kept])).reshape(-1, 2).min(1)
-    return [b for b, d in zip(kept, ends) if d <= tol]
+    near = polyline.within(ped, np.concatenate([b[[0, -1]] for b in kept]), tol).reshape(-1, 2)
+    return [b for b, ok in zip(kept, near[:, 0] | near[:, 1]) if ok]
 
 
 def features_for_grasp(features: TrussFeatures, branch_filter: str = "all") -> TrussFeatures:
