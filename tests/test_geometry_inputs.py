@@ -10,10 +10,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from vinejax import polyline
 from vinejax.errors import InputError
 from vinejax.features import TrussFeatures
 from vinejax.geometry import GripperParams, pack_features, pack_json, plan_grasp, unpack_features
-from vinejax.geometry.batch import bucket
+from vinejax.geometry.batch import BRANCH_SEGMENT_MM, MAX_SEGMENTS_PER_BRANCH, branch_to_segments, bucket
 from vinejax.geometry.toy import random_truss
 
 
@@ -98,3 +99,22 @@ def test_pack_round_trip_and_buckets():
         np.testing.assert_allclose(b.junctions, f.junctions, atol=0.05 * f.px_per_mm)
         assert len(b.peduncle) == 64
     assert pack_features(feats[0]).size == 1
+
+
+def test_branch_to_segments_are_equal_chords_along_the_branch():
+    # n = ceil(length / 5 mm) chords (at most MAX_SEGMENTS_PER_BRANCH) between points equally
+    # spaced in arc length; a branch with no more vertices than chords keeps its own
+    rng = np.random.default_rng(2)
+    ppm = 2.0
+    for m in (2, 3, 8, 40):
+        b = np.cumsum(rng.normal(size=(m, 2)) * 6.0, axis=0)
+        b[m // 2] = b[m // 2 - 1]                                  # a repeated vertex
+        seg = branch_to_segments(b, ppm)
+        length = polyline.length(b)
+        n = min(max(math.ceil(length / (BRANCH_SEGMENT_MM * ppm)), 1), MAX_SEGMENTS_PER_BRANCH)
+        pts = b if m - 1 <= n else polyline.resample(b, n + 1)
+        assert seg.shape == (len(pts) - 1, 2, 2)
+        np.testing.assert_allclose(seg[:, 0], pts[:-1], atol=1e-9)
+        np.testing.assert_allclose(seg[:, 1], pts[1:], atol=1e-9)
+    assert branch_to_segments(np.array([[1.0, 2.0], [1.0, 2.0]]), ppm).tolist() == [[[1.0, 2.0], [1.0, 2.0]]]
+    assert branch_to_segments(np.zeros((0, 2)), ppm).shape == (0, 2, 2)

@@ -136,8 +136,10 @@ def branch_to_segments(branch: np.ndarray, px_per_mm: float) -> np.ndarray:
     if len(p) == 0:
         return np.zeros((0, 2, 2))
     # One pass over the vertices (a control loop packs ~20 branches per frame): the same
-    # points as polyline.resample(p, n + 1), without measuring the branch twice.
-    steps = np.hypot(*(p[1:] - p[:-1]).T)
+    # points as polyline.resample(p, n + 1), without measuring the branch twice, and written
+    # into place (each np.stack / np.linspace costs more than its arithmetic here).
+    d = p[1:] - p[:-1]
+    steps = np.hypot(d[:, 0], d[:, 1])
     length = float(steps.sum())
     if length <= 0:
         return np.stack([p[0], p[0]])[None]
@@ -145,11 +147,32 @@ def branch_to_segments(branch: np.ndarray, px_per_mm: float) -> np.ndarray:
     if len(p) - 1 <= n:
         q = p
     else:
-        keep = np.concatenate([[True], steps > 0])          # np.interp needs increasing abscissae
-        cum = np.concatenate([[0.0], np.cumsum(steps)])[keep]
-        s = np.linspace(0.0, length, n + 1)
-        q = np.stack([np.interp(s, cum, p[keep, 0]), np.interp(s, cum, p[keep, 1])], axis=-1)
-    return np.stack([q[:-1], q[1:]], axis=1)
+        cum = np.empty(len(p))
+        cum[0] = 0.0
+        np.cumsum(steps, out=cum[1:])
+        if not steps.all():                                   # np.interp needs increasing abscissae
+            keep = np.concatenate([[True], steps > 0])
+            cum, p = cum[keep], p[keep]
+        q = np.empty((n + 1, 2))
+        s = _linspace_to(length, n)
+        q[:, 0] = np.interp(s, cum, p[:, 0])
+        q[:, 1] = np.interp(s, cum, p[:, 1])
+    out = np.empty((len(q) - 1, 2, 2))
+    out[:, 0] = q[:-1]
+    out[:, 1] = q[1:]
+    return out
+
+
+def _linspace_to(stop: float, n: int) -> np.ndarray:
+    """``np.linspace(0.0, stop, n + 1)`` for ``stop > 0``, ``n >= 1``: the same values (``k *
+    (stop / n)``, the last one ``stop``), without its general argument handling."""
+    step = stop / n
+    if not step > 0:                                          # an underflow: NumPy's own care
+        return np.linspace(0.0, stop, n + 1)
+    s = np.arange(n + 1, dtype=np.float64)
+    s *= step
+    s[-1] = stop
+    return s
 
 
 # ----------------------------------------------------------------------------- packing
