@@ -126,6 +126,13 @@ def plan_grasp(features: TrussFeatures, gripper: GripperParams | None = None) ->
 #: compile a new shape for a truss with more tomatoes or a longer stem). The control loop's sizes.
 GRASP_PAD = {"N": 16, "J": 16, "S": 256}
 GRASP_CANDIDATES = 512
+#: The nearest-first passes of :func:`plan_grasp_padded` (see
+#: :func:`~vinejax.geometry.winners.plan_winners`; any schedule gives the same winner): one
+#: pass over the 32 candidates nearest the centre of mass. For one truss a call costs about
+#: its dispatch whatever its candidate count, so one pass of 32 beats the batch default's
+#: passes of 4, 8 and 20, which a rendered truss often needs two of (the warm Planner's grasp
+#: stage: 0.8 ms against 1.5 ms of the winners on the benchmark's trusses).
+GRASP_SCHEDULE = (32,)
 
 
 def plan_grasp_padded(features: TrussFeatures, gripper: Any = None) -> Grasp2D:
@@ -142,7 +149,7 @@ def plan_grasp_padded(features: TrussFeatures, gripper: Any = None) -> Grasp2D:
         :class:`Grasp2D` (px; closing angle rad); ``found=False`` with the core's reason.
     """
     g = gripper if gripper is not None else GripperParams.default()
-    won = plan_winners(_pack_padded(features), g, rescore_full_size=True)      # NumPy out
+    won = plan_winners(_pack_padded(features), g, GRASP_SCHEDULE, rescore_full_size=True)      # NumPy out
     grasp = grasp_from_winners(won, 0, float(features.px_per_mm))
     if grasp.found and not (np.all(np.isfinite(grasp.xy)) and math.isfinite(grasp.angle)):
         return Grasp2D(False, reason="numerical_error")  # never hand a NaN to the arm
@@ -152,7 +159,7 @@ def plan_grasp_padded(features: TrussFeatures, gripper: Any = None) -> Grasp2D:
 def warm_grasp_core(features: TrussFeatures, gripper: Any = None) -> None:
     """Compile every shape :func:`plan_grasp_padded` can run (the winners-only passes and the
     full scorer they fall back to, at the fixed padded sizes)."""
-    warm_winners(_pack_padded(features), gripper if gripper is not None else GripperParams.default())
+    warm_winners(_pack_padded(features), gripper if gripper is not None else GripperParams.default(), GRASP_SCHEDULE)
 
 
 def _pack_padded(features: TrussFeatures):

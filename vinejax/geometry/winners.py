@@ -411,12 +411,18 @@ def plan_winners(batch: TrussBatch, gripper: GripperParams | None = None,
     gv = gripper if gripper is not None else GripperParams.default()
     mesh = devs.batch_mesh(devices)
     first_c = batch.n_candidates
-    if batch.size:
+    if batch.size and not rescore_full_size:
         need = _needed_chunked(batch, gv, mesh)
         if need.max() > batch.n_candidates:   # packed for a larger L: sample every window, not a prefix
             batch = dataclasses.replace(batch, n_candidates=bucket(int(need.max()), CANDIDATE_BUCKETS))
-        first_c = batch.n_candidates if rescore_full_size else first_pass_slots(need, batch.n_candidates)
+        first_c = first_pass_slots(need, batch.n_candidates)
     host = _score_chunked(dataclasses.replace(batch, n_candidates=first_c), gv, int(schedule[0]), mesh)
+    if rescore_full_size and batch.size and host.needed.max() > batch.n_candidates:
+        # The first pass counts the candidates too (one dispatch less for a control loop's
+        # truss): packed for a larger L, it runs again with every window sampled.
+        batch = dataclasses.replace(batch, n_candidates=bucket(int(host.needed.max()), CANDIDATE_BUCKETS))
+        first_c = batch.n_candidates
+        host = _score_chunked(batch, gv, int(schedule[0]), mesh)
     merged = {f: np.array(getattr(host, f)) for f in WINNER_FIELDS}
     resolved = np.array(host.resolved)
     ruled_out = np.array(host.ruled_out)
