@@ -298,3 +298,14 @@ def test_variants_side_by_side_give_the_same_clearance(rendered, monkeypatch):
             for k in ("clear", "variant", "penetration", "angle"):
                 np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(b[k]), err_msg=k)
         assert np.asarray(side[0]["clear"]).any() and not np.asarray(side[0]["clear"]).all()
+
+
+def test_full_size_passes_of_a_batch_packed_for_too_few_candidates(trusses):
+    # rescore_full_size counts the candidates in its first pass: a batch packed with fewer slots
+    # than its windows hold runs again with all of them, and gets the full scorer's winners.
+    small = pack_features([random_truss(i) for i in range(40)], n_candidates=8)
+    full = plan_batch(small)
+    assert int(np.asarray(full.needed).max()) > 8
+    fast = plan_winners(small, schedule=(32,), rescore_full_size=True)
+    _assert_same_winners(full, fast)
+    assert fast.found.any()
