@@ -19,6 +19,29 @@ def test_fit_circle_exact():
     assert fit_circle(x, y) == pytest.approx((12.0, -3.0, 7.0), abs=1e-9)
 
 
+def test_fit_circle_is_numpys_least_squares_bit_for_bit():
+    # LAPACK's gelsd called directly: the values of np.linalg.lstsq's solve of the same system,
+    # on noisy arcs of integer and float points, a collinear and a one-point set, and 1-2 points
+    rng = np.random.default_rng(11)
+    for k in range(300):
+        m = int(rng.integers(1, 300)) if k > 3 else k + 1
+        t = rng.uniform(0.0, rng.uniform(0.5, 2 * np.pi), m)
+        x = rng.uniform(0, 500) + 40.0 * np.cos(t) + rng.normal(size=m)
+        y = rng.uniform(0, 500) + 40.0 * np.sin(t) + rng.normal(size=m)
+        if k % 2:
+            x, y = np.round(x), np.round(y)
+        if k % 50 == 7:
+            y[:] = 3.0
+        if k % 50 == 9:
+            x[:], y[:] = x[0], y[0]
+        A = np.stack([x, y, np.ones(m)], axis=1)
+        sol = np.linalg.lstsq(A, x * x + y * y, rcond=None)[0]
+        cx, cy = sol[0] / 2, sol[1] / 2
+        ref = (float(cx), float(cy), float(np.sqrt(max(sol[2] + cx * cx + cy * cy, 0.0))))
+        got = fit_circle(x, y)
+        assert np.array_equal(got, ref, equal_nan=True), (k, got, ref)
+
+
 def test_disk_fraction_half_plane():
     m = np.zeros((200, 200), np.uint8)
     m[:, 100:] = 255

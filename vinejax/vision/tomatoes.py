@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+from scipy.linalg import lapack
 
 from vinejax.vision.params import VisionParams
 
@@ -967,13 +968,33 @@ def retest_odd_sizes(chosen: np.ndarray, hidden, size_ratio: float = 1.25) -> np
     return out
 
 def fit_circle(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
-    """Algebraic least-squares circle through points ``x, y`` (M,): ``(cx, cy, r)``."""
-    A = np.empty((len(x), 3))
+    """Algebraic least-squares circle through points ``x, y`` (M,): ``(cx, cy, r)``.
+
+    The least-squares solve is LAPACK's ``gelsd`` with ``rcond = eps * max(M, 3)``, as
+    ``np.linalg.lstsq(A, b, rcond=None)`` runs it, called directly (``scipy.linalg.lapack``,
+    its workspace size kept per M): the same solution at about half the cost of NumPy's
+    wrapper (a refit makes ~20 fits per image).
+    """
+    m = len(x)
+    A = np.empty((m, 3))
     A[:, 0], A[:, 1], A[:, 2] = x, y, 1.0
     b = x * x + y * y
-    sol = np.linalg.lstsq(A, b, rcond=None)[0]
+    if m < 3:   # under-determined: NumPy's minimum-norm solution
+        sol = np.linalg.lstsq(A, b, rcond=None)[0]
+    else:
+        rcond, lwork, iwork = _gelsd_work(m)
+        out, _, _, info = lapack.dgelsd(A, b, lwork, iwork, rcond)
+        sol = out[:3] if info == 0 else np.linalg.lstsq(A, b, rcond=None)[0]
     cx, cy = sol[0] / 2, sol[1] / 2
     return float(cx), float(cy), float(np.sqrt(max(sol[2] + cx * cx + cy * cy, 0.0)))
+
+
+@functools.lru_cache(maxsize=1024)
+def _gelsd_work(m: int) -> tuple[float, int, int]:
+    """``(rcond, lwork, liwork)`` of :func:`fit_circle`'s ``dgelsd`` call for ``m`` points."""
+    rcond = float(np.finfo(np.float64).eps * max(m, 3))
+    lwork, iwork, _ = lapack.dgelsd_lwork(m, 3, 1, rcond)
+    return rcond, int(lwork), int(iwork)
 
 
 def _within(c: np.ndarray, reach: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
