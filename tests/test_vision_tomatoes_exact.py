@@ -106,6 +106,12 @@ def test_rim_lookup_matches_the_per_sample_test():
         assert np.array_equal(got, want)
     far = np.flatnonzero(edge_dist.reshape(-1) > tol)
     assert not lk.table[lk.framed(0)[far][:, None] + np.arange(72)].any()
+    # the opposite look-up is the outward test: the per-sample test of the negated gradient
+    out = lk.opposite()
+    for j, (ux, uy) in enumerate(zip(np.cos(T72), np.sin(T72))):
+        want = (g1 * ux + g2 * uy) >= 0.7 * np.hypot(g1, g2)
+        assert np.array_equal(out.table[out.framed(0)[near] + j], want)
+    assert not out.table[out.framed(0)[far][:, None] + np.arange(72)].any()
 
 
 def test_edge_padded_is_numpys_edge_pad():

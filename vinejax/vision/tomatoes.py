@@ -372,7 +372,22 @@ class RimLookup:
         ny_, nx_ = _nonzero(edge_dist <= tol_px)
         near = ny_ * edge_dist.shape[1] + nx_
         g1, g2 = grad[0].reshape(-1).take(near), grad[1].reshape(-1).take(near)
-        thr = 0.7 * np.hypot(g1, g2)
+        self._build(near, g1, g2, 0.7 * np.hypot(g1, g2))
+
+    def opposite(self) -> "RimLookup":
+        """The look-up of the negated gradient (the outward test), at the same ``tol_px``: the
+        same as ``RimLookup(edge_dist, (-gx, -gy), tol_px)``, without finding the pixels near an
+        edge and their gradient again (negation and the norm are exact)."""
+        out = RimLookup.__new__(RimLookup)
+        out.shape, out.tol_px = self.shape, self.tol_px
+        near, g1, g2, thr = self._pixels
+        out._build(near, -g1, -g2, thr)
+        return out
+
+    def _build(self, near: np.ndarray, g1: np.ndarray, g2: np.ndarray, thr: np.ndarray) -> None:
+        """The tables of the pixels ``near`` (flat indices) with gradients ``g1, g2`` and
+        ``thr = 0.7 * hypot(g1, g2)``."""
+        self._pixels = (near, g1, g2, thr)
         # The run around the inward direction, from the continuous angle, then its ends checked.
         # (OpenCV's angle, to about 0.3 deg, of the gradient turned half a turn: an estimate)
         phi = cv2.phase(g1, g2).reshape(-1) + np.pi
@@ -408,7 +423,7 @@ class RimLookup:
         new_row[ids] = np.arange(len(ids))
         self.table = table.reshape(-1, _RIM_SAMPLES)[ids].reshape(-1)
         kind = _CODE_DTYPE if len(self.table) < np.iinfo(_CODE_DTYPE).max else np.intp
-        code = np.zeros(edge_dist.size, kind)
+        code = np.zeros(self.shape[0] * self.shape[1], kind)
         code[near] = new_row[row] * _RIM_SAMPLES
         self._code = code.reshape(self.shape)
         self._margin = -1
@@ -493,8 +508,12 @@ class FruitEdges:
 
     @classmethod
     def of(cls, edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray], tol_px: float,
-           tomato: np.ndarray, gap_px: float) -> "FruitEdges":
-        """The fruit edges of an image (``edge_dist``, ``grad`` as in :func:`rim_support`)."""
+           tomato: np.ndarray, gap_px: float, inward: RimLookup | None = None) -> "FruitEdges":
+        """The fruit edges of an image (``edge_dist``, ``grad`` as in :func:`rim_support`);
+        ``inward``: the image's own :class:`RimLookup` at ``tol_px``, when made already (its
+        :meth:`RimLookup.opposite` is the outward test)."""
+        if inward is not None and inward.tol_px == tol_px and inward.shape == edge_dist.shape:
+            return cls(inward.opposite(), tomato, gap_px)
         return cls(RimLookup(edge_dist, (-grad[0], -grad[1]), tol_px), tomato, gap_px)
 
     def hits(self, circles: np.ndarray) -> np.ndarray:
@@ -1145,7 +1164,7 @@ def detect_tomatoes(channel: np.ndarray, tomato: np.ndarray, px_per_mm: float,
     lookup = RimLookup(edge_dist, grad, 1.0 * ppm_small)  # shared by every rim_support below
     cand = np.vstack([cand, best_radius(cand, edge_dist, grad, ppm_small, p, small_valid, lookup)])
     fruit_edges = None if p.fruit_edge_gap_mm <= 0 else \
-        FruitEdges.of(edge_dist, grad, lookup.tol_px, small_mask, p.fruit_edge_gap_mm * ppm_small)
+        FruitEdges.of(edge_dist, grad, lookup.tol_px, small_mask, p.fruit_edge_gap_mm * ppm_small, lookup)
     idx = choose_circles(cand, small_mask, edge_dist, grad, ppm_small, p, small_valid, small_fruit,
                          small_inside, lookup, fruit_edges)
     chosen = cand[idx] if len(idx) else np.zeros((0, 3))
