@@ -10,7 +10,7 @@ from skimage.morphology import skeletonize
 from vinejax.synth import generate_truss
 from vinejax.vision import detect
 from vinejax.vision.params import VisionParams
-from vinejax.vision.peduncle import find_peduncle, longest_bounded_path, prune_spurs
+from vinejax.vision.peduncle import _first_right_singular_vector, find_peduncle, longest_bounded_path, prune_spurs
 from vinejax.vision.skeleton_graph import skeleton_graph
 
 
@@ -286,3 +286,20 @@ def test_path_search_matches_the_search_as_first_written(monkeypatch):
         for args in searches:
             want = reference_peduncle.reference_longest_bounded_path(*copy.deepcopy(args))
             assert search(*copy.deepcopy(args)) == want
+
+
+def test_branch_direction_is_numpys_svd_bit_for_bit():
+    # the gesdd call of branch_meets_path against np.linalg.svd on noisy, rounded, straight and
+    # single-point runs of branch points (centred, as there)
+    rng = np.random.default_rng(4)
+    for k in range(400):
+        m = int(rng.integers(3, 40))
+        d = rng.normal(size=2)
+        pts = rng.uniform(0, 500, 2) + np.cumsum(rng.uniform(0, 2, m))[:, None] * d / np.hypot(*d)
+        pts = pts + rng.normal(size=(m, 2)) * (k % 3)
+        if k % 2:
+            pts = np.round(pts)
+        if k % 40 == 5:
+            pts[:] = pts[0]
+        a = pts - np.add.reduce(pts, axis=0) / m
+        assert np.array_equal(_first_right_singular_vector(a), np.linalg.svd(a, full_matrices=False)[2][0])

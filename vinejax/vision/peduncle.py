@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import cv2
 import networkx as nx
 import numpy as np
+from scipy.linalg import lapack
 from skimage.morphology import skeletonize
 
 from vinejax import polyline
@@ -851,7 +852,7 @@ def branch_meets_path(vertex: np.ndarray, branch: np.ndarray, path: np.ndarray, 
         return vertex
     pts = branch[i0:i1]
     c = np.add.reduce(pts, axis=0) / len(pts)
-    u = np.linalg.svd(pts - c, full_matrices=False)[2][0]  # branch direction (V only is used)
+    u = _first_right_singular_vector(pts - c)  # branch direction
     # Intersect the line c + t u with each path segment a + s (b - a), 0 <= s <= 1: those
     # segments alone that a crossing within the distance kept below can lie on (an end within
     # that distance plus the segment's length; the nearest crossing is the same).
@@ -875,6 +876,14 @@ def branch_meets_path(vertex: np.ndarray, branch: np.ndarray, path: np.ndarray, 
     pts_hit = c + t[hit, None] * u
     q = pts_hit[np.argmin(_norm(pts_hit - vertex))]
     return q if np.linalg.norm(q - vertex) <= reach else vertex
+
+
+def _first_right_singular_vector(a: np.ndarray) -> np.ndarray:
+    """``np.linalg.svd(a, full_matrices=False)[2][0]`` of a float64 ``(M, 2)`` array: the same
+    LAPACK driver (``gesdd``, thin U and V) called directly, without NumPy's wrapper (three
+    times faster on the few points of a branch; NumPy's own call where it reports a failure)."""
+    _, _, vt, info = lapack.dgesdd(a, compute_uv=1, full_matrices=0)
+    return vt[0] if info == 0 else np.linalg.svd(a, full_matrices=False)[2][0]
 
 
 def branch_widths(branches: list[np.ndarray], dist: np.ndarray, px_per_mm: float) -> list[float]:
