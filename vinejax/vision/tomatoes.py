@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+from scipy.linalg import lapack
 
 from vinejax.vision.params import VisionParams
 
@@ -371,7 +372,22 @@ class RimLookup:
         ny_, nx_ = _nonzero(edge_dist <= tol_px)
         near = ny_ * edge_dist.shape[1] + nx_
         g1, g2 = grad[0].reshape(-1).take(near), grad[1].reshape(-1).take(near)
-        thr = 0.7 * np.hypot(g1, g2)
+        self._build(near, g1, g2, 0.7 * np.hypot(g1, g2))
+
+    def opposite(self) -> "RimLookup":
+        """The look-up of the negated gradient (the outward test), at the same ``tol_px``: the
+        same as ``RimLookup(edge_dist, (-gx, -gy), tol_px)``, without finding the pixels near an
+        edge and their gradient again (negation and the norm are exact)."""
+        out = RimLookup.__new__(RimLookup)
+        out.shape, out.tol_px = self.shape, self.tol_px
+        near, g1, g2, thr = self._pixels
+        out._build(near, -g1, -g2, thr)
+        return out
+
+    def _build(self, near: np.ndarray, g1: np.ndarray, g2: np.ndarray, thr: np.ndarray) -> None:
+        """The tables of the pixels ``near`` (flat indices) with gradients ``g1, g2`` and
+        ``thr = 0.7 * hypot(g1, g2)``."""
+        self._pixels = (near, g1, g2, thr)
         # The run around the inward direction, from the continuous angle, then its ends checked.
         # (OpenCV's angle, to about 0.3 deg, of the gradient turned half a turn: an estimate)
         phi = cv2.phase(g1, g2).reshape(-1) + np.pi
@@ -407,7 +423,7 @@ class RimLookup:
         new_row[ids] = np.arange(len(ids))
         self.table = table.reshape(-1, _RIM_SAMPLES)[ids].reshape(-1)
         kind = _CODE_DTYPE if len(self.table) < np.iinfo(_CODE_DTYPE).max else np.intp
-        code = np.zeros(edge_dist.size, kind)
+        code = np.zeros(self.shape[0] * self.shape[1], kind)
         code[near] = new_row[row] * _RIM_SAMPLES
         self._code = code.reshape(self.shape)
         self._margin = -1
@@ -492,8 +508,12 @@ class FruitEdges:
 
     @classmethod
     def of(cls, edge_dist: np.ndarray, grad: tuple[np.ndarray, np.ndarray], tol_px: float,
-           tomato: np.ndarray, gap_px: float) -> "FruitEdges":
-        """The fruit edges of an image (``edge_dist``, ``grad`` as in :func:`rim_support`)."""
+           tomato: np.ndarray, gap_px: float, inward: RimLookup | None = None) -> "FruitEdges":
+        """The fruit edges of an image (``edge_dist``, ``grad`` as in :func:`rim_support`);
+        ``inward``: the image's own :class:`RimLookup` at ``tol_px``, when made already (its
+        :meth:`RimLookup.opposite` is the outward test)."""
+        if inward is not None and inward.tol_px == tol_px and inward.shape == edge_dist.shape:
+            return cls(inward.opposite(), tomato, gap_px)
         return cls(RimLookup(edge_dist, (-grad[0], -grad[1]), tol_px), tomato, gap_px)
 
     def hits(self, circles: np.ndarray) -> np.ndarray:
@@ -1036,13 +1056,33 @@ def retest_odd_sizes(chosen: np.ndarray, hidden, size_ratio: float = 1.25) -> np
     return out
 
 def fit_circle(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
-    """Algebraic least-squares circle through points ``x, y`` (M,): ``(cx, cy, r)``."""
-    A = np.empty((len(x), 3))
+    """Algebraic least-squares circle through points ``x, y`` (M,): ``(cx, cy, r)``.
+
+    The least-squares solve is LAPACK's ``gelsd`` with ``rcond = eps * max(M, 3)``, as
+    ``np.linalg.lstsq(A, b, rcond=None)`` runs it, called directly (``scipy.linalg.lapack``,
+    its workspace size kept per M): the same solution at about half the cost of NumPy's
+    wrapper (a refit makes ~20 fits per image).
+    """
+    m = len(x)
+    A = np.empty((m, 3))
     A[:, 0], A[:, 1], A[:, 2] = x, y, 1.0
     b = x * x + y * y
-    sol = np.linalg.lstsq(A, b, rcond=None)[0]
+    if m < 3:   # under-determined: NumPy's minimum-norm solution
+        sol = np.linalg.lstsq(A, b, rcond=None)[0]
+    else:
+        rcond, lwork, iwork = _gelsd_work(m)
+        out, _, _, info = lapack.dgelsd(A, b, lwork, iwork, rcond)
+        sol = out[:3] if info == 0 else np.linalg.lstsq(A, b, rcond=None)[0]
     cx, cy = sol[0] / 2, sol[1] / 2
     return float(cx), float(cy), float(np.sqrt(max(sol[2] + cx * cx + cy * cy, 0.0)))
+
+
+@functools.lru_cache(maxsize=1024)
+def _gelsd_work(m: int) -> tuple[float, int, int]:
+    """``(rcond, lwork, liwork)`` of :func:`fit_circle`'s ``dgelsd`` call for ``m`` points."""
+    rcond = float(np.finfo(np.float64).eps * max(m, 3))
+    lwork, iwork, _ = lapack.dgelsd_lwork(m, 3, 1, rcond)
+    return rcond, int(lwork), int(iwork)
 
 
 def _within(c: np.ndarray, reach: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -1193,7 +1233,7 @@ def detect_tomatoes(channel: np.ndarray, tomato: np.ndarray, px_per_mm: float,
     lookup = RimLookup(edge_dist, grad, 1.0 * ppm_small)  # shared by every rim_support below
     cand = np.vstack([cand, best_radius(cand, edge_dist, grad, ppm_small, p, small_valid, lookup)])
     fruit_edges = None if p.fruit_edge_gap_mm <= 0 else \
-        FruitEdges.of(edge_dist, grad, lookup.tol_px, small_mask, p.fruit_edge_gap_mm * ppm_small)
+        FruitEdges.of(edge_dist, grad, lookup.tol_px, small_mask, p.fruit_edge_gap_mm * ppm_small, lookup)
     idx = choose_circles(cand, small_mask, edge_dist, grad, ppm_small, p, small_valid, small_fruit,
                          small_inside, lookup, fruit_edges)
     chosen = cand[idx] if len(idx) else np.zeros((0, 3))
