@@ -288,7 +288,7 @@ def test_path_search_matches_the_search_as_first_written(monkeypatch):
             assert search(*copy.deepcopy(args)) == want
 
 
-def test_branch_direction_is_numpys_svd_bit_for_bit():
+def test_branch_direction_is_numpys_svd():
     # the gesdd call of branch_meets_path against np.linalg.svd on noisy, rounded, straight and
     # single-point runs of branch points (centred, as there)
     rng = np.random.default_rng(4)
@@ -302,4 +302,6 @@ def test_branch_direction_is_numpys_svd_bit_for_bit():
         if k % 40 == 5:
             pts[:] = pts[0]
         a = pts - np.add.reduce(pts, axis=0) / m
-        assert np.array_equal(_first_right_singular_vector(a), np.linalg.svd(a, full_matrices=False)[2][0])
+        # (bit for bit where NumPy and SciPy share their LAPACK build; the sign is LAPACK's in both)
+        want = np.linalg.svd(a, full_matrices=False)[2][0]
+        assert np.allclose(_first_right_singular_vector(a), want, rtol=1e-12, atol=1e-12)
