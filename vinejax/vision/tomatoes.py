@@ -892,8 +892,9 @@ def hidden_circles(chosen: np.ndarray, edges: np.ndarray, grad: tuple[np.ndarray
         d = float(depth.reshape(-1)[at_max])
         if d < _GAP_DEPTH * rmin:
             break
-        fit = _gap_circle(gx, gy, float(np.median(kept_r)) if kept_r else d, chosen, out, seen, inside,
-                          fruit, tomato, edge_dist, grad, tol, p, lookup, fruit_edges, stem_near)
+        fit = _gap_circle(gx, gy, float(np.median(kept_r)) if kept_r else d, px_per_mm, chosen, out,
+                          seen, inside, fruit, tomato, edge_dist, grad, tol, p, lookup, fruit_edges,
+                          stem_near)
         if fit is None:
             cv2.circle(depth, (gx, gy), int(round(d)), 0, -1)
             continue
@@ -912,18 +913,19 @@ _GAP_OFFSETS = np.arange(-3, 4) * 0.1
 _GAP_RADII = np.array([0.85, 1.0, 1.15])
 
 
-def _gap_circle(gx: int, gy: int, r_typ: float, chosen: np.ndarray, out: list, seen: np.ndarray,
-                inside: np.ndarray | None, fruit: np.ndarray, tomato: np.ndarray, edge_dist: np.ndarray,
+def _gap_circle(gx: int, gy: int, r_typ: float, px_per_mm: float, chosen: np.ndarray, out: list,
+                seen: np.ndarray, inside: np.ndarray | None, fruit: np.ndarray, tomato: np.ndarray,
+                edge_dist: np.ndarray,
                 grad: tuple[np.ndarray, np.ndarray], tol: float, p: VisionParams,
                 lookup: RimLookup | None, fruit_edges: FruitEdges | None,
                 stem_near: np.ndarray) -> tuple[float, float, float] | None:
     """The fruit ``(x, y, r)`` px in the gap whose deepest point is ``(gx, gy)``, or None.
 
-    Circles of about the accepted fruit's radius ``r_typ`` (px) centred around that point
-    (:data:`_GAP_OFFSETS` x :data:`_GAP_RADII`, clipped to the radius range) are ranked by their
-    rim support on what is seen; the best three are judged in turn by :func:`_hidden_good`, as a
-    voted circle is."""
-    rmin, rmax = p.radius_min_mm * tol, p.radius_max_mm * tol   # (tol is 1 mm in px)
+    Circles of about the accepted fruit's radius ``r_typ`` (px; scale ``px_per_mm``) centred
+    around that point (:data:`_GAP_OFFSETS` x :data:`_GAP_RADII`, clipped to the radius range)
+    are ranked by their rim support on what is seen; the best three are judged in turn by
+    :func:`_hidden_good`, as a voted circle is."""
+    rmin, rmax = p.radius_min_mm * px_per_mm, p.radius_max_mm * px_per_mm
     ox, oy = np.meshgrid(_GAP_OFFSETS * r_typ, _GAP_OFFSETS * r_typ)
     radii = np.clip(_GAP_RADII * r_typ, rmin, rmax)
     grid = np.stack([np.repeat(gx + ox.ravel(), len(radii)), np.repeat(gy + oy.ravel(), len(radii)),
