@@ -223,6 +223,7 @@ def test_a_fruit_pressed_between_its_neighbours_is_found_in_the_gap_they_leave(k
     # A fruit among its neighbours, its rim along theirs and under its calyx, gives the hidden
     # pass's vote too few edges of its own: it is found in the gap the accepted circles leave
     # in the truss segment, and without that search it is missed.
+    kwargs = dict(kwargs)                       # (the parameter set is pytest's: not changed)
     seed = kwargs.pop("seed")
     scene = generate_scene(seed, width=1280, height=720, palette="varied", **kwargs)
     n = len(scene.truth.radii)

@@ -816,7 +816,10 @@ def hidden_circles(chosen: np.ndarray, edges: np.ndarray, grad: tuple[np.ndarray
     :func:`rim_support`), counted on the whole seen rim or on its part clear of stem pixels
     (``fruit`` but not ``tomato``: a calyx or stem across the rim hides its edge). An accepted
     circle hides what it covers from the next vote; the edges near a voted circle are spent
-    either way.
+    either way. Then the gaps the accepted circles leave in ``fruit`` near the big pieces of
+    free tomato are tried, deepest first and while at least ``_GAP_DEPTH`` of the least radius
+    deep, at most one try per big piece: circles of the accepted ones' median radius around
+    the gap's deepest point, judged the same way (:func:`_gap_circle`).
     """
     H, W = edges.shape
     rmin, rmax = p.radius_min_mm * px_per_mm, p.radius_max_mm * px_per_mm
@@ -848,8 +851,9 @@ def hidden_circles(chosen: np.ndarray, edges: np.ndarray, grad: tuple[np.ndarray
     xs, ys, ux, uy = xs[ok], ys[ok], gx[ok] / g[ok], gy[ok] / g[ok]
     # Stem-class pixels of the truss segment (calyx, pedicels, peduncle), grown by the rim
     # tolerance: rim samples there may lack the fruit's edge (see _hidden_good).
-    stem_near = cv2.dilate(cv2.bitwise_and(fruit, cv2.bitwise_not(tomato)),
-                           cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * int(tol) + 1,) * 2))
+    stem = cv2.dilate(cv2.bitwise_and(fruit, cv2.bitwise_not(tomato)),
+                      cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * int(tol) + 1,) * 2))
+    stem_near = stem if cv2.countNonZero(stem) else None    # none: the clear rim is the seen rim
     out: list[tuple[float, float, float]] = []
     cell = 2.0                           # px of the vote grid, in x, y and r (a power of two)
     radii = np.arange(np.ceil(rmin) - cell, np.floor(rmax) + 2 * cell, cell)     # (R,)
@@ -888,21 +892,22 @@ def hidden_circles(chosen: np.ndarray, edges: np.ndarray, grad: tuple[np.ndarray
     kept_r = [r for *_, r in [*chosen, *out]]
     for _ in range(len(big)):
         at_max = int(np.argmax(depth))
-        gy, gx = divmod(at_max, W)
+        py, px = divmod(at_max, W)
         d = float(depth.reshape(-1)[at_max])
         if d < _GAP_DEPTH * rmin:
             break
-        fit = _gap_circle(gx, gy, float(np.median(kept_r)) if kept_r else d, px_per_mm, chosen, out,
+        fit = _gap_circle(px, py, float(np.median(kept_r)) if kept_r else d, px_per_mm, chosen, out,
                           seen, inside, fruit, tomato, edge_dist, grad, tol, p, lookup, fruit_edges,
                           stem_near)
         if fit is None:
-            cv2.circle(depth, (gx, gy), int(round(d)), 0, -1)
+            cv2.circle(depth, (px, py), int(round(d)), 0, -1)
             continue
         out.append(fit)
         kept_r.append(fit[2])
         cv2.circle(seen, (int(round(fit[0])), int(round(fit[1]))), int(round(fit[2])), 0, -1)
-        cv2.circle(depth, (gx, gy), int(round(max(d, fit[2]))), 0, -1)
+        cv2.circle(depth, (px, py), int(round(max(d, fit[2]))), 0, -1)
     return np.array(out, float).reshape(-1, 3)
+
 
 #: A gap of the truss segment between accepted circles is tried for a fruit where it is this
 #: deep (its distance transform) in least fruit radii.
@@ -918,7 +923,7 @@ def _gap_circle(gx: int, gy: int, r_typ: float, px_per_mm: float, chosen: np.nda
                 edge_dist: np.ndarray,
                 grad: tuple[np.ndarray, np.ndarray], tol: float, p: VisionParams,
                 lookup: RimLookup | None, fruit_edges: FruitEdges | None,
-                stem_near: np.ndarray) -> tuple[float, float, float] | None:
+                stem_near: np.ndarray | None) -> tuple[float, float, float] | None:
     """The fruit ``(x, y, r)`` px in the gap whose deepest point is ``(gx, gy)``, or None.
 
     Circles of about the accepted fruit's radius ``r_typ`` (px; scale ``px_per_mm``) centred
@@ -1035,6 +1040,8 @@ def retest_odd_sizes(chosen: np.ndarray, hidden, size_ratio: float = 1.25) -> np
     may lie just beyond its rim) replace a large circle, a larger one found there (centred in
     its disk, or, where the small circle sat between two fruit, holding its centre) replaces a
     small one. Taken away, a real fruit's own rim votes for it again, and it stays as it was.
+    (With :func:`hidden_circles`' gap search, a circle of the others' median radius found in a
+    small circle's place replaces it too: it is larger.)
     """
     out = np.asarray(chosen, float).reshape(-1, 3)
     tested: list[np.ndarray] = []
