@@ -23,11 +23,11 @@ from vinejax.vision.colour import (
     ColourModel,
     _hue_deg,
     apply_gains,
+    fruit_disk_peaks,
     fruit_reference,
     rg_chromaticity,
     white_balance_gains,
 )
-from vinejax.vision.crop import area_resize_pair, equal_to, fill_small_holes
 
 
 def reference_rg_chromaticity(rgb: np.ndarray) -> np.ndarray:
@@ -236,25 +236,15 @@ def reference_round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, 
                           radius_max_px: float, *, min_depth: float = 0.8, min_share: float = 0.45,
                           hue_tol_deg: float = 15.0, sat_tol: float = 40.0,
                           ring: tuple[float, float] = (1.15, 1.35), max_ring_share: float = 0.35) -> np.ndarray:
-    """:func:`vinejax.vision.colour.round_fruit` as at commit 5b0c337: every peak tested on its own,
-    the disk's pixels gathered (boolean indexing) for the shares, colours and medians."""
-    truss = cv2.threshold(cls, 0, 255, cv2.THRESH_BINARY)[1]
-    x, y, w, h = cv2.boundingRect(truss)
-    if w == 0:
+    """:func:`vinejax.vision.colour.round_fruit` as at commit 5b0c337, on the same candidate disks
+    (:func:`~vinejax.vision.colour.fruit_disk_peaks`): every peak tested on its own, the disk's
+    pixels gathered (boolean indexing) for the shares, colours and medians."""
+    found = fruit_disk_peaks(cls, radius_min_px, radius_max_px, min_depth)  # the same disks
+    if found is None:
         return cls
-    # The disks are found on a copy about 6 px per least radius (fruit are large).
-    down = max(1, int(radius_min_px / 6.0))
-    size = (max(1, w // down), max(1, h // down))
-    small, stem_share = area_resize_pair(truss[y:y + h, x:x + w], equal_to(cls[y:y + h, x:x + w], STEM), size)
-    small = cv2.threshold(small, 127, 255, cv2.THRESH_BINARY)[1]
-    # Specks without colour inside a fruit (its highlight, dim or unsaturated skin) would cut
-    # its depth: enclosed holes smaller than half the least fruit's area count as fruit.
-    small = fill_small_holes(small, 0.5 * np.pi * (radius_min_px / down) ** 2)
+    x, y, down, stem_share, depth, peak = found
     stem_share = stem_share.astype(np.float32) / 255.0
-    depth = cv2.distanceTransform(np.pad(small, 1), cv2.DIST_L2, 3)[1:-1, 1:-1] * down
-    k = 2 * max(1, int(0.5 * radius_min_px / down)) + 1
-    peak = (depth >= cv2.dilate(depth, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))) & \
-        (depth >= min_depth * radius_min_px) & (depth <= radius_max_px)
+    size = stem_share.shape[::-1]
     out = cls
     for cy, cx in zip(*np.nonzero(peak)):
         r = float(depth[cy, cx])

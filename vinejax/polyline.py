@@ -113,9 +113,18 @@ def _segment_distances(p: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, ...]
     seg_len = np.sqrt(dx * dx + dy * dy)                                  # (K-1,)
     rx = pts[:, 0, None] - a[None, :, 0]                                  # (P, K-1)
     ry = pts[:, 1, None] - a[None, :, 1]
+    frac, dist = _foot(rx, ry, dx, dy, seg_len)
+    return a, d, seg_len, frac, dist
+
+
+def _foot(rx: np.ndarray, ry: np.ndarray, dx: np.ndarray, dy: np.ndarray, seg_len: np.ndarray
+          ) -> tuple[np.ndarray, np.ndarray]:
+    """The foot's fraction along each segment and the distance to it, for points at ``(rx, ry)``
+    from segment starts, segment vectors ``(dx, dy)`` of length ``seg_len`` (broadcast, element
+    by element: any pairing of points and segments gets the same values)."""
     frac = np.clip((rx * dx + ry * dy) / np.maximum(seg_len ** 2, 1e-300), 0.0, 1.0)
     qx, qy = rx - frac * dx, ry - frac * dy
-    return a, d, seg_len, frac, np.sqrt(qx * qx + qy * qy)
+    return frac, np.sqrt(qx * qx + qy * qy)
 
 
 def distance(poly: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -134,8 +143,8 @@ def within(poly: np.ndarray, points: np.ndarray, tol: float) -> np.ndarray:
 
     The segments go in runs of :data:`_WITHIN_BLOCK`; a point is measured against the runs
     whose bounding box, grown by ``tol`` and a unit to spare for rounding, holds it (a segment
-    within ``tol`` lies in such a box), each distance by :func:`_segment_distances`' arithmetic
-    (element by element: the same values). A long peduncle and many branch ends: a few per cent
+    within ``tol`` lies in such a box), each distance by :func:`_foot`, as
+    :func:`_segment_distances` measures it (the same values). A long peduncle and many branch ends: a few per cent
     of the (point, segment) pairs of :func:`distance`.
     """
     p, pts = _as_poly(poly), _as_poly(points)
@@ -143,7 +152,7 @@ def within(poly: np.ndarray, points: np.ndarray, tol: float) -> np.ndarray:
         return distance(p, pts) <= tol
     a, d = p[:-1], np.diff(p, axis=0)                                     # (S, 2)
     dx, dy = d[:, 0], d[:, 1]
-    denom = np.maximum(np.sqrt(dx * dx + dy * dy) ** 2, 1e-300)           # as _segment_distances
+    seg_len = np.sqrt(dx * dx + dy * dy)
     n_seg = len(a)
     n_blk = -(-n_seg // _WITHIN_BLOCK)
     # vertices of block b: b * BLOCK .. (b + 1) * BLOCK (its segments' ends), the last repeated
@@ -156,9 +165,7 @@ def within(poly: np.ndarray, points: np.ndarray, tol: float) -> np.ndarray:
     pi, bi = np.nonzero(near)
     seg = np.minimum(bi[:, None] * _WITHIN_BLOCK + np.arange(_WITHIN_BLOCK), n_seg - 1).reshape(-1)
     pi = np.repeat(pi, _WITHIN_BLOCK)
-    rx, ry = pts[pi, 0] - a[seg, 0], pts[pi, 1] - a[seg, 1]
-    frac = np.clip((rx * dx[seg] + ry * dy[seg]) / denom[seg], 0.0, 1.0)
-    qx, qy = rx - frac * dx[seg], ry - frac * dy[seg]
+    _, dist = _foot(pts[pi, 0] - a[seg, 0], pts[pi, 1] - a[seg, 1], dx[seg], dy[seg], seg_len[seg])
     out = np.zeros(len(pts), bool)
-    out[pi[np.sqrt(qx * qx + qy * qy) <= tol]] = True
+    out[pi[dist <= tol]] = True
     return out

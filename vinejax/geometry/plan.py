@@ -130,8 +130,8 @@ GRASP_CANDIDATES = 512
 #: :func:`~vinejax.geometry.winners.plan_winners`; any schedule gives the same winner): one
 #: pass over the 32 candidates nearest the centre of mass. For one truss a call costs about
 #: its dispatch whatever its candidate count, so one pass of 32 beats the batch default's
-#: passes of 4, 8 and 20, which a rendered truss often needs two of (the warm Planner's grasp
-#: stage: 0.8 ms against 1.5 ms of the winners on the benchmark's trusses).
+#: passes of 4, 8 and 20, which a rendered truss often needs two of (the grasp stage of
+#: ``benchmarks/bench_planner.py`` shows the difference).
 GRASP_SCHEDULE = (32,)
 
 

@@ -675,6 +675,32 @@ def small_disk_share_at_least(share: np.ndarray, cys: np.ndarray, cxs: np.ndarra
     return out
 
 
+def fruit_disk_peaks(cls: np.ndarray, radius_min_px: float, radius_max_px: float, min_depth: float
+                     ) -> tuple[int, int, int, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The candidate fruit disks of :func:`round_fruit`, found on a copy of the truss mask's box
+    shrunk ``down`` times (about 6 px per least radius: fruit are large): ``(x, y, down,
+    stem_share, depth, peak)``, the box's corner px, the shrink factor, the small copy's stem
+    share (uint8, 255 = all stem), its depth (float32 distance to the background, px of the
+    full image) and its peaks (bool: local maxima from ``min_depth`` times ``radius_min_px``
+    to ``radius_max_px``), all ``(h, w)``; None where ``cls`` holds no truss pixel."""
+    truss = cv2.threshold(cls, 0, 255, cv2.THRESH_BINARY)[1]
+    x, y, w, h = cv2.boundingRect(truss)
+    if w == 0:
+        return None
+    down = max(1, int(radius_min_px / 6.0))
+    size = (max(1, w // down), max(1, h // down))
+    small, stem_share = area_resize_pair(truss[y:y + h, x:x + w], equal_to(cls[y:y + h, x:x + w], STEM), size)
+    small = cv2.threshold(small, 127, 255, cv2.THRESH_BINARY)[1]
+    # Specks without colour inside a fruit (its highlight, dim or unsaturated skin) would cut
+    # its depth: enclosed holes smaller than half the least fruit's area count as fruit.
+    small = fill_small_holes(small, 0.5 * np.pi * (radius_min_px / down) ** 2)
+    depth = cv2.distanceTransform(np.pad(small, 1), cv2.DIST_L2, 3)[1:-1, 1:-1] * down
+    k = 2 * max(1, int(0.5 * radius_min_px / down)) + 1
+    peak = (depth >= cv2.dilate(depth, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))) & \
+        (depth >= min_depth * radius_min_px) & (depth <= radius_max_px)
+    return x, y, down, stem_share, depth, peak
+
+
 def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min_px: float,
                 radius_max_px: float, *, min_depth: float = 0.8, min_share: float = 0.45,
                 hue_tol_deg: float = 15.0, sat_tol: float = 40.0, ring: tuple[float, float] = (1.15, 1.35),
@@ -704,22 +730,10 @@ def round_fruit(rgb: np.ndarray, cls: np.ndarray, model: ColourModel, radius_min
     Returns:
         ``cls`` itself when no such fruit is found, else a new class map.
     """
-    truss = cv2.threshold(cls, 0, 255, cv2.THRESH_BINARY)[1]
-    x, y, w, h = cv2.boundingRect(truss)
-    if w == 0:
+    found = fruit_disk_peaks(cls, radius_min_px, radius_max_px, min_depth)
+    if found is None:
         return cls
-    # The disks are found on a copy about 6 px per least radius (fruit are large).
-    down = max(1, int(radius_min_px / 6.0))
-    size = (max(1, w // down), max(1, h // down))
-    small, stem_share = area_resize_pair(truss[y:y + h, x:x + w], equal_to(cls[y:y + h, x:x + w], STEM), size)
-    small = cv2.threshold(small, 127, 255, cv2.THRESH_BINARY)[1]
-    # Specks without colour inside a fruit (its highlight, dim or unsaturated skin) would cut
-    # its depth: enclosed holes smaller than half the least fruit's area count as fruit.
-    small = fill_small_holes(small, 0.5 * np.pi * (radius_min_px / down) ** 2)
-    depth = cv2.distanceTransform(np.pad(small, 1), cv2.DIST_L2, 3)[1:-1, 1:-1] * down
-    k = 2 * max(1, int(0.5 * radius_min_px / down)) + 1
-    peak = (depth >= cv2.dilate(depth, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))) & \
-        (depth >= min_depth * radius_min_px) & (depth <= radius_max_px)
+    x, y, down, stem_share, depth, peak = found
     cys, cxs = np.nonzero(peak)
     radii = [float(v) for v in depth[cys, cxs]]
     # Most peaks are red fruit: the stem share on the small copy first, of every peak at once.
